@@ -1,0 +1,69 @@
+"""Explicit tracking laws with the same ``step`` API as :class:`~qpmpc.TrackingMPC` (baselines)."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from .config import MPCConfig
+from .controller import saturate, validate_pose, validate_time
+from .lqr import LQRCache
+from .models import tracking_error
+from .references import Reference
+from .result import StepResult
+
+
+class _LawController:
+    """Common part: sample the reference, form the error, apply a law, saturate to ``U``."""
+
+    def __init__(self, config: MPCConfig, reference: Reference) -> None:
+        if not isinstance(config, MPCConfig):
+            raise TypeError(f"config must be an MPCConfig, got {type(config).__name__}")
+        reference.check_input_bounds(config.v_max, config.w_max)
+        self.config = config
+        self.reference = reference
+        self._t = np.empty(1)
+
+    def reset(self) -> None:
+        """Laws are stateless; present for API symmetry."""
+
+    def _law(self, p: np.ndarray, v_r: float, w_r: float) -> np.ndarray:
+        raise NotImplementedError
+
+    def step(self, pose, t: float) -> StepResult:
+        """Command ``(v, w)`` in ``U`` for ``pose (3,)`` at time ``t`` [s]."""
+        t0 = time.perf_counter_ns()
+        q = validate_pose(pose)
+        self._t[0] = validate_time(t)
+        ref = self.reference.at(self._t)[0]
+        p = tracking_error(q, ref)
+        u = saturate(self._law(p, ref[3], ref[4]), self.config.v_max, self.config.w_max)
+        dt_us = (time.perf_counter_ns() - t0) * 1e-3
+        return StepResult(u=u, status="law", error=p, timings_us={"total": dt_us})
+
+    def fallback_command(self, t: float, pose=None) -> tuple[np.ndarray, str]:
+        ref = self.reference.at(np.array([validate_time(t)]))[0]
+        return saturate(ref[3:5].copy(), self.config.v_max, self.config.w_max), "feedforward"
+
+
+class PaperTerminalLaw(_LawController):
+    """The paper's terminal controller, corrected (design.md §5), saturated to ``U``:
+    ``v = v_r cos(the) + k1 xe``, ``w = w_r + k2 the`` (gains ``config.k1``, ``config.k2``)."""
+
+    def _law(self, p, v_r, w_r):
+        return np.array([v_r * math.cos(p[2]) + self.config.k1 * p[0], w_r + self.config.k2 * p[2]])
+
+
+class LQRLaw(_LawController):
+    """LQR on the reference linearization at the current twist, saturated to ``U``:
+    ``u_e = K p``, i.e. ``v = v_r cos(the) - (Kp)_1``, ``w = w_r - (Kp)_2``."""
+
+    def __init__(self, config: MPCConfig, reference: Reference) -> None:
+        super().__init__(config, reference)
+        self._lqr = LQRCache(config.dt, config.Q, config.P, v_floor=0.05 * config.v_max)
+
+    def _law(self, p, v_r, w_r):
+        ue = self._lqr.get(v_r, w_r).K @ p
+        return np.array([v_r * math.cos(p[2]) - ue[0], w_r - ue[1]])

@@ -1,0 +1,193 @@
+"""Validated configuration of the tracking controllers.
+
+Bad values raise :class:`~qpmpc.errors.ConfigError` at construction, naming the field.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+
+import numpy as np
+
+from .errors import ConfigError
+
+TERMINAL_COSTS = ("paper", "lqr")
+TERMINAL_SETS = ("none", "lqr", "paper")
+#: CLI / preset names for ``--terminal``: (terminal_cost, terminal_set).
+TERMINAL_PRESETS = {
+    "none": ("paper", "none"),
+    "lqr-cost": ("lqr", "none"),
+}
+
+
+def _weight(name: str, value, n: int) -> np.ndarray:
+    """Turn a diagonal (n,) or full (n, n) weight into a symmetric positive-semidefinite matrix."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name} must be numeric, got {value!r}") from None
+    if arr.shape == (n,):
+        arr = np.diag(arr)
+    if arr.shape != (n, n):
+        raise ConfigError(f"{name} must have shape ({n},) or ({n}, {n}), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f"{name} must be finite, got {arr.tolist()}")
+    if not np.allclose(arr, arr.T, rtol=0, atol=1e-12):
+        raise ConfigError(f"{name} must be symmetric, got {arr.tolist()}")
+    return 0.5 * (arr + arr.T)
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """OSQP settings used by :class:`~qpmpc.TrackingMPC`.
+
+    ``check_termination`` defaults to 5 (OSQP's 25 hides warm-start gains); ``max_iter`` bounds
+    the work per solve (``time_limit`` is not honoured by every OSQP build, see design.md §4).
+    ``accept_inaccurate`` accepts OSQP's "solved inaccurate" status; ``accept_max_iter`` accepts a
+    max-iteration result if its primal residual is below ``10 * eps_abs``.
+    """
+
+    eps_abs: float = 1e-5
+    eps_rel: float = 1e-5
+    max_iter: int = 400
+    check_termination: int = 5
+    polish: bool = False
+    rho: float = 0.1
+    adaptive_rho: bool = True
+    scaling: int = 10
+    warm_start: bool = True
+    accept_inaccurate: bool = True
+    accept_max_iter: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("eps_abs", "eps_rel", "rho"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"solver.{name} must be a finite number > 0, got {v!r}")
+        for name in ("max_iter", "check_termination", "scaling"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool)) or v < 0:
+                raise ConfigError(f"solver.{name} must be an integer >= 0, got {v!r}")
+        if self.max_iter < 1:
+            raise ConfigError(f"solver.max_iter must be >= 1, got {self.max_iter}")
+
+    def osqp_kwargs(self) -> dict:
+        """Keyword arguments for ``osqp.OSQP.setup``."""
+        return dict(
+            eps_abs=self.eps_abs,
+            eps_rel=self.eps_rel,
+            max_iter=int(self.max_iter),
+            check_termination=int(self.check_termination),
+            polishing=bool(self.polish),
+            rho=self.rho,
+            adaptive_rho=bool(self.adaptive_rho),
+            scaling=int(self.scaling),
+            warm_starting=bool(self.warm_start),
+            verbose=False,
+        )
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Configuration of the kinematic tracking MPC and its baselines.
+
+    Parameters
+    ----------
+    horizon : int
+        Prediction horizon ``N`` (stages).
+    dt : float
+        Sample time [s].
+    Q : array_like
+        State weight on ``p = (xe, ye, the)``: diagonal ``(3,)`` or full ``(3, 3)``, PSD.
+    P : array_like
+        Input weight on ``u_e``: diagonal ``(2,)`` or full ``(2, 2)``, positive definite.
+    v_max, w_max : float
+        Input set ``U = {0 <= v <= v_max, |w| <= w_max}`` [m/s, rad/s].
+    terminal_cost : {"paper", "lqr"}
+        ``"paper"``: ``V_f = 0.5 |p_N|^2``; ``"lqr"``: ``V_f = p_N' P_f p_N`` with ``P_f`` from the
+        DARE of the horizon-end linearization (``Q dt``, ``P dt``).
+    terminal_set : {"none", "lqr", "paper"}
+        Terminal constraint on ``p_N`` (polyhedral; see :mod:`qpmpc.terminal`).
+    terminal_soft : bool
+        Soften the terminal rows with a slack and an exact L1 penalty ``terminal_penalty``.
+    k1, k2 : float
+        Gains of the (corrected) paper terminal law ``v = v_r cos(the) + k1 xe``, ``w = w_r + k2 the``.
+    solver : SolverSettings
+        OSQP settings.
+    """
+
+    horizon: int = 20
+    dt: float = 0.1
+    Q: np.ndarray = field(default_factory=lambda: np.array([0.5, 0.5, 0.5]))
+    P: np.ndarray = field(default_factory=lambda: np.array([0.2, 0.2]))
+    v_max: float = 0.5
+    w_max: float = 1.0
+    terminal_cost: str = "paper"
+    terminal_set: str = "none"
+    terminal_soft: bool = True
+    terminal_penalty: float = 1e3
+    k1: float = 2.0
+    k2: float = 1.0
+    solver: SolverSettings = field(default_factory=SolverSettings)
+
+    def __post_init__(self) -> None:
+        h = self.horizon
+        if isinstance(h, bool) or not isinstance(h, (int, np.integer)) or h < 1:
+            raise ConfigError(f"horizon must be an integer >= 1, got {h!r}")
+        object.__setattr__(self, "horizon", int(h))
+        for name in ("dt", "v_max", "w_max", "terminal_penalty", "k1", "k2"):
+            v = getattr(self, name)
+            try:
+                fv = float(v)
+            except (TypeError, ValueError):
+                raise ConfigError(f"{name} must be a number, got {v!r}") from None
+            if isinstance(v, bool) or not math.isfinite(fv) or fv <= 0:
+                raise ConfigError(f"{name} must be a finite number > 0, got {v!r}")
+            object.__setattr__(self, name, fv)
+        Q = _weight("Q", self.Q, 3)
+        P = _weight("P", self.P, 2)
+        if np.linalg.eigvalsh(Q).min() < -1e-12:
+            raise ConfigError(f"Q must be positive semidefinite, got {Q.tolist()}")
+        if np.linalg.eigvalsh(P).min() <= 0:
+            raise ConfigError(f"P must be positive definite, got {P.tolist()}")
+        Q.setflags(write=False)
+        P.setflags(write=False)
+        object.__setattr__(self, "Q", Q)
+        object.__setattr__(self, "P", P)
+        if self.terminal_cost not in TERMINAL_COSTS:
+            raise ConfigError(
+                f"terminal_cost must be one of {', '.join(TERMINAL_COSTS)}, got {self.terminal_cost!r}"
+            )
+        if self.terminal_set not in TERMINAL_SETS:
+            raise ConfigError(
+                f"terminal_set must be one of {', '.join(TERMINAL_SETS)}, got {self.terminal_set!r}"
+            )
+        if not isinstance(self.solver, SolverSettings):
+            raise ConfigError(f"solver must be a SolverSettings, got {type(self.solver).__name__}")
+
+    @classmethod
+    def from_terminal(cls, terminal: str, **kwargs) -> MPCConfig:
+        """Build a config from a ``--terminal`` preset name (see ``TERMINAL_PRESETS``)."""
+        if terminal not in TERMINAL_PRESETS:
+            raise ConfigError(
+                f"unknown terminal option {terminal!r}; choose from {', '.join(TERMINAL_PRESETS)}"
+            )
+        cost, tset = TERMINAL_PRESETS[terminal]
+        return cls(terminal_cost=cost, terminal_set=tset, **kwargs)
+
+    def replace(self, **changes) -> MPCConfig:
+        """A copy with some fields changed (validated again)."""
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        """Plain-JSON view of the config."""
+        out = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, np.ndarray):
+                v = v.tolist()
+            elif isinstance(v, SolverSettings):
+                v = {g.name: getattr(v, g.name) for g in fields(v)}
+            out[f.name] = v
+        return out

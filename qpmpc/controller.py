@@ -1,0 +1,242 @@
+"""The kinematic tracking MPC: one warm-started OSQP solve per sample (design.md §3-4)."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from .config import MPCConfig
+from .discretization import discretize_reference
+from .errors import InputError
+from .lqr import LQRCache
+from .models import tracking_error
+from .qp import OSQP_MAX_ITER, OSQP_SOLVED, OSQP_SOLVED_INACCURATE, TrackingQP
+from .references import Reference
+from .result import StepResult
+from .terminal import TerminalProvider, make_terminal_provider
+
+_ns = time.perf_counter_ns
+
+
+def validate_pose(pose) -> np.ndarray:
+    """Return ``pose`` as a float array ``(3,)`` or raise :class:`InputError`."""
+    try:
+        q = np.asarray(pose, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"pose must be numeric (x, y, theta), got {pose!r}") from None
+    if q.shape != (3,):
+        raise InputError(f"pose must have shape (3,) = (x, y, theta), got shape {q.shape}")
+    if not np.all(np.isfinite(q)):
+        raise InputError(f"pose must be finite, got {q.tolist()}")
+    return q
+
+
+def validate_time(t) -> float:
+    try:
+        tf = float(t)
+    except (TypeError, ValueError):
+        raise InputError(f"t must be a number [s], got {t!r}") from None
+    if not math.isfinite(tf):
+        raise InputError(f"t must be finite, got {t!r}")
+    return tf
+
+
+def saturate(u: np.ndarray, v_max: float, w_max: float) -> np.ndarray:
+    """Project ``(v, w)`` onto ``U`` in place (NaN becomes 0, so the result is always in ``U``)."""
+    np.nan_to_num(u, copy=False, nan=0.0)
+    u[0] = min(max(u[0], 0.0), v_max)
+    u[1] = min(max(u[1], -w_max), w_max)
+    return u
+
+
+class TrackingMPC:
+    """Linearized tracking MPC for a unicycle, solved with OSQP.
+
+    Parameters
+    ----------
+    config : MPCConfig
+        Horizon, sample time, weights, bounds, terminal options and solver settings.
+    reference : Reference
+        The trajectory to track; rejected if its twist leaves ``U`` anywhere.
+
+    Each :meth:`step` samples the reference over the horizon, forms the robot-frame error,
+    linearizes around the reference (closed-form ZOH, only recomputed when the twists change),
+    updates the QP in place, solves warm-started from the shifted previous solution and gates
+    the result. The command is always inside ``U``; when the solve is unusable the next input of
+    the previous plan, else the LQR law saturated to ``U``, is applied and ``fallback`` is set.
+    """
+
+    def __init__(self, config: MPCConfig, reference: Reference) -> None:
+        if not isinstance(config, MPCConfig):
+            raise TypeError(f"config must be an MPCConfig, got {type(config).__name__}")
+        if not isinstance(reference, Reference):
+            raise TypeError(f"reference must be a qpmpc Reference, got {type(reference).__name__}")
+        reference.check_input_bounds(config.v_max, config.w_max)
+        self.config = config
+        self.reference = reference
+        self.terminal: TerminalProvider = make_terminal_provider(config)
+        N = config.horizon
+        self.qp = TrackingQP(
+            N, config.dt, config.Q, config.P,
+            n_terminal_rows=self.terminal.n_rows,
+            soft_terminal=config.terminal_soft,
+            terminal_penalty=config.terminal_penalty,
+            settings=config.solver,
+        )
+        self._fallback_lqr = LQRCache(config.dt, config.Q, config.P, resolution=1e-3,
+                                      v_floor=0.05 * config.v_max)
+        # Preallocated per-step buffers.
+        self._ref = np.empty((N + 1, 5))
+        self._A = np.zeros((N, 3, 3))
+        self._B = np.zeros((N, 3, 2))
+        self._twist_lin = np.full((N, 2), np.nan)  # twists the current A, B were built for
+        self._lo = np.empty((N, 2))
+        self._hi = np.empty((N, 2))
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget the warm start and the stored plan (call before a new run)."""
+        N = self.config.horizon
+        self._x_prev: np.ndarray | None = None
+        self._y_prev: np.ndarray | None = None
+        self._plan_u = np.full((N, 2), np.nan)
+        self._plan_t: float | None = None
+        self._p_hint: np.ndarray | None = None
+        self.terminal.reset()
+
+    @property
+    def horizon(self) -> int:
+        return self.config.horizon
+
+    # ------------------------------------------------------------------ step
+    def step(self, pose, t: float) -> StepResult:
+        """Command for the measured ``pose (3,)`` = (x [m], y [m], theta [rad]) at time ``t`` [s].
+
+        Raises :class:`~qpmpc.errors.InputError` on a malformed pose or time (use
+        :meth:`fallback_command` to obtain a safe command in that case).
+        """
+        t0 = _ns()
+        q = validate_pose(pose)
+        t = validate_time(t)
+        cfg = self.config
+        N, dt = cfg.horizon, cfg.dt
+        timings: dict[str, float] = {}
+
+        ref = self.reference.horizon(t, dt, N, out=self._ref)
+        if not np.all(np.isfinite(ref)):
+            raise InputError(f"reference is not finite at t={t:g} s")
+        t1 = _ns()
+        timings["reference"] = (t1 - t0) * 1e-3
+
+        p0 = tracking_error(q, ref[0])
+        twist = ref[:N, 3:5]
+        if not np.array_equal(twist, self._twist_lin):
+            discretize_reference(twist[:, 0], twist[:, 1], dt, out=(self._A, self._B))
+            self._twist_lin[...] = twist
+            self.qp.set_dynamics(self._A, self._B)
+        t2 = _ns()
+        timings["linearize"] = (t2 - t1) * 1e-3
+
+        qp = self.qp
+        qp.set_initial_error(p0)
+        np.negative(twist, out=self._lo)
+        self._lo[:, 1] -= cfg.w_max
+        self._hi[:, 0] = cfg.v_max - twist[:, 0]
+        self._hi[:, 1] = cfg.w_max - twist[:, 1]
+        qp.set_input_box(self._lo, self._hi)
+        term = self.terminal.ingredients(ref[N, 3], ref[N, 4], self._p_hint)
+        qp.set_terminal(term.P_f, term.H, term.h)
+        if self._x_prev is not None and cfg.solver.warm_start:
+            qp.warm_start_shifted(self._x_prev, self._y_prev)
+        t3 = _ns()
+        timings["qp_update"] = (t3 - t2) * 1e-3
+
+        sol = qp.solve()
+        t4 = _ns()
+        timings["solve"] = (t4 - t3) * 1e-3
+
+        reason = self._gate(sol)
+        if reason is None:
+            x = sol.x
+            du = qp.inputs(x)
+            u_plan = twist + du
+            u = saturate(u_plan[0].copy(), cfg.v_max, cfg.w_max)
+            self._x_prev, self._y_prev = x.copy(), sol.y.copy()
+            self._plan_u[...] = u_plan
+            self._plan_t = t
+            states = qp.states(x).copy()
+            self._p_hint = states[N]
+            slack = qp.slacks(x)
+            slack_max = float(slack.max()) if slack.size else 0.0
+            result = StepResult(
+                u=u, status=sol.status, status_val=sol.status_val, iterations=sol.iterations,
+                error=p0, predicted_states=states, predicted_inputs=u_plan.copy(),
+                cost=sol.objective, slack_active=slack_max > 1e-6, slack_max=slack_max,
+            )
+        else:
+            # Do not warm start from garbage next time.
+            self._x_prev = self._y_prev = None
+            u, source = self._fallback(t, q, ref[0])
+            result = StepResult(
+                u=u, status=sol.status, status_val=sol.status_val, iterations=sol.iterations,
+                error=p0, fallback=True, fallback_reason=reason, fallback_source=source,
+            )
+        t5 = _ns()
+        timings["post"] = (t5 - t4) * 1e-3
+        timings["total"] = (t5 - t0) * 1e-3
+        result.timings_us = timings
+        return result
+
+    def _gate(self, sol) -> str | None:
+        """``None`` if the solution is usable, else the reason it is not."""
+        s = self.config.solver
+        ok = sol.status_val == OSQP_SOLVED or (
+            s.accept_inaccurate and sol.status_val == OSQP_SOLVED_INACCURATE
+        ) or (
+            s.accept_max_iter and sol.status_val == OSQP_MAX_ITER
+            and sol.primal_residual <= 10 * s.eps_abs
+        )
+        if not ok:
+            return f"solver status {sol.status}"
+        x = sol.x
+        if x is None or not np.all(np.isfinite(x)):
+            return "non-finite solution"
+        du = self.qp.inputs(x)
+        tol = 1e2 * (s.eps_abs + s.eps_rel)
+        if np.any(du < self._lo - tol) or np.any(du > self._hi + tol):
+            return "solution violates the input box"
+        return None
+
+    # ------------------------------------------------------------------ fallback
+    def fallback_command(self, t: float, pose=None) -> tuple[np.ndarray, str]:
+        """A safe command in ``U`` without solving: ``(u (2,), source)``.
+
+        Sources in order: ``"shifted"`` (next input of the last plan, while it lasts),
+        ``"terminal_law"`` (LQR law on the current error, saturated; needs a finite pose),
+        ``"feedforward"`` (the reference twist, which is in ``U``).
+        """
+        t = validate_time(t)
+        ref0 = self.reference.at(np.array([t]))[0]
+        q = None
+        if pose is not None:
+            q = np.asarray(pose, dtype=float)
+            if q.shape != (3,) or not np.all(np.isfinite(q)):
+                q = None
+        return self._fallback(t, q, ref0)
+
+    def _fallback(self, t: float, q: np.ndarray | None, ref0: np.ndarray) -> tuple[np.ndarray, str]:
+        cfg = self.config
+        if self._plan_t is not None:
+            j = int(round((t - self._plan_t) / cfg.dt))
+            if 1 <= j < cfg.horizon and np.all(np.isfinite(self._plan_u[j])):
+                return saturate(self._plan_u[j].copy(), cfg.v_max, cfg.w_max), "shifted"
+        if q is not None:
+            p = tracking_error(q, ref0)
+            K = self._fallback_lqr.get(ref0[3], ref0[4]).K
+            ue = K @ p
+            u = np.array([ref0[3] * math.cos(p[2]) - ue[0], ref0[4] - ue[1]])
+            return saturate(u, cfg.v_max, cfg.w_max), "terminal_law"
+        return saturate(ref0[3:5].copy(), cfg.v_max, cfg.w_max), "feedforward"
