@@ -107,6 +107,12 @@ class TrackingMPC:
         self._p_hint: np.ndarray | None = None
         self.terminal.reset()
 
+    def set_max_iter(self, max_iter: int) -> None:
+        """Change OSQP's iteration cap at run time (the fixed-rate loop derives it from its budget)."""
+        if isinstance(max_iter, bool) or int(max_iter) != max_iter or max_iter < 1:
+            raise InputError(f"max_iter must be an integer >= 1, got {max_iter!r}")
+        self.qp.solver.update_settings(max_iter=int(max_iter))
+
     @property
     def horizon(self) -> int:
         return self.config.horizon

@@ -84,7 +84,9 @@ def simulate(
 
     ``controller`` is anything with ``config`` (for ``dt``, bounds, weights) and
     ``step(pose, t) -> StepResult``; ``reference`` defaults to ``controller.reference``;
-    ``plant`` defaults to the exact kinematic unicycle. ``progress(k, K)`` is called every step.
+    ``plant`` defaults to the exact kinematic unicycle; a plant may add metrics through an
+    optional ``metrics(t, dt) -> dict`` and arrays through ``log() -> dict`` (JSON extras).
+    ``progress(k, K)`` is called every step.
     """
     cfg = controller.config
     reference = reference if reference is not None else controller.reference
@@ -132,6 +134,8 @@ def simulate(
         error, command, ref, cfg.Q, cfg.P, dt, cfg.v_max, cfg.w_max,
         fallbacks=int(fallback.sum()), solver_failures=int(solver_failure.sum()),
     )
+    if hasattr(plant, "metrics"):
+        metrics.update(plant.metrics(t, dt))
     timing = {"step": percentiles_us(step_us)}
     for s, arr in stage_us.items():
         if np.any(np.isfinite(arr)):
