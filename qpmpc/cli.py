@@ -86,7 +86,9 @@ class Progress:
         if not self.enabled:
             return
         now = time.monotonic()
-        if now - self.t0 < self.after or (now - self._last < (0.1 if self.tty else 5.0) and k < total):
+        if now - self.t0 < self.after or (
+            now - self._last < (0.1 if self.tty else 5.0) and k < total
+        ):
             return
         self._last = now
         self.shown = True
@@ -102,7 +104,8 @@ class Progress:
 
 def _add_simulate(sub) -> None:
     p = sub.add_parser(
-        "simulate", help="closed-loop simulation: summary table, optional JSON and PNG",
+        "simulate",
+        help="closed-loop simulation: summary table, optional JSON and PNG",
         description="Run a controller in closed loop on a scenario or a CSV reference.",
     )
     src = p.add_mutually_exclusive_group(required=True)
@@ -117,8 +120,11 @@ def _add_simulate(sub) -> None:
     p.add_argument("--initial-pose", type=_pose, metavar="X,Y,THETA")
     p.add_argument("--v-max", type=_float("--v-max"))
     p.add_argument("--w-max", type=_float("--w-max"))
-    p.add_argument("--linearization", choices=("reference", "previous"),
-                   help="where the MPC linearizes (default: reference)")
+    p.add_argument(
+        "--linearization",
+        choices=("reference", "previous"),
+        help="where the MPC linearizes (default: reference)",
+    )
     p.add_argument("--json", metavar="OUT.json")
     p.add_argument("--plot", metavar="OUT.png")
     p.add_argument("--no-progress", action="store_true", help="never show the progress bar")
@@ -136,11 +142,15 @@ def _builder_options(args) -> dict:
 
 def _run_simulate(args) -> int:
     if args.controller not in CONTROLLERS:
-        raise CLIError(f"--controller must be one of {', '.join(CONTROLLERS)}, got {args.controller!r}")
+        raise CLIError(
+            f"--controller must be one of {', '.join(CONTROLLERS)}, got {args.controller!r}"
+        )
     if args.plant not in PLANTS:
         raise CLIError(f"--plant must be one of {', '.join(PLANTS)}, got {args.plant!r}")
     if args.terminal is not None and args.terminal not in TERMINAL_PRESETS:
-        raise CLIError(f"--terminal must be one of {', '.join(TERMINAL_PRESETS)}, got {args.terminal!r}")
+        raise CLIError(
+            f"--terminal must be one of {', '.join(TERMINAL_PRESETS)}, got {args.terminal!r}"
+        )
     if args.scenario is not None:
         if args.scenario not in SCENARIOS:
             raise CLIError(f"unknown scenario {args.scenario!r}; known: {', '.join(SCENARIOS)}")
@@ -156,8 +166,12 @@ def _run_simulate(args) -> int:
         pose0 = (first[0], first[1], first[2])
         duration = max(reference.t_end - reference.t_start, 1.0)
         label = f"reference {args.reference}"
-    for key, val in (("horizon", args.horizon), ("dt", args.dt), ("v_max", args.v_max),
-                     ("w_max", args.w_max)):
+    for key, val in (
+        ("horizon", args.horizon),
+        ("dt", args.dt),
+        ("v_max", args.v_max),
+        ("w_max", args.w_max),
+    ):
         if val is not None:
             cfg_kw[key] = val
     if args.initial_pose is not None:
@@ -175,12 +189,18 @@ def _run_simulate(args) -> int:
 
     t_start = getattr(reference, "t_start", 0.0) if args.scenario is None else 0.0
     prog = Progress(f"{args.controller}", enabled=not args.no_progress)
-    result = simulate(controller, reference, pose0, duration, plant=plant, t0=t_start, progress=prog)
+    result = simulate(
+        controller, reference, pose0, duration, plant=plant, t0=t_start, progress=prog
+    )
     print(run_summary(result, f"{label}, controller {args.controller}, plant {args.plant}"))
     if args.json:
         doc = run_to_dict(
-            result, scenario=args.scenario, reference_file=args.reference,
-            controller=args.controller, plant=args.plant, horizon=config.horizon,
+            result,
+            scenario=args.scenario,
+            reference_file=args.reference,
+            controller=args.controller,
+            plant=args.plant,
+            horizon=config.horizon,
         )
         print(f"  wrote {write_json(doc, args.json)}")
     if args.plot:
@@ -227,4 +247,3 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())
-

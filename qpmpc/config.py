@@ -112,7 +112,8 @@ class MPCConfig:
     terminal_soft : bool
         Soften the terminal rows with a slack and an exact L1 penalty ``terminal_penalty``.
     k1, k2 : float
-        Gains of the (corrected) paper terminal law ``v = v_r cos(the) + k1 xe``, ``w = w_r + k2 the``.
+        Gains of the (corrected) paper terminal law ``v = v_r cos(the) + k1 xe``,
+        ``w = w_r + k2 the``.
     solver : SolverSettings
         OSQP settings.
     """
@@ -157,7 +158,8 @@ class MPCConfig:
         object.__setattr__(self, "P", P)
         if self.terminal_cost not in TERMINAL_COSTS:
             raise ConfigError(
-                f"terminal_cost must be one of {', '.join(TERMINAL_COSTS)}, got {self.terminal_cost!r}"
+                f"terminal_cost must be one of {', '.join(TERMINAL_COSTS)}, "
+                f"got {self.terminal_cost!r}"
             )
         if self.terminal_set not in TERMINAL_SETS:
             raise ConfigError(

@@ -11,7 +11,7 @@ from .config import MPCConfig
 from .discretization import discretize_reference
 from .errors import InputError
 from .lqr import LQRCache
-from .models import tracking_error
+from .models import tracking_error, tracking_error_single
 from .qp import OSQP_MAX_ITER, OSQP_SOLVED, OSQP_SOLVED_INACCURATE, TrackingQP
 from .references import Reference
 from .result import StepResult
@@ -44,10 +44,10 @@ def validate_time(t) -> float:
 
 
 def saturate(u: np.ndarray, v_max: float, w_max: float) -> np.ndarray:
-    """Project ``(v, w)`` onto ``U`` in place (NaN becomes 0, so the result is always in ``U``)."""
-    np.nan_to_num(u, copy=False, nan=0.0)
-    u[0] = min(max(u[0], 0.0), v_max)
-    u[1] = min(max(u[1], -w_max), w_max)
+    """Project ``u = (v, w)`` (2,) onto ``U`` in place; NaN becomes 0, so the result is in ``U``."""
+    v, w = float(u[0]), float(u[1])
+    u[0] = min(max(v, 0.0), v_max) if v == v else 0.0
+    u[1] = min(max(w, -w_max), w_max) if w == w else 0.0
     return u
 
 
@@ -79,14 +79,18 @@ class TrackingMPC:
         self.terminal: TerminalProvider = make_terminal_provider(config)
         N = config.horizon
         self.qp = TrackingQP(
-            N, config.dt, config.Q, config.P,
+            N,
+            config.dt,
+            config.Q,
+            config.P,
             n_terminal_rows=self.terminal.n_rows,
             soft_terminal=config.terminal_soft,
             terminal_penalty=config.terminal_penalty,
             settings=config.solver,
         )
-        self._fallback_lqr = LQRCache(config.dt, config.Q, config.P, resolution=1e-3,
-                                      v_floor=0.05 * config.v_max)
+        self._fallback_lqr = LQRCache(
+            config.dt, config.Q, config.P, resolution=1e-3, v_floor=0.05 * config.v_max
+        )
         # Preallocated per-step buffers.
         self._ref = np.empty((N + 1, 5))
         self._A = np.zeros((N, 3, 3))
@@ -94,6 +98,9 @@ class TrackingMPC:
         self._twist_lin = np.full((N, 2), np.nan)  # twists the current A, B were built for
         self._lo = np.empty((N, 2))
         self._hi = np.empty((N, 2))
+        self._u_plan_buf = np.empty((N, 2))
+        self._u_lo = np.array([0.0, -config.w_max])
+        self._u_hi = np.array([config.v_max, config.w_max])
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -108,7 +115,7 @@ class TrackingMPC:
         self.terminal.reset()
 
     def set_max_iter(self, max_iter: int) -> None:
-        """Change OSQP's iteration cap at run time (the fixed-rate loop derives it from its budget)."""
+        """Change OSQP's iteration cap at run time (the fixed-rate loop sets it from a budget)."""
         if isinstance(max_iter, bool) or int(max_iter) != max_iter or max_iter < 1:
             raise InputError(f"max_iter must be an integer >= 1, got {max_iter!r}")
         self.qp.solver.update_settings(max_iter=int(max_iter))
@@ -137,7 +144,7 @@ class TrackingMPC:
         t1 = _ns()
         timings["reference"] = (t1 - t0) * 1e-3
 
-        p0 = tracking_error(q, ref[0])
+        p0 = tracking_error_single(q, ref[0], np.empty(3))
         twist = ref[:N, 3:5]
         if not np.array_equal(twist, self._twist_lin):
             discretize_reference(twist[:, 0], twist[:, 1], dt, out=(self._A, self._B))
@@ -168,8 +175,10 @@ class TrackingMPC:
         if reason is None:
             x = sol.x
             du = qp.inputs(x)
-            u_plan = twist + du
-            u = saturate(u_plan[0].copy(), cfg.v_max, cfg.w_max)
+            # OSQP meets the box only to its tolerance: project the whole plan onto U.
+            u_plan = np.add(twist, du, out=self._u_plan_buf)
+            np.clip(u_plan, self._u_lo, self._u_hi, out=u_plan)
+            u = u_plan[0].copy()
             self._x_prev, self._y_prev = x.copy(), sol.y.copy()
             self._plan_u[...] = u_plan
             self._plan_t = t
@@ -178,17 +187,30 @@ class TrackingMPC:
             slack = qp.slacks(x)
             slack_max = float(slack.max()) if slack.size else 0.0
             result = StepResult(
-                u=u, status=sol.status, status_val=sol.status_val, iterations=sol.iterations,
-                error=p0, predicted_states=states, predicted_inputs=u_plan.copy(),
-                cost=sol.objective, slack_active=slack_max > 1e-6, slack_max=slack_max,
+                u=u,
+                status=sol.status,
+                status_val=sol.status_val,
+                iterations=sol.iterations,
+                error=p0,
+                predicted_states=states,
+                predicted_inputs=u_plan.copy(),
+                cost=sol.objective,
+                slack_active=slack_max > 1e-6,
+                slack_max=slack_max,
             )
         else:
             # Do not warm start from garbage next time.
             self._x_prev = self._y_prev = None
             u, source = self._fallback(t, q, ref[0])
             result = StepResult(
-                u=u, status=sol.status, status_val=sol.status_val, iterations=sol.iterations,
-                error=p0, fallback=True, fallback_reason=reason, fallback_source=source,
+                u=u,
+                status=sol.status,
+                status_val=sol.status_val,
+                iterations=sol.iterations,
+                error=p0,
+                fallback=True,
+                fallback_reason=reason,
+                fallback_source=source,
             )
         t5 = _ns()
         timings["post"] = (t5 - t4) * 1e-3
@@ -199,11 +221,14 @@ class TrackingMPC:
     def _gate(self, sol) -> str | None:
         """``None`` if the solution is usable, else the reason it is not."""
         s = self.config.solver
-        ok = sol.status_val == OSQP_SOLVED or (
-            s.accept_inaccurate and sol.status_val == OSQP_SOLVED_INACCURATE
-        ) or (
-            s.accept_max_iter and sol.status_val == OSQP_MAX_ITER
-            and sol.primal_residual <= 10 * s.eps_abs
+        ok = (
+            sol.status_val == OSQP_SOLVED
+            or (s.accept_inaccurate and sol.status_val == OSQP_SOLVED_INACCURATE)
+            or (
+                s.accept_max_iter
+                and sol.status_val == OSQP_MAX_ITER
+                and sol.primal_residual <= 10 * s.eps_abs
+            )
         )
         if not ok:
             return f"solver status {sol.status}"

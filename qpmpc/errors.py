@@ -1,4 +1,4 @@
-"""Exceptions raised by qpmpc. All derive from ``ValueError`` so callers can catch bad input broadly."""
+"""Exceptions raised by qpmpc; all derive from ``ValueError`` so bad input is caught broadly."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ class ConfigError(QpmpcError):
 
 
 class ReferenceDataError(QpmpcError):
-    """A reference trajectory is malformed (bad CSV, shapes, non-finite) or leaves the input set U."""
+    """A reference is malformed (bad CSV, shapes, non-finite values) or leaves the input set U."""
 
 
 class InputError(QpmpcError):

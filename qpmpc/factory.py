@@ -29,7 +29,9 @@ PLANTS: dict[str, PlantBuilder] = {
 }
 
 
-def build_controller(name: str, config: MPCConfig, reference: Reference, options: dict | None = None):
+def build_controller(
+    name: str, config: MPCConfig, reference: Reference, options: dict | None = None
+):
     """Controller ``name`` (a key of :data:`CONTROLLERS`)."""
     if name not in CONTROLLERS:
         raise QpmpcError(f"unknown controller {name!r}; choose from {', '.join(CONTROLLERS)}")

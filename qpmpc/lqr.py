@@ -67,8 +67,13 @@ class LQRCache:
     """
 
     def __init__(
-        self, dt: float, Q: np.ndarray, P: np.ndarray, resolution: float = 1e-4,
-        v_floor: float = 0.0, max_size: int = 4096,
+        self,
+        dt: float,
+        Q: np.ndarray,
+        P: np.ndarray,
+        resolution: float = 1e-4,
+        v_floor: float = 0.0,
+        max_size: int = 4096,
     ) -> None:
         self.dt, self.Q, self.P = dt, np.asarray(Q), np.asarray(P)
         self.resolution = resolution
@@ -85,7 +90,11 @@ class LQRCache:
             if len(self._cache) >= self.max_size:
                 self._cache.clear()
             sol = lqr_for_twist(
-                key[0] * self.resolution, key[1] * self.resolution, self.dt, self.Q, self.P,
+                key[0] * self.resolution,
+                key[1] * self.resolution,
+                self.dt,
+                self.Q,
+                self.P,
                 v_floor=self.v_floor,
             )
             self._cache[key] = sol

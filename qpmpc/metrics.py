@@ -6,7 +6,11 @@ import numpy as np
 
 
 def stage_costs(
-    error: np.ndarray, command: np.ndarray, reference: np.ndarray, Q: np.ndarray, P: np.ndarray,
+    error: np.ndarray,
+    command: np.ndarray,
+    reference: np.ndarray,
+    Q: np.ndarray,
+    P: np.ndarray,
     dt: float,
 ) -> np.ndarray:
     """``dt*(p_k' Q p_k + u_e,k' P u_e,k)`` per step, ``(K,)``.
@@ -18,9 +22,7 @@ def stage_costs(
         [reference[:, 3] * np.cos(error[:, 2]) - command[:, 0], reference[:, 4] - command[:, 1]],
         axis=-1,
     )
-    return dt * (
-        np.einsum("ki,ij,kj->k", error, Q, error) + np.einsum("ki,ij,kj->k", ue, P, ue)
-    )
+    return dt * (np.einsum("ki,ij,kj->k", error, Q, error) + np.einsum("ki,ij,kj->k", ue, P, ue))
 
 
 def input_violation(command: np.ndarray, v_max: float, w_max: float) -> float:

@@ -7,6 +7,8 @@ Every function accepts a single sample (shape ``(3,)``) or a batch (shape ``(...
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 # |w dt| below this uses series expansions instead of the closed forms (which cancel badly).
@@ -20,15 +22,24 @@ def trig_factors(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, n
     """
     phi = np.asarray(phi, dtype=float)
     small = np.abs(phi) < _SERIES_BELOW
-    ps = np.where(small, 1.0, phi)
+    n_small = int(np.count_nonzero(small))
+    if n_small == 0:  # common case: closed forms only, no masking
+        sn, cs = np.sin(phi), np.cos(phi)
+        inv = 1.0 / phi
+        s1 = sn * inv
+        c1 = (1.0 - cs) * inv
+        return s1, c1, c1 * inv, (1.0 - s1) * inv
     p2 = phi * phi
-    s1 = np.where(small, 1.0 - p2 / 6.0 * (1.0 - p2 / 20.0 * (1.0 - p2 / 42.0)), np.sin(ps) / ps)
-    c2 = np.where(
-        small, 0.5 - p2 / 24.0 * (1.0 - p2 / 30.0 * (1.0 - p2 / 56.0)), (1.0 - np.cos(ps)) / ps**2
-    )
-    s2 = np.where(
-        small, phi / 6.0 * (1.0 - p2 / 20.0 * (1.0 - p2 / 42.0)), (ps - np.sin(ps)) / ps**2
-    )
+    s1 = 1.0 - p2 / 6.0 * (1.0 - p2 / 20.0 * (1.0 - p2 / 42.0))
+    c2 = 0.5 - p2 / 24.0 * (1.0 - p2 / 30.0 * (1.0 - p2 / 56.0))
+    s2 = phi / 6.0 * (1.0 - p2 / 20.0 * (1.0 - p2 / 42.0))
+    if n_small < small.size:
+        big = ~small
+        pb = phi[big]
+        sn, cs = np.sin(pb), np.cos(pb)
+        s1[big] = sn / pb
+        c2[big] = (1.0 - cs) / (pb * pb)
+        s2[big] = (pb - sn) / (pb * pb)
     return s1, phi * c2, c2, s2
 
 
@@ -40,7 +51,7 @@ def wrap_angle(a: np.ndarray | float) -> np.ndarray:
 
 
 def unicycle_rhs(q: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Continuous unicycle kinematics ``q' = (v cos theta, v sin theta, w)``; shapes ``(..., 3)``."""
+    """Unicycle kinematics ``q' = (v cos theta, v sin theta, w)``; shapes ``(..., 3)``."""
     q = np.asarray(q, dtype=float)
     u = np.asarray(u, dtype=float)
     return np.stack(
@@ -94,8 +105,22 @@ def tracking_error(q: np.ndarray, q_r: np.ndarray) -> np.ndarray:
     )
 
 
+def tracking_error_single(q: np.ndarray, q_r: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """:func:`tracking_error` for one pose ``(3,)``, written into ``out (3,)`` (no temporaries)."""
+    c, s = math.cos(q[2]), math.sin(q[2])
+    dx, dy = q_r[0] - q[0], q_r[1] - q[1]
+    out[0] = c * dx + s * dy
+    out[1] = -s * dx + c * dy
+    d = math.remainder(q_r[2] - q[2], 2.0 * math.pi)  # in [-pi, pi]
+    out[2] = math.pi if d == -math.pi else d
+    return out
+
+
 def error_rhs(p: np.ndarray, u: np.ndarray, v_r: np.ndarray, w_r: np.ndarray) -> np.ndarray:
-    """Exact error dynamics (paper eq. 7): ``(w ye - v + v_r cos the, -w xe + v_r sin the, w_r - w)``."""
+    """Exact error dynamics (paper eq. 7).
+
+    ``p' = (w ye - v + v_r cos the, -w xe + v_r sin the, w_r - w)``; shapes ``(..., 3)``.
+    """
     p = np.asarray(p, dtype=float)
     u = np.asarray(u, dtype=float)
     v, w = u[..., 0], u[..., 1]
@@ -108,7 +133,7 @@ def error_rhs(p: np.ndarray, u: np.ndarray, v_r: np.ndarray, w_r: np.ndarray) ->
 def error_jacobians(
     p: np.ndarray, u: np.ndarray, v_r: np.ndarray, w_r: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Jacobians of :func:`error_rhs` w.r.t. ``p`` and ``u``: shapes ``(..., 3, 3)``, ``(..., 3, 2)``.
+    """Jacobians of :func:`error_rhs` w.r.t. ``p`` and ``u``: ``(..., 3, 3)``, ``(..., 3, 2)``.
 
     At the reference (``p = 0``, ``u = (v_r, w_r)``) they reduce to design.md §3's ``A_c``, ``B_c``.
     """

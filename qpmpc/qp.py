@@ -93,7 +93,11 @@ class TrackingQP:
 
         self.solver = osqp.OSQP()
         self.solver.setup(
-            P=self._P_csc, q=self.q, A=self._A_csc, l=self.l, u=self.u,
+            P=self._P_csc,
+            q=self.q,
+            A=self._A_csc,
+            l=self.l,
+            u=self.u,
             **self.settings.osqp_kwargs(),
         )
         self._dirty_A = self._dirty_P = self._dirty_q = False
@@ -139,14 +143,18 @@ class TrackingQP:
         v = np.concatenate(vals)
         nnz = r.size
         # Map every COO entry to its slot in the CSC data array via unique markers.
-        marker = sp.csc_matrix((np.arange(1, nnz + 1, dtype=float), (r, c)), shape=(self.n_con, self.n))
+        marker = sp.csc_matrix(
+            (np.arange(1, nnz + 1, dtype=float), (r, c)), shape=(self.n_con, self.n)
+        )
         marker.sort_indices()
         assert marker.nnz == nnz, "duplicate entries in the constraint pattern"
         pos = np.empty(nnz, dtype=np.int64)
         pos[marker.data.astype(np.int64) - 1] = np.arange(nnz)
         self.Ax = np.empty(nnz)
         self.Ax[pos] = v
-        self._A_csc = sp.csc_matrix((self.Ax.copy(), marker.indices, marker.indptr), shape=marker.shape)
+        self._A_csc = sp.csc_matrix(
+            (self.Ax.copy(), marker.indices, marker.indptr), shape=marker.shape
+        )
         self.idx_A = pos[a_start : a_start + 7 * N].reshape(N, 7)
         self.idx_B = pos[b_start : b_start + 5 * N].reshape(N, 5)
         self.idx_H = pos[h_start : h_start + 3 * m].reshape(m, 3)
@@ -156,13 +164,19 @@ class TrackingQP:
         rows, cols, vals = [], [], []
         for k in range(N):  # one-off construction, not the hot path
             o = 3 * k
-            rows.append(o + _TRIU3[0]); cols.append(o + _TRIU3[1]); vals.append(2 * self.dt * Q[_TRIU3])
+            rows.append(o + _TRIU3[0])
+            cols.append(o + _TRIU3[1])
+            vals.append(2 * self.dt * Q[_TRIU3])
         pf_start = sum(x.size for x in rows)
         o = 3 * N
-        rows.append(o + _TRIU3[0]); cols.append(o + _TRIU3[1]); vals.append(np.eye(3)[_TRIU3])
+        rows.append(o + _TRIU3[0])
+        cols.append(o + _TRIU3[1])
+        vals.append(np.eye(3)[_TRIU3])
         for k in range(N):
             o = self.ix_u + 2 * k
-            rows.append(o + _TRIU2[0]); cols.append(o + _TRIU2[1]); vals.append(2 * self.dt * P[_TRIU2])
+            rows.append(o + _TRIU2[0])
+            cols.append(o + _TRIU2[1])
+            vals.append(2 * self.dt * P[_TRIU2])
         r, c, v = (np.concatenate(x) for x in (rows, cols, vals))
         nnz = r.size
         marker = sp.csc_matrix((np.arange(1, nnz + 1, dtype=float), (r, c)), shape=(self.n, self.n))
@@ -171,7 +185,9 @@ class TrackingQP:
         pos[marker.data.astype(np.int64) - 1] = np.arange(nnz)
         self.Px = np.empty(nnz)
         self.Px[pos] = v
-        self._P_csc = sp.csc_matrix((self.Px.copy(), marker.indices, marker.indptr), shape=marker.shape)
+        self._P_csc = sp.csc_matrix(
+            (self.Px.copy(), marker.indices, marker.indptr), shape=marker.shape
+        )
         self.idx_Pf = pos[pf_start : pf_start + 6]
         self.q = np.zeros(self.n)
         self.q[self.ix_s :] = rho
@@ -217,7 +233,9 @@ class TrackingQP:
         self.u[self.ir_box : self.ir_term] = hi.ravel()
         self._dirty_bounds = True
 
-    def set_terminal(self, P_f: np.ndarray, H: np.ndarray | None = None, h: np.ndarray | None = None) -> None:
+    def set_terminal(
+        self, P_f: np.ndarray, H: np.ndarray | None = None, h: np.ndarray | None = None
+    ) -> None:
         """Terminal cost ``p' P_f p`` (``P_f (3, 3)``) and rows ``H (m, 3) p_N <= h (m,)``."""
         new_pf = 2.0 * P_f[_TRIU3]
         if not np.array_equal(self.Px[self.idx_Pf], new_pf):
@@ -250,9 +268,14 @@ class TrackingQP:
         res = self.solver.solve(raise_error=False)
         info = res.info
         return QPSolution(
-            x=res.x, y=res.y, status=str(info.status), status_val=int(info.status_val),
-            iterations=int(info.iter), objective=float(info.obj_val),
-            primal_residual=float(info.prim_res), solve_time_s=float(info.solve_time),
+            x=res.x,
+            y=res.y,
+            status=str(info.status),
+            status_val=int(info.status_val),
+            iterations=int(info.iter),
+            objective=float(info.obj_val),
+            primal_residual=float(info.prim_res),
+            solve_time_s=float(info.solve_time),
         )
 
     # ------------------------------------------------------------------ views
@@ -270,6 +293,10 @@ class TrackingQP:
 
     def matrices(self) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matrix, np.ndarray, np.ndarray]:
         """The current QP ``(P, q, A, l, u)`` as scipy/numpy objects (``P`` upper triangular)."""
-        P = sp.csc_matrix((self.Px.copy(), self._P_csc.indices, self._P_csc.indptr), shape=self._P_csc.shape)
-        A = sp.csc_matrix((self.Ax.copy(), self._A_csc.indices, self._A_csc.indptr), shape=self._A_csc.shape)
+        P = sp.csc_matrix(
+            (self.Px.copy(), self._P_csc.indices, self._P_csc.indptr), shape=self._P_csc.shape
+        )
+        A = sp.csc_matrix(
+            (self.Ax.copy(), self._A_csc.indices, self._A_csc.indptr), shape=self._A_csc.shape
+        )
         return P, self.q.copy(), A, self.l.copy(), self.u.copy()

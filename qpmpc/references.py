@@ -32,8 +32,12 @@ class Reference(ABC):
         """Reference samples at times ``t`` (shape ``(K,)``) as an array ``(K, 5)``."""
 
     def horizon(self, t_k: float, dt: float, N: int, out: np.ndarray | None = None) -> np.ndarray:
-        """Samples at ``t_k + i*dt`` for ``i = 0..N``: array ``(N+1, 5)`` (``out`` is filled if given)."""
-        samples = self.at(t_k + dt * np.arange(N + 1))
+        """Samples at ``t_k + i*dt``, ``i = 0..N``: array ``(N+1, 5)`` (fills ``out`` if given)."""
+        key = (dt, N)
+        if getattr(self, "_offsets_key", None) != key:  # cache the grid, not on the hot path
+            object.__setattr__(self, "_offsets", dt * np.arange(N + 1))
+            object.__setattr__(self, "_offsets_key", key)
+        samples = self.at(t_k + self._offsets)
         if out is not None:
             out[...] = samples
             return out
@@ -83,11 +87,16 @@ class ConstantTwist(Reference):
     def at(self, t: np.ndarray) -> np.ndarray:
         t = np.atleast_1d(np.asarray(t, dtype=float))
         out = np.empty((t.size, 5))
-        q0 = np.asarray(self.start, dtype=float)
-        # Exact arc from the start: unicycle_step is vectorized over the elapsed time via v*t.
-        out[:, :3] = unicycle_step(
-            np.broadcast_to(q0, (t.size, 3)), np.stack([self.v * t, self.w * t], axis=-1), 1.0
-        )
+        x0, y0, th0 = (float(x) for x in self.start)
+        th = th0 + self.w * t
+        out[:, 2] = th
+        if abs(self.w) * max(1.0, float(np.max(np.abs(t)))) < 1e-9:  # straight line
+            out[:, 0] = x0 + self.v * t * math.cos(th0)
+            out[:, 1] = y0 + self.v * t * math.sin(th0)
+        else:  # exact arc of radius v / w
+            r = self.v / self.w
+            out[:, 0] = x0 + r * (np.sin(th) - math.sin(th0))
+            out[:, 1] = y0 - r * (np.cos(th) - math.cos(th0))
         out[:, 3] = self.v
         out[:, 4] = self.w
         return out
@@ -101,7 +110,7 @@ class Lemniscate(Reference):
     """Gerono lemniscate (figure-eight) ``x = a sin(phi)``, ``y = a sin(phi) cos(phi)``.
 
     ``phi = 2 pi t / period``; ``a`` is chosen so the peak speed (reached at the crossing) is
-    ``peak_speed`` [m/s]. The curve starts at ``center`` heading 45 degrees (rotated by ``heading``).
+    ``peak_speed`` [m/s]. The curve starts at ``center`` heading 45 degrees (plus ``heading``).
     """
 
     period: float = 30.0
@@ -120,7 +129,7 @@ class Lemniscate(Reference):
 
     @property
     def amplitude(self) -> float:
-        """Half-width ``a`` [m]: speed is ``a*Om*sqrt(cos^2 phi + cos^2 2phi)``, peak ``sqrt(2) a Om``."""
+        """Half-width ``a`` [m]; speed ``a Om sqrt(cos^2 phi + cos^2 2phi)``, peak at phi = 0."""
         return self.peak_speed / (math.sqrt(2.0) * 2.0 * math.pi / self.period)
 
     def at(self, t: np.ndarray) -> np.ndarray:

@@ -27,8 +27,15 @@ def _plain(x):
     return x
 
 
-def run_to_dict(result, *, scenario: str | None, reference_file: str | None, controller: str,
-                plant: str, horizon: int) -> dict:
+def run_to_dict(
+    result,
+    *,
+    scenario: str | None,
+    reference_file: str | None,
+    controller: str,
+    plant: str,
+    horizon: int,
+) -> dict:
     """The run's JSON document (keys fixed by the CLI contract; ``extras`` appended)."""
     doc = {
         "scenario": scenario,

@@ -1,4 +1,4 @@
-"""Result objects returned by the controllers (``OptimizeResult``-like: attributes and a dict view)."""
+"""Result objects of the controllers (``OptimizeResult``-like: attributes and a dict view)."""
 
 from __future__ import annotations
 

@@ -51,11 +51,19 @@ class SimulationResult:
 
 
 def compute_metrics(
-    error: np.ndarray, command: np.ndarray, reference: np.ndarray, Q: np.ndarray, P: np.ndarray,
-    dt: float, v_max: float, w_max: float, fallbacks: int = 0, solver_failures: int = 0,
+    error: np.ndarray,
+    command: np.ndarray,
+    reference: np.ndarray,
+    Q: np.ndarray,
+    P: np.ndarray,
+    dt: float,
+    v_max: float,
+    w_max: float,
+    fallbacks: int = 0,
+    solver_failures: int = 0,
     deadline_misses: int = 0,
 ) -> dict:
-    """The ``metrics`` dict of a run (``error``/``reference`` have ``K+1`` rows, ``command`` ``K``)."""
+    """The ``metrics`` dict of a run (``error``, ``reference``: K+1 rows; ``command``: K)."""
     K = command.shape[0]
     pos = np.hypot(error[:, 0], error[:, 1])
     return {
@@ -131,8 +139,16 @@ def simulate(
     ref = reference.at(np.append(t, t0 + K * dt))
     error = tracking_error(pose, ref)
     metrics = compute_metrics(
-        error, command, ref, cfg.Q, cfg.P, dt, cfg.v_max, cfg.w_max,
-        fallbacks=int(fallback.sum()), solver_failures=int(solver_failure.sum()),
+        error,
+        command,
+        ref,
+        cfg.Q,
+        cfg.P,
+        dt,
+        cfg.v_max,
+        cfg.w_max,
+        fallbacks=int(fallback.sum()),
+        solver_failures=int(solver_failure.sum()),
     )
     if hasattr(plant, "metrics"):
         metrics.update(plant.metrics(t, dt))
@@ -142,8 +158,21 @@ def simulate(
             timing[s] = percentiles_us(arr)
     stage_us = {s: a for s, a in stage_us.items() if np.any(np.isfinite(a))}
     return SimulationResult(
-        t=t, pose=pose, reference=ref, command=command, error=error, fallback=fallback,
-        solver_failure=solver_failure, iterations=iters, slack_active=slack, step_us=step_us,
-        stage_us=stage_us, dt=dt, v_max=cfg.v_max, w_max=cfg.w_max, metrics=metrics,
-        timing_us=timing, extras=plant.log(),
+        t=t,
+        pose=pose,
+        reference=ref,
+        command=command,
+        error=error,
+        fallback=fallback,
+        solver_failure=solver_failure,
+        iterations=iters,
+        slack_active=slack,
+        step_us=step_us,
+        stage_us=stage_us,
+        dt=dt,
+        v_max=cfg.v_max,
+        w_max=cfg.w_max,
+        metrics=metrics,
+        timing_us=timing,
+        extras=plant.log(),
     )

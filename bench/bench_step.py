@@ -1,0 +1,100 @@
+"""Per-stage timing of TrackingMPC.step on figure8 for several horizons.
+
+Runs the closed loop for ``--steps`` steps (after ``--warmup`` discarded ones) and reports median,
+p99 and max per stage. Baseline measured in the same run on the same states: a QP rebuilt and set
+up from scratch every step, solved cold (what a straightforward implementation does).
+
+    python bench/bench_step.py [--horizons 10 20 40] [--steps 1200] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import numpy as np
+
+from qpmpc import Lemniscate, MPCConfig, TrackingMPC, simulate
+from qpmpc.discretization import discretize_reference
+from qpmpc.models import tracking_error
+from qpmpc.qp import TrackingQP
+
+STAGES = ("reference", "linearize", "qp_update", "solve", "post", "total")
+
+
+def _stats(x: np.ndarray) -> dict:
+    return {"p50": float(np.median(x)), "p99": float(np.percentile(x, 99)), "max": float(x.max())}
+
+
+def _rebuild_baseline(cfg: MPCConfig, ref, poses: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """Wall time [us] of build + setup + cold solve per step on the recorded states."""
+    N, dt = cfg.horizon, cfg.dt
+    out = np.empty(len(times))
+    for i, (q, t) in enumerate(zip(poses, times, strict=True)):
+        t0 = time.perf_counter_ns()
+        r = ref.horizon(t, dt, N)
+        A, B = discretize_reference(r[:N, 3], r[:N, 4], dt)
+        qp = TrackingQP(N, dt, cfg.Q, cfg.P, settings=cfg.solver)
+        qp.set_dynamics(A, B)
+        qp.set_initial_error(tracking_error(q, r[0]))
+        lo = np.stack([-r[:N, 3], -cfg.w_max - r[:N, 4]], axis=-1)
+        hi = np.stack([cfg.v_max - r[:N, 3], cfg.w_max - r[:N, 4]], axis=-1)
+        qp.set_input_box(lo, hi)
+        qp.set_terminal(0.5 * np.eye(3))
+        qp.solve()
+        out[i] = (time.perf_counter_ns() - t0) * 1e-3
+    return out
+
+
+def run(horizons: list[int], steps: int, warmup: int) -> dict:
+    ref = Lemniscate(period=30.0, peak_speed=0.4)
+    results = {}
+    for N in horizons:
+        cfg = MPCConfig(horizon=N, terminal_cost="paper", terminal_set="none")
+        ctl = TrackingMPC(cfg, ref)
+        sim = simulate(ctl, pose0=(-0.2, 0.2, 0.3), duration=(steps + warmup) * cfg.dt)
+        sl = slice(warmup, None)
+        row = {s: _stats(sim.stage_us[s][sl]) for s in STAGES[:-1]}
+        row["total"] = _stats(sim.step_us[sl])
+        row["iterations"] = _stats(sim.iterations[sl].astype(float))
+        base = _rebuild_baseline(cfg, ref, sim.pose[:-1][sl], sim.t[sl])
+        row["rebuild_baseline"] = _stats(base)
+        row["speedup_vs_rebuild_p50"] = row["rebuild_baseline"]["p50"] / row["total"]["p50"]
+        row["steps"] = int(sim.steps - warmup)
+        results[N] = row
+    return results
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--horizons", type=int, nargs="+", default=[10, 20, 40])
+    ap.add_argument("--steps", type=int, default=1200)
+    ap.add_argument("--warmup", type=int, default=50)
+    ap.add_argument("--json")
+    a = ap.parse_args()
+    if a.steps < 1 or a.warmup < 0:
+        ap.error("--steps must be >= 1 and --warmup >= 0")
+    res = run(a.horizons, a.steps, a.warmup)
+    print(f"TrackingMPC.step on figure8, {a.steps} steps after {a.warmup} warm-up, "
+          f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"{time.strftime('%Y-%m-%d')}")
+    print("times in microseconds: p50 / p99 / max")
+    hdr = f"{'N':>3} | " + " | ".join(f"{s:>20}" for s in STAGES) + f" | {'rebuild baseline':>20} | speedup | iters p50"
+    print(hdr)
+    print("-" * len(hdr))
+    for N, row in res.items():
+        cells = [f"{row[s]['p50']:6.0f} /{row[s]['p99']:6.0f} /{row[s]['max']:6.0f}" for s in STAGES]
+        b = row["rebuild_baseline"]
+        print(f"{N:>3} | " + " | ".join(f"{c:>20}" for c in cells)
+              + f" | {b['p50']:6.0f} /{b['p99']:6.0f} /{b['max']:6.0f} | {row['speedup_vs_rebuild_p50']:6.1f}x"
+              + f" | {row['iterations']['p50']:5.0f}")
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump({str(k): v for k, v in res.items()}, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()

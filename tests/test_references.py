@@ -1,0 +1,132 @@
+"""References: kinematic consistency, sampling, CSV parsing and rejection of bad data."""
+
+import math
+
+import numpy as np
+import pytest
+
+from qpmpc import ConstantTwist, Lemniscate, ReferenceDataError, SampledReference
+from qpmpc.models import unicycle_step
+
+
+def _check_kinematic_consistency(ref, t):
+    """Pose derivatives (central differences) must equal the unicycle driven by the twist."""
+    h = 1e-5
+    r = ref.at(t)
+    d = (ref.at(t + h) - ref.at(t - h)) / (2 * h)
+    np.testing.assert_allclose(d[:, 0], r[:, 3] * np.cos(r[:, 2]), atol=1e-7)
+    np.testing.assert_allclose(d[:, 1], r[:, 3] * np.sin(r[:, 2]), atol=1e-7)
+    np.testing.assert_allclose(d[:, 2], r[:, 4], atol=1e-6)
+
+
+@pytest.mark.parametrize("v,w", [(0.3, 0.3), (0.015, 0.0), (0.2, -0.7), (0.4, 1e-12)])
+def test_constant_twist_is_a_unicycle_path(v, w):
+    ref = ConstantTwist(v, w, (0.5, -1.0, math.pi / 3))
+    _check_kinematic_consistency(ref, np.linspace(0.1, 40, 50))
+    # Stepping the exact unicycle reproduces the samples.
+    q = np.array([0.5, -1.0, math.pi / 3])
+    for _ in range(30):
+        q = unicycle_step(q, [v, w], 0.1)
+    np.testing.assert_allclose(ref.at([3.0])[0, :3], q, atol=1e-12)
+
+
+def test_horizon_samples_at_offsets():
+    ref = Lemniscate()
+    h = ref.horizon(2.0, 0.1, 20)
+    assert h.shape == (21, 5)
+    np.testing.assert_allclose(h, ref.at(2.0 + 0.1 * np.arange(21)))
+    out = np.empty((21, 5))
+    assert ref.horizon(2.0, 0.1, 20, out=out) is out
+
+
+def test_lemniscate_speed_heading_and_curvature():
+    ref = Lemniscate(period=30.0, peak_speed=0.4)
+    t = np.linspace(0, 60, 60001)
+    r = ref.at(t)
+    assert r[:, 3].max() == pytest.approx(0.4, rel=1e-9)
+    assert r[:, 3].min() > 0.15  # never stops, so v_r stays inside U's v >= 0 with margin
+    assert np.abs(np.diff(r[:, 2])).max() < 1e-2  # heading continuous (unwrapped)
+    np.testing.assert_allclose(r[0, :3], [0, 0, math.pi / 4], atol=1e-12)
+    np.testing.assert_allclose(r[-1, :2], r[0, :2], atol=1e-9)  # periodic
+    _check_kinematic_consistency(ref, np.linspace(0.05, 29.9, 97))
+
+
+def test_sampled_reference_interpolates_and_unwraps():
+    t = np.array([0.0, 1.0, 2.0])
+    theta = np.array([3.0, -3.0, -2.9])  # crosses +-pi: unwrapped, the midpoint is near pi
+    ref = SampledReference(t, [0, 1, 2], [0, 0, 1], theta, [0.1, 0.2, 0.3], [0, 0.5, 0.1])
+    r = ref.at([0.5, 1.5])
+    np.testing.assert_allclose(r[:, 0], [0.5, 1.5])
+    np.testing.assert_allclose(r[:, 3], [0.15, 0.25])
+    assert r[0, 2] == pytest.approx(0.5 * (3.0 + (2 * math.pi - 3.0)))
+
+
+def test_sampled_reference_holds_last_twist_past_the_end():
+    t = np.linspace(0, 2, 21)
+    ct = ConstantTwist(0.3, 0.4, (0, 0, 0.2))
+    s = ct.at(t)
+    ref = SampledReference(t, *s[:, :5].T)
+    future = np.array([2.5, 4.0])
+    np.testing.assert_allclose(ref.at(future), ct.at(future), atol=1e-12)
+    # Before the start the first sample is held.
+    np.testing.assert_allclose(ref.at([-1.0])[0], s[0])
+
+
+def _write(tmp_path, text, name="ref.csv"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_csv_roundtrip(tmp_path):
+    p = _write(tmp_path, "t,x,y,theta,v,omega\n0,0,0,0,0.1,0\n1,0.1,0,0,0.1,0.2\n")
+    ref = SampledReference.from_csv(p)
+    assert ref.at([0.5])[0, 4] == pytest.approx(0.1)
+    # Columns may come in any order and extra columns are ignored.
+    p2 = _write(tmp_path, "omega,v,theta,y,x,t,note\n0,0.1,0,0,0,0,a\n0.2,0.1,0,0,0.1,1,b\n", "b.csv")
+    np.testing.assert_allclose(SampledReference.from_csv(p2).at([0.5]), ref.at([0.5]))
+
+
+@pytest.mark.parametrize(
+    "text,match",
+    [
+        ("t,x,y,theta,v\n0,0,0,0,0\n", "missing column.*omega"),
+        ("t,x,y,theta,v,omega\n0,0,0,0,0.1,0\n1,0,abc,0,0.1,0\n", "row 3: y='abc' is not a number"),
+        ("t,x,y,theta,v,omega\n0,0,0,0,0.1,0\n1,0,0,inf,0.1,0\n", "row 3: theta='inf' is not finite"),
+        ("t,x,y,theta,v,omega\n0,0,0,0,0.1,0\n1,0,0,nan,0.1,0\n", "row 3: theta='nan' is not finite"),
+        ("t,x,y,theta,v,omega\n0,0,0,0,0.1,0\n2,0,0,0,0.1,0\n1,0,0,0,0.1,0\n", "row 4: t decreases"),
+        ("t,x,y,theta,v,omega\n", "no data rows"),
+        ("", "empty file"),
+        ("t,x,y,theta,v,omega\n0,0,0\n", "row 2: 3 fields"),
+    ],
+)
+def test_csv_rejects_malformed_files(tmp_path, text, match):
+    with pytest.raises(ReferenceDataError, match=match):
+        SampledReference.from_csv(_write(tmp_path, text))
+
+
+def test_csv_missing_file(tmp_path):
+    with pytest.raises(ReferenceDataError, match="cannot read"):
+        SampledReference.from_csv(tmp_path / "nope.csv")
+
+
+def test_reference_leaving_U_is_rejected_with_row(tmp_path):
+    p = _write(tmp_path, "t,x,y,theta,v,omega\n0,0,0,0,0.1,0\n1,0,0,0,0.9,0\n")
+    with pytest.raises(ReferenceDataError, match="row 3"):
+        SampledReference.from_csv(p).check_input_bounds(0.5, 1.0)
+    with pytest.raises(ReferenceDataError, match="leaves the input set U"):
+        ConstantTwist(0.3, 1.5).check_input_bounds(0.5, 1.0)
+    with pytest.raises(ReferenceDataError, match="leaves the input set U"):
+        ConstantTwist(-0.1, 0.0).check_input_bounds(0.5, 1.0)
+    with pytest.raises(ReferenceDataError, match="leaves the input set U"):
+        Lemniscate(period=10.0, peak_speed=0.4).check_input_bounds(0.5, 1.0)  # |w_r| ~ 2 rad/s
+    Lemniscate().check_input_bounds(0.5, 1.0)
+
+
+def test_bad_constructor_values():
+    with pytest.raises(ReferenceDataError):
+        ConstantTwist(float("nan"), 0.0)
+    with pytest.raises(ReferenceDataError):
+        Lemniscate(period=-1.0)
+    with pytest.raises(ReferenceDataError, match="column 'x' has 2 samples"):
+        SampledReference([0, 1, 2], [0, 1], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0])
