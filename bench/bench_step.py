@@ -78,19 +78,31 @@ def main() -> None:
     if a.steps < 1 or a.warmup < 0:
         ap.error("--steps must be >= 1 and --warmup >= 0")
     res = run(a.horizons, a.steps, a.warmup)
-    print(f"TrackingMPC.step on figure8, {a.steps} steps after {a.warmup} warm-up, "
-          f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"{time.strftime('%Y-%m-%d')}")
+    print(
+        f"TrackingMPC.step on figure8, {a.steps} steps after {a.warmup} warm-up, "
+        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"{time.strftime('%Y-%m-%d')}"
+    )
     print("times in microseconds: p50 / p99 / max")
-    hdr = f"{'N':>3} | " + " | ".join(f"{s:>20}" for s in STAGES) + f" | {'rebuild baseline':>20} | speedup | iters p50"
+    hdr = (
+        f"{'N':>3} | "
+        + " | ".join(f"{s:>20}" for s in STAGES)
+        + f" | {'rebuild baseline':>20} | speedup | iters p50"
+    )
     print(hdr)
     print("-" * len(hdr))
     for N, row in res.items():
-        cells = [f"{row[s]['p50']:6.0f} /{row[s]['p99']:6.0f} /{row[s]['max']:6.0f}" for s in STAGES]
+        cells = [
+            f"{row[s]['p50']:6.0f} /{row[s]['p99']:6.0f} /{row[s]['max']:6.0f}" for s in STAGES
+        ]
         b = row["rebuild_baseline"]
-        print(f"{N:>3} | " + " | ".join(f"{c:>20}" for c in cells)
-              + f" | {b['p50']:6.0f} /{b['p99']:6.0f} /{b['max']:6.0f} | {row['speedup_vs_rebuild_p50']:6.1f}x"
-              + f" | {row['iterations']['p50']:5.0f}")
+        print(
+            f"{N:>3} | "
+            + " | ".join(f"{c:>20}" for c in cells)
+            + f" | {b['p50']:6.0f} /{b['p99']:6.0f} /{b['max']:6.0f}"
+            + f" | {row['speedup_vs_rebuild_p50']:6.1f}x"
+            + f" | {row['iterations']['p50']:5.0f}"
+        )
     if a.json:
         with open(a.json, "w") as fh:
             json.dump({str(k): v for k, v in res.items()}, fh, indent=1)

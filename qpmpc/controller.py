@@ -13,7 +13,7 @@ from .errors import InputError
 from .lqr import LQRCache
 from .models import tracking_error, tracking_error_single
 from .qp import OSQP_MAX_ITER, OSQP_SOLVED, OSQP_SOLVED_INACCURATE, TrackingQP
-from .references import Reference
+from .references import Reference, held_twists
 from .result import StepResult
 from .terminal import TerminalProvider, make_terminal_provider
 
@@ -62,7 +62,9 @@ class TrackingMPC:
         The trajectory to track; rejected if its twist leaves ``U`` anywhere.
 
     Each :meth:`step` samples the reference over the horizon, forms the robot-frame error,
-    linearizes around the reference (closed-form ZOH, only recomputed when the twists change),
+    linearizes around the reference with the twist held over each stage taken as the mean of
+    the twists at its ends (:func:`~qpmpc.references.held_twists`; closed-form ZOH, only
+    recomputed when the twists change),
     updates the QP in place, solves warm-started from the shifted previous solution and gates
     the result. The command is always inside ``U``; when the solve is unusable the next input of
     the previous plan, else the LQR law saturated to ``U``, is applied and ``fallback`` is set.
@@ -95,6 +97,7 @@ class TrackingMPC:
         self._ref = np.empty((N + 1, 5))
         self._A = np.zeros((N, 3, 3))
         self._B = np.zeros((N, 3, 2))
+        self._twist = np.empty((N, 2))  # twist held over each stage
         self._twist_lin = np.full((N, 2), np.nan)  # twists the current A, B were built for
         self._lo = np.empty((N, 2))
         self._hi = np.empty((N, 2))
@@ -145,7 +148,7 @@ class TrackingMPC:
         timings["reference"] = (t1 - t0) * 1e-3
 
         p0 = tracking_error_single(q, ref[0], np.empty(3))
-        twist = ref[:N, 3:5]
+        twist = held_twists(ref, out=self._twist)
         if not np.array_equal(twist, self._twist_lin):
             discretize_reference(twist[:, 0], twist[:, 1], dt, out=(self._A, self._B))
             self._twist_lin[...] = twist

@@ -18,6 +18,7 @@ from qpmpc import (
     saturate,
 )
 from qpmpc.discretization import discretize_reference
+from qpmpc.references import held_twists
 
 rng = np.random.default_rng(11)
 
@@ -57,8 +58,9 @@ def test_prediction_obeys_the_linear_model():
     ctl = TrackingMPC(cfg, ref)
     res = ctl.step((0.1, -0.1, 0.5), 3.0)
     r = ref.horizon(3.0, cfg.dt, cfg.horizon)
-    A, B = discretize_reference(r[:-1, 3], r[:-1, 4], cfg.dt)
-    du = res.predicted_inputs - r[:-1, 3:5]
+    tw = held_twists(r)
+    A, B = discretize_reference(tw[:, 0], tw[:, 1], cfg.dt)
+    du = res.predicted_inputs - tw
     p = res.predicted_states
     for k in range(cfg.horizon):
         np.testing.assert_allclose(p[k + 1], A[k] @ p[k] + B[k] @ du[k], atol=1e-7)

@@ -28,7 +28,9 @@ def _ode_pose(q0, u, dt):
 def test_unicycle_step_matches_ode(u):
     q0 = np.array([0.3, -0.2, 2.5])
     for dt in (0.01, 0.1, 1.3):
-        np.testing.assert_allclose(unicycle_step(q0, u, dt), _ode_pose(q0, np.array(u), dt), atol=1e-10)
+        np.testing.assert_allclose(
+            unicycle_step(q0, u, dt), _ode_pose(q0, np.array(u), dt), atol=1e-10
+        )
 
 
 def test_unicycle_step_batched_equals_single():
@@ -82,10 +84,16 @@ def test_error_jacobians_match_finite_differences():
         A, B = error_jacobians(p, u, vr, wr)
         h = 1e-6
         A_fd = np.column_stack(
-            [(error_rhs(p + h * e, u, vr, wr) - error_rhs(p - h * e, u, vr, wr)) / (2 * h) for e in np.eye(3)]
+            [
+                (error_rhs(p + h * e, u, vr, wr) - error_rhs(p - h * e, u, vr, wr)) / (2 * h)
+                for e in np.eye(3)
+            ]
         )
         B_fd = np.column_stack(
-            [(error_rhs(p, u + h * e, vr, wr) - error_rhs(p, u - h * e, vr, wr)) / (2 * h) for e in np.eye(2)]
+            [
+                (error_rhs(p, u + h * e, vr, wr) - error_rhs(p, u - h * e, vr, wr)) / (2 * h)
+                for e in np.eye(2)
+            ]
         )
         np.testing.assert_allclose(A, A_fd, atol=1e-8)
         np.testing.assert_allclose(B, B_fd, atol=1e-8)
@@ -97,13 +105,17 @@ def test_error_jacobians_at_reference_are_design_Ac_Bc():
     np.testing.assert_allclose(B, [[-1, 0], [0, 0], [0, -1]])
 
 
+def error_rhs_t(t, p, u, vr, wr):
+    return error_rhs(p, u, vr, wr)
+
+
 def test_error_step_matches_integrated_error_dynamics():
     for _ in range(20):
         p0 = rng.normal(size=3) * 0.4
         u = np.array([rng.uniform(0, 0.5), rng.uniform(-1, 1)])
         vr, wr = rng.uniform(0, 0.5), rng.choice([0.0, 1e-8, rng.uniform(-1, 1)])
         dt = rng.choice([0.05, 0.1, 0.5])
-        sol = solve_ivp(lambda t, p: error_rhs(p, u, vr, wr), (0, dt), p0, rtol=1e-12, atol=1e-13)
+        sol = solve_ivp(error_rhs_t, (0, dt), p0, args=(u, vr, wr), rtol=1e-12, atol=1e-13)
         ref = sol.y[:, -1]
         ref[2] = wrap_angle(ref[2])
         np.testing.assert_allclose(error_step(p0, u, vr, wr, dt), ref, atol=1e-9)

@@ -9,7 +9,11 @@ from qpmpc import ConstantTwist, Lemniscate, MPCConfig, SolverSettings, Tracking
 from qpmpc.discretization import discretize_reference
 from qpmpc.qp import TrackingQP
 
-OTHER = [s for s in ("clarabel", "highs", "piqp", "proxqp", "daqp", "quadprog") if s in qpsolvers.available_solvers]
+OTHER = [
+    s
+    for s in ("clarabel", "highs", "piqp", "proxqp", "daqp", "quadprog")
+    if s in qpsolvers.available_solvers
+]
 
 
 def _dense_qp(N, dt, Q, R, Pf, A, B, p0, lo, hi):
@@ -57,17 +61,17 @@ def test_assembled_qp_equals_independent_dense_build():
     qp.set_initial_error(p0)
     qp.set_input_box(lo, hi)
     qp.set_terminal(Pf)
-    P, q, Acon, l, u = qp.matrices()
+    P, q, Acon, lower, upper = qp.matrices()
     H, Aeq, beq, lb, ub = _dense_qp(N, dt, Q, R, Pf, A, B, p0, lo, hi)
     np.testing.assert_allclose(sp.triu(P).toarray(), np.triu(H))
     dense_A = Acon.toarray()
     np.testing.assert_allclose(dense_A[: 3 * (N + 1)], Aeq)
-    np.testing.assert_allclose(l[: 3 * (N + 1)], beq)
-    np.testing.assert_allclose(u[: 3 * (N + 1)], beq)
+    np.testing.assert_allclose(lower[: 3 * (N + 1)], beq)
+    np.testing.assert_allclose(upper[: 3 * (N + 1)], beq)
     box = dense_A[3 * (N + 1) :]
     np.testing.assert_array_equal(box[:, 3 * (N + 1) :], np.eye(2 * N))
-    np.testing.assert_allclose(l[3 * (N + 1) :], lo.ravel())
-    np.testing.assert_allclose(u[3 * (N + 1) :], hi.ravel())
+    np.testing.assert_allclose(lower[3 * (N + 1) :], lo.ravel())
+    np.testing.assert_allclose(upper[3 * (N + 1) :], hi.ravel())
 
 
 @pytest.mark.skipif(not OTHER, reason="no second QP solver installed (pip install clarabel)")
@@ -75,7 +79,13 @@ def test_osqp_matches_second_solver_on_random_states():
     rng = np.random.default_rng(7)
     N, dt = 15, 0.1
     Q, R = np.diag([0.5, 0.5, 0.5]), np.diag([0.2, 0.2])
-    qp = TrackingQP(N, dt, Q, R, settings=SolverSettings(eps_abs=1e-9, eps_rel=1e-9, max_iter=20000, polish=True))
+    qp = TrackingQP(
+        N,
+        dt,
+        Q,
+        R,
+        settings=SolverSettings(eps_abs=1e-9, eps_rel=1e-9, max_iter=20000, polish=True),
+    )
     for _ in range(12):
         A, B, lo, hi, p0 = _random_problem(rng, N)
         qp.set_dynamics(A, B)
@@ -85,15 +95,21 @@ def test_osqp_matches_second_solver_on_random_states():
         sol = qp.solve()
         assert sol.status == "solved"
         H, Aeq, beq, lb, ub = _dense_qp(N, dt, Q, R, 0.5 * np.eye(3), A, B, p0, lo, hi)
-        x = qpsolvers.solve_qp(sp.csc_matrix(H), np.zeros(H.shape[0]), A=sp.csc_matrix(Aeq), b=beq,
-                               lb=lb, ub=ub, solver=OTHER[0])
+        x = qpsolvers.solve_qp(
+            sp.csc_matrix(H),
+            np.zeros(H.shape[0]),
+            A=sp.csc_matrix(Aeq),
+            b=beq,
+            lb=lb,
+            ub=ub,
+            solver=OTHER[0],
+        )
         assert x is not None
-        f = lambda z: 0.5 * z @ H @ z  # noqa: E731
         # Both at tight tolerances: same optimal value. The optimum is unique (the states are
         # determined by du and the cost is strongly convex in du with modulus mu = 2 dt
         # lambda_min(P) = 0.04), so |du - du*| <= sqrt(2 (f - f*) / mu): an objective gap of
         # 1e-10 allows 7e-5 in du.
-        assert f(sol.x) == pytest.approx(f(x), rel=1e-7, abs=1e-10)
+        assert 0.5 * sol.x @ H @ sol.x == pytest.approx(0.5 * x @ H @ x, rel=1e-7, abs=1e-10)
         np.testing.assert_allclose(qp.inputs(sol.x), x[3 * (N + 1) :].reshape(N, 2), atol=1e-4)
 
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from qpmpc import ConstantTwist, Lemniscate, ReferenceDataError, SampledReference
-from qpmpc.models import unicycle_step
+from qpmpc.models import tracking_error, unicycle_step
+from qpmpc.references import held_twists
 
 
 def _check_kinematic_consistency(ref, t):
@@ -83,7 +84,9 @@ def test_csv_roundtrip(tmp_path):
     ref = SampledReference.from_csv(p)
     assert ref.at([0.5])[0, 4] == pytest.approx(0.1)
     # Columns may come in any order and extra columns are ignored.
-    p2 = _write(tmp_path, "omega,v,theta,y,x,t,note\n0,0.1,0,0,0,0,a\n0.2,0.1,0,0,0.1,1,b\n", "b.csv")
+    p2 = _write(
+        tmp_path, "omega,v,theta,y,x,t,note\n0,0.1,0,0,0,0,a\n0.2,0.1,0,0,0.1,1,b\n", "b.csv"
+    )
     np.testing.assert_allclose(SampledReference.from_csv(p2).at([0.5]), ref.at([0.5]))
 
 
@@ -92,9 +95,18 @@ def test_csv_roundtrip(tmp_path):
     [
         ("t,x,y,theta,v\n0,0,0,0,0\n", "missing column.*omega"),
         ("t,x,y,theta,v,omega\n0,0,0,0,0.1,0\n1,0,abc,0,0.1,0\n", "row 3: y='abc' is not a number"),
-        ("t,x,y,theta,v,omega\n0,0,0,0,0.1,0\n1,0,0,inf,0.1,0\n", "row 3: theta='inf' is not finite"),
-        ("t,x,y,theta,v,omega\n0,0,0,0,0.1,0\n1,0,0,nan,0.1,0\n", "row 3: theta='nan' is not finite"),
-        ("t,x,y,theta,v,omega\n0,0,0,0,0.1,0\n2,0,0,0,0.1,0\n1,0,0,0,0.1,0\n", "row 4: t decreases"),
+        (
+            "t,x,y,theta,v,omega\n0,0,0,0,0.1,0\n1,0,0,inf,0.1,0\n",
+            "row 3: theta='inf' is not finite",
+        ),
+        (
+            "t,x,y,theta,v,omega\n0,0,0,0,0.1,0\n1,0,0,nan,0.1,0\n",
+            "row 3: theta='nan' is not finite",
+        ),
+        (
+            "t,x,y,theta,v,omega\n0,0,0,0,0.1,0\n2,0,0,0,0.1,0\n1,0,0,0,0.1,0\n",
+            "row 4: t decreases",
+        ),
         ("t,x,y,theta,v,omega\n", "no data rows"),
         ("", "empty file"),
         ("t,x,y,theta,v,omega\n0,0,0\n", "row 2: 3 fields"),
@@ -130,3 +142,15 @@ def test_bad_constructor_values():
         Lemniscate(period=-1.0)
     with pytest.raises(ReferenceDataError, match="column 'x' has 2 samples"):
         SampledReference([0, 1, 2], [0, 1], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0])
+
+
+def test_held_twists_reproduce_the_reference_motion():
+    ct = ConstantTwist(0.3, -0.4)
+    np.testing.assert_array_equal(held_twists(ct.horizon(0, 0.1, 5)), np.tile([0.3, -0.4], (5, 1)))
+    ref = Lemniscate()
+    r = ref.horizon(0.0, 0.1, 300)
+    start = held_twists(r)
+    err_mean = tracking_error(unicycle_step(r[:-1, :3], start, 0.1), r[1:])
+    err_left = tracking_error(unicycle_step(r[:-1, :3], r[:-1, 3:5], 0.1), r[1:])
+    # Second order in dt against first order: about two orders of magnitude smaller.
+    assert np.abs(err_mean).max() < 1e-4 < np.abs(err_left).max()

@@ -36,7 +36,9 @@ def test_circle_ends_within_2cm():
 def test_figure8_tracks_after_the_transient():
     res, _ = _run("figure8")
     pos = np.hypot(res.error[:, 0], res.error[:, 1])
-    assert pos[0] > 0.25 and pos[-100:].max() < 0.01  # from 28 cm off to under 1 cm
+    # From 28 cm off to sub-millimetre: with the twist held over a stage taken as the mean of its
+    # end twists the prediction follows the curving reference to ~1e-5 m per step.
+    assert pos[0] > 0.25 and pos[-300:].max() < 1e-3
 
 
 @pytest.mark.parametrize("name", list(SCENARIOS))
@@ -44,7 +46,11 @@ def test_figure8_tracks_after_the_transient():
 def test_every_command_in_U_and_cost_matches_arrays(name, controller):
     res, cfg = _run(name, controller)
     c = res.command
-    assert np.all(c[:, 0] >= 0) and np.all(c[:, 0] <= cfg.v_max) and np.all(np.abs(c[:, 1]) <= cfg.w_max)
+    assert (
+        np.all(c[:, 0] >= 0)
+        and np.all(c[:, 0] <= cfg.v_max)
+        and np.all(np.abs(c[:, 1]) <= cfg.w_max)
+    )
     assert res.metrics["max_input_violation"] == 0.0
     # Independent recomputation of the closed-loop cost, one step at a time.
     K = res.steps
@@ -52,7 +58,9 @@ def test_every_command_in_U_and_cost_matches_arrays(name, controller):
     total = 0.0
     for k in range(K):
         p = tracking_error(res.pose[k], res.reference[k])
-        ue = np.array([res.reference[k, 3] * math.cos(p[2]) - c[k, 0], res.reference[k, 4] - c[k, 1]])
+        ue = np.array(
+            [res.reference[k, 3] * math.cos(p[2]) - c[k, 0], res.reference[k, 4] - c[k, 1]]
+        )
         total += cfg.dt * (p @ cfg.Q @ p + ue @ cfg.P @ ue)
     assert res.metrics["cost"] == pytest.approx(total, rel=1e-12)
     assert res.metrics["final_position_error"] == pytest.approx(np.hypot(*res.error[-1, :2]))
@@ -62,7 +70,11 @@ def test_every_command_in_U_and_cost_matches_arrays(name, controller):
 def test_scenario_bounds_are_active_in_the_transient(name):
     res, cfg = _run(name)
     first = res.command[: int(5.0 / cfg.dt)]
-    hit = (first[:, 0] >= cfg.v_max - 1e-6) | (first[:, 0] <= 1e-6) | (np.abs(first[:, 1]) >= cfg.w_max - 1e-6)
+    hit = (
+        (first[:, 0] >= cfg.v_max - 1e-6)
+        | (first[:, 0] <= 1e-6)
+        | (np.abs(first[:, 1]) >= cfg.w_max - 1e-6)
+    )
     assert hit.any()
 
 
