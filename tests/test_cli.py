@@ -11,12 +11,33 @@ from qpmpc import ConstantTwist
 from qpmpc.cli import main
 
 JSON_KEYS = {
-    "scenario", "reference_file", "controller", "plant", "horizon", "dt", "steps", "v_max",
-    "w_max", "t", "pose", "reference", "command", "error", "metrics", "timing_us",
+    "scenario",
+    "reference_file",
+    "controller",
+    "plant",
+    "horizon",
+    "dt",
+    "steps",
+    "v_max",
+    "w_max",
+    "t",
+    "pose",
+    "reference",
+    "command",
+    "error",
+    "metrics",
+    "timing_us",
 }
 METRIC_KEYS = {
-    "cost", "rms_position_error", "max_position_error", "final_position_error",
-    "final_heading_error", "max_input_violation", "fallbacks", "solver_failures", "deadline_misses",
+    "cost",
+    "rms_position_error",
+    "max_position_error",
+    "final_position_error",
+    "final_heading_error",
+    "max_input_violation",
+    "fallbacks",
+    "solver_failures",
+    "deadline_misses",
 }
 
 
@@ -30,8 +51,20 @@ def test_scenarios_lists_names(capsys):
 
 def test_simulate_circle_writes_json_and_plot(tmp_path, capsys):
     out, png = tmp_path / "run.json", tmp_path / "run.png"
-    rc = main(["simulate", "--scenario", "circle", "--duration", "20", "--json", str(out),
-               "--plot", str(png), "--no-progress"])
+    rc = main(
+        [
+            "simulate",
+            "--scenario",
+            "circle",
+            "--duration",
+            "20",
+            "--json",
+            str(out),
+            "--plot",
+            str(png),
+            "--no-progress",
+        ]
+    )
     assert rc == 0
     text = capsys.readouterr().out
     assert "final position error" in text and "step time" in text
@@ -54,9 +87,23 @@ def test_simulate_csv_reference_and_overrides(tmp_path, capsys):
     csv = tmp_path / "ref.csv"
     np.savetxt(csv, rows, delimiter=",", header="t,x,y,theta,v,omega", comments="")
     out = tmp_path / "r.json"
-    rc = main(["simulate", "--reference", str(csv), "--initial-pose=0.8,-0.2,0.3",
-               "--horizon", "15", "--dt", "0.05", "--controller", "lqr-law", "--json", str(out),
-               "--no-progress"])
+    rc = main(
+        [
+            "simulate",
+            "--reference",
+            str(csv),
+            "--initial-pose=0.8,-0.2,0.3",
+            "--horizon",
+            "15",
+            "--dt",
+            "0.05",
+            "--controller",
+            "lqr-law",
+            "--json",
+            str(out),
+            "--no-progress",
+        ]
+    )
     assert rc == 0
     doc = json.loads(out.read_text())
     assert doc["reference_file"] == str(csv) and doc["controller"] == "lqr-law"
@@ -74,7 +121,10 @@ def test_simulate_csv_reference_and_overrides(tmp_path, capsys):
         (["simulate", "--scenario", "circle", "--initial-pose=1,nan,0"], "three finite numbers"),
         (["simulate", "--scenario", "circle", "--horizon", "0"], "--horizon must be >= 1"),
         (["simulate", "--scenario", "circle", "--dt", "abc"], "--dt must be a number"),
-        (["simulate", "--scenario", "circle", "--controller", "pid"], "--controller must be one of"),
+        (
+            ["simulate", "--scenario", "circle", "--controller", "pid"],
+            "--controller must be one of",
+        ),
         (["simulate", "--scenario", "circle", "--terminal", "x"], "--terminal must be one of"),
         (["simulate", "--scenario", "circle", "--v-max", "0.1"], "leaves the input set U"),
         (["simulate", "--reference", "/nonexistent.csv"], "cannot read reference CSV"),
@@ -95,6 +145,9 @@ def test_malformed_csv_names_the_row(tmp_path, capsys):
 
 
 def test_console_script_entry_point():
-    r = subprocess.run([sys.executable, "-m", "qpmpc.cli", "simulate", "--scenario", "nope"],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "qpmpc.cli", "simulate", "--scenario", "nope"],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 2 and "unknown scenario" in r.stderr and "Traceback" not in r.stderr

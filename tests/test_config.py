@@ -45,7 +45,11 @@ def test_bad_config_values(kwargs, match):
 
 @pytest.mark.parametrize(
     "kwargs,match",
-    [({"eps_abs": 0}, "eps_abs"), ({"max_iter": 0}, "max_iter"), ({"check_termination": -1}, "check")],
+    [
+        ({"eps_abs": 0}, "eps_abs"),
+        ({"max_iter": 0}, "max_iter"),
+        ({"check_termination": -1}, "check"),
+    ],
 )
 def test_bad_solver_settings(kwargs, match):
     with pytest.raises(ConfigError, match=match):

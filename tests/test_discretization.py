@@ -8,8 +8,15 @@ from scipy.integrate import solve_ivp
 from qpmpc.discretization import continuous_linearization, discretize_reference, zoh_expm
 
 TWISTS = [
-    (0.3, 0.3), (0.015, 0.0), (0.015, 0.04), (0.5, -1.0), (0.0, 0.0), (0.2, 1e-12),
-    (0.2, -1e-7), (0.4, 0.0999), (0.4, 0.1001),  # |w dt| either side of the series threshold
+    (0.3, 0.3),
+    (0.015, 0.0),
+    (0.015, 0.04),
+    (0.5, -1.0),
+    (0.0, 0.0),
+    (0.2, 1e-12),
+    (0.2, -1e-7),
+    (0.4, 0.0999),
+    (0.4, 0.1001),  # |w dt| either side of the series threshold
     (0.1, 5.0),
 ]
 
@@ -66,7 +73,13 @@ def test_zoh_expm_batched():
 
 def test_controllability_of_reference_linearization():
     """rank [B, AB, A^2B] = 3 for every (v_r, w_r) != (0, 0) and 2 at rest (design.md §5)."""
-    for vr, wr, rank in [(0.015, 0.0, 3), (0.015, 0.04, 3), (0.3, 0.3, 3), (0.0, 0.3, 3), (0, 0, 2)]:
+    for vr, wr, rank in [
+        (0.015, 0.0, 3),
+        (0.015, 0.04, 3),
+        (0.3, 0.3, 3),
+        (0.0, 0.3, 3),
+        (0, 0, 2),
+    ]:
         A, B = discretize_reference(np.array([vr]), np.array([wr]), 0.1)
         A, B = A[0], B[0]
         C = np.hstack([B, A @ B, A @ A @ B])
