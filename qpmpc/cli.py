@@ -21,7 +21,7 @@ from .report import run_summary, run_to_dict, write_json
 from .scenarios import SCENARIOS, get_scenario
 
 #: Modules adding subcommands (``add_parser(subparsers)``); missing ones are skipped.
-EXTRA_COMMANDS: list[str] = []
+EXTRA_COMMANDS: list[str] = ["qpmpc.cli_paper", "qpmpc.cli_verify"]
 
 
 class CLIError(Exception):
@@ -125,9 +125,17 @@ def _add_simulate(sub) -> None:
         choices=("reference", "previous"),
         help="where the MPC linearizes (default: reference)",
     )
+    p.add_argument(
+        "--nmpc-backend",
+        choices=("casadi", "scipy"),
+        help="NLP solver of --controller nmpc (default: casadi; scipy needs nothing extra)",
+    )
     p.add_argument("--json", metavar="OUT.json")
     p.add_argument("--plot", metavar="OUT.png")
     p.add_argument("--no-progress", action="store_true", help="never show the progress bar")
+    from .cli_paper import add_dynamic_arguments
+
+    add_dynamic_arguments(p)
     p.set_defaults(func=_run_simulate)
     return p
 
@@ -137,7 +145,12 @@ def _builder_options(args) -> dict:
     mpc: dict = {}
     if args.linearization is not None:
         mpc["linearization"] = args.linearization
-    return {"mpc": mpc}
+    nmpc: dict = {}
+    if args.nmpc_backend is not None:
+        nmpc["backend"] = args.nmpc_backend
+    from .cli_paper import dynamic_options
+
+    return {"mpc": mpc, "nmpc": nmpc, "dynamic": dynamic_options(args)}
 
 
 def _run_simulate(args) -> int:
@@ -183,7 +196,15 @@ def _run_simulate(args) -> int:
     else:
         config = MPCConfig(**cfg_kw)
     options = _builder_options(args)
+    if args.controller == "mpc":
+        options["mpc"]["prepare_terminal"] = False  # done below, with a progress bar
     controller = build_controller(args.controller, config, reference, options)
+    terminal = getattr(controller, "terminal", None)
+    if hasattr(terminal, "prepare"):
+        terminal.prepare(
+            reference.twist_samples(),
+            progress=Progress("certified terminal sets", enabled=not args.no_progress),
+        )
     plant = build_plant(args.plant, options)
     from .simulation import simulate
 

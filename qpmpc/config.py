@@ -16,6 +16,8 @@ TERMINAL_COSTS = ("paper", "lqr")
 TERMINAL_SETS = ("none", "lqr", "paper")
 #: CLI / preset names for ``--terminal``: (terminal_cost, terminal_set).
 TERMINAL_PRESETS = {
+    "lqr": ("lqr", "lqr"),
+    "paper": ("paper", "paper"),
     "none": ("paper", "none"),
     "lqr-cost": ("lqr", "none"),
 }
@@ -105,10 +107,13 @@ class MPCConfig:
     v_max, w_max : float
         Input set ``U = {0 <= v <= v_max, |w| <= w_max}`` [m/s, rad/s].
     terminal_cost : {"paper", "lqr"}
-        ``"paper"``: ``V_f = 0.5 |p_N|^2``; ``"lqr"``: ``V_f = p_N' P_f p_N`` with ``P_f`` from the
-        DARE of the horizon-end linearization (``Q dt``, ``P dt``).
+        ``"paper"``: ``V_f = 0.5 |p_N|^2``; ``"lqr"`` (default): ``V_f = p_N' P_f p_N`` with
+        ``P_f`` from the DARE of the horizon-end linearization (``Q dt``, ``P dt``), or with
+        ``terminal_set="lqr"`` the certified set's Lyapunov cost.
     terminal_set : {"none", "lqr", "paper"}
-        Terminal constraint on ``p_N`` (polyhedral; see :mod:`qpmpc.terminal`).
+        Terminal constraint on ``p_N`` (polyhedral; see :mod:`qpmpc.terminal`): ``"lqr"``
+        (default) the certified set of :mod:`qpmpc.terminal_sets`, ``"paper"`` one piece of the
+        paper's region (not certified).
     terminal_soft : bool
         Soften the terminal rows with a slack and an exact L1 penalty ``terminal_penalty``.
     k1, k2 : float
@@ -124,8 +129,8 @@ class MPCConfig:
     P: np.ndarray = field(default_factory=lambda: np.array([0.2, 0.2]))
     v_max: float = 0.5
     w_max: float = 1.0
-    terminal_cost: str = "paper"
-    terminal_set: str = "none"
+    terminal_cost: str = "lqr"
+    terminal_set: str = "lqr"
     terminal_soft: bool = True
     terminal_penalty: float = 1e3
     k1: float = 2.0

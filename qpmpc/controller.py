@@ -9,11 +9,13 @@ import numpy as np
 
 from .config import MPCConfig
 from .discretization import discretize_reference
-from .errors import InputError
+from .errors import ConfigError, InputError
 from .lqr import LQRCache
 from .models import tracking_error, tracking_error_single
 from .qp import OSQP_MAX_ITER, OSQP_SOLVED, OSQP_SOLVED_INACCURATE, TrackingQP
 from .references import Reference, held_twists
+from .relinearize import METHODS as RELIN_METHODS
+from .relinearize import Relinearizer
 from .result import StepResult
 from .terminal import TerminalProvider, make_terminal_provider
 
@@ -60,6 +62,27 @@ class TrackingMPC:
         Horizon, sample time, weights, bounds, terminal options and solver settings.
     reference : Reference
         The trajectory to track; rejected if its twist leaves ``U`` anywhere.
+    linearization : {"reference", "previous"}
+        ``"reference"``: linearize around the reference (design.md §3; the QP cost uses
+        ``u_e ~ -du``). ``"previous"`` (RTI): linearize the exact sampled-data error map around the
+        shifted previous prediction (states and inputs; stage 0 at the measured error) with its
+        affine term, and give the QP the exact gradient of the cost with the exact ``u_e`` through
+        a linear term (:mod:`qpmpc.relinearize`); the first step, or one after a fallback, uses
+        the reference linearization.
+    sqp_iterations : int
+        QP solves per step (default 1, i.e. RTI); each extra one re-linearizes around the last
+        QP solution. Converged SQP iterations reach the NMPC's KKT point.
+    cold_start_iterations : int
+        With ``"previous"``: SQP iterations on a step without a usable previous plan (the first
+        one), which starts from the reference linearization (default 10; stops early when the
+        iterates stop moving). Set 1 to bound the first step's time like the others.
+    prepare_terminal : bool
+        Build the terminal sets for all twists of the reference at construction (default), so
+        that no step pays for a set construction; ``False`` builds them lazily.
+    relinearization : {"exact", "zoh"}
+        Model used by ``"previous"`` and by extra SQP iterations: Jacobians of the exact sampled
+        map, or the ZOH (augmented ``expm``) of the continuous linearization frozen at each stage
+        start.
 
     Each :meth:`step` samples the reference over the horizon, forms the robot-frame error,
     linearizes around the reference with the twist held over each stage taken as the mean of
@@ -70,7 +93,34 @@ class TrackingMPC:
     the previous plan, else the LQR law saturated to ``U``, is applied and ``fallback`` is set.
     """
 
-    def __init__(self, config: MPCConfig, reference: Reference) -> None:
+    def __init__(
+        self,
+        config: MPCConfig,
+        reference: Reference,
+        linearization: str = "reference",
+        sqp_iterations: int = 1,
+        relinearization: str = "exact",
+        cold_start_iterations: int = 10,
+        prepare_terminal: bool = True,
+    ) -> None:
+        if linearization not in ("reference", "previous"):
+            raise ConfigError(
+                f"linearization must be 'reference' or 'previous', got {linearization!r}"
+            )
+        for name, val in (
+            ("sqp_iterations", sqp_iterations),
+            ("cold_start_iterations", cold_start_iterations),
+        ):
+            if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
+                raise ConfigError(f"{name} must be an integer >= 1, got {val!r}")
+        if relinearization not in RELIN_METHODS:
+            raise ConfigError(
+                f"relinearization must be one of {', '.join(RELIN_METHODS)}, got "
+                f"{relinearization!r}"
+            )
+        self.linearization = linearization
+        self.sqp_iterations = int(sqp_iterations)
+        self.cold_start_iterations = int(cold_start_iterations)
         if not isinstance(config, MPCConfig):
             raise TypeError(f"config must be an MPCConfig, got {type(config).__name__}")
         if not isinstance(reference, Reference):
@@ -79,6 +129,10 @@ class TrackingMPC:
         self.config = config
         self.reference = reference
         self.terminal: TerminalProvider = make_terminal_provider(config)
+        if prepare_terminal and hasattr(self.terminal, "prepare"):
+            # Build the certified sets for every twist the reference visits now, not on the
+            # first step that reaches a new twist cell (up to ~0.7 s each).
+            self.terminal.prepare(reference.twist_samples())
         N = config.horizon
         self.qp = TrackingQP(
             N,
@@ -104,6 +158,8 @@ class TrackingMPC:
         self._u_plan_buf = np.empty((N, 2))
         self._u_lo = np.array([0.0, -config.w_max])
         self._u_hi = np.array([config.v_max, config.w_max])
+        self._relin = Relinearizer(N, config.dt, config.Q, config.P, method=relinearization)
+        self._relin_const = 0.0  # QP objective + this = quadratic model of J
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -149,10 +205,34 @@ class TrackingMPC:
 
         p0 = tracking_error_single(q, ref[0], np.empty(3))
         twist = held_twists(ref, out=self._twist)
-        if not np.array_equal(twist, self._twist_lin):
-            discretize_reference(twist[:, 0], twist[:, 1], dt, out=(self._A, self._B))
-            self._twist_lin[...] = twist
-            self.qp.set_dynamics(self._A, self._B)
+        n_sqp = self.sqp_iterations
+        if self.linearization != "previous":
+            warm_relin = False
+        else:
+            warm_relin = (
+                self._x_prev is not None
+                and self._plan_t is not None
+                and round((t - self._plan_t) / dt) == 1
+            )
+            if not warm_relin:
+                n_sqp = max(n_sqp, self.cold_start_iterations)
+        if warm_relin:
+            relin = self._relin
+            relin.shift_previous(
+                p0, self.qp.states(self._x_prev), self._plan_u, twist, cfg.v_max, cfg.w_max
+            )
+            relin.linearize(twist)
+            relin.load(self.qp)
+            self._relin_const = relin.const
+            self._twist_lin.fill(np.nan)  # the QP no longer holds the reference model
+        else:
+            if self._relin.loaded:
+                self._relin.unload(self.qp)
+                self._relin_const = 0.0
+            if not np.array_equal(twist, self._twist_lin):
+                discretize_reference(twist[:, 0], twist[:, 1], dt, out=(self._A, self._B))
+                self._twist_lin[...] = twist
+                self.qp.set_dynamics(self._A, self._B)
         t2 = _ns()
         timings["linearize"] = (t2 - t1) * 1e-3
 
@@ -164,13 +244,15 @@ class TrackingMPC:
         self._hi[:, 1] = cfg.w_max - twist[:, 1]
         qp.set_input_box(self._lo, self._hi)
         term = self.terminal.ingredients(ref[N, 3], ref[N, 4], self._p_hint)
-        qp.set_terminal(term.P_f, term.H, term.h)
+        qp.set_terminal(term.P_f, term.H, term.h, imposed=term.imposed)
         if self._x_prev is not None and cfg.solver.warm_start:
             qp.warm_start_shifted(self._x_prev, self._y_prev)
         t3 = _ns()
         timings["qp_update"] = (t3 - t2) * 1e-3
 
         sol = qp.solve()
+        if n_sqp > 1:
+            sol = self._sqp_iterate(sol, twist, n_sqp)
         t4 = _ns()
         timings["solve"] = (t4 - t3) * 1e-3
 
@@ -197,8 +279,9 @@ class TrackingMPC:
                 error=p0,
                 predicted_states=states,
                 predicted_inputs=u_plan.copy(),
-                cost=sol.objective,
-                slack_active=slack_max > 1e-6,
+                cost=sol.objective + self._relin_const,
+                # Above OSQP's resolution: at eps 1e-5 an inactive slack reads up to ~6e-6.
+                slack_active=slack_max > 10.0 * (cfg.solver.eps_abs + cfg.solver.eps_rel),
                 slack_max=slack_max,
             )
         else:
@@ -220,6 +303,33 @@ class TrackingMPC:
         timings["total"] = (t5 - t0) * 1e-3
         result.timings_us = timings
         return result
+
+    def _sqp_iterate(self, sol, twist: np.ndarray, n_sqp: int):
+        """SQP iterations 2..``n_sqp``: re-linearize around the last QP solution and solve again
+        (OSQP warm-starts from it). Stops early on an unusable solve or once the iterate moves
+        less than ``10 * max(eps_abs, eps_rel)`` (OSQP's own resolution)."""
+        qp, relin, iters = self.qp, self._relin, sol.iterations
+        s = self.config.solver
+        tol = 10.0 * max(s.eps_abs, s.eps_rel)
+        for _ in range(n_sqp - 1):
+            if self._gate(sol) is not None:
+                break
+            states, du = qp.states(sol.x), qp.inputs(sol.x)
+            step = max(
+                float(np.max(np.abs(states[: self.config.horizon] - relin.p_bar))),
+                float(np.max(np.abs(du + twist - relin.u_bar))),
+            )
+            if relin.loaded and step < tol:
+                break
+            relin.set_trajectory(states, du + twist)
+            relin.linearize(twist)
+            relin.load(qp)
+            self._relin_const = relin.const
+            self._twist_lin.fill(np.nan)
+            sol = qp.solve()
+            iters += sol.iterations
+        sol.iterations = iters
+        return sol
 
     def _gate(self, sol) -> str | None:
         """``None`` if the solution is usable, else the reason it is not."""

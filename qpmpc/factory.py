@@ -9,9 +9,11 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from .baselines import LQRLaw, PaperTerminalLaw
+from .cascade import build_dynamic_plant
 from .config import MPCConfig
 from .controller import TrackingMPC
 from .errors import QpmpcError
+from .nmpc import NonlinearMPC
 from .plants import KinematicPlant
 from .references import Reference
 
@@ -22,10 +24,13 @@ CONTROLLERS: dict[str, ControllerBuilder] = {
     "mpc": lambda cfg, ref, opts: TrackingMPC(cfg, ref, **opts.get("mpc", {})),
     "terminal-law": lambda cfg, ref, opts: PaperTerminalLaw(cfg, ref),
     "lqr-law": lambda cfg, ref, opts: LQRLaw(cfg, ref),
+    # options["nmpc"]: NonlinearMPC kwargs (backend, tol, ...); CasADi is imported lazily.
+    "nmpc": lambda cfg, ref, opts: NonlinearMPC(cfg, ref, **opts.get("nmpc", {})),
 }
 
 PLANTS: dict[str, PlantBuilder] = {
     "kinematic": lambda opts: KinematicPlant(),
+    "dynamic": lambda opts: build_dynamic_plant(opts.get("dynamic", {})),
 }
 
 

@@ -1,11 +1,13 @@
 """The sparse tracking QP on OSQP: built once, updated in place through index maps (design.md §4).
 
-Variables ``z = (p_0..p_N, du_0..du_{N-1}, s_1..s_m)``: errors ``(N+1, 3)``, input deviations
-``du = (v - v_r, w - w_r)`` ``(N, 2)``, and (soft terminal set only) one slack per terminal row.
+Variables ``z = (p_0..p_N, du_0..du_{N-1}, sigma_1..sigma_m)``: errors ``(N+1, 3)``, input
+deviations ``du = (v - v_r, w - w_r)`` ``(N, 2)``, and (soft terminal set only) one scaled slack
+``sigma = rho s`` per terminal row (``rho``: the L1 penalty; :meth:`TrackingQP.slacks` returns
+``s``).
 
 Rows, in order:
   ``p_0 = p_init``;  ``A_k p_k + B_k du_k - p_{k+1} = -c_k`` (``k < N``);
-  ``lo_k <= du_k <= hi_k`` (exact box for ``U``);  ``H p_N - s <= h``;  ``s >= 0``.
+  ``lo_k <= du_k <= hi_k`` (exact box for ``U``);  ``H p_N - sigma / rho <= h``;  ``sigma >= 0``.
 Cost ``sum_k dt (p_k' Q p_k + du_k' P du_k) + p_N' P_f p_N + rho * sum(s)`` (``u_e ~ -du``).
 """
 
@@ -66,6 +68,7 @@ class TrackingQP:
     ) -> None:
         self.N, self.dt, self.m = N, dt, n_terminal_rows
         self.soft = soft_terminal and n_terminal_rows > 0
+        self.penalty = float(terminal_penalty)
         self.settings = settings or SolverSettings()
         ns = self.m if self.soft else 0
         nx, nu = 3 * (N + 1), 2 * N
@@ -79,7 +82,7 @@ class TrackingQP:
         self.n_con = self.ir_slack + ns
 
         self._build_constraints()
-        self._build_cost(np.asarray(Q, float), np.asarray(P, float), terminal_penalty)
+        self._build_cost(np.asarray(Q, float), np.asarray(P, float))
         self._build_shift_maps()
 
         self.l = np.zeros(self.n_con)
@@ -136,7 +139,10 @@ class TrackingQP:
                 1.0,
             )
             if self.soft:
-                add(self.ir_term + np.arange(m), self.ix_s + np.arange(m), -1.0)
+                # The QP variable is sigma = rho * s (cost 1 per unit): with the penalty rho in
+                # the cost instead, OSQP's cost scaling is dominated by it and ADMM needs ~4x
+                # the iterations on figure8 (47 vs 11 mean, p99 270 vs 40).
+                add(self.ir_term + np.arange(m), self.ix_s + np.arange(m), -1.0 / self.penalty)
                 add(self.ir_slack + np.arange(m), self.ix_s + np.arange(m), 1.0)
         r = np.concatenate(rows)
         c = np.concatenate(cols)
@@ -159,7 +165,7 @@ class TrackingQP:
         self.idx_B = pos[b_start : b_start + 5 * N].reshape(N, 5)
         self.idx_H = pos[h_start : h_start + 3 * m].reshape(m, 3)
 
-    def _build_cost(self, Q: np.ndarray, P: np.ndarray, rho: float) -> None:
+    def _build_cost(self, Q: np.ndarray, P: np.ndarray) -> None:
         N = self.N
         rows, cols, vals = [], [], []
         for k in range(N):  # one-off construction, not the hot path
@@ -190,7 +196,7 @@ class TrackingQP:
         )
         self.idx_Pf = pos[pf_start : pf_start + 6]
         self.q = np.zeros(self.n)
-        self.q[self.ix_s :] = rho
+        self.q[self.ix_s :] = 1.0
 
     def _build_shift_maps(self) -> None:
         """Index maps that shift a solution one stage forward (last stage repeated)."""
@@ -234,19 +240,51 @@ class TrackingQP:
         self._dirty_bounds = True
 
     def set_terminal(
-        self, P_f: np.ndarray, H: np.ndarray | None = None, h: np.ndarray | None = None
+        self,
+        P_f: np.ndarray,
+        H: np.ndarray | None = None,
+        h: np.ndarray | None = None,
+        imposed: bool = True,
     ) -> None:
-        """Terminal cost ``p' P_f p`` (``P_f (3, 3)``) and rows ``H (m, 3) p_N <= h (m,)``."""
+        """Terminal cost ``p' P_f p`` (``P_f (3, 3)``) and rows ``H (m, 3) p_N <= h (m,)``.
+
+        With ``imposed=False`` the rows are switched off through their bounds only (upper bound
+        +inf, slacks fixed at 0): ``Ax`` is not touched, so OSQP does not refactorize, and the
+        slacks with their large linear cost do not slow ADMM down.
+        """
         new_pf = 2.0 * P_f[_TRIU3]
         if not np.array_equal(self.Px[self.idx_Pf], new_pf):
             self.Px[self.idx_Pf] = new_pf
             self._dirty_P = True
-        if self.m:
+        if not self.m:
+            return
+        if imposed:
             if not np.array_equal(self.Ax[self.idx_H], H):
                 self.Ax[self.idx_H] = H
                 self._dirty_A = True
             self.u[self.ir_term : self.ir_slack] = h
-            self._dirty_bounds = True
+            self.u[self.ir_slack :] = np.inf
+        else:
+            self.u[self.ir_term : self.ir_slack] = np.inf
+            self.u[self.ir_slack :] = 0.0
+        self._dirty_bounds = True
+
+    def set_linear_cost(
+        self, q_p: np.ndarray | None = None, q_du: np.ndarray | None = None
+    ) -> None:
+        """Linear cost on the states ``q_p (N+1, 3)`` and input deviations ``q_du (N, 2)``.
+
+        ``None`` sets a block to zero; the slack penalty is kept.
+        """
+        if q_p is None:
+            self.q[: self.nx] = 0.0
+        else:
+            self.q[: self.nx] = q_p.ravel()
+        if q_du is None:
+            self.q[self.ix_u : self.ix_s] = 0.0
+        else:
+            self.q[self.ix_u : self.ix_s] = q_du.ravel()
+        self._dirty_q = True
 
     def warm_start_shifted(self, x: np.ndarray, y: np.ndarray) -> None:
         """Warm start from a previous solution shifted one stage forward."""
@@ -262,9 +300,11 @@ class TrackingQP:
             kw["Ax"] = self.Ax
         if self._dirty_P:
             kw["Px"] = self.Px
+        if self._dirty_q:
+            kw["q"] = self.q
         if kw:
             self.solver.update(**kw)
-        self._dirty_A = self._dirty_P = self._dirty_bounds = False
+        self._dirty_A = self._dirty_P = self._dirty_bounds = self._dirty_q = False
         res = self.solver.solve(raise_error=False)
         info = res.info
         return QPSolution(
@@ -289,7 +329,7 @@ class TrackingQP:
 
     def slacks(self, x: np.ndarray) -> np.ndarray:
         """Terminal slacks ``(m,)`` (empty when the terminal set is hard or absent)."""
-        return x[self.ix_s :]
+        return x[self.ix_s :] / self.penalty
 
     def matrices(self) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matrix, np.ndarray, np.ndarray]:
         """The current QP ``(P, q, A, l, u)`` as scipy/numpy objects (``P`` upper triangular)."""

@@ -80,6 +80,11 @@ class Reference(ABC):
         t = np.linspace(0.0, 60.0 if t_end is None else t_end, 6001)
         return t, self.at(t)[:, 3:5]
 
+    def twist_samples(self, t_end: float | None = None) -> np.ndarray:
+        """Twists ``(K, 2)`` covering the reference: one period, the sampled span, or the single
+        twist of a constant-twist reference (``t_end`` bounds references with no natural end)."""
+        return self._twist_samples(t_end)[1]
+
 
 @dataclass(frozen=True)
 class ConstantTwist(Reference):

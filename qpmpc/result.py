@@ -40,7 +40,8 @@ class StepResult:
         was bad); ``fallback_reason`` says why and ``fallback_source`` what was applied
         (``"shifted"``: next input of the previous plan, ``"terminal_law"``, ``"feedforward"``).
     slack_active : bool
-        True when the soft terminal constraint needed its slack (max slack > 1e-6).
+        True when the soft terminal constraint needed its slack: max slack above
+        ``10 * (eps_abs + eps_rel)``, the solver's resolution.
     """
 
     u: np.ndarray

@@ -1,0 +1,213 @@
+"""Linearized MPC against the full NMPC: closed-loop cost ratio and step time, in the same run.
+
+For each scenario (``circle``, ``figure8``, a CSV reference written to a temp dir) and start
+(gentle: 0.1 m off, 0.2 rad turned; hard: 0.5 m off, 1.2 rad turned) the robot starts from
+``--directions`` directions around the reference pose, turned each way; every controller runs the
+same ``--duration`` s closed loop on the kinematic plant. Reported per (controller, scenario,
+start): closed-loop cost ratio to the CasADi NMPC (mean and range over the starts) and the step
+time (median, p99 over all steps) [us]. The SciPy NMPC backend is timed on one start per scenario
+(``--scipy-runs``), as it is ~20x slower.
+
+    python bench/bench_nmpc.py [--directions 8] [--duration 10] [--terminal none] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import platform
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from qpmpc import (
+    ConstantTwist,
+    Lemniscate,
+    MPCConfig,
+    NonlinearMPC,
+    SampledReference,
+    TrackingMPC,
+    simulate,
+)
+from qpmpc.models import unicycle_step
+
+STARTS = {"gentle": (0.1, 0.2), "hard": (0.5, 1.2)}
+
+#: (label, controller, linearization, factory(cfg, ref))
+VARIANTS = [
+    ("nmpc", "NonlinearMPC (casadi)", "exact NLP", lambda c, r: NonlinearMPC(c, r)),
+    ("reference", "TrackingMPC", "reference", lambda c, r: TrackingMPC(c, r)),
+    (
+        "previous",
+        "TrackingMPC",
+        "previous (RTI, 1 QP/step)",
+        lambda c, r: TrackingMPC(c, r, linearization="previous"),
+    ),
+    (
+        "previous-zoh",
+        "TrackingMPC",
+        "previous, frozen-ZOH model",
+        lambda c, r: TrackingMPC(c, r, linearization="previous", relinearization="zoh"),
+    ),
+    (
+        "previous-sqp3",
+        "TrackingMPC",
+        "previous, 3 SQP iterations/step",
+        lambda c, r: TrackingMPC(c, r, linearization="previous", sqp_iterations=3),
+    ),
+]
+
+
+def write_csv_reference(path: Path, duration: float = 40.0, h: float = 0.05) -> Path:
+    """The CSV reference of the tests (v and w both vary), ``t,x,y,theta,v,omega``."""
+    t = np.arange(0.0, duration + h / 2, h)
+    v = 0.25 + 0.1 * np.sin(0.4 * t)
+    w = 0.5 * np.sin(0.3 * t)
+    q = np.zeros((t.size, 3))
+    q[0] = (0.5, -0.2, 0.3)
+    for i in range(t.size - 1):
+        q[i + 1] = unicycle_step(q[i], [(v[i] + v[i + 1]) / 2, (w[i] + w[i + 1]) / 2], h)
+    with open(path, "w") as fh:
+        fh.write("t,x,y,theta,v,omega\n")
+        for row in zip(t, q[:, 0], q[:, 1], q[:, 2], v, w, strict=True):
+            fh.write(",".join(f"{x:.12g}" for x in row) + "\n")
+    return path
+
+
+def start_poses(ref, start: str, n_dir: int) -> list[tuple[float, float, float]]:
+    """``n_dir`` offset directions (from behind-left round), each turned +/- the start's angle."""
+    r0 = ref.at([0.0])[0]
+    dist, dth = STARTS[start]
+    poses = []
+    for ang in 135.0 + 360.0 * np.arange(n_dir) / n_dir:
+        a = r0[2] + np.deg2rad(ang)
+        for sgn in (1.0, -1.0):
+            poses.append((r0[0] + dist * np.cos(a), r0[1] + dist * np.sin(a), r0[2] + sgn * dth))
+    return poses
+
+
+def run(n_dir: int, duration: float, scipy_runs: int, refs: dict, terminal: str) -> list[dict]:
+    cfg = MPCConfig.from_terminal(terminal)
+    rows = []
+    for name, ref in refs.items():
+        for start in STARTS:
+            poses = start_poses(ref, start, n_dir)
+            costs = {k: [] for k, *_ in VARIANTS}
+            steps = {k: [] for k, *_ in VARIANTS}
+            for pose in poses:
+                for key, _, _, make in VARIANTS:
+                    res = simulate(make(cfg, ref), ref, pose, duration)
+                    costs[key].append(res.metrics["cost"])
+                    steps[key].append(res.step_us)
+            base = np.array(costs["nmpc"])
+            for key, ctl, lin, _ in VARIANTS:
+                ratio = np.array(costs[key]) / base
+                us = np.concatenate(steps[key])
+                rows.append(
+                    dict(
+                        scenario=name,
+                        start=start,
+                        variant=key,
+                        controller=ctl,
+                        linearization=lin,
+                        ratio_mean=float(ratio.mean()),
+                        ratio_min=float(ratio.min()),
+                        ratio_max=float(ratio.max()),
+                        step_p50_us=float(np.median(us)),
+                        step_p99_us=float(np.percentile(us, 99)),
+                        runs=len(poses),
+                    )
+                )
+            if scipy_runs:
+                us, ratios = [], []
+                for i, pose in enumerate(poses[:scipy_runs]):
+                    res = simulate(NonlinearMPC(cfg, ref, backend="scipy"), ref, pose, duration)
+                    us.append(res.step_us)
+                    ratios.append(res.metrics["cost"] / base[i])
+                us = np.concatenate(us)
+                rows.append(
+                    dict(
+                        scenario=name,
+                        start=start,
+                        variant="nmpc-scipy",
+                        controller="NonlinearMPC (scipy)",
+                        linearization="exact NLP",
+                        ratio_mean=float(np.mean(ratios)),
+                        ratio_min=float(np.min(ratios)),
+                        ratio_max=float(np.max(ratios)),
+                        step_p50_us=float(np.median(us)),
+                        step_p99_us=float(np.percentile(us, 99)),
+                        runs=len(ratios),
+                    )
+                )
+    return rows
+
+
+def machine() -> dict:
+    import casadi
+    import osqp
+    import scipy
+
+    return {
+        "date": dt.date.today().isoformat(),
+        "machine": platform.machine(),
+        "processor": platform.processor() or platform.uname().machine,
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "osqp": getattr(osqp, "__version__", "?"),
+        "casadi": casadi.__version__,
+    }
+
+
+def table(rows: list[dict]) -> str:
+    head = (
+        "| scenario | start | controller | linearization | cost ratio to NMPC: mean [min, max] "
+        "| step p50 [us] | step p99 [us] |\n|---|---|---|---|---|---:|---:|"
+    )
+    lines = [head]
+    for r in rows:
+        lines.append(
+            f"| {r['scenario']} | {r['start']} | {r['controller']} | {r['linearization']} | "
+            f"{r['ratio_mean']:.4f} [{r['ratio_min']:.4f}, {r['ratio_max']:.4f}] | "
+            f"{r['step_p50_us']:.0f} | {r['step_p99_us']:.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--directions", type=int, default=8, help="offset directions per start")
+    ap.add_argument("--duration", type=float, default=10.0, help="closed-loop run length [s]")
+    ap.add_argument("--scipy-runs", type=int, default=1, help="runs of the SciPy NMPC per case")
+    ap.add_argument("--terminal", default="none", help="terminal preset (as the CLI's --terminal)")
+    ap.add_argument("--json", help="write the rows and machine info here")
+    a = ap.parse_args()
+    if a.directions < 1 or a.duration <= 0 or a.scipy_runs < 0:
+        ap.error("--directions >= 1, --duration > 0 and --scipy-runs >= 0 required")
+    with tempfile.TemporaryDirectory() as tmp:
+        csv = write_csv_reference(Path(tmp) / "wavy.csv")
+        refs = {
+            "circle": ConstantTwist(0.3, 0.3),
+            "figure8": Lemniscate(30.0, 0.4),
+            "csv": SampledReference.from_csv(csv),
+        }
+        rows = run(a.directions, a.duration, a.scipy_runs, refs, a.terminal)
+    info = machine()
+    print(
+        f"# {info['date']}, {info['processor']} x{info['cpus']}, python {info['python']}, "
+        f"osqp {info['osqp']}, casadi {info['casadi']}; {2 * a.directions} starts per row, "
+        f"{a.duration:g} s each, terminal preset {a.terminal!r}"
+    )
+    print(table(rows))
+    if a.json:
+        Path(a.json).write_text(json.dumps({"machine": info, "rows": rows}, indent=2))
+        print(f"wrote {a.json}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,159 @@
+"""Closed-loop comparison of the linearized MPC with the full NMPC (issue 5).
+
+Closed-loop cost is ``metrics["cost"]`` of :func:`qpmpc.simulate` (design.md §2: applied commands,
+exact ``u_e``). Ratios are taken to the CasADi NMPC on ``circle``, ``figure8`` and a CSV reference,
+from gentle (0.1 m off, 0.2 rad turned) and hard (0.5 m off, 1.2 rad turned) starts, each from two
+mirrored directions (behind-left turned left, behind-right turned right). 10 s runs: the
+transient, where the controllers differ, is over after ~6 s. ``bench/bench_nmpc.py`` sweeps eight
+directions and prints the README table.
+
+Terminal options are pinned (the ``--terminal`` presets ``none``: the paper's ``V_f = 0.5|p|^2``,
+and ``lqr-cost``: the LQR ``V_f``, both without a terminal set) so that these figures do not move
+with the project default; NMPC and TrackingMPC always get the same terminal provider.
+"""
+
+import functools
+
+import numpy as np
+import pytest
+
+from qpmpc import (
+    ConstantTwist,
+    Lemniscate,
+    MPCConfig,
+    NonlinearMPC,
+    SampledReference,
+    TrackingMPC,
+    simulate,
+)
+from qpmpc.models import unicycle_step
+
+pytest.importorskip("casadi")
+
+DURATION = 10.0
+STARTS = {"gentle": (0.1, 0.2), "hard": (0.5, 1.2)}
+#: (offset direction from the reference heading [deg], sign of the heading offset)
+DIRECTIONS = {"left": (135.0, +1.0), "right": (225.0, -1.0)}
+
+
+def write_csv_reference(path, duration=25.0, h=0.05):
+    """A smooth time-varying reference (v and w both vary) written as CSV t,x,y,theta,v,omega."""
+    t = np.arange(0.0, duration + h / 2, h)
+    v = 0.25 + 0.1 * np.sin(0.4 * t)
+    w = 0.5 * np.sin(0.3 * t)
+    q = np.zeros((t.size, 3))
+    q[0] = (0.5, -0.2, 0.3)
+    for i in range(t.size - 1):  # exact arcs of the interval's mean twist
+        q[i + 1] = unicycle_step(q[i], [(v[i] + v[i + 1]) / 2, (w[i] + w[i + 1]) / 2], h)
+    with open(path, "w") as fh:
+        fh.write("t,x,y,theta,v,omega\n")
+        for row in zip(t, q[:, 0], q[:, 1], q[:, 2], v, w, strict=True):
+            fh.write(",".join(f"{x:.12g}" for x in row) + "\n")
+    return path
+
+
+@pytest.fixture(scope="module")
+def references(tmp_path_factory):
+    csv = write_csv_reference(tmp_path_factory.mktemp("ref") / "wavy.csv")
+    return {
+        "circle": ConstantTwist(0.3, 0.3),
+        "figure8": Lemniscate(30.0, 0.4),
+        "csv": SampledReference.from_csv(csv),
+    }
+
+
+@pytest.fixture(scope="module")
+def costs(references):
+    """``costs(preset, name, start, direction) -> {"nmpc", "reference", "previous"}`` costs,
+    computed once per case."""
+
+    @functools.cache
+    def run(preset, name, start, direction):
+        cfg = MPCConfig.from_terminal(preset)
+        ref = references[name]
+        r0 = ref.at([0.0])[0]
+        dist, dth = STARTS[start]
+        ang, sgn = DIRECTIONS[direction]
+        a = r0[2] + np.deg2rad(ang)
+        pose = (r0[0] + dist * np.cos(a), r0[1] + dist * np.sin(a), r0[2] + sgn * dth)
+        ctls = {
+            "nmpc": NonlinearMPC(cfg, ref),
+            "reference": TrackingMPC(cfg, ref),
+            "previous": TrackingMPC(cfg, ref, linearization="previous"),
+        }
+        out = {}
+        for key, ctl in ctls.items():
+            res = simulate(ctl, ref, pose, DURATION)
+            assert res.metrics["fallbacks"] == 0, (key, preset, name, start, direction)
+            out[key] = res.metrics["cost"]
+        return out
+
+    return run
+
+
+PRESETS = ("none", "lqr-cost")
+CASES = [(t, n, d) for t in PRESETS for n in ("circle", "figure8", "csv") for d in DIRECTIONS]
+
+
+@pytest.mark.parametrize("preset,name,direction", CASES)
+def test_previous_linearization_is_within_2_percent_on_hard_starts(costs, preset, name, direction):
+    c = costs(preset, name, "hard", direction)
+    ratio = c["previous"] / c["nmpc"]
+    assert abs(ratio - 1.0) <= 0.02, ratio
+
+
+@pytest.mark.parametrize("preset,name,direction", CASES)
+def test_previous_linearization_is_within_half_a_percent_on_gentle_starts(
+    costs, preset, name, direction
+):
+    c = costs(preset, name, "gentle", direction)
+    ratio = c["previous"] / c["nmpc"]
+    assert abs(ratio - 1.0) <= 0.005, ratio
+
+
+@pytest.mark.parametrize("preset,name,direction", CASES)
+def test_reference_linearization_is_within_3_percent_on_gentle_starts(
+    costs, preset, name, direction
+):
+    c = costs(preset, name, "gentle", direction)
+    ratio = c["reference"] / c["nmpc"]
+    assert abs(ratio - 1.0) <= 0.03, ratio
+
+
+@pytest.mark.parametrize("preset,name,direction", CASES)
+def test_hard_start_figure_for_the_reference_linearization(costs, preset, name, direction, capsys):
+    """Reported, not bounded (measured +0.1 % .. +22 % depending on the direction; README table).
+    What must hold: re-linearizing is never worse than the plain linearization by more than
+    noise."""
+    c = costs(preset, name, "hard", direction)
+    r_ref, r_prev = c["reference"] / c["nmpc"], c["previous"] / c["nmpc"]
+    with capsys.disabled():
+        print(
+            f"\n  {preset:8s} {name:8s} hard/{direction:5s}: reference {r_ref:.4f}, "
+            f"previous {r_prev:.4f}"
+        )
+    assert r_prev <= r_ref + 1e-3, (r_ref, r_prev)
+
+
+def test_nmpc_is_at_least_as_good_as_the_linearized_mpc_in_open_loop(references):
+    """Sanity of the comparison: at every sampled state the NMPC's optimal value of the *same*
+    finite-horizon problem is <= the exact cost of the QP's plan rolled out through the exact map
+    (the closed-loop ratio may dip below 1, the open-loop one may not)."""
+    from qpmpc.models import tracking_error
+    from qpmpc.nmpc import rollout, trajectory_cost
+    from qpmpc.references import held_twists
+
+    cfg = MPCConfig(terminal_cost="paper", terminal_set="none")
+    ref = references["figure8"]
+    nl, qp = NonlinearMPC(cfg, ref), TrackingMPC(cfg, ref)
+    for t in (0.0, 5.0, 11.0):
+        r = ref.horizon(t, cfg.dt, cfg.horizon)
+        a = r[0, 2] + np.deg2rad(135.0)
+        pose = np.array([r[0, 0] + 0.5 * np.cos(a), r[0, 1] + 0.5 * np.sin(a), r[0, 2] + 1.2])
+        nl.reset()
+        qp.reset()
+        a_nl, a_qp = nl.step(pose, t), qp.step(pose, t)
+        tw = held_twists(r)
+        X = rollout(tracking_error(pose, r[0]), a_qp.predicted_inputs, tw, cfg.dt)
+        J_qp = trajectory_cost(X, a_qp.predicted_inputs, tw, cfg.Q, cfg.P, cfg.dt, 0.5 * np.eye(3))
+        assert a_nl.cost <= J_qp * (1 + 1e-9), (a_nl.cost, J_qp)

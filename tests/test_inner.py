@@ -1,0 +1,167 @@
+"""Inner velocity loops alone, against the true dynamics, at 1 kHz (design.md §6).
+
+The command is a smooth velocity profile with a known derivative (the MPC's held commands are
+tested through the cascade in ``test_cascade.py``); the robot starts at the first command, so
+the "transient" is the integral of the sliding surface catching up with the unmodelled forces.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from qpmpc.dynamics import (
+    ConstantDisturbance,
+    DiffDriveDynamics,
+    NoDisturbance,
+    RandomBoundedDisturbance,
+    RobotParameters,
+    SinusoidalDisturbance,
+)
+from qpmpc.errors import ConfigError
+from qpmpc.inner import ComputedTorquePD, NominalModel, SlidingModeInner, make_inner
+
+PARAMS = RobotParameters()
+
+
+def smooth_command(t: float) -> tuple[float, float, float, float]:
+    """(v_c, w_c, v_c', w_c'): a slalom at 0.1-0.4 m/s, |w| <= 0.5 rad/s."""
+    return (
+        0.25 + 0.15 * math.sin(0.8 * t),
+        0.5 * math.sin(0.6 * t),
+        0.12 * math.cos(0.8 * t),
+        0.3 * math.cos(0.6 * t),
+    )
+
+
+def run_inner(inner, dyn, duration, rate=1000.0, command=smooth_command, sigma0=None):
+    """Run ``inner`` on ``dyn`` for ``duration`` s; returns errors ``(n, 2)`` and torques."""
+    h = 1.0 / rate
+    n = int(round(duration * rate))
+    c0 = command(0.0)
+    z = [0.0, 0.0, 0.0, *(c0[:2] if sigma0 is None else sigma0)]
+    err = np.empty((n, 2))
+    tau = np.empty((n, 2))
+    inner.reset()
+    for k in range(n):
+        t = k * h
+        vc, wc, dvc, dwc = command(t)
+        err[k] = (z[3] - vc, z[4] - wc)
+        tau[k] = inner.torque(z[3], z[4], vc, wc, dvc, dwc, h)
+        dyn.rk4_step(z, tau[k, 0], tau[k, 1], t, h)
+    return err, tau
+
+
+MODEL_ERRORS = [(0.8, 1.2), (1.2, 0.8)]  # +-20 % on mass and inertia, opposite signs
+
+
+@pytest.mark.parametrize("scales", MODEL_ERRORS)
+@pytest.mark.parametrize(
+    "disturbance",
+    [
+        SinusoidalDisturbance((2.0, 0.5)),
+        SinusoidalDisturbance((2.0, 0.5), phase=math.pi / 2),
+        ConstantDisturbance((2.0, 0.5)),
+    ],
+    ids=["paper-sin", "paper-cos", "constant"],
+)
+def test_sliding_mode_keeps_velocity_error_small_and_beats_pd(disturbance, scales):
+    dyn = DiffDriveDynamics(PARAMS, disturbance)
+    e_smc, tau = run_inner(make_inner("smc", PARAMS, *scales), dyn, 8.0)
+    e_pd, _ = run_inner(make_inner("pd", PARAMS, *scales), dyn, 8.0)
+    after = slice(2000, None)  # after the first 2 s
+    smc = np.hypot(*e_smc[after].T).max()
+    pd = np.hypot(*e_pd[after].T).max()
+    # The boundary layer alone keeps |s| <= phi = 0.01; the integral of the sliding surface
+    # removes the slowly varying lumped forces, measured 2.9-4.5e-4. Bound: phi / 10.
+    assert smc <= 1e-3
+    # Same linear part without the switching term: measured 59-118x larger. Require 20x.
+    assert pd >= 20 * smc
+    assert np.abs(tau).max() <= 1.5
+
+
+@pytest.mark.parametrize("scales", MODEL_ERRORS)
+def test_random_disturbance_bounded_error(scales):
+    dyn = DiffDriveDynamics(PARAMS, RandomBoundedDisturbance((2.0, 0.5), interval=0.5, seed=1))
+    e_smc, _ = run_inner(make_inner("smc", PARAMS, *scales), dyn, 6.0)
+    e_pd, _ = run_inner(make_inner("pd", PARAMS, *scales), dyn, 6.0)
+    smc = np.hypot(*e_smc[2000:].T).max()
+    pd = np.hypot(*e_pd[2000:].T).max()
+    # Knots every 0.5 s make the force change at up to 8 N/s, which the integral cannot follow;
+    # the error stays inside the boundary layer (|s| <= phi = 0.01). Measured ~3e-3.
+    assert smc <= 1e-2
+    assert pd >= 10 * smc  # measured 36-41x
+
+
+def test_perfect_model_follows_linear_theory():
+    """With the exact model and no uncertainty, inside the boundary layer the closed loop is
+    linear: ``Mbar s' = -(K_D + K_S/phi) s`` and ``e' + Lambda e = s'``, so a small command step
+    ``Delta`` gives ``e(t) = Delta (k e^{-kt} - Lambda e^{-Lambda t}) / (k - Lambda)``."""
+    p = RobotParameters(d=0.0, viscous=0.0, coulomb=0.0)
+    dyn = DiffDriveDynamics(p, NoDisturbance())
+    inner = SlidingModeInner(NominalModel.from_parameters(p, 1.0, 1.0, include_offset=True))
+    delta = np.array([0.002, 0.003])  # below phi: stays in the boundary layer
+    rate = 10000.0
+
+    def step_cmd(t):
+        return (0.2 + delta[0], 0.1 + delta[1], 0.0, 0.0)
+
+    err, _ = run_inner(inner, dyn, 0.3, rate=rate, command=step_cmd, sigma0=(0.2, 0.1))
+    t = np.arange(err.shape[0]) / rate
+    M = np.diag(p.mass_matrix())
+    for i in range(2):
+        k = (inner.kd[i] + inner.ks[i] / inner.phi) / M[i]
+        lam = inner.lam[i]
+        theory = -delta[i] * (k * np.exp(-k * t) - lam * np.exp(-lam * t)) / (k - lam)
+        # Sampling at 10 kHz (ZOH torque, Euler integral) perturbs the solution by O(k h) ~ 2 %.
+        np.testing.assert_allclose(err[:, i], theory, atol=0.03 * delta[i])
+
+
+def test_pd_defaults_equal_the_linear_part_of_the_sliding_mode_law():
+    nominal = NominalModel.from_parameters(PARAMS)
+    pd = ComputedTorquePD(nominal)
+    smc = SlidingModeInner(nominal)
+    assert pd.kd == pytest.approx(
+        (nominal.m_v * smc.lam[0] + smc.kd[0], nominal.m_w * smc.lam[1] + smc.kd[1])
+    )
+    assert pd.kp == pytest.approx((smc.kd[0] * smc.lam[0], smc.kd[1] * smc.lam[1]))
+    # With K_S = 0 the two laws give the same torque at the same state.
+    lin = SlidingModeInner(nominal, K_S=(0.0, 0.0))
+    for law in (pd, lin):
+        law.reset()
+        law.int_v, law.int_w = 0.01, -0.02
+    assert pd.torque(0.3, 0.1, 0.32, 0.05, 0.0, 0.0, 1e-3) == pytest.approx(
+        lin.torque(0.3, 0.1, 0.32, 0.05, 0.0, 0.0, 1e-3)
+    )
+
+
+def test_torque_limit_and_recovery_after_saturation():
+    dyn = DiffDriveDynamics(PARAMS, SinusoidalDisturbance((2.0, 0.5)))
+    inner = make_inner("smc", PARAMS, tau_max=0.3)
+
+    def big_step(t):
+        return (0.5, 0.8, 0.0, 0.0)
+
+    err, tau = run_inner(inner, dyn, 8.0, command=big_step, sigma0=(0.0, 0.0))
+    assert np.abs(tau).max() <= 0.3 + 1e-12
+    assert np.isclose(np.abs(tau[:200]).max(), 0.3)  # it did saturate
+    # Clamping anti-windup: once the limit releases, the error still converges.
+    assert np.hypot(*err[-1000:].T).max() <= 1e-3
+
+
+def test_nominal_model_and_validation():
+    nm = NominalModel.from_parameters(PARAMS, 0.8, 1.2)
+    M = PARAMS.mass_matrix()
+    assert nm.m_v == pytest.approx(0.8 * M[0, 0])
+    assert nm.m_w == pytest.approx(1.2 * M[1, 1])
+    assert nm.c == 0.0
+    with pytest.raises(ConfigError, match="phi"):
+        SlidingModeInner(nm, phi=0.0)
+    with pytest.raises(ConfigError, match="tau_max"):
+        SlidingModeInner(nm, tau_max=-1.0)
+    with pytest.raises(ConfigError, match="unknown inner"):
+        make_inner("pid")
+    with pytest.raises(ConfigError, match="mass_scale"):
+        NominalModel.from_parameters(PARAMS, mass_scale=0.0)

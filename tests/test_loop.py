@@ -1,0 +1,298 @@
+"""The fixed-rate loop: budgets that force late solves, injected bad measurements, unusable
+results, the iteration budget, determinism of the simulated clock, and a short wall-clock run
+(timing asserted only loosely: ticks cannot start early)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from qpmpc import MPCConfig, TrackingMPC, get_scenario
+from qpmpc.cascade import DynamicPlant
+from qpmpc.controller import saturate
+from qpmpc.errors import ConfigError, InputError
+from qpmpc.loop import (
+    FALLBACK_SOURCES,
+    OUTCOMES,
+    FixedRateLoop,
+    IterationBudget,
+    SimulatedClock,
+    WallClock,
+)
+from qpmpc.metrics import input_violation
+from qpmpc.result import StepResult
+
+SCEN = get_scenario("circle")
+
+
+def _mpc(**kw):
+    """MPC with the LQR terminal cost and no terminal set: the loop is controller-agnostic, and
+    this choice never needs a fallback on this scenario, so every non-ok tick is one we forced
+    (the project's default terminal may change)."""
+    return TrackingMPC(
+        MPCConfig.from_terminal("lqr-cost", **{**SCEN.config, **kw}), SCEN.reference()
+    )
+
+
+def _check_accounting(res, K):
+    """Every tick has exactly one outcome; counts match; every applied command is in U."""
+    assert res.outcome.shape == (K,)
+    assert sum(res.events[o] for o in OUTCOMES) == K
+    for i, o in enumerate(OUTCOMES):
+        assert res.events[o] == int(np.sum(res.outcome == i))
+    n_fallback = K - res.events["ok"]
+    assert sum(res.events[f"fallback_{s}"] for s in FALLBACK_SOURCES) == n_fallback
+    assert res.metrics["fallbacks"] == n_fallback
+    assert res.metrics["deadline_misses"] == res.events["late"] + res.events["late_start"]
+    if res.clock == "simulated":
+        assert res.events["late_start"] == 0  # ticks start on time by construction
+    assert input_violation(res.command, res.v_max, res.w_max) == 0.0
+    assert np.all(np.isfinite(res.command))
+
+
+class Recorder:
+    """Wraps a controller and records each step's plan (to check the shifted fallback)."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.config = inner.config
+        self.reference = inner.reference
+        self.plans: dict[int, np.ndarray] = {}
+
+    def reset(self):
+        self.inner.reset()
+        self.plans.clear()
+
+    def set_max_iter(self, n):
+        self.inner.set_max_iter(n)
+
+    def fallback_command(self, t, pose=None):
+        return self.inner.fallback_command(t, pose)
+
+    def step(self, pose, t):
+        res = self.inner.step(pose, t)
+        if not res.fallback:
+            self.plans[int(round(t / self.config.dt))] = res.predicted_inputs.copy()
+        return res
+
+
+def test_budget_below_any_solve_makes_every_tick_late():
+    clock = SimulatedClock(overhead_us=100.0, per_iter_us=10.0)
+    loop = FixedRateLoop(_mpc(), clock=clock, budget=50e-6)  # < overhead + 1 iteration
+    res = loop.run(SCEN.pose0, 10.0)
+    K = 100
+    _check_accounting(res, K)
+    assert res.events["late"] == K
+    assert np.all(res.max_iter == 1)  # not even one iteration fits: cap at the minimum
+    # First tick: no plan yet, so the terminal law; later ticks shift the last usable plan.
+    assert res.outcome_names()[0] == "late"
+    assert res.events["fallback_terminal_law"] >= 1
+    assert res.events["fallback_feedforward"] == 0  # the pose was always finite
+
+
+def test_forced_late_ticks_apply_the_shifted_previous_plan():
+    late = {10: 1e6, 11: 1e6, 25: 1e6}  # extra modelled µs on chosen ticks
+    ctrl = Recorder(_mpc())
+    loop = FixedRateLoop(ctrl, clock=SimulatedClock(150.0, 5.0, extra_us=late), budget=0.01)
+    res = loop.run(SCEN.pose0, 5.0)
+    _check_accounting(res, 50)
+    assert [k for k, o in enumerate(res.outcome_names()) if o != "ok"] == [10, 11, 25]
+    assert res.events["late"] == 3 and res.events["fallback_shifted"] == 3
+    assert res.metrics["deadline_misses"] == 3
+    cfg = ctrl.config
+    for k in (10, 11, 25):
+        # The late solve of tick 10 is kept as the plan tick 11 shifts (documented policy).
+        expect = saturate(ctrl.plans[k - 1][1].copy(), cfg.v_max, cfg.w_max)
+        np.testing.assert_allclose(res.command[k], expect, rtol=0, atol=1e-12)
+    # Overruns: the 1 s of extra compute exceeds the 0.1 s period.
+    assert res.events["overruns"] == 3
+
+
+def test_simulated_clock_is_deterministic():
+    def run():
+        clk = SimulatedClock(150.0, 5.0, extra_us=lambda k: 1e5 if k % 7 == 3 else 0.0)
+        return FixedRateLoop(_mpc(), clock=clk, budget=0.01).run(SCEN.pose0, 4.0)
+
+    a, b = run(), run()
+    np.testing.assert_array_equal(a.command, b.command)
+    np.testing.assert_array_equal(a.outcome, b.outcome)
+    assert a.events["late"] == len([k for k in range(40) if k % 7 == 3])
+
+
+def test_injected_bad_measurements_never_stop_the_loop():
+    bad_ticks = set(range(3, 300, 7)) | {0}
+
+    def corrupt(k, t, pose):
+        if k in bad_ticks:
+            pose[k % 3] = np.nan if k % 2 else np.inf
+        return pose
+
+    loop = FixedRateLoop(_mpc(), measurement=corrupt)
+    res = loop.run(SCEN.pose0, SCEN.duration)
+    _check_accounting(res, 300)
+    assert res.events["bad_measurement"] == len(bad_ticks)
+    assert res.metrics["bad_measurements"] == len(bad_ticks)
+    names = res.outcome_names()
+    assert all(names[k] == "bad_measurement" for k in bad_ticks)
+    # Tick 0 has no plan and no pose: feed-forward. Later bad ticks shift the previous plan
+    # (the terminal law needs a pose).
+    assert res.source[0] == "feedforward"
+    assert all(res.source[k] == "shifted" for k in bad_ticks - {0})
+    assert res.metrics["final_position_error"] < 0.02  # still tracks (measured ~1e-5 m)
+
+
+def test_accounting_with_the_default_controller():
+    """Whatever the project's default terminal ingredients do (some solves may fail), every
+    tick is classified once, counted, and commanded inside U."""
+    ctrl = TrackingMPC(MPCConfig(**SCEN.config), SCEN.reference())
+    clock = SimulatedClock(150.0, 5.0, extra_us={4: 1e6, 9: 1e6})
+    res = FixedRateLoop(ctrl, clock=clock, budget=0.01).run(SCEN.pose0, 3.0)
+    _check_accounting(res, 30)
+    assert res.outcome_names()[4] == "late" and res.outcome_names()[9] == "late"
+
+
+def test_iteration_cap_from_budget():
+    clock = SimulatedClock(overhead_us=100.0, per_iter_us=10.0)
+    loop = FixedRateLoop(_mpc(), clock=clock, budget=400e-6, margin=1.0)
+    assert loop.iteration_budget.max_iter() == 30  # floor((400 - 100) / 10)
+    res = loop.run(SCEN.pose0, 5.0)
+    _check_accounting(res, 50)
+    assert np.all(res.max_iter == 30)
+    assert res.iterations.max() <= 30
+    assert res.events["late"] == 0  # the cap keeps every modelled step inside the budget
+    assert np.all(res.compute_us <= 400.0)
+
+
+def test_tight_iteration_cap_is_counted_as_iteration_limit():
+    clock = SimulatedClock(overhead_us=100.0, per_iter_us=10.0)
+    loop = FixedRateLoop(_mpc(), clock=clock, budget=160e-6, margin=1.0)  # cap = 6
+    res = loop.run(SCEN.pose0, 5.0)
+    _check_accounting(res, 50)
+    assert loop.iteration_budget.max_iter() == 6
+    assert res.events["iteration_limit"] > 0
+    assert res.events["late"] == 0
+    assert res.metrics["solver_failures"] == res.events["iteration_limit"]
+
+
+class ScriptedController:
+    """Returns scripted results to exercise every outcome class."""
+
+    def __init__(self, cfg, ref):
+        self.config, self.reference = cfg, ref
+        self.k = 0
+
+    def reset(self):
+        self.k = 0
+
+    def fallback_command(self, t, pose=None):
+        return np.array([0.1, 0.0]), "feedforward"
+
+    def step(self, pose, t):
+        k, self.k = self.k, self.k + 1
+        tm = {"total": 50.0, "solve": 20.0}
+        if k == 0:
+            return StepResult(u=np.array([0.2, 0.1]), status="solved", iterations=5, timings_us=tm)
+        if k == 1:  # a "solved" result whose command is garbage
+            return StepResult(
+                u=np.array([np.nan, 0.0]), status="solved", iterations=5, timings_us=tm
+            )
+        if k == 2:
+            return StepResult(
+                u=np.array([0.05, 0.0]),
+                status="primal infeasible",
+                status_val=-3,
+                iterations=40,
+                timings_us=tm,
+                fallback=True,
+                fallback_reason="solver status primal infeasible",
+                fallback_source="terminal_law",
+            )
+        if k == 3:
+            return StepResult(
+                u=np.array([0.05, 0.0]),
+                status="solved",
+                iterations=40,
+                timings_us=tm,
+                fallback=True,
+                fallback_reason="non-finite solution",
+                fallback_source="shifted",
+            )
+        if k == 4:  # outside U: projected
+            return StepResult(u=np.array([5.0, -7.0]), status="solved", iterations=5, timings_us=tm)
+        raise InputError("pose must be finite")
+
+
+def test_every_outcome_class_is_counted():
+    cfg = MPCConfig(**SCEN.config)
+    ctrl = ScriptedController(cfg, SCEN.reference())
+    res = FixedRateLoop(ctrl).run(SCEN.pose0, steps=6)
+    assert res.outcome_names() == [
+        "ok",
+        "unusable",
+        "solver_failure",
+        "unusable",
+        "ok",
+        "bad_measurement",
+    ]
+    _check_accounting(res, 6)
+    assert res.events["saturated"] == 1
+    np.testing.assert_allclose(res.command[4], [cfg.v_max, -cfg.w_max])
+    np.testing.assert_allclose(res.command[1], [0.1, 0.0])  # the safe command
+    assert res.events["fallback_terminal_law"] == 1 and res.events["fallback_shifted"] == 1
+    assert res.metrics["solver_failures"] == 3
+
+
+def test_iteration_budget_formula_and_adaptation():
+    ib = IterationBudget(1000.0, 200.0, 8.0, cap=400, margin=0.8, adapt=True, alpha=0.5)
+    assert ib.max_iter() == 75  # floor((800 - 200) / 8)
+    ib.update(overhead_us=400.0, solve_us=100.0, iterations=10)  # per-iteration 10 µs
+    assert ib.overhead_us == pytest.approx(300.0)
+    assert ib.per_iter_us == pytest.approx(9.0)
+    assert ib.max_iter() == 55  # floor((800 - 300) / 9)
+    ib.update(overhead_us=300.0, solve_us=500.0, iterations=5)  # short solve: cannot raise it
+    assert ib.per_iter_us == pytest.approx(9.0)
+    ib.update(overhead_us=1e5, solve_us=1e5, iterations=50)  # preempted: samples clipped at 2x
+    assert ib.overhead_us == pytest.approx(450.0)
+    assert ib.per_iter_us == pytest.approx(13.5)
+    ib.update(overhead_us=450.0, solve_us=20.0, iterations=4)  # short but cheap: may lower it
+    assert ib.per_iter_us == pytest.approx(0.5 * (13.5 + 5.0))
+    assert IterationBudget(100.0, 500.0, 8.0, cap=400).max_iter() == 1
+    assert IterationBudget(1e6, 0.0, 1.0, cap=400).max_iter() == 400
+    with pytest.raises(ConfigError):
+        IterationBudget(0.0, 1.0, 1.0, cap=10)
+
+
+def test_loop_drives_the_cascade():
+    res = FixedRateLoop(_mpc(), plant=DynamicPlant()).run(SCEN.pose0, 3.0)
+    _check_accounting(res, 30)
+    assert "max_velocity_tracking_error" in res.metrics
+    assert res.extras["velocity"].shape == (31, 2)
+    assert res.extras["loop_events"] == res.events
+
+
+def test_bad_settings():
+    with pytest.raises(ConfigError, match="period"):
+        FixedRateLoop(_mpc(), period=0.0)
+    with pytest.raises(ConfigError, match="clock"):
+        FixedRateLoop(_mpc(), clock="gps")
+    with pytest.raises(ConfigError, match="steps"):
+        FixedRateLoop(_mpc()).run(SCEN.pose0, steps=0)
+
+
+def test_wall_clock_short_run():
+    period, K = 0.02, 12
+    ctrl = _mpc(dt=period)
+    loop = FixedRateLoop(ctrl, clock=WallClock(spin_us=100.0), budget=0.015)
+    t0 = time.perf_counter()
+    res = loop.run(SCEN.pose0, steps=K)
+    elapsed = time.perf_counter() - t0
+    _check_accounting(res, K)
+    # Ticks are never early: tick K-1 starts at least (K-1) periods after tick 0.
+    assert elapsed >= (K - 1) * period
+    assert np.all(res.jitter_us >= 0)
+    assert np.all(np.isfinite(res.compute_us)) and np.all(res.compute_us > 0)
+    assert res.clock == "wall" and "jitter" in res.timing_us
+    assert loop.iteration_budget.per_iter_us > 0  # calibrated
+    assert np.all(res.max_iter >= 1)

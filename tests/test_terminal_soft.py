@@ -1,0 +1,144 @@
+"""Soft terminal constraint: the L1 penalty is exact (slack zero whenever the hard problem is
+feasible, because the penalty exceeds the hard problem's multipliers), and an active slack is
+reported.
+
+Independent tools: hard feasibility by an LP (HiGHS) on the QP's rows; exact solutions and
+multipliers of the soft and hard QPs by Clarabel (interior point), not OSQP. Data: the circle
+reference (v_r = w_r = 0.3) at t = 0 with the robot displaced along ``(-0.3, -0.3, -0.5)`` (the
+``circle`` scenario's start) by a factor, the certified set imposed.
+"""
+
+import numpy as np
+import pytest
+import qpsolvers
+import scipy.sparse as sp
+from scipy.optimize import linprog
+
+from qpmpc import ConstantTwist, MPCConfig, SolverSettings, TrackingMPC
+from qpmpc.terminal import CertifiedTerminalProvider
+
+DIRECTION = np.array([-0.3, -0.3, -0.5])
+
+
+class ImposedProvider(CertifiedTerminalProvider):
+    """The certified set imposed on every step (no activation rule)."""
+
+    def ingredients(self, v_r, w_r, p_hint=None):
+        ing = super().ingredients(v_r, w_r, None)
+        return self._padded[id(ing.source)][1]
+
+
+def _controller(penalty=1e3, solver=None):
+    cfg = MPCConfig(terminal_penalty=penalty, solver=solver or SolverSettings())
+    ctl = TrackingMPC(cfg, ConstantTwist(0.3, 0.3))
+    ctl.terminal = ImposedProvider(cfg)
+    return ctl
+
+
+def _loaded_qp(scale, penalty=1e3):
+    """The controller's QP for the displaced start, loaded by one (1-iteration) step."""
+    ctl = _controller(penalty, SolverSettings(max_iter=1))
+    ctl.step(scale * DIRECTION, 0.0)
+    return ctl.qp
+
+
+def _split(qp, hard):
+    P, q, A, lo, u = qp.matrices()
+    n, r = (qp.ix_s, qp.ir_slack) if hard else (qp.n, qp.n_con)
+    A = sp.csr_matrix(A)[:r, :n]
+    lo, u, q = lo[:r], u[:r], q[:n]
+    P = sp.csc_matrix(P)[:n, :n]
+    P = (P + P.T - sp.diags(P.diagonal())).tocsc()  # OSQP stores the upper triangle
+    eq = lo == u
+    ub = ~eq & np.isfinite(u)
+    lb = ~eq & np.isfinite(lo)
+    return P, q, A, lo, u, eq, ub, lb
+
+
+def _hard_feasible_lp(qp) -> bool:
+    """Is there a plan with zero slack? One HiGHS LP on the QP's rows."""
+    _, _, A, lo, u, eq, ub, lb = _split(qp, hard=True)
+    r = linprog(
+        np.zeros(A.shape[1]),
+        A_ub=sp.vstack([A[ub], -A[lb]]),
+        b_ub=np.concatenate([u[ub], -lo[lb]]),
+        A_eq=A[eq],
+        b_eq=lo[eq],
+        bounds=[(None, None)] * A.shape[1],
+        method="highs",
+    )
+    assert r.status in (0, 2), r.message
+    return r.status == 0
+
+
+def _clarabel(qp, hard):
+    """Exact solution of the hard or soft QP: ``(x, largest terminal-row multiplier)``."""
+    P, q, A, lo, u, eq, ub, lb = _split(qp, hard)
+    G = sp.vstack([A[ub], -A[lb]]).tocsc()
+    h = np.concatenate([u[ub], -lo[lb]])
+    sol = qpsolvers.solve_problem(
+        qpsolvers.Problem(P, q, G, h, A[eq].tocsc(), lo[eq]), solver="clarabel"
+    )
+    if not sol.found:
+        return None, np.nan
+    rows = np.flatnonzero(ub)
+    term = (rows >= qp.ir_term) & (rows < qp.ir_slack)
+    return sol.x, float(np.abs(sol.z[: ub.sum()][term]).max())
+
+
+@pytest.fixture(scope="module")
+def boundary_scale():
+    """The displacement factor beyond which the set cannot be reached (LP bisection)."""
+    lo, hi = 0.1, 2.0
+    assert _hard_feasible_lp(_loaded_qp(lo)) and not _hard_feasible_lp(_loaded_qp(hi))
+    for _ in range(25):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if _hard_feasible_lp(_loaded_qp(mid)) else (lo, mid)
+    return lo
+
+
+@pytest.mark.parametrize("frac", [0.1, 0.5, 0.9, 0.999, 1.001, 1.5, 3.0])
+def test_slack_is_zero_exactly_when_the_hard_problem_is_feasible(boundary_scale, frac):
+    qp = _loaded_qp(frac * boundary_scale)
+    feasible = _hard_feasible_lp(qp)
+    assert feasible == (frac < 1)
+    x_soft, _ = _clarabel(qp, hard=False)
+    slack = qp.slacks(x_soft).max()
+    if feasible:
+        x_hard, y = _clarabel(qp, hard=True)
+        # Multipliers grow towards the feasibility boundary (measured: 0.14, 2.2, 15 at 0.5, 0.9,
+        # 0.999) but stay far below the penalty 1e3: the L1 penalty is exact there.
+        assert y < 1e3 / 10, y
+        assert slack < 1e-7
+        # Same minimizer (to Clarabel's accuracy, ~1e-6 on the weakly determined last inputs).
+        np.testing.assert_allclose(x_soft[: qp.ix_s], x_hard, atol=1e-5)
+    else:
+        assert slack > 1e-6
+
+
+def test_a_penalty_below_the_multipliers_is_not_exact(boundary_scale):
+    """The test above can fail: below the multiplier the slack opens on a feasible problem."""
+    qp = _loaded_qp(0.9 * boundary_scale)
+    assert _hard_feasible_lp(qp)
+    _, y = _clarabel(qp, hard=True)
+    weak = _loaded_qp(0.9 * boundary_scale, penalty=0.3 * y)
+    x, _ = _clarabel(weak, hard=False)
+    assert weak.slacks(x).max() > 1e-4
+
+
+def test_controller_reports_the_slack(boundary_scale):
+    """OSQP in the controller: zero slack (within its resolution) when feasible, an active slack
+    reported otherwise. OSQP is slow whenever the terminal rows are active (hundreds to thousands
+    of iterations, hence the generous ``max_iter`` here and the provider's activation rule), and
+    at penalty 1e3 it does not converge at all on slack-active problems (the dual residual
+    cycles; 200 000 iterations are not enough where Clarabel needs ~20); at penalty 10 it does,
+    which is what the slack-active case uses."""
+    ok = _controller(solver=SolverSettings(max_iter=20_000))
+    res = ok.step(0.5 * boundary_scale * DIRECTION, 0.0)
+    tol = 10 * (ok.config.solver.eps_abs + ok.config.solver.eps_rel)
+    assert not res.fallback and not res.slack_active and res.slack_max <= tol
+    far = _controller(penalty=10.0, solver=SolverSettings(max_iter=20_000))
+    res = far.step(1.5 * boundary_scale * DIRECTION, 0.0)
+    assert not res.fallback and res.slack_active and res.slack_max > 0.01
+    x, _ = _clarabel(far.qp, hard=False)
+    assert res.slack_max == pytest.approx(far.qp.slacks(x).max(), rel=1e-3, abs=1e-4)
