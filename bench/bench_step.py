@@ -1,10 +1,12 @@
 """Per-stage timing of TrackingMPC.step on figure8 for several horizons.
 
 Runs the closed loop for ``--steps`` steps (after ``--warmup`` discarded ones) and reports median,
-p99 and max per stage. Baseline measured in the same run on the same states: a QP rebuilt and set
-up from scratch every step, solved cold (what a straightforward implementation does).
+p99 and max per stage, for a terminal preset (``--terminal none``: paper cost, no set; ``lqr``:
+the certified set, the default). Baseline (``none`` only), measured in the same run on the same
+states: the same QP rebuilt and set up from scratch every step, solved cold (what a
+straightforward implementation does).
 
-    python bench/bench_step.py [--horizons 10 20 40] [--steps 1200] [--json out.json]
+    python bench/bench_step.py [--horizons 10 20 40] [--steps 1200] [--terminal none|lqr] [--json F]
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ def _rebuild_baseline(cfg: MPCConfig, ref, poses: np.ndarray, times: np.ndarray)
         t0 = time.perf_counter_ns()
         r = ref.horizon(t, dt, N)
         A, B = discretize_reference(r[:N, 3], r[:N, 4], dt)
-        qp = TrackingQP(N, dt, cfg.Q, cfg.P, settings=cfg.solver)
+        qp = TrackingQP(N, dt, cfg.Q, cfg.P, settings=cfg.solver)  # no terminal rows
         qp.set_dynamics(A, B)
         qp.set_initial_error(tracking_error(q, r[0]))
         lo = np.stack([-r[:N, 3], -cfg.w_max - r[:N, 4]], axis=-1)
@@ -49,20 +51,22 @@ def _rebuild_baseline(cfg: MPCConfig, ref, poses: np.ndarray, times: np.ndarray)
     return out
 
 
-def run(horizons: list[int], steps: int, warmup: int) -> dict:
+def run(horizons: list[int], steps: int, warmup: int, terminal: str) -> dict:
     ref = Lemniscate(period=30.0, peak_speed=0.4)
     results = {}
     for N in horizons:
-        cfg = MPCConfig(horizon=N, terminal_cost="paper", terminal_set="none")
-        ctl = TrackingMPC(cfg, ref)
+        cfg = MPCConfig.from_terminal(terminal, horizon=N)
+        ctl = TrackingMPC(cfg, ref)  # builds the certified terminal sets up front
         sim = simulate(ctl, pose0=(-0.2, 0.2, 0.3), duration=(steps + warmup) * cfg.dt)
         sl = slice(warmup, None)
         row = {s: _stats(sim.stage_us[s][sl]) for s in STAGES[:-1]}
         row["total"] = _stats(sim.step_us[sl])
         row["iterations"] = _stats(sim.iterations[sl].astype(float))
-        base = _rebuild_baseline(cfg, ref, sim.pose[:-1][sl], sim.t[sl])
-        row["rebuild_baseline"] = _stats(base)
-        row["speedup_vs_rebuild_p50"] = row["rebuild_baseline"]["p50"] / row["total"]["p50"]
+        if terminal == "none":  # the baseline builds the same QP (paper cost, no terminal rows)
+            base = _rebuild_baseline(cfg, ref, sim.pose[:-1][sl], sim.t[sl])
+            row["rebuild_baseline"] = _stats(base)
+            row["speedup_vs_rebuild_p50"] = row["rebuild_baseline"]["p50"] / row["total"]["p50"]
+        row["fallbacks"] = int(sim.fallback[sl].sum())
         row["steps"] = int(sim.steps - warmup)
         results[N] = row
     return results
@@ -73,13 +77,15 @@ def main() -> None:
     ap.add_argument("--horizons", type=int, nargs="+", default=[10, 20, 40])
     ap.add_argument("--steps", type=int, default=1200)
     ap.add_argument("--warmup", type=int, default=50)
+    ap.add_argument("--terminal", default="none", help="terminal preset (as the CLI's --terminal)")
     ap.add_argument("--json")
     a = ap.parse_args()
     if a.steps < 1 or a.warmup < 0:
         ap.error("--steps must be >= 1 and --warmup >= 0")
-    res = run(a.horizons, a.steps, a.warmup)
+    res = run(a.horizons, a.steps, a.warmup, a.terminal)
     print(
-        f"TrackingMPC.step on figure8, {a.steps} steps after {a.warmup} warm-up, "
+        f"TrackingMPC.step on figure8, --terminal {a.terminal}, {a.steps} steps after "
+        f"{a.warmup} warm-up, "
         f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"{time.strftime('%Y-%m-%d')}"
     )
@@ -87,7 +93,7 @@ def main() -> None:
     hdr = (
         f"{'N':>3} | "
         + " | ".join(f"{s:>20}" for s in STAGES)
-        + f" | {'rebuild baseline':>20} | speedup | iters p50"
+        + f" | {'rebuild baseline':>20} | speedup | iters p50 | fallbacks"
     )
     print(hdr)
     print("-" * len(hdr))
@@ -95,13 +101,13 @@ def main() -> None:
         cells = [
             f"{row[s]['p50']:6.0f} /{row[s]['p99']:6.0f} /{row[s]['max']:6.0f}" for s in STAGES
         ]
-        b = row["rebuild_baseline"]
+        b = row.get("rebuild_baseline", {"p50": np.nan, "p99": np.nan, "max": np.nan})
         print(
             f"{N:>3} | "
             + " | ".join(f"{c:>20}" for c in cells)
             + f" | {b['p50']:6.0f} /{b['p99']:6.0f} /{b['max']:6.0f}"
-            + f" | {row['speedup_vs_rebuild_p50']:6.1f}x"
-            + f" | {row['iterations']['p50']:5.0f}"
+            + f" | {row.get('speedup_vs_rebuild_p50', np.nan):6.1f}x"
+            + f" | {row['iterations']['p50']:9.0f} | {row['fallbacks']:9d}"
         )
     if a.json:
         with open(a.json, "w") as fh:

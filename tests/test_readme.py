@@ -1,21 +1,25 @@
-"""The README's promises: its Python example runs and CI runs its test command verbatim."""
+"""The README's promises: its Python examples run and CI runs its test command verbatim."""
 
 import re
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
+PY_BLOCKS = re.findall(r"```python\n(.*?)```", README, flags=re.S)
 
 
-def _blocks(lang: str) -> list[str]:
-    return re.findall(rf"```{lang}\n(.*?)```", README, flags=re.S)
+def test_api_example_runs(capsys):
+    exec(compile(PY_BLOCKS[0], "README.md", "exec"), {})
+    assert "solved" in capsys.readouterr().out
 
 
-def test_python_example_runs(capsys):
-    code = _blocks("python")[0]
-    exec(compile(code, "README.md", "exec"), {})
-    out = capsys.readouterr().out
-    assert "solved" in out
+@pytest.mark.parametrize("i", range(1, len(PY_BLOCKS)))
+def test_other_examples_run(i):
+    if "NonlinearMPC" in PY_BLOCKS[i]:
+        pytest.importorskip("casadi")
+    exec(compile(PY_BLOCKS[i], f"README.md block {i}", "exec"), {})
 
 
 def test_ci_runs_the_readme_test_command():
