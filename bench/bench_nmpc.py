@@ -32,7 +32,6 @@ from qpmpc import (
     TrackingMPC,
     simulate,
 )
-from qpmpc.models import unicycle_step
 
 STARTS = {"gentle": (0.1, 0.2), "hard": (0.5, 1.2)}
 
@@ -61,20 +60,14 @@ VARIANTS = [
 ]
 
 
-def write_csv_reference(path: Path, duration: float = 40.0, h: float = 0.05) -> Path:
-    """The CSV reference of the tests (v and w both vary), ``t,x,y,theta,v,omega``."""
+def wavy_reference(duration: float = 40.0, h: float = 0.05) -> SampledReference:
+    """The CSV reference of the tests (v and w both vary), round-tripped through a CSV file."""
     t = np.arange(0.0, duration + h / 2, h)
-    v = 0.25 + 0.1 * np.sin(0.4 * t)
-    w = 0.5 * np.sin(0.3 * t)
-    q = np.zeros((t.size, 3))
-    q[0] = (0.5, -0.2, 0.3)
-    for i in range(t.size - 1):
-        q[i + 1] = unicycle_step(q[i], [(v[i] + v[i + 1]) / 2, (w[i] + w[i + 1]) / 2], h)
-    with open(path, "w") as fh:
-        fh.write("t,x,y,theta,v,omega\n")
-        for row in zip(t, q[:, 0], q[:, 1], q[:, 2], v, w, strict=True):
-            fh.write(",".join(f"{x:.12g}" for x in row) + "\n")
-    return path
+    ref = SampledReference.from_twists(
+        t, 0.25 + 0.1 * np.sin(0.4 * t), 0.5 * np.sin(0.3 * t), (0.5, -0.2, 0.3)
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        return SampledReference.from_csv(ref.to_csv(Path(tmp) / "wavy.csv"))
 
 
 def start_poses(ref, start: str, n_dir: int) -> list[tuple[float, float, float]]:
@@ -189,14 +182,12 @@ def main() -> None:
     a = ap.parse_args()
     if a.directions < 1 or a.duration <= 0 or a.scipy_runs < 0:
         ap.error("--directions >= 1, --duration > 0 and --scipy-runs >= 0 required")
-    with tempfile.TemporaryDirectory() as tmp:
-        csv = write_csv_reference(Path(tmp) / "wavy.csv")
-        refs = {
-            "circle": ConstantTwist(0.3, 0.3),
-            "figure8": Lemniscate(30.0, 0.4),
-            "csv": SampledReference.from_csv(csv),
-        }
-        rows = run(a.directions, a.duration, a.scipy_runs, refs, a.terminal)
+    refs = {
+        "circle": ConstantTwist(0.3, 0.3),
+        "figure8": Lemniscate(30.0, 0.4),
+        "csv": wavy_reference(),
+    }
+    rows = run(a.directions, a.duration, a.scipy_runs, refs, a.terminal)
     info = machine()
     print(
         f"# {info['date']}, {info['processor']} x{info['cpus']}, python {info['python']}, "

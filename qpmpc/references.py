@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ReferenceDataError
-from .models import unicycle_step
+from .models import arc_displacement, unicycle_step
 
 CSV_COLUMNS = ("t", "x", "y", "theta", "v", "omega")
 
@@ -243,6 +243,47 @@ class SampledReference(Reference):
     @property
     def t_end(self) -> float:
         return float(self._t[-1])
+
+    @classmethod
+    def from_twists(
+        cls,
+        t: np.ndarray,
+        v: np.ndarray,
+        omega: np.ndarray,
+        start: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        name: str = "twist-profile",
+    ) -> SampledReference:
+        """The reference a unicycle drives with the twist profile ``v (K,)``, ``omega (K,)``
+        [m/s, rad/s] at times ``t (K,)`` [s] from ``start``: each interval is the exact arc of
+        its mean end twist (:func:`held_twists`), so the poses are consistent with the twists."""
+        t = np.asarray(t, dtype=float)
+        v = np.asarray(v, dtype=float)
+        omega = np.asarray(omega, dtype=float)
+        if not (t.ndim == v.ndim == omega.ndim == 1 and t.size == v.size == omega.size > 1):
+            raise ReferenceDataError(
+                f"{name}: t, v, omega must be 1-D of one length >= 2, got shapes "
+                f"{t.shape}, {v.shape}, {omega.shape}"
+            )
+        h = np.diff(t)
+        if np.any(h < 0) or not np.all(np.isfinite(h)):
+            raise ReferenceDataError(f"{name}: t must be finite and non-decreasing")
+        vm, wm = 0.5 * (v[:-1] + v[1:]), 0.5 * (omega[:-1] + omega[1:])
+        d = arc_displacement(vm * h, wm * h, 1.0)  # body-frame arc of each interval
+        theta = start[2] + np.concatenate([[0.0], np.cumsum(d[:, 2])])
+        c, s = np.cos(theta[:-1]), np.sin(theta[:-1])
+        x = start[0] + np.concatenate([[0.0], np.cumsum(c * d[:, 0] - s * d[:, 1])])
+        y = start[1] + np.concatenate([[0.0], np.cumsum(s * d[:, 0] + c * d[:, 1])])
+        return cls(t, x, y, theta, v, omega, name=name)
+
+    def to_csv(self, path: str | Path) -> Path:
+        """Write the samples as a CSV with header ``t,x,y,theta,v,omega`` (readable by
+        :meth:`from_csv`)."""
+        path = Path(path)
+        rows = np.column_stack([self._t, self._data])
+        np.savetxt(
+            path, rows, delimiter=",", header=",".join(CSV_COLUMNS), comments="", fmt="%.12g"
+        )
+        return path
 
     @classmethod
     def from_csv(cls, path: str | Path) -> SampledReference:

@@ -18,15 +18,11 @@ import numpy as np
 import pytest
 
 from qpmpc import (
-    ConstantTwist,
-    Lemniscate,
     MPCConfig,
     NonlinearMPC,
-    SampledReference,
     TrackingMPC,
     simulate,
 )
-from qpmpc.models import unicycle_step
 
 pytest.importorskip("casadi")
 
@@ -34,32 +30,6 @@ DURATION = 10.0
 STARTS = {"gentle": (0.1, 0.2), "hard": (0.5, 1.2)}
 #: (offset direction from the reference heading [deg], sign of the heading offset)
 DIRECTIONS = {"left": (135.0, +1.0), "right": (225.0, -1.0)}
-
-
-def write_csv_reference(path, duration=25.0, h=0.05):
-    """A smooth time-varying reference (v and w both vary) written as CSV t,x,y,theta,v,omega."""
-    t = np.arange(0.0, duration + h / 2, h)
-    v = 0.25 + 0.1 * np.sin(0.4 * t)
-    w = 0.5 * np.sin(0.3 * t)
-    q = np.zeros((t.size, 3))
-    q[0] = (0.5, -0.2, 0.3)
-    for i in range(t.size - 1):  # exact arcs of the interval's mean twist
-        q[i + 1] = unicycle_step(q[i], [(v[i] + v[i + 1]) / 2, (w[i] + w[i + 1]) / 2], h)
-    with open(path, "w") as fh:
-        fh.write("t,x,y,theta,v,omega\n")
-        for row in zip(t, q[:, 0], q[:, 1], q[:, 2], v, w, strict=True):
-            fh.write(",".join(f"{x:.12g}" for x in row) + "\n")
-    return path
-
-
-@pytest.fixture(scope="module")
-def references(tmp_path_factory):
-    csv = write_csv_reference(tmp_path_factory.mktemp("ref") / "wavy.csv")
-    return {
-        "circle": ConstantTwist(0.3, 0.3),
-        "figure8": Lemniscate(30.0, 0.4),
-        "csv": SampledReference.from_csv(csv),
-    }
 
 
 @pytest.fixture(scope="module")

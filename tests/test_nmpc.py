@@ -14,7 +14,6 @@ from qpmpc import (
     MPCConfig,
     NonlinearMPC,
     ReferenceDataError,
-    SampledReference,
     SolverSettings,
     TrackingMPC,
     tracking_error,
@@ -27,36 +26,6 @@ from qpmpc.references import held_twists
 from qpmpc.terminal import TerminalIngredients, TerminalProvider
 
 rng = np.random.default_rng(21)
-
-
-def write_csv_reference(path, duration=25.0, h=0.05):
-    """A smooth time-varying reference (v and w both vary) written as CSV t,x,y,theta,v,omega."""
-    t = np.arange(0.0, duration + h / 2, h)
-    v = 0.25 + 0.1 * np.sin(0.4 * t)
-    w = 0.5 * np.sin(0.3 * t)
-    q = np.zeros((t.size, 3))
-    q[0] = (0.5, -0.2, 0.3)
-    for i in range(t.size - 1):  # exact arcs of the interval's mean twist
-        q[i + 1] = unicycle_step(q[i], [(v[i] + v[i + 1]) / 2, (w[i] + w[i + 1]) / 2], h)
-    with open(path, "w") as fh:
-        fh.write("t,x,y,theta,v,omega\n")
-        for row in zip(t, q[:, 0], q[:, 1], q[:, 2], v, w, strict=True):
-            fh.write(",".join(f"{x:.12g}" for x in row) + "\n")
-    return path
-
-
-@pytest.fixture(scope="module")
-def csv_reference(tmp_path_factory):
-    path = write_csv_reference(tmp_path_factory.mktemp("ref") / "wavy.csv")
-    return SampledReference.from_csv(path)
-
-
-def _references(csv_ref):
-    return {
-        "circle": ConstantTwist(0.3, 0.3),
-        "figure8": Lemniscate(30.0, 0.4),
-        "csv": csv_ref,
-    }
 
 
 BEHIND_LEFT = np.deg2rad(135.0)  # offset direction from the reference heading
@@ -106,7 +75,7 @@ def _assert_backends_agree(cfg, ref, starts, times, u_tol=1e-5):
 
 @pytest.mark.parametrize("name", ["circle", "figure8", "csv"])
 @pytest.mark.parametrize("start", ["gentle", "hard"])
-def test_backends_reach_the_same_optimum(name, start, csv_reference):
+def test_backends_reach_the_same_optimum(name, start, references):
     """IPOPT (tol 1e-10, multiple shooting) and SLSQP (ftol 1e-15, single shooting) from the same
     guess, at two sampled times. Tolerance: the condensed Hessian is >= 2 dt P ~ 0.04 in the
     inputs, so |df| ~ 1e-15 bounds SLSQP's input error by ~sqrt(2e-15/0.04) ~ 2e-7 and IPOPT's
@@ -114,7 +83,7 @@ def test_backends_reach_the_same_optimum(name, start, csv_reference):
     leaves margin (measured <= 3e-7)."""
     pytest.importorskip("casadi")
     cfg = MPCConfig.from_terminal("none")
-    _assert_backends_agree(cfg, _references(csv_reference)[name], [start], (0.0, 7.3))
+    _assert_backends_agree(cfg, references[name], [start], (0.0, 7.3))
 
 
 @pytest.mark.parametrize("terminal_set", ["lqr", "paper"])

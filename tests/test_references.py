@@ -154,3 +154,20 @@ def test_held_twists_reproduce_the_reference_motion():
     err_left = tracking_error(unicycle_step(r[:-1, :3], r[:-1, 3:5], 0.1), r[1:])
     # Second order in dt against first order: about two orders of magnitude smaller.
     assert np.abs(err_mean).max() < 1e-4 < np.abs(err_left).max()
+
+
+def test_from_twists_matches_stepping_the_unicycle_and_csv_roundtrip(tmp_path):
+    t = np.arange(0.0, 5.0 + 1e-9, 0.05)
+    v, w = 0.25 + 0.1 * np.sin(0.4 * t), 0.5 * np.sin(0.3 * t)
+    ref = SampledReference.from_twists(t, v, w, (0.5, -0.2, 0.3))
+    q = np.array([0.5, -0.2, 0.3])
+    for i in range(t.size - 1):  # independent: sequential exact arcs of each interval's mean twist
+        q = unicycle_step(q, [(v[i] + v[i + 1]) / 2, (w[i] + w[i + 1]) / 2], 0.05)
+    np.testing.assert_allclose(ref.at([t[-1]])[0, :3], q, atol=1e-12)
+    back = SampledReference.from_csv(ref.to_csv(tmp_path / "r.csv"))
+    tt = np.linspace(0, 6, 301)
+    np.testing.assert_allclose(back.at(tt), ref.at(tt), atol=1e-10)
+    with pytest.raises(ReferenceDataError, match="1-D of one length"):
+        SampledReference.from_twists(t, v[:-1], w)
+    with pytest.raises(ReferenceDataError, match="non-decreasing"):
+        SampledReference.from_twists(t[::-1], v, w)

@@ -1,0 +1,26 @@
+"""Shared fixtures: the three references the NMPC comparisons run on."""
+
+import numpy as np
+import pytest
+
+from qpmpc import ConstantTwist, Lemniscate, SampledReference
+
+
+def wavy_reference(tmp_dir, duration: float = 25.0, h: float = 0.05) -> SampledReference:
+    """A smooth time-varying reference (v and w both vary), written to and read back from CSV so
+    that the CSV path is what the comparisons exercise."""
+    t = np.arange(0.0, duration + h / 2, h)
+    ref = SampledReference.from_twists(
+        t, 0.25 + 0.1 * np.sin(0.4 * t), 0.5 * np.sin(0.3 * t), (0.5, -0.2, 0.3)
+    )
+    return SampledReference.from_csv(ref.to_csv(tmp_dir / "wavy.csv"))
+
+
+@pytest.fixture(scope="session")
+def references(tmp_path_factory):
+    """``{"circle", "figure8", "csv"}`` references of the comparison tests."""
+    return {
+        "circle": ConstantTwist(0.3, 0.3),
+        "figure8": Lemniscate(30.0, 0.4),
+        "csv": wavy_reference(tmp_path_factory.mktemp("ref")),
+    }
