@@ -45,6 +45,19 @@ def validate_time(t) -> float:
     return tf
 
 
+def sample_reference(
+    reference: Reference, pose, t, dt: float, N: int, out: np.ndarray
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """Validated ``pose (3,)`` and ``t`` [s], and the reference over the horizon written into
+    ``out (N+1, 5)``; :class:`InputError` on bad input or a non-finite reference sample."""
+    q = validate_pose(pose)
+    t = validate_time(t)
+    ref = reference.horizon(t, dt, N, out=out)
+    if not np.all(np.isfinite(ref)):
+        raise InputError(f"reference is not finite at t={t:g} s")
+    return q, t, ref
+
+
 def saturate(u: np.ndarray, v_max: float, w_max: float) -> np.ndarray:
     """Project ``u = (v, w)`` (2,) onto ``U`` in place; NaN becomes 0, so the result is in ``U``."""
     v, w = float(u[0]), float(u[1])
@@ -191,15 +204,10 @@ class TrackingMPC:
         :meth:`fallback_command` to obtain a safe command in that case).
         """
         t0 = _ns()
-        q = validate_pose(pose)
-        t = validate_time(t)
         cfg = self.config
         N, dt = cfg.horizon, cfg.dt
         timings: dict[str, float] = {}
-
-        ref = self.reference.horizon(t, dt, N, out=self._ref)
-        if not np.all(np.isfinite(ref)):
-            raise InputError(f"reference is not finite at t={t:g} s")
+        q, t, ref = sample_reference(self.reference, pose, t, dt, N, self._ref)
         t1 = _ns()
         timings["reference"] = (t1 - t0) * 1e-3
 

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import MPCConfig
-from .controller import saturate, validate_pose, validate_time
+from .controller import sample_reference, saturate, validate_time
 from .errors import ConfigError, InputError, QpmpcError
 from .lqr import LQRCache
 from .models import tracking_error
@@ -577,14 +577,10 @@ class NonlinearMPC:
     def step(self, pose, t: float) -> StepResult:
         """Command for the measured ``pose (3,)`` = (x, y [m], theta [rad]) at time ``t`` [s]."""
         t0 = _ns()
-        q = validate_pose(pose)
-        t = validate_time(t)
         cfg = self.config
         N, dt = cfg.horizon, cfg.dt
         timings: dict[str, float] = {}
-        ref = self.reference.horizon(t, dt, N, out=self._ref)
-        if not np.all(np.isfinite(ref)):
-            raise InputError(f"reference is not finite at t={t:g} s")
+        q, t, ref = sample_reference(self.reference, pose, t, dt, N, self._ref)
         t1 = _ns()
         timings["reference"] = (t1 - t0) * 1e-3
 
