@@ -233,6 +233,35 @@ def verify_polytope(
     one, within = simulate_terminal_law(
         X, contains, K, P_f, cfg.Q, cfg.P, v_r, w_r, cfg.v_max, cfg.w_max, cfg.dt, horizon_s
     )
+    return _report(
+        mode,
+        v_r,
+        w_r,
+        cfg,
+        K,
+        P_f,
+        Ha,
+        ha,
+        X,
+        one,
+        within,
+        horizon_s,
+        interior_samples=n,
+        boundary_samples=n_b,
+        vertices=len(V),
+        rows=len(ha),
+        volume=polytope_volume(V),
+        extent=np.abs(V).max(axis=0).tolist(),
+        region="polytope {H p <= h}",
+        seed=int(seed),
+        time_s=time.perf_counter() - t0,
+    )
+
+
+def _report(
+    mode, v_r, w_r, cfg, K, P_f, H, h, X, one: dict, within: dict, horizon_s: float, **extra
+) -> TerminalVerification:
+    """The fields every verification reports; ``certified`` only when every count is zero."""
     ok = all(v == 0 for v in one.values()) and all(v == 0 for v in within.values())
     return TerminalVerification(
         mode=mode,
@@ -243,10 +272,10 @@ def verify_polytope(
         dt=cfg.dt,
         Q=np.diag(cfg.Q).tolist(),
         P=np.diag(cfg.P).tolist(),
-        K=K.tolist(),
-        P_f=P_f.tolist(),
-        H=Ha.tolist(),
-        h=ha.tolist(),
+        K=np.asarray(K).tolist(),
+        P_f=np.asarray(P_f).tolist(),
+        H=np.asarray(H).tolist(),
+        h=np.asarray(h).tolist(),
         samples=len(X),
         left_set=within["left_set"],
         input_violations=within["input_violations"],
@@ -254,15 +283,7 @@ def verify_polytope(
         certified=ok,
         one_step=one,
         horizon_s=float(horizon_s),
-        interior_samples=n,
-        boundary_samples=n_b,
-        vertices=len(V),
-        rows=len(ha),
-        volume=polytope_volume(V),
-        extent=np.abs(V).max(axis=0).tolist(),
-        region="polytope {H p <= h}",
-        seed=int(seed),
-        time_s=time.perf_counter() - t0,
+        **extra,
     )
 
 
@@ -344,15 +365,16 @@ def _verify_paper(
     P_f = 0.5 * np.eye(3)
     rng = np.random.default_rng(seed)
     X = sample_omega(n, v_r, w_r, cfg.v_max, cfg.w_max, k1, k2, rng)
-    pieces, verts = {}, []
-    for pc in PIECES:
-        H, h = piece_polyhedron(pc, v_r, w_r, cfg.v_max, cfg.w_max, k1, k2)
+    pieces, verts, vol = {}, [], 0.0
+    polys = [piece_polyhedron(pc, v_r, w_r, cfg.v_max, cfg.w_max, k1, k2) for pc in PIECES]
+    for pc, (H, h) in zip(PIECES, polys, strict=True):
         pieces[f"{'+' if pc[0] > 0 else '-'}{'+' if pc[1] > 0 else '-'}"] = {
             "H": H.tolist(),
             "h": h.tolist(),
         }
         # Vertices of the (closed) piece, moved a hair towards its centroid: Omega is open.
         V = _polyhedron_vertices(H, h)
+        vol += polytope_volume(V)  # the pieces' inner polyhedra: a lower bound on Omega's volume
         c = V.mean(axis=0)
         verts.append(V + 1e-6 * (c - V))
     Vall = np.vstack(verts)
@@ -371,33 +393,20 @@ def _verify_paper(
         + ((X @ cfg.Q) * X).sum(-1)
         + ((ue @ cfg.P) * ue).sum(-1)
     )
-    ok = all(v == 0 for v in one.values()) and all(v == 0 for v in within.values())
-    H0, h0 = piece_polyhedron(PIECES[0], v_r, w_r, cfg.v_max, cfg.w_max, k1, k2)
-    # Size: the pieces' inner polyhedra (a lower bound on Omega's volume).
-    vol = 0.0
-    for pc in PIECES:
-        Hp, hp = piece_polyhedron(pc, v_r, w_r, cfg.v_max, cfg.w_max, k1, k2)
-        vol += polytope_volume(_polyhedron_vertices(Hp, hp))
-    return TerminalVerification(
-        mode="paper",
-        v_r=v_r,
-        w_r=w_r,
-        v_max=cfg.v_max,
-        w_max=cfg.w_max,
-        dt=cfg.dt,
-        Q=np.diag(cfg.Q).tolist(),
-        P=np.diag(cfg.P).tolist(),
-        K=K.tolist(),
-        P_f=P_f.tolist(),
-        H=H0.tolist(),
-        h=h0.tolist(),
-        samples=len(X),
-        left_set=within["left_set"],
-        input_violations=within["input_violations"],
-        decrease_violations=within["decrease_violations"],
-        certified=ok,
-        one_step=one,
-        horizon_s=float(horizon_s),
+    H0, h0 = polys[0]
+    return _report(
+        "paper",
+        v_r,
+        w_r,
+        cfg,
+        K,
+        P_f,
+        H0,
+        h0,
+        X,
+        one,
+        within,
+        horizon_s,
         interior_samples=n,
         boundary_samples=0,
         vertices=len(Vall),
