@@ -52,11 +52,10 @@ import numpy as np
 from .controller import saturate, validate_pose
 from .errors import ConfigError, InputError
 from .metrics import percentiles_us
-from .models import tracking_error
 from .plants import KinematicPlant
 from .qp import OSQP_MAX_ITER
 from .result import STAGES
-from .simulation import SimulationResult, compute_metrics
+from .simulation import SimulationResult, summarize_run
 
 _ns = time.perf_counter_ns
 
@@ -480,27 +479,24 @@ class FixedRateLoop:
             if progress is not None:
                 progress(k + 1, K)
 
-        ref = ctrl.reference.at(np.append(t, t0 + K * T))
-        error = tracking_error(pose, ref)
         fallback = outcome != _OK
         failures = np.isin(outcome, (_ITER, _FAIL, _UNUSABLE))
-        metrics = compute_metrics(
-            error,
-            command,
-            ref,
-            cfg.Q,
-            cfg.P,
+        ref, error, metrics, timing = summarize_run(
+            ctrl.reference,
+            cfg,
+            plant,
+            t,
             T,
-            v_max,
-            w_max,
-            fallbacks=int(fallback.sum()),
-            solver_failures=int(failures.sum()),
-            deadline_misses=counts["late"] + late_start,
+            pose,
+            command,
+            fallback,
+            failures,
+            counts["late"] + late_start,
+            step_us,
+            stage_us,
         )
         metrics["bad_measurements"] = counts["bad_measurement"]
         metrics["overruns"] = int(overrun.sum())
-        if hasattr(plant, "metrics"):
-            metrics.update(plant.metrics(t, T))
         events = dict(counts)
         events.update({f"fallback_{s}": n for s, n in src_counts.items()})
         events["overruns"] = int(overrun.sum())
@@ -508,14 +504,8 @@ class FixedRateLoop:
         events["saturated"] = saturated
         if isinstance(clock, WallClock):
             events["resyncs"] = clock.resyncs
-        timing = {
-            "step": percentiles_us(step_us),
-            "compute": percentiles_us(compute),
-            "jitter": percentiles_us(jitter),
-        }
-        for s, arr in stage_us.items():
-            if np.any(np.isfinite(arr)):
-                timing[s] = percentiles_us(arr)
+        timing["compute"] = percentiles_us(compute)
+        timing["jitter"] = percentiles_us(jitter)
         extras = dict(plant.log()) if hasattr(plant, "log") else {}
         extras["loop_events"] = events
         extras["outcome"] = [OUTCOMES[i] for i in outcome]

@@ -79,6 +79,47 @@ def compute_metrics(
     }
 
 
+def summarize_run(
+    reference: Reference,
+    cfg,
+    plant,
+    t: np.ndarray,
+    dt: float,
+    pose: np.ndarray,
+    command: np.ndarray,
+    fallback: np.ndarray,
+    solver_failure: np.ndarray,
+    deadline_misses: int,
+    step_us: np.ndarray,
+    stage_us: dict,
+) -> tuple[np.ndarray, np.ndarray, dict, dict]:
+    """The end of a closed-loop run: reference ``(K+1, 5)`` and error ``(K+1, 3)`` at the pose
+    times, the ``metrics`` (plus the plant's own, if it has ``metrics(t, dt)``) and the timing
+    percentiles of the step and of every stage that was measured."""
+    ref = reference.at(np.append(t, t[-1] + dt))
+    error = tracking_error(pose, ref)
+    metrics = compute_metrics(
+        error,
+        command,
+        ref,
+        cfg.Q,
+        cfg.P,
+        dt,
+        cfg.v_max,
+        cfg.w_max,
+        fallbacks=int(fallback.sum()),
+        solver_failures=int(solver_failure.sum()),
+        deadline_misses=deadline_misses,
+    )
+    if hasattr(plant, "metrics"):
+        metrics.update(plant.metrics(t, dt))
+    timing = {"step": percentiles_us(step_us)}
+    for s, arr in stage_us.items():
+        if np.any(np.isfinite(arr)):
+            timing[s] = percentiles_us(arr)
+    return ref, error, metrics, timing
+
+
 def simulate(
     controller,
     reference: Reference | None = None,
@@ -136,26 +177,9 @@ def simulate(
         pose[k + 1] = plant.advance(command[k], t[k], dt)
         if progress is not None:
             progress(k + 1, K)
-    ref = reference.at(np.append(t, t0 + K * dt))
-    error = tracking_error(pose, ref)
-    metrics = compute_metrics(
-        error,
-        command,
-        ref,
-        cfg.Q,
-        cfg.P,
-        dt,
-        cfg.v_max,
-        cfg.w_max,
-        fallbacks=int(fallback.sum()),
-        solver_failures=int(solver_failure.sum()),
+    ref, error, metrics, timing = summarize_run(
+        reference, cfg, plant, t, dt, pose, command, fallback, solver_failure, 0, step_us, stage_us
     )
-    if hasattr(plant, "metrics"):
-        metrics.update(plant.metrics(t, dt))
-    timing = {"step": percentiles_us(step_us)}
-    for s, arr in stage_us.items():
-        if np.any(np.isfinite(arr)):
-            timing[s] = percentiles_us(arr)
     stage_us = {s: a for s, a in stage_us.items() if np.any(np.isfinite(a))}
     return SimulationResult(
         t=t,
