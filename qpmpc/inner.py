@@ -78,8 +78,11 @@ class _InnerBase:
         self.int_v = 0.0
         self.int_w = 0.0
 
-    def _wheels(self, fv: float, fw: float) -> tuple[float, float, bool]:
-        """``tau = Bbar^-1 (fv, fw)`` clipped to ``+-tau_max``; third value: saturated?"""
+    def _wheels(
+        self, fv: float, fw: float, ev: float, ew: float, h: float
+    ) -> tuple[float, float]:
+        """``tau = Bbar^-1 (fv, fw)`` clipped to ``+-tau_max``; the error integral advances by
+        ``h (ev, ew)`` only while no wheel saturates (clamping anti-windup)."""
         tR = self._half_r * (fv + fw * self._inv_b)
         tL = self._half_r * (fv - fw * self._inv_b)
         lim = self.tau_max
@@ -90,7 +93,10 @@ class _InnerBase:
         if tL > lim or tL < -lim:
             tL = lim if tL > 0 else -lim
             sat = True
-        return tR, tL, sat
+        if not sat:
+            self.int_v += h * ev
+            self.int_w += h * ew
+        return tR, tL
 
     def torque(
         self, v: float, w: float, vc: float, wc: float, dvc: float, dwc: float, h: float
@@ -158,11 +164,7 @@ class SlidingModeInner(_InnerBase):
         cw = nm.c * w
         fv = nm.m_v * (dvc - lv * ev) - cw * w - self.kd[0] * sv - self.ks[0] * qv
         fw = nm.m_w * (dwc - lw * ew) + cw * v - self.kd[1] * sw - self.ks[1] * qw
-        tR, tL, sat = self._wheels(fv, fw)
-        if not sat:
-            self.int_v += h * ev
-            self.int_w += h * ew
-        return tR, tL
+        return self._wheels(fv, fw, ev, ew, h)
 
     def describe(self) -> dict:
         return {
@@ -203,11 +205,7 @@ class ComputedTorquePD(_InnerBase):
         cw = nm.c * w
         fv = nm.m_v * dvc - cw * w - self.kd[0] * ev - self.kp[0] * self.int_v
         fw = nm.m_w * dwc + cw * v - self.kd[1] * ew - self.kp[1] * self.int_w
-        tR, tL, sat = self._wheels(fv, fw)
-        if not sat:
-            self.int_v += h * ev
-            self.int_w += h * ew
-        return tR, tL
+        return self._wheels(fv, fw, ev, ew, h)
 
     def describe(self) -> dict:
         return {
