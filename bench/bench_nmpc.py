@@ -1,14 +1,21 @@
 """Linearized MPC against the full NMPC: closed-loop cost ratio and step time, in the same run.
 
-For each scenario (``circle``, ``figure8``, a CSV reference written to a temp dir) and start
+For each scenario (``circle``, ``figure8``, a CSV reference written to a temp dir, ``piecewise``:
+lines and arcs whose twist switches between samples) and start
 (gentle: 0.1 m off, 0.2 rad turned; hard: 0.5 m off, 1.2 rad turned) the robot starts from
 ``--directions`` directions around the reference pose, turned each way; every controller runs the
 same ``--duration`` s closed loop on the kinematic plant. Reported per (controller, scenario,
 start): closed-loop cost ratio to the CasADi NMPC (mean and range over the starts) and the step
 time (median, p99 over all steps) [us]. The SciPy NMPC backend is timed on one start per scenario
-(``--scipy-runs``), as it is ~20x slower.
+(``--scipy-runs``), as it is ~20x slower. ``--independent`` adds the independent NMPC of the tests
+(``tests/independent_nmpc.py``: own error ODE by RK4, stage cost at the sample-time twist,
+``V_f = 0.5|p|^2``; meaningful with ``--terminal none``), timed in its own closed loop.
 
-    python bench/bench_nmpc.py [--directions 8] [--duration 10] [--terminal none] [--json out.json]
+    python bench/bench_nmpc.py [--directions 8] [--duration 10] [--terminal none] [--independent]
+                               [--json out.json]
+
+Run it with ``OPENBLAS_NUM_THREADS=1``: a step works on tiny matrices, where BLAS threads only add
+synchronization (it distorts the frozen-ZOH model's ``expm`` most).
 """
 
 from __future__ import annotations
@@ -18,7 +25,9 @@ import datetime as dt
 import json
 import os
 import platform
+import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +37,7 @@ from qpmpc import (
     Lemniscate,
     MPCConfig,
     NonlinearMPC,
+    PiecewiseTwist,
     SampledReference,
     TrackingMPC,
     simulate,
@@ -70,6 +80,39 @@ def wavy_reference(duration: float = 40.0, h: float = 0.05) -> SampledReference:
         return SampledReference.from_csv(ref.to_csv(Path(tmp) / "wavy.csv"))
 
 
+#: Segments (duration [s], v [m/s], w [rad/s]) of the piecewise reference (as the tests').
+PIECEWISE = (
+    (1.233, 2.071, 1.707, 2.561, 1.383, 2.189, 1.937, 3.0),
+    (0.3, 0.2, 0.4, 0.15, 0.35, 0.25, 0.3, 0.2),
+    (0.0, 0.8, -0.4, 0.8, 0.0, -0.8, 0.4, 0.0),
+)
+
+
+def independent_run(ref, breaks, pose, duration: float) -> tuple[float, np.ndarray]:
+    """Closed-loop metric and step times [us] of the tests' independent NMPC."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from independent_nmpc import IndependentNMPC
+
+    from qpmpc.metrics import stage_costs
+    from qpmpc.models import tracking_error, unicycle_step
+
+    ctl = IndependentNMPC(ref, breaks=breaks)
+    cfg, K = ctl.config, int(round(duration / 0.1))
+    t = cfg.dt * np.arange(K)
+    q = np.empty((K + 1, 3))
+    u = np.empty((K, 2))
+    us = np.empty(K)
+    q[0] = pose
+    for k in range(K):  # the closed loop
+        t0 = time.perf_counter()
+        u[k] = ctl.step(q[k], t[k]).u
+        us[k] = (time.perf_counter() - t0) * 1e6
+        q[k + 1] = unicycle_step(q[k], u[k], cfg.dt)
+    r = ref.at(t)
+    cost = stage_costs(tracking_error(q[:-1], r), u, r, cfg.Q, cfg.P, cfg.dt).sum()
+    return float(cost), us
+
+
 def start_poses(ref, start: str, n_dir: int) -> list[tuple[float, float, float]]:
     """``n_dir`` offset directions (from behind-left round), each turned +/- the start's angle."""
     r0 = ref.at([0.0])[0]
@@ -82,21 +125,36 @@ def start_poses(ref, start: str, n_dir: int) -> list[tuple[float, float, float]]
     return poses
 
 
-def run(n_dir: int, duration: float, scipy_runs: int, refs: dict, terminal: str) -> list[dict]:
+def run(
+    n_dir: int,
+    duration: float,
+    scipy_runs: int,
+    refs: dict,
+    terminal: str,
+    independent: bool = False,
+    breaks: dict | None = None,
+) -> list[dict]:
     cfg = MPCConfig.from_terminal(terminal)
     rows = []
+    labels = [(k, c, lin) for k, c, lin, _ in VARIANTS]
+    if independent:
+        labels.append(("independent", "independent NMPC (tests)", "exact ODE, RK4"))
     for name, ref in refs.items():
         for start in STARTS:
             poses = start_poses(ref, start, n_dir)
-            costs = {k: [] for k, *_ in VARIANTS}
-            steps = {k: [] for k, *_ in VARIANTS}
+            costs = {k: [] for k, *_ in labels}
+            steps = {k: [] for k, *_ in labels}
             for pose in poses:
                 for key, _, _, make in VARIANTS:
                     res = simulate(make(cfg, ref), ref, pose, duration)
                     costs[key].append(res.metrics["cost"])
                     steps[key].append(res.step_us)
+                if independent:
+                    cost, us = independent_run(ref, (breaks or {}).get(name, ()), pose, duration)
+                    costs["independent"].append(cost)
+                    steps["independent"].append(us)
             base = np.array(costs["nmpc"])
-            for key, ctl, lin, _ in VARIANTS:
+            for key, ctl, lin in labels:
                 ratio = np.array(costs[key]) / base
                 us = np.concatenate(steps[key])
                 rows.append(
@@ -178,6 +236,9 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=10.0, help="closed-loop run length [s]")
     ap.add_argument("--scipy-runs", type=int, default=1, help="runs of the SciPy NMPC per case")
     ap.add_argument("--terminal", default="none", help="terminal preset (as the CLI's --terminal)")
+    ap.add_argument(
+        "--independent", action="store_true", help="add the tests' independent NMPC (CasADi)"
+    )
     ap.add_argument("--json", help="write the rows and machine info here")
     a = ap.parse_args()
     if a.directions < 1 or a.duration <= 0 or a.scipy_runs < 0:
@@ -186,8 +247,10 @@ def main() -> None:
         "circle": ConstantTwist(0.3, 0.3),
         "figure8": Lemniscate(30.0, 0.4),
         "csv": wavy_reference(),
+        "piecewise": PiecewiseTwist(*PIECEWISE),
     }
-    rows = run(a.directions, a.duration, a.scipy_runs, refs, a.terminal)
+    breaks = {"piecewise": np.cumsum(PIECEWISE[0])}
+    rows = run(a.directions, a.duration, a.scipy_runs, refs, a.terminal, a.independent, breaks)
     info = machine()
     print(
         f"# {info['date']}, {info['processor']} x{info['cpus']}, python {info['python']}, "

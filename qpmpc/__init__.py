@@ -6,7 +6,7 @@ The public API is re-exported here; see the README for an example.
 from .baselines import LQRLaw, PaperTerminalLaw
 from .cascade import DynamicPlant
 from .config import MPCConfig, SolverSettings
-from .controller import TrackingMPC, saturate
+from .controller import TrackingMPC
 from .discretization import continuous_linearization, discretize_reference, zoh_expm
 from .dynamics import (
     ConstantDisturbance,
@@ -18,6 +18,7 @@ from .dynamics import (
 )
 from .errors import ConfigError, InputError, QpmpcError, ReferenceDataError
 from .inner import ComputedTorquePD, NominalModel, SlidingModeInner
+from .linearization import LinearizationSettings
 from .loop import FixedRateLoop, IterationBudget, LoopResult, SimulatedClock, WallClock
 from .lqr import LQRSolution, lqr_for_twist
 from .models import (
@@ -31,10 +32,12 @@ from .models import (
 )
 from .nmpc import NLPSolution, NonlinearMPC
 from .plants import KinematicPlant
-from .references import ConstantTwist, Lemniscate, Reference, SampledReference
-from .result import StepResult
+from .references import ConstantTwist, Lemniscate, PiecewiseTwist, Reference, SampledReference
+from .result import FallbackReason, FallbackSource, SolverStatus, StepResult
+from .saturation import saturate
 from .scenarios import SCENARIOS, Scenario, get_scenario
 from .simulation import SimulationResult, simulate
+from .stage import StageData
 from .terminal import (
     CertifiedTerminalProvider,
     PaperRegionProvider,
@@ -42,7 +45,9 @@ from .terminal import (
     TerminalProvider,
     make_terminal_provider,
 )
-from .terminal_sets import CertifiedSet, CertifiedSetCache, SetParams, TwistCell
+from .terminal_cache import CertifiedSetCache
+from .terminal_cell import CertifiedSet, SetParams, TwistCell
+from .terminal_store import TerminalSetStore
 from .verify import TerminalVerification, verify_polytope, verify_terminal
 
 __version__ = "0.1.0"
@@ -53,12 +58,14 @@ __all__ = [
     "InputError",
     "KinematicPlant",
     "LQRLaw",
+    "LinearizationSettings",
     "LQRSolution",
     "Lemniscate",
     "MPCConfig",
     "NLPSolution",
     "NonlinearMPC",
     "PaperTerminalLaw",
+    "PiecewiseTwist",
     "QpmpcError",
     "Reference",
     "ReferenceDataError",
@@ -68,6 +75,10 @@ __all__ = [
     "SimulationResult",
     "SolverSettings",
     "StepResult",
+    "StageData",
+    "FallbackReason",
+    "FallbackSource",
+    "SolverStatus",
     "TerminalIngredients",
     "TerminalProvider",
     "TrackingMPC",
@@ -87,7 +98,7 @@ __all__ = [
     "zoh_expm",
 ]
 
-# Robot dynamics, inner loop, cascade plant and fixed-rate loop (issue 4).
+# Robot dynamics, inner loop, cascade plant and fixed-rate loop.
 __all__ += [
     "ComputedTorquePD",
     "ConstantDisturbance",
@@ -106,13 +117,14 @@ __all__ += [
     "WallClock",
 ]
 
-# Terminal ingredients: certified LQR set, the paper's region, the verifier (issue 3).
+# Terminal ingredients: certified LQR set, the paper's region, the verifier.
 __all__ += [
     "CertifiedSet",
     "CertifiedSetCache",
     "CertifiedTerminalProvider",
     "PaperRegionProvider",
     "SetParams",
+    "TerminalSetStore",
     "TerminalVerification",
     "TwistCell",
     "make_terminal_provider",

@@ -2,21 +2,26 @@
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
 
 from .config import MPCConfig
-from .controller import saturate, validate_pose, validate_time
-from .lqr import LQRCache
+from .lqr import LQRCache, lqr_command
+from .measurement import reference_at, validate_pose, validate_time
 from .models import tracking_error
+from .paper_region import corrected_law
 from .references import Reference
-from .result import StepResult
+from .result import FallbackSource, StepResult
+from .saturation import saturate
 
 
 class _LawController:
     """Common part: sample the reference, form the error, apply a law, saturate to ``U``."""
+
+    #: No terminal provider and no solver to cap: explicit laws.
+    terminal = None
+    iteration_cap = False
 
     def __init__(self, config: MPCConfig, reference: Reference) -> None:
         if not isinstance(config, MPCConfig):
@@ -28,6 +33,9 @@ class _LawController:
 
     def reset(self) -> None:
         """Laws are stateless; present for API symmetry."""
+
+    def set_max_iter(self, max_iter: int) -> None:
+        """Ignored: a law has no solver."""
 
     def _law(self, p: np.ndarray, v_r: float, w_r: float) -> np.ndarray:
         raise NotImplementedError
@@ -44,26 +52,29 @@ class _LawController:
         return StepResult(u=u, status="law", error=p, timings_us={"total": dt_us})
 
     def fallback_command(self, t: float, pose=None) -> tuple[np.ndarray, str]:
-        ref = self.reference.at(np.array([validate_time(t)]))[0]
-        return saturate(ref[3:5].copy(), self.config.v_max, self.config.w_max), "feedforward"
+        """The reference twist at ``t`` [s] (in ``U``)."""
+        ref = reference_at(self.reference, t)
+        u = saturate(ref[3:5].copy(), self.config.v_max, self.config.w_max)
+        return u, FallbackSource.FEEDFORWARD
 
 
 class PaperTerminalLaw(_LawController):
     """The paper's terminal controller, corrected (design.md §5), saturated to ``U``:
-    ``v = v_r cos(the) + k1 xe``, ``w = w_r + k2 the`` (gains ``config.k1``, ``config.k2``)."""
+    ``v = v_r cos(the) + k1 xe``, ``w = w_r + k2 the`` (gains ``config.k1``, ``config.k2``),
+    tracking ``reference``."""
 
     def _law(self, p, v_r, w_r):
-        return np.array([v_r * math.cos(p[2]) + self.config.k1 * p[0], w_r + self.config.k2 * p[2]])
+        return corrected_law(p, v_r, w_r, self.config.k1, self.config.k2)
 
 
 class LQRLaw(_LawController):
     """LQR on the reference linearization at the current twist, saturated to ``U``:
-    ``u_e = K p``, i.e. ``v = v_r cos(the) - (Kp)_1``, ``w = w_r - (Kp)_2``."""
+    ``u_e = K p``, i.e. ``v = v_r cos(the) - (Kp)_1``, ``w = w_r - (Kp)_2``; weights, sample time
+    and bounds from ``config``, tracking ``reference``."""
 
     def __init__(self, config: MPCConfig, reference: Reference) -> None:
         super().__init__(config, reference)
         self._lqr = LQRCache(config.dt, config.Q, config.P, v_floor=0.05 * config.v_max)
 
     def _law(self, p, v_r, w_r):
-        ue = self._lqr.get(v_r, w_r).K @ p
-        return np.array([v_r * math.cos(p[2]) - ue[0], w_r - ue[1]])
+        return lqr_command(p, self._lqr.get(v_r, w_r).K, v_r, w_r)

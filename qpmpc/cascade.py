@@ -34,6 +34,7 @@ from .dynamics import (
 )
 from .errors import ConfigError, InputError
 from .inner import make_inner
+from .validation import finite_array, integer, non_negative, positive
 
 
 class _Growable:
@@ -97,25 +98,11 @@ class DynamicPlant:
         if not (hasattr(inner, "torque") and hasattr(inner, "reset")):
             raise ConfigError(f"inner must be 'smc', 'pd' or an inner controller, got {inner!r}")
         self.inner = inner
-        try:
-            rate = float(inner_rate)
-        except (TypeError, ValueError):
-            raise ConfigError(f"inner_rate must be a number [Hz], got {inner_rate!r}") from None
-        if not math.isfinite(rate) or rate <= 0:
-            raise ConfigError(f"inner_rate must be a finite number > 0 Hz, got {inner_rate!r}")
-        self.inner_rate = rate
-        if (
-            isinstance(substeps, bool)
-            or not isinstance(substeps, (int, np.integer))
-            or substeps < 1
-        ):
-            raise ConfigError(f"substeps must be an integer >= 1, got {substeps!r}")
-        self.substeps = int(substeps)
-        s0 = np.asarray(sigma0, dtype=float)
-        if s0.shape != (2,) or not np.all(np.isfinite(s0)):
-            raise ConfigError(f"sigma0 must be two finite numbers (v, w), got {sigma0!r}")
+        self.inner_rate = positive("inner_rate [Hz]", inner_rate)
+        self.substeps = integer("substeps", substeps, 1)
+        s0 = finite_array("sigma0 (v, w)", sigma0, (2,))
         self.sigma0 = (float(s0[0]), float(s0[1]))
-        self.settle_time = float(settle_time)
+        self.settle_time = non_negative("settle_time", settle_time)
         self._vel = _Growable(2)
         self._tau = _Growable(2)
         self._peak = _Growable(2)

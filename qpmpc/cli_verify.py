@@ -1,4 +1,4 @@
-"""``qpmpc verify-terminal``: check terminal ingredients by sampling and simulation (issue 3).
+"""``qpmpc verify-terminal``: check terminal ingredients by sampling and simulation.
 
 Exit code 0 when the ingredients pass every check, 1 when some point fails (e.g. always for
 ``--mode paper``), 2 on bad arguments.
@@ -7,36 +7,17 @@ Exit code 0 when the ingredients pass every check, 1 when some point fails (e.g.
 from __future__ import annotations
 
 import argparse
-import math
 
+from .cli_common import CLIError, checked_float_arg, choice, int_arg, output_file
 from .report import write_json
 from .verify import MODES, verify_terminal
 
-
-def _num(name: str, positive: bool, allow_zero: bool = False):
-    def conv(s: str) -> float:
-        try:
-            v = float(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {s!r}") from None
-        if not math.isfinite(v):
-            raise argparse.ArgumentTypeError(f"{name} must be finite, got {s!r}")
-        if positive and (v < 0 or (v == 0 and not allow_zero)):
-            what = ">= 0" if allow_zero else "> 0"
-            raise argparse.ArgumentTypeError(f"{name} must be {what}, got {s!r}")
-        return v
-
-    return conv
-
-
-def _samples(s: str) -> int:
-    try:
-        v = int(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--samples must be an integer, got {s!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"--samples must be >= 1, got {v}")
-    return v
+#: Largest ``--samples``.
+MAX_SAMPLES = 1_000_000
+#: Largest ``samples * (10 s / dt)``: sampled points times the steps each is simulated for.
+MAX_POINT_STEPS = 1_000_000_000
+#: Simulated time of each sample [s] (the verifier's ``horizon_s``).
+_CHECK_SECONDS = 10.0
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -52,27 +33,38 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
             "Exit 0 if certified, 1 if not."
         ),
     )
+    num = checked_float_arg
     p.add_argument("--mode", default="lqr", help=f"one of: {', '.join(MODES)} (default lqr)")
-    p.add_argument("--v-r", type=_num("--v-r", True, allow_zero=True), required=True,
+    p.add_argument("--v-r", type=num("--v-r", True, allow_zero=True), required=True,
                    help="reference speed [m/s]")  # fmt: skip
-    p.add_argument("--w-r", type=_num("--w-r", False), required=True,
+    p.add_argument("--w-r", type=num("--w-r", False), required=True,
                    help="reference turn rate [rad/s]")  # fmt: skip
-    p.add_argument("--v-max", type=_num("--v-max", True), default=0.5, help="[m/s], default 0.5")
-    p.add_argument("--w-max", type=_num("--w-max", True), default=1.0, help="[rad/s], default 1")
-    p.add_argument("--dt", type=_num("--dt", True), default=0.1, help="[s], default 0.1")
-    p.add_argument("--samples", type=_samples, default=10_000,
+    p.add_argument("--v-max", type=num("--v-max", True), default=0.5, help="[m/s], default 0.5")
+    p.add_argument("--w-max", type=num("--w-max", True), default=1.0, help="[rad/s], default 1")
+    p.add_argument("--dt", type=num("--dt", True), default=0.1, help="[s], default 0.1")
+    p.add_argument("--samples", type=int_arg("--samples", 1, MAX_SAMPLES), default=10_000,
                    help="uniform samples of the set (default 10000)")  # fmt: skip
     p.add_argument("--json", metavar="OUT.json", help="write the full report as JSON")
     p.set_defaults(func=run)
     return p
 
 
+def _check(args) -> None:
+    """Choices, output path and the size of the check, before any work."""
+    choice("--mode", args.mode, MODES)
+    output_file("--json", args.json, (".json",))
+    steps = _CHECK_SECONDS / args.dt
+    if not args.samples * steps <= MAX_POINT_STEPS:  # also catches an overflow to inf
+        raise CLIError(
+            f"--samples {args.samples} x {steps:.4g} steps of --dt {args.dt:g} s over "
+            f"{_CHECK_SECONDS:g} s = {args.samples * steps:.4g} point-steps; at most "
+            f"{MAX_POINT_STEPS:.0e} (fewer samples or a larger --dt)"
+        )
+
+
 def run(args) -> int:
     """Run the verification; print the summary; 0 if certified, else 1."""
-    from .cli import CLIError
-
-    if args.mode not in MODES:
-        raise CLIError(f"--mode must be one of {', '.join(MODES)}, got {args.mode!r}")
+    _check(args)
     rep = verify_terminal(
         args.mode, args.v_r, args.w_r, args.v_max, args.w_max, args.dt, samples=args.samples
     )
@@ -80,3 +72,6 @@ def run(args) -> int:
     if args.json:
         print(f"  wrote {write_json(rep.to_dict(), args.json)}")
     return 0 if rep.certified else 1
+
+
+__all__ = ["MAX_SAMPLES", "add_parser", "run"]

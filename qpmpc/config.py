@@ -5,12 +5,13 @@ Bad values raise :class:`~qpmpc.errors.ConfigError` at construction, naming the 
 
 from __future__ import annotations
 
-import math
+import json
 from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
 from .errors import ConfigError
+from .validation import integer, one_of, positive
 
 TERMINAL_COSTS = ("paper", "lqr")
 TERMINAL_SETS = ("none", "lqr", "paper")
@@ -21,6 +22,17 @@ TERMINAL_PRESETS = {
     "none": ("paper", "none"),
     "lqr-cost": ("lqr", "none"),
 }
+
+
+def _known_keys(cls, d, what: str) -> dict:
+    """``d`` as keyword arguments of dataclass ``cls``; unknown keys raise ``ConfigError``."""
+    if not isinstance(d, dict):
+        raise ConfigError(f"{what} must be a dict, got {type(d).__name__}")
+    names = {f.name for f in fields(cls)}
+    unknown = sorted(set(map(str, d)) - names)
+    if unknown:
+        raise ConfigError(f"unknown {what} key(s): {', '.join(unknown)}")
+    return dict(d)
 
 
 def _weight(name: str, value, n: int) -> np.ndarray:
@@ -47,7 +59,11 @@ class SolverSettings:
     ``check_termination`` defaults to 5 (OSQP's 25 hides warm-start gains); ``max_iter`` bounds
     the work per solve (``time_limit`` is not honoured by every OSQP build, see design.md §4).
     ``accept_inaccurate`` accepts OSQP's "solved inaccurate" status; ``accept_max_iter`` accepts a
-    max-iteration result if its primal residual is below ``10 * eps_abs``.
+    max-iteration result if its primal residual is below ``10 * eps_abs``. ``rescue``: a
+    qpsolvers solver name (e.g. ``"clarabel"``) that re-solves a QP whose OSQP result is
+    unusable before the controller falls back (:mod:`qpmpc.rescue`; milliseconds per rescue, so
+    off by default). The other fields (``eps_rel``, ``polish``, ``rho``, ``adaptive_rho``,
+    ``scaling``, ``warm_start``) are OSQP's settings of the same names.
     """
 
     eps_abs: float = 1e-5
@@ -61,18 +77,42 @@ class SolverSettings:
     warm_start: bool = True
     accept_inaccurate: bool = True
     accept_max_iter: bool = False
+    rescue: str | None = None
 
     def __post_init__(self) -> None:
+        if self.rescue is not None and not (isinstance(self.rescue, str) and self.rescue):
+            raise ConfigError(
+                f"solver.rescue must be None or a qpsolvers solver name, got {self.rescue!r}"
+            )
         for name in ("eps_abs", "eps_rel", "rho"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            if not isinstance(v, (int, float, np.floating)) or isinstance(v, bool):
                 raise ConfigError(f"solver.{name} must be a finite number > 0, got {v!r}")
+            positive(f"solver.{name}", v)
         for name in ("max_iter", "check_termination", "scaling"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool)) or v < 0:
-                raise ConfigError(f"solver.{name} must be an integer >= 0, got {v!r}")
-        if self.max_iter < 1:
-            raise ConfigError(f"solver.max_iter must be >= 1, got {self.max_iter}")
+            minimum = 1 if name == "max_iter" else 0
+            object.__setattr__(self, name, integer(f"solver.{name}", v, minimum))
+        for name in (
+            "polish",
+            "adaptive_rho",
+            "warm_start",
+            "accept_inaccurate",
+            "accept_max_iter",
+        ):
+            v = getattr(self, name)
+            if not isinstance(v, (bool, np.bool_)):
+                raise ConfigError(f"solver.{name} must be True or False, got {v!r}")
+            object.__setattr__(self, name, bool(v))
+
+    def to_dict(self) -> dict:
+        """Plain-JSON view of the settings."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> SolverSettings:
+        """Settings from :meth:`to_dict` output (unknown keys raise :class:`ConfigError`)."""
+        return cls(**_known_keys(cls, d, "solver"))
 
     def osqp_kwargs(self) -> dict:
         """Keyword arguments for ``osqp.OSQP.setup``."""
@@ -138,19 +178,9 @@ class MPCConfig:
     solver: SolverSettings = field(default_factory=SolverSettings)
 
     def __post_init__(self) -> None:
-        h = self.horizon
-        if isinstance(h, bool) or not isinstance(h, (int, np.integer)) or h < 1:
-            raise ConfigError(f"horizon must be an integer >= 1, got {h!r}")
-        object.__setattr__(self, "horizon", int(h))
+        object.__setattr__(self, "horizon", integer("horizon", self.horizon, 1))
         for name in ("dt", "v_max", "w_max", "terminal_penalty", "k1", "k2"):
-            v = getattr(self, name)
-            try:
-                fv = float(v)
-            except (TypeError, ValueError):
-                raise ConfigError(f"{name} must be a number, got {v!r}") from None
-            if isinstance(v, bool) or not math.isfinite(fv) or fv <= 0:
-                raise ConfigError(f"{name} must be a finite number > 0, got {v!r}")
-            object.__setattr__(self, name, fv)
+            object.__setattr__(self, name, positive(name, getattr(self, name)))
         Q = _weight("Q", self.Q, 3)
         P = _weight("P", self.P, 2)
         if np.linalg.eigvalsh(Q).min() < -1e-12:
@@ -161,15 +191,11 @@ class MPCConfig:
         P.setflags(write=False)
         object.__setattr__(self, "Q", Q)
         object.__setattr__(self, "P", P)
-        if self.terminal_cost not in TERMINAL_COSTS:
-            raise ConfigError(
-                f"terminal_cost must be one of {', '.join(TERMINAL_COSTS)}, "
-                f"got {self.terminal_cost!r}"
-            )
-        if self.terminal_set not in TERMINAL_SETS:
-            raise ConfigError(
-                f"terminal_set must be one of {', '.join(TERMINAL_SETS)}, got {self.terminal_set!r}"
-            )
+        one_of("terminal_cost", self.terminal_cost, TERMINAL_COSTS)
+        one_of("terminal_set", self.terminal_set, TERMINAL_SETS)
+        if not isinstance(self.terminal_soft, (bool, np.bool_)):
+            raise ConfigError(f"terminal_soft must be True or False, got {self.terminal_soft!r}")
+        object.__setattr__(self, "terminal_soft", bool(self.terminal_soft))
         if not isinstance(self.solver, SolverSettings):
             raise ConfigError(f"solver must be a SolverSettings, got {type(self.solver).__name__}")
 
@@ -188,13 +214,39 @@ class MPCConfig:
         return replace(self, **changes)
 
     def to_dict(self) -> dict:
-        """Plain-JSON view of the config."""
+        """Plain-JSON view of the config (weights as full matrices, ``solver`` as a dict)."""
         out = {}
         for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, np.ndarray):
                 v = v.tolist()
             elif isinstance(v, SolverSettings):
-                v = {g.name: getattr(v, g.name) for g in fields(v)}
+                v = v.to_dict()
             out[f.name] = v
         return out
+
+    @classmethod
+    def from_dict(cls, d: dict) -> MPCConfig:
+        """The config of a :meth:`to_dict` document (or any subset of its keys), validated.
+
+        Unknown keys raise :class:`~qpmpc.errors.ConfigError`; ``solver`` may be a dict of
+        :class:`SolverSettings` fields or a ``SolverSettings``.
+        """
+        kw = _known_keys(cls, d, "config")
+        solver = kw.get("solver")
+        if isinstance(solver, dict):
+            kw["solver"] = SolverSettings.from_dict(solver)
+        return cls(**kw)
+
+    def to_json(self) -> str:
+        """:meth:`to_dict` as a JSON string."""
+        return json.dumps(self.to_dict())
+
+    @classmethod
+    def from_json(cls, text: str) -> MPCConfig:
+        """The config of a :meth:`to_json` string; malformed JSON raises ``ConfigError``."""
+        try:
+            d = json.loads(text)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"config JSON is malformed: {exc}") from None
+        return cls.from_dict(d)

@@ -2,68 +2,41 @@
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
 
 from .config import MPCConfig
-from .discretization import discretize_reference
-from .errors import ConfigError, InputError
-from .lqr import LQRCache
-from .models import tracking_error, tracking_error_single
-from .qp import OSQP_MAX_ITER, OSQP_SOLVED, OSQP_SOLVED_INACCURATE, TrackingQP
-from .references import Reference, held_twists
-from .relinearize import METHODS as RELIN_METHODS
+from .errors import InputError
+from .fallback import SafeCommand
+from .linearization import LinearizationSettings, LinearModel, ReferenceLinearization
+from .measurement import finite_pose_or_none, reference_at, sample_reference, validate_time
+from .models import tracking_error_single
+from .plan import Plan
+from .qp import OSQP_MAX_ITER, OSQP_SOLVED, OSQP_SOLVED_INACCURATE, QPSolution, TrackingQP
+from .references import Reference
 from .relinearize import Relinearizer
-from .result import StepResult
-from .terminal import TerminalProvider, make_terminal_provider
+from .rescue import RescueSolver
+from .result import FallbackReason, SolverStatus, StepResult
+from .saturation import clip_into
+from .stage import StageData
+from .terminal import TerminalIngredients, TerminalProvider, make_terminal_provider
+from .validation import integer
+
+__all__ = ["TrackingMPC", "osqp_outcome"]
 
 _ns = time.perf_counter_ns
 
-
-def validate_pose(pose) -> np.ndarray:
-    """Return ``pose`` as a float array ``(3,)`` or raise :class:`InputError`."""
-    try:
-        q = np.asarray(pose, dtype=float)
-    except (TypeError, ValueError):
-        raise InputError(f"pose must be numeric (x, y, theta), got {pose!r}") from None
-    if q.shape != (3,):
-        raise InputError(f"pose must have shape (3,) = (x, y, theta), got shape {q.shape}")
-    if not np.all(np.isfinite(q)):
-        raise InputError(f"pose must be finite, got {q.tolist()}")
-    return q
+_SOLVER_STATUS = {
+    OSQP_SOLVED: SolverStatus.SOLVED,
+    OSQP_SOLVED_INACCURATE: SolverStatus.SOLVED_INACCURATE,
+    OSQP_MAX_ITER: SolverStatus.MAX_ITER,
+}
 
 
-def validate_time(t) -> float:
-    try:
-        tf = float(t)
-    except (TypeError, ValueError):
-        raise InputError(f"t must be a number [s], got {t!r}") from None
-    if not math.isfinite(tf):
-        raise InputError(f"t must be finite, got {t!r}")
-    return tf
-
-
-def sample_reference(
-    reference: Reference, pose, t, dt: float, N: int, out: np.ndarray
-) -> tuple[np.ndarray, float, np.ndarray]:
-    """Validated ``pose (3,)`` and ``t`` [s], and the reference over the horizon written into
-    ``out (N+1, 5)``; :class:`InputError` on bad input or a non-finite reference sample."""
-    q = validate_pose(pose)
-    t = validate_time(t)
-    ref = reference.horizon(t, dt, N, out=out)
-    if not np.all(np.isfinite(ref)):
-        raise InputError(f"reference is not finite at t={t:g} s")
-    return q, t, ref
-
-
-def saturate(u: np.ndarray, v_max: float, w_max: float) -> np.ndarray:
-    """Project ``u = (v, w)`` (2,) onto ``U`` in place; NaN becomes 0, so the result is in ``U``."""
-    v, w = float(u[0]), float(u[1])
-    u[0] = min(max(v, 0.0), v_max) if v == v else 0.0
-    u[1] = min(max(w, -w_max), w_max) if w == w else 0.0
-    return u
+def osqp_outcome(status_val: int) -> SolverStatus:
+    """:class:`~qpmpc.result.SolverStatus` of an OSQP status code."""
+    return _SOLVER_STATUS.get(int(status_val), SolverStatus.FAILED)
 
 
 class TrackingMPC:
@@ -76,15 +49,18 @@ class TrackingMPC:
     reference : Reference
         The trajectory to track; rejected if its twist leaves ``U`` anywhere.
     linearization : {"reference", "previous"}
-        ``"reference"``: linearize around the reference (design.md §3; the QP cost uses
-        ``u_e ~ -du``). ``"previous"`` (RTI): linearize the exact sampled-data error map around the
-        shifted previous prediction (states and inputs; stage 0 at the measured error) with its
-        affine term, and give the QP the exact gradient of the cost with the exact ``u_e`` through
-        a linear term (:mod:`qpmpc.relinearize`); the first step, or one after a fallback, uses
-        the reference linearization.
+        ``"reference"``: linearize around the reference (design.md §3). ``"previous"`` (RTI):
+        linearize the exact sampled-data error map around the shifted previous prediction
+        (states and inputs; stage 0 at the measured error) with its affine term, and give the
+        QP the exact gradient of the cost through a linear term (:mod:`qpmpc.relinearize`); the
+        first step, or one after a fallback, uses the reference linearization.
     sqp_iterations : int
         QP solves per step (default 1, i.e. RTI); each extra one re-linearizes around the last
         QP solution. Converged SQP iterations reach the NMPC's KKT point.
+    relinearization : {"exact", "zoh"}
+        Model used by ``"previous"`` and by extra SQP iterations: Jacobians of the exact sampled
+        map, or the ZOH (augmented ``expm``) of the continuous linearization frozen at each stage
+        start.
     cold_start_iterations : int
         With ``"previous"``: SQP iterations on a step without a usable previous plan (the first
         one), which starts from the reference linearization (default 10; stops early when the
@@ -92,18 +68,15 @@ class TrackingMPC:
     prepare_terminal : bool
         Build the terminal sets for all twists of the reference at construction (default), so
         that no step pays for a set construction; ``False`` builds them lazily.
-    relinearization : {"exact", "zoh"}
-        Model used by ``"previous"`` and by extra SQP iterations: Jacobians of the exact sampled
-        map, or the ZOH (augmented ``expm``) of the continuous linearization frozen at each stage
-        start.
+    settings : LinearizationSettings, optional
+        The four linearization options above as one validated object (takes precedence).
 
-    Each :meth:`step` samples the reference over the horizon, forms the robot-frame error,
-    linearizes around the reference with the twist held over each stage taken as the mean of
-    the twists at its ends (:func:`~qpmpc.references.held_twists`; closed-form ZOH, only
-    recomputed when the twists change),
-    updates the QP in place, solves warm-started from the shifted previous solution and gates
-    the result. The command is always inside ``U``; when the solve is unusable the next input of
-    the previous plan, else the LQR law saturated to ``U``, is applied and ``fallback`` is set.
+    Each :meth:`step` samples the reference over the horizon, forms the robot-frame error, takes
+    the reference's own motion over each stage and the twist that stands in for it
+    (:mod:`qpmpc.stage`), linearizes, updates the QP in place, solves warm-started from the
+    shifted previous solution and gates the result. The stage cost uses the twist sampled at each
+    stage start, as the closed-loop metric does. The command is always inside ``U``; when the
+    solve is unusable the fallback chain of :mod:`qpmpc.fallback` applies and ``fallback`` is set.
     """
 
     def __init__(
@@ -115,36 +88,32 @@ class TrackingMPC:
         relinearization: str = "exact",
         cold_start_iterations: int = 10,
         prepare_terminal: bool = True,
+        *,
+        settings: LinearizationSettings | None = None,
     ) -> None:
-        if linearization not in ("reference", "previous"):
-            raise ConfigError(
-                f"linearization must be 'reference' or 'previous', got {linearization!r}"
+        if settings is None:
+            settings = LinearizationSettings(
+                linearization, sqp_iterations, relinearization, cold_start_iterations
             )
-        for name, val in (
-            ("sqp_iterations", sqp_iterations),
-            ("cold_start_iterations", cold_start_iterations),
-        ):
-            if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
-                raise ConfigError(f"{name} must be an integer >= 1, got {val!r}")
-        if relinearization not in RELIN_METHODS:
-            raise ConfigError(
-                f"relinearization must be one of {', '.join(RELIN_METHODS)}, got "
-                f"{relinearization!r}"
+        elif not isinstance(settings, LinearizationSettings):
+            raise TypeError(
+                f"settings must be a LinearizationSettings, got {type(settings).__name__}"
             )
-        self.linearization = linearization
-        self.sqp_iterations = int(sqp_iterations)
-        self.cold_start_iterations = int(cold_start_iterations)
+        self.settings = settings
         if not isinstance(config, MPCConfig):
             raise TypeError(f"config must be an MPCConfig, got {type(config).__name__}")
         if not isinstance(reference, Reference):
             raise TypeError(f"reference must be a qpmpc Reference, got {type(reference).__name__}")
         reference.check_input_bounds(config.v_max, config.w_max)
+        self.linearization = settings.linearization
+        self.sqp_iterations = settings.sqp_iterations
+        self.cold_start_iterations = settings.cold_start_iterations
         self.config = config
         self.reference = reference
         self.terminal: TerminalProvider = make_terminal_provider(config)
-        if prepare_terminal and hasattr(self.terminal, "prepare"):
+        if prepare_terminal:
             # Build the certified sets for every twist the reference visits now, not on the
-            # first step that reaches a new twist cell (up to ~0.7 s each).
+            # first step that reaches a new twist cell.
             self.terminal.prepare(reference.twist_samples())
         N = config.horizon
         self.qp = TrackingQP(
@@ -157,43 +126,53 @@ class TrackingMPC:
             terminal_penalty=config.terminal_penalty,
             settings=config.solver,
         )
-        self._fallback_lqr = LQRCache(
-            config.dt, config.Q, config.P, resolution=1e-3, v_floor=0.05 * config.v_max
-        )
-        # Preallocated per-step buffers.
+        self.rescue = RescueSolver(config.solver.rescue) if config.solver.rescue else None
+        self.plan = Plan(N)
+        self.safe = SafeCommand(config, self.plan)
+        self.stage = StageData(N, config.dt, config.v_max, config.w_max)
         self._ref = np.empty((N + 1, 5))
-        self._A = np.zeros((N, 3, 3))
-        self._B = np.zeros((N, 3, 2))
-        self._twist = np.empty((N, 2))  # twist held over each stage
-        self._twist_lin = np.full((N, 2), np.nan)  # twists the current A, B were built for
+        self._p0 = np.empty(3)
         self._lo = np.empty((N, 2))
         self._hi = np.empty((N, 2))
-        self._u_plan_buf = np.empty((N, 2))
         self._u_lo = np.array([0.0, -config.w_max])
         self._u_hi = np.array([config.v_max, config.w_max])
-        self._relin = Relinearizer(N, config.dt, config.Q, config.P, method=relinearization)
-        self._relin_const = 0.0  # QP objective + this = quadratic model of J
+        # Gate buffers: the box widened by the gate's tolerance, and the margins to it.
+        s = config.solver
+        self._box_tol = 1e2 * (s.eps_abs + s.eps_rel)
+        self._lo_shift = np.array([0.0, config.w_max])
+        self._lo_tol = np.empty((N, 2))
+        self._hi_tol = np.empty((N, 2))
+        margin = np.empty((N, 4))
+        self._margin = (margin, margin[:, :2], margin[:, 2:])
+        self._slack_tol = 10.0 * (s.eps_abs + s.eps_rel)
+        lay = self.qp.layout
+        self._ix_u, self._ix_s, self._nx = lay.ix_u, lay.ix_s, lay.nx
+        self._reflin = ReferenceLinearization(N, config.dt, config.P)
+        self._relin = Relinearizer(
+            N, config.dt, config.Q, config.P, method=settings.relinearization
+        )
+        self._relin_loaded = False  # whether the QP holds an RTI model (affine + linear cost)
+        self._qp_terminal: TerminalIngredients | None = None  # what the QP's terminal data is
+        self._const = 0.0  # QP objective + this = quadratic model of J
         self.reset()
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         """Forget the warm start and the stored plan (call before a new run)."""
-        N = self.config.horizon
-        self._x_prev: np.ndarray | None = None
-        self._y_prev: np.ndarray | None = None
-        self._plan_u = np.full((N, 2), np.nan)
-        self._plan_t: float | None = None
-        self._p_hint: np.ndarray | None = None
+        self.plan.clear()
         self.terminal.reset()
 
     def set_max_iter(self, max_iter: int) -> None:
         """Change OSQP's iteration cap at run time (the fixed-rate loop sets it from a budget)."""
-        if isinstance(max_iter, bool) or int(max_iter) != max_iter or max_iter < 1:
-            raise InputError(f"max_iter must be an integer >= 1, got {max_iter!r}")
-        self.qp.solver.update_settings(max_iter=int(max_iter))
+        n = integer("max_iter", max_iter, minimum=1, error=InputError)
+        self.qp.solver.update_settings(max_iter=n)
+
+    #: :meth:`set_max_iter` bounds OSQP's work (the fixed-rate loop relies on it).
+    iteration_cap = True
 
     @property
     def horizon(self) -> int:
+        """Prediction horizon ``N`` (stages)."""
         return self.config.horizon
 
     # ------------------------------------------------------------------ step
@@ -205,118 +184,113 @@ class TrackingMPC:
         """
         t0 = _ns()
         cfg = self.config
-        N, dt = cfg.horizon, cfg.dt
-        timings: dict[str, float] = {}
-        q, t, ref = sample_reference(self.reference, pose, t, dt, N, self._ref)
+        N = cfg.horizon
+        q, t, ref = sample_reference(self.reference, pose, t, cfg.dt, N, self._ref)
+        p0 = tracking_error_single(q, ref[0], self._p0)
+        stage = self.stage.update(ref)
         t1 = _ns()
-        timings["reference"] = (t1 - t0) * 1e-3
-
-        p0 = tracking_error_single(q, ref[0], np.empty(3))
-        twist = held_twists(ref, out=self._twist)
-        n_sqp = self.sqp_iterations
-        if self.linearization != "previous":
-            warm_relin = False
+        n_sqp = self._linearize(p0, t)
+        t2 = _ns()
+        term = self._update_qp(p0, ref)
+        t3 = _ns()
+        sol = self._solve(n_sqp)
+        reason = self._gate(sol)
+        if reason is not None and self.rescue is not None:
+            sol, reason = self._rescue(sol, reason)
+        t4 = _ns()
+        if reason is None:
+            result = self._accept(sol, t, p0, stage, term)
         else:
-            warm_relin = (
-                self._x_prev is not None
-                and self._plan_t is not None
-                and round((t - self._plan_t) / dt) == 1
-            )
+            result = self._reject(sol, reason, t, q, ref[0], p0, term)
+        t5 = _ns()
+        result.timings_us = {
+            "reference": (t1 - t0) * 1e-3,
+            "linearize": (t2 - t1) * 1e-3,
+            "qp_update": (t3 - t2) * 1e-3,
+            "solve": (t4 - t3) * 1e-3,
+            "post": (t5 - t4) * 1e-3,
+            "total": (t5 - t0) * 1e-3,
+        }
+        return result
+
+    def _load(self, model: LinearModel) -> None:
+        """Write a linear model into the QP (only what changed)."""
+        qp = self.qp
+        if model.dynamics_changed:
+            qp.set_dynamics(model.A, model.B)
+        qp.set_affine(model.c)
+        if model.cost_changed:
+            qp.set_linear_cost(model.q_p, model.q_du)
+        self._const = model.const
+
+    def _linearize(self, p0: np.ndarray, t: float) -> int:
+        """Give the QP its linear model for this step; returns the number of QP solves."""
+        cfg, stage = self.config, self.stage
+        n_sqp = self.sqp_iterations
+        warm_relin = False
+        if self.linearization == "previous":
+            warm_relin = self.plan.follows(t, cfg.dt)
             if not warm_relin:
                 n_sqp = max(n_sqp, self.cold_start_iterations)
         if warm_relin:
             relin = self._relin
             relin.shift_previous(
-                p0, self.qp.states(self._x_prev), self._plan_u, twist, cfg.v_max, cfg.w_max
+                p0, self.plan.states, self.plan.inputs, stage, cfg.v_max, cfg.w_max
             )
-            relin.linearize(twist)
-            relin.load(self.qp)
-            self._relin_const = relin.const
-            self._twist_lin.fill(np.nan)  # the QP no longer holds the reference model
+            self._load(relin.linearize(stage))
+            self._reflin.invalidate()  # the QP no longer holds the reference model
+            self._relin_loaded = True
         else:
-            if self._relin.loaded:
-                self._relin.unload(self.qp)
-                self._relin_const = 0.0
-            if not np.array_equal(twist, self._twist_lin):
-                discretize_reference(twist[:, 0], twist[:, 1], dt, out=(self._A, self._B))
-                self._twist_lin[...] = twist
-                self.qp.set_dynamics(self._A, self._B)
-        t2 = _ns()
-        timings["linearize"] = (t2 - t1) * 1e-3
+            if self._relin_loaded:
+                self._reflin.invalidate()
+                self._relin_loaded = False
+            model = self._reflin.linearize(stage)
+            self._load(model)
+            if not model.dynamics_changed:
+                # Within the reuse tolerance the QP's model is the one of the cached held
+                # twists (when rebuilt, they are the stage's already).
+                stage.held[...] = self._reflin.held
+                np.subtract(stage.cost_twist, stage.held, out=stage.offset)
+        return n_sqp
 
-        qp = self.qp
+    def _update_qp(self, p0: np.ndarray, ref: np.ndarray) -> TerminalIngredients:
+        """Initial error, input box, terminal ingredients and warm start."""
+        cfg, qp, held = self.config, self.qp, self.stage.held
         qp.set_initial_error(p0)
-        np.negative(twist, out=self._lo)
-        self._lo[:, 1] -= cfg.w_max
-        self._hi[:, 0] = cfg.v_max - twist[:, 0]
-        self._hi[:, 1] = cfg.w_max - twist[:, 1]
-        qp.set_input_box(self._lo, self._hi)
-        term = self.terminal.ingredients(ref[N, 3], ref[N, 4], self._p_hint)
-        qp.set_terminal(term.P_f, term.H, term.h, imposed=term.imposed)
-        if self._x_prev is not None and cfg.solver.warm_start:
-            qp.warm_start_shifted(self._x_prev, self._y_prev)
-        t3 = _ns()
-        timings["qp_update"] = (t3 - t2) * 1e-3
+        lo, hi = self._lo, self._hi
+        np.negative(held, out=lo)
+        np.subtract(lo, self._lo_shift, out=lo)  # (-v - 0, -w - w_max)
+        np.subtract(self._u_hi, held, out=hi)  # (v_max - v, w_max - w)
+        qp.set_input_box(lo, hi)
+        np.subtract(lo, self._box_tol, out=self._lo_tol)
+        np.add(hi, self._box_tol, out=self._hi_tol)
+        N = cfg.horizon
+        term = self.terminal.ingredients(ref[N, 3], ref[N, 4], self.plan.terminal_state)
+        if term is not self._qp_terminal:
+            # Providers return the same (unchanged) object for the same set and activation; the
+            # QP still holds it then (only this method writes the QP's terminal data).
+            qp.set_terminal(term.P_f, term.H, term.h, imposed=term.imposed)
+            self._qp_terminal = term
+        if self.plan.warm is not None and cfg.solver.warm_start:
+            x, y = self.plan.warm
+            qp.warm_start_shifted(x, y)
+        return term
 
-        sol = qp.solve()
-        if n_sqp > 1:
-            sol = self._sqp_iterate(sol, twist, n_sqp)
-        t4 = _ns()
-        timings["solve"] = (t4 - t3) * 1e-3
+    def _solve(self, n_sqp: int) -> QPSolution | None:
+        """Solve (and iterate SQP); ``None`` if the solver raised."""
+        try:
+            sol = self.qp.solve()
+            if n_sqp > 1:
+                sol = self._sqp_iterate(sol, n_sqp)
+        except (ValueError, RuntimeError, FloatingPointError, ArithmeticError):
+            return None
+        return sol
 
-        reason = self._gate(sol)
-        if reason is None:
-            x = sol.x
-            du = qp.inputs(x)
-            # OSQP meets the box only to its tolerance: project the whole plan onto U.
-            u_plan = np.add(twist, du, out=self._u_plan_buf)
-            np.clip(u_plan, self._u_lo, self._u_hi, out=u_plan)
-            u = u_plan[0].copy()
-            self._x_prev, self._y_prev = x.copy(), sol.y.copy()
-            self._plan_u[...] = u_plan
-            self._plan_t = t
-            states = qp.states(x).copy()
-            self._p_hint = states[N]
-            slack = qp.slacks(x)
-            slack_max = float(slack.max()) if slack.size else 0.0
-            result = StepResult(
-                u=u,
-                status=sol.status,
-                status_val=sol.status_val,
-                iterations=sol.iterations,
-                error=p0,
-                predicted_states=states,
-                predicted_inputs=u_plan.copy(),
-                cost=sol.objective + self._relin_const,
-                # Above OSQP's resolution: at eps 1e-5 an inactive slack reads up to ~6e-6.
-                slack_active=slack_max > 10.0 * (cfg.solver.eps_abs + cfg.solver.eps_rel),
-                slack_max=slack_max,
-            )
-        else:
-            # Do not warm start from garbage next time.
-            self._x_prev = self._y_prev = None
-            u, source = self._fallback(t, q, ref[0])
-            result = StepResult(
-                u=u,
-                status=sol.status,
-                status_val=sol.status_val,
-                iterations=sol.iterations,
-                error=p0,
-                fallback=True,
-                fallback_reason=reason,
-                fallback_source=source,
-            )
-        t5 = _ns()
-        timings["post"] = (t5 - t4) * 1e-3
-        timings["total"] = (t5 - t0) * 1e-3
-        result.timings_us = timings
-        return result
-
-    def _sqp_iterate(self, sol, twist: np.ndarray, n_sqp: int):
+    def _sqp_iterate(self, sol: QPSolution, n_sqp: int) -> QPSolution:
         """SQP iterations 2..``n_sqp``: re-linearize around the last QP solution and solve again
         (OSQP warm-starts from it). Stops early on an unusable solve or once the iterate moves
         less than ``10 * max(eps_abs, eps_rel)`` (OSQP's own resolution)."""
-        qp, relin, iters = self.qp, self._relin, sol.iterations
+        qp, relin, iters, stage = self.qp, self._relin, sol.iterations, self.stage
         s = self.config.solver
         tol = 10.0 * max(s.eps_abs, s.eps_rel)
         for _ in range(n_sqp - 1):
@@ -325,22 +299,36 @@ class TrackingMPC:
             states, du = qp.states(sol.x), qp.inputs(sol.x)
             step = max(
                 float(np.max(np.abs(states[: self.config.horizon] - relin.p_bar))),
-                float(np.max(np.abs(du + twist - relin.u_bar))),
+                float(np.max(np.abs(du + stage.held - relin.u_bar))),
             )
-            if relin.loaded and step < tol:
+            if self._relin_loaded and step < tol:
                 break
-            relin.set_trajectory(states, du + twist)
-            relin.linearize(twist)
-            relin.load(qp)
-            self._relin_const = relin.const
-            self._twist_lin.fill(np.nan)
+            relin.set_trajectory(states, du + stage.held)
+            self._load(relin.linearize(stage))
+            self._reflin.invalidate()
+            self._relin_loaded = True
             sol = qp.solve()
             iters += sol.iterations
         sol.iterations = iters
         return sol
 
-    def _gate(self, sol) -> str | None:
+    def _rescue(self, sol, reason: FallbackReason):
+        """Re-solve the QP OSQP holds with the rescue solver; keep OSQP's outcome if that fails
+        too (the rescue's iteration count is not OSQP's: the step reports OSQP's)."""
+        try:
+            alt = self.rescue.solve(self.qp)
+        except (ValueError, RuntimeError, ArithmeticError):
+            alt = None
+        if alt is None or self._gate(alt) is not None:
+            return sol, reason
+        if sol is not None:
+            alt.iterations = sol.iterations
+        return alt, None
+
+    def _gate(self, sol: QPSolution | None) -> FallbackReason | None:
         """``None`` if the solution is usable, else the reason it is not."""
+        if sol is None:
+            return FallbackReason.SOLVER_ERROR
         s = self.config.solver
         ok = (
             sol.status_val == OSQP_SOLVED
@@ -352,43 +340,80 @@ class TrackingMPC:
             )
         )
         if not ok:
-            return f"solver status {sol.status}"
+            return FallbackReason.SOLVER_STATUS
         x = sol.x
-        if x is None or not np.all(np.isfinite(x)):
-            return "non-finite solution"
-        du = self.qp.inputs(x)
-        tol = 1e2 * (s.eps_abs + s.eps_rel)
-        if np.any(du < self._lo - tol) or np.any(du > self._hi + tol):
-            return "solution violates the input box"
+        if x is None or not np.logical_and.reduce(np.isfinite(x)):  # np.all without its wrapper
+            return FallbackReason.NON_FINITE
+        du = x[self._ix_u : self._ix_s].reshape(-1, 2)
+        # du < lo - tol  <=>  du - (lo - tol) < 0 (exact sign of a float difference).
+        m, m_lo, m_hi = self._margin
+        np.subtract(du, self._lo_tol, out=m_lo)
+        np.subtract(self._hi_tol, du, out=m_hi)
+        if np.minimum.reduce(m, axis=None) < 0.0:
+            return FallbackReason.INPUT_BOX
         return None
+
+    def _accept(
+        self, sol: QPSolution, t: float, p0: np.ndarray, stage: StageData, term
+    ) -> StepResult:
+        """Store the plan and report the fresh optimum."""
+        x = sol.x
+        # OSQP meets the box only to its tolerance: project the whole plan onto U.
+        u_plan = np.add(stage.held, x[self._ix_u : self._ix_s].reshape(-1, 2))
+        clip_into(u_plan, self._u_lo, self._u_hi, out=u_plan)
+        states = x[: self._nx].reshape(-1, 3)
+        # The solution's x, y are its own arrays (no solver buffer), read only by the next
+        # step's warm start: kept without a copy. What the result gets is copied.
+        self.plan.store(t, u_plan, states, (x, sol.y))
+        slack = self.qp.slacks(x)
+        slack_max = float(np.maximum.reduce(slack)) if slack.size else 0.0
+        return StepResult(
+            u=u_plan[0].copy(),
+            status=sol.status,
+            status_val=sol.status_val,
+            iterations=sol.iterations,
+            error=p0.copy(),
+            predicted_states=states.copy(),
+            predicted_inputs=u_plan,
+            cost=sol.objective + self._const,
+            # Above OSQP's resolution: at eps 1e-5 an inactive slack reads up to ~6e-6.
+            slack_active=slack_max > self._slack_tol,
+            slack_max=slack_max,
+            terminal_certified=term.certified,
+            terminal_imposed=bool(term.imposed and term.H.shape[0] > 0),
+            solver_status=osqp_outcome(sol.status_val),
+        )
+
+    def _reject(
+        self, sol, reason: FallbackReason, t: float, q, ref0: np.ndarray, p0: np.ndarray, term
+    ) -> StepResult:
+        """Apply the fallback chain; never warm start from an unusable solution."""
+        self.plan.drop_warm_start()
+        self.terminal.solve_failed()
+        u, source = self.safe(t, q, ref0)
+        return StepResult(
+            u=u,
+            status=sol.status if sol is not None else "solver error",
+            status_val=sol.status_val if sol is not None else 0,
+            iterations=sol.iterations if sol is not None else 0,
+            error=p0.copy(),
+            fallback=True,
+            fallback_reason=reason,
+            fallback_source=source,
+            terminal_certified=term.certified,
+            terminal_imposed=bool(term.imposed and term.H.shape[0] > 0),
+            solver_status=osqp_outcome(sol.status_val) if sol is not None else SolverStatus.FAILED,
+        )
 
     # ------------------------------------------------------------------ fallback
     def fallback_command(self, t: float, pose=None) -> tuple[np.ndarray, str]:
         """A safe command in ``U`` without solving: ``(u (2,), source)``.
 
-        Sources in order: ``"shifted"`` (next input of the last plan, while it lasts),
-        ``"terminal_law"`` (LQR law on the current error, saturated; needs a finite pose),
-        ``"feedforward"`` (the reference twist, which is in ``U``).
+        Sources in order (:class:`~qpmpc.result.FallbackSource`): ``"shifted"`` (next input of
+        the last plan, while it lasts), ``"lqr_law"`` (LQR law at the current reference twist on
+        the current error, saturated; needs a finite pose), ``"feedforward"`` (the reference
+        twist, which is in ``U``).
         """
-        t = validate_time(t)
-        ref0 = self.reference.at(np.array([t]))[0]
-        q = None
-        if pose is not None:
-            q = np.asarray(pose, dtype=float)
-            if q.shape != (3,) or not np.all(np.isfinite(q)):
-                q = None
-        return self._fallback(t, q, ref0)
-
-    def _fallback(self, t: float, q: np.ndarray | None, ref0: np.ndarray) -> tuple[np.ndarray, str]:
-        cfg = self.config
-        if self._plan_t is not None:
-            j = int(round((t - self._plan_t) / cfg.dt))
-            if 1 <= j < cfg.horizon and np.all(np.isfinite(self._plan_u[j])):
-                return saturate(self._plan_u[j].copy(), cfg.v_max, cfg.w_max), "shifted"
-        if q is not None:
-            p = tracking_error(q, ref0)
-            K = self._fallback_lqr.get(ref0[3], ref0[4]).K
-            ue = K @ p
-            u = np.array([ref0[3] * math.cos(p[2]) - ue[0], ref0[4] - ue[1]])
-            return saturate(u, cfg.v_max, cfg.w_max), "terminal_law"
-        return saturate(ref0[3:5].copy(), cfg.v_max, cfg.w_max), "feedforward"
+        return self.safe(
+            validate_time(t), finite_pose_or_none(pose), reference_at(self.reference, t)
+        )

@@ -13,7 +13,8 @@ from .models import trig_factors
 
 
 def continuous_linearization(v_r: np.ndarray, w_r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(A_c, B_c)`` around the reference; shapes ``(..., 3, 3)`` and ``(..., 3, 2)``."""
+    """``(A_c, B_c)`` around the reference twist ``v_r`` [m/s], ``w_r`` [rad/s] (broadcast);
+    shapes ``(..., 3, 3)`` and ``(..., 3, 2)``."""
     v_r, w_r = np.broadcast_arrays(np.asarray(v_r, float), np.asarray(w_r, float))
     A = np.zeros(v_r.shape + (3, 3))
     A[..., 0, 1] = w_r
@@ -26,19 +27,24 @@ def continuous_linearization(v_r: np.ndarray, w_r: np.ndarray) -> tuple[np.ndarr
 
 
 def discretize_reference(
-    v_r: np.ndarray, w_r: np.ndarray, dt: float, out: tuple[np.ndarray, np.ndarray] | None = None
+    v_r: np.ndarray,
+    w_r: np.ndarray,
+    dt: float,
+    out: tuple[np.ndarray, np.ndarray] | None = None,
+    trig: tuple[np.ndarray, ...] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact zero-order-hold discretization of ``(A_c, B_c)`` in closed form, vectorized.
 
     ``v_r`` [m/s], ``w_r`` [rad/s]: arrays of shape ``(N,)`` (twist held over each sample);
     ``dt`` [s]. Returns ``A_d (N, 3, 3)`` and ``B_d (N, 3, 2)``; pass ``out`` to fill
     preallocated arrays in place (entries that are structurally zero are left untouched).
+    ``trig``: :func:`~qpmpc.models.trig_factors` of ``w_r dt`` if the caller has them.
     """
     v_r = np.asarray(v_r, dtype=float)
     w_r = np.asarray(w_r, dtype=float)
     phi = w_r * dt
-    s1, c1, c2, s2 = trig_factors(phi)
-    c, s = np.cos(phi), np.sin(phi)
+    s1, c1, c2, s2 = trig_factors(phi) if trig is None else trig
+    c, s = 1.0 - phi * c1, phi * s1  # cos(phi), sin(phi) from the factors
     if out is None:
         A = np.zeros(phi.shape + (3, 3))
         B = np.zeros(phi.shape + (3, 2))
@@ -64,7 +70,8 @@ def discretize_reference(
 def zoh_expm(
     A_c: np.ndarray, B_c: np.ndarray, dt: float, c_c: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Numerically exact ZOH of ``p' = A_c p + B_c u + c_c`` via the augmented matrix exponential.
+    """Numerically exact ZOH over ``dt`` [s] of ``p' = A_c p + B_c u + c_c`` via the augmented
+    matrix exponential.
 
     Shapes ``(..., n, n)``, ``(..., n, m)``, ``(..., n)``; returns ``(A_d, B_d, c_d)``. Used by the
     re-linearizing controller (where the Jacobians depend on the state) and as the independent

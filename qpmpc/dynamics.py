@@ -26,17 +26,12 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 from .errors import ConfigError
+from .validation import finite_number, integer, non_negative, positive
 
 
 def _positive(name: str, value, allow_zero: bool = False) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{name} must be a number, got {value!r}") from None
-    if isinstance(value, bool) or not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ConfigError(f"{name} must be a finite number {bound}, got {value!r}")
-    return v
+    """``value`` as a finite float ``> 0`` (``>= 0`` with ``allow_zero``)."""
+    return non_negative(name, value) if allow_zero else positive(name, value)
 
 
 @dataclass(frozen=True)
@@ -177,12 +172,7 @@ class SinusoidalDisturbance(Disturbance):
     def __init__(self, amplitude=(2.0, 0.5), omega: float = 0.1, phase: float = 0.0) -> None:
         self.amplitude = _pair("amplitude", amplitude)
         self.omega = _positive("omega", omega)
-        try:
-            self.phase = float(phase)
-        except (TypeError, ValueError):
-            raise ConfigError(f"phase must be a number [rad], got {phase!r}") from None
-        if not math.isfinite(self.phase):
-            raise ConfigError(f"phase must be finite, got {phase!r}")
+        self.phase = finite_number("phase", phase)
 
     def value(self, t) -> np.ndarray:
         s = np.sin(self.omega * np.asarray(t, dtype=float) + self.phase)
@@ -235,9 +225,7 @@ class RandomBoundedDisturbance(Disturbance):
         if min(self.bound) < 0:
             raise ConfigError(f"bound must be >= 0, got {bound!r}")
         self.interval = _positive("interval", interval)
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-            raise ConfigError(f"seed must be an integer, got {seed!r}")
-        self.seed = int(seed)
+        self.seed = integer("seed", seed)
         self._rng = np.random.default_rng(self.seed)
         self._knots = np.empty((0, 2))
         self._extend(64)

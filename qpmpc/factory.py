@@ -13,6 +13,7 @@ from .cascade import build_dynamic_plant
 from .config import MPCConfig
 from .controller import TrackingMPC
 from .errors import QpmpcError
+from .linearization import LinearizationSettings
 from .nmpc import NonlinearMPC
 from .plants import KinematicPlant
 from .references import Reference
@@ -21,16 +22,39 @@ ControllerBuilder = Callable[[MPCConfig, Reference, dict], object]
 PlantBuilder = Callable[[dict], object]
 
 CONTROLLERS: dict[str, ControllerBuilder] = {
-    "mpc": lambda cfg, ref, opts: TrackingMPC(cfg, ref, **opts.get("mpc", {})),
+    # options["mpc"]: LinearizationSettings fields (validated there) and prepare_terminal.
+    "mpc": lambda cfg, ref, opts: _mpc(cfg, ref, dict(opts.get("mpc", {}))),
     "terminal-law": lambda cfg, ref, opts: PaperTerminalLaw(cfg, ref),
     "lqr-law": lambda cfg, ref, opts: LQRLaw(cfg, ref),
     # options["nmpc"]: NonlinearMPC kwargs (backend, tol, ...); CasADi is imported lazily.
     "nmpc": lambda cfg, ref, opts: NonlinearMPC(cfg, ref, **opts.get("nmpc", {})),
+    # The embedded-C controller: generated, built (cached) and loaded (qpmpc.codegen).
+    "generated": lambda cfg, ref, opts: _generated(cfg, ref, opts),
 }
+
+
+def _mpc(cfg: MPCConfig, ref: Reference, opts: dict) -> TrackingMPC:
+    prepare = bool(opts.pop("prepare_terminal", True))
+    return TrackingMPC(cfg, ref, prepare_terminal=prepare, settings=LinearizationSettings(**opts))
+
+
+def _generated(cfg: MPCConfig, ref: Reference, opts: dict):
+    from .codegen.cache import controller_for
+
+    return controller_for(cfg, ref, opts)
+
+
+def _bullet(opts: dict):
+    """The PyBullet Husky (:mod:`qpmpc.bullet_plant`; pybullet is imported only here)."""
+    from .bullet_plant import build_bullet_plant
+
+    return build_bullet_plant(opts)
+
 
 PLANTS: dict[str, PlantBuilder] = {
     "kinematic": lambda opts: KinematicPlant(),
     "dynamic": lambda opts: build_dynamic_plant(opts.get("dynamic", {})),
+    "bullet": lambda opts: _bullet(opts.get("bullet", {})),
 }
 
 

@@ -78,9 +78,7 @@ class _InnerBase:
         self.int_v = 0.0
         self.int_w = 0.0
 
-    def _wheels(
-        self, fv: float, fw: float, ev: float, ew: float, h: float
-    ) -> tuple[float, float]:
+    def _wheels(self, fv: float, fw: float, ev: float, ew: float, h: float) -> tuple[float, float]:
         """``tau = Bbar^-1 (fv, fw)`` clipped to ``+-tau_max``; the error integral advances by
         ``h (ev, ew)`` only while no wheel saturates (clamping anti-windup)."""
         tR = self._half_r * (fv + fw * self._inv_b)
@@ -183,6 +181,7 @@ class ComputedTorquePD(_InnerBase):
     ``Bbar tau = Mhat sigma_c' + Chat sigma - K_d e - K_p int(e)``; ``K_d`` [N s/m, N m s/rad],
     ``K_p`` [N/m, N m/rad]. Defaults (``None``): the linear part of :class:`SlidingModeInner`'s
     defaults on the same nominal model, ``K_d = Mhat Lambda + K_D``, ``K_p = K_D Lambda``.
+    ``nominal``: the :class:`NominalModel` of the law; ``tau_max``: wheel-torque limit [N m].
     """
 
     name = "pd"

@@ -49,181 +49,24 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .controller import saturate, validate_pose
 from .errors import ConfigError, InputError
+from .loop_clocks import IterationBudget, SimulatedClock, WallClock, _pos
+from .measurement import validate_pose
 from .metrics import percentiles_us
 from .plants import KinematicPlant
-from .qp import OSQP_MAX_ITER
-from .result import STAGES
-from .simulation import SimulationResult, summarize_run
+from .protocols import Controller, Plant, require
+from .result import STAGES, FallbackReason, FallbackSource, SolverStatus
+from .saturation import saturate
+from .simulation import SimulationResult, summarize_run, terminal_summary
+from .validation import integer
 
 _ns = time.perf_counter_ns
 
 #: Outcomes of a tick, in the order of the ``outcome`` codes stored per step.
 OUTCOMES = ("ok", "late", "iteration_limit", "solver_failure", "unusable", "bad_measurement")
 _OK, _LATE, _ITER, _FAIL, _UNUSABLE, _BAD = range(len(OUTCOMES))
-FALLBACK_SOURCES = ("shifted", "terminal_law", "feedforward")
-
-
-def _pos(name: str, value, allow_zero: bool = False) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{name} must be a number, got {value!r}") from None
-    if isinstance(value, bool) or not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        raise ConfigError(
-            f"{name} must be a finite number {'>=' if allow_zero else '>'} 0, got {value!r}"
-        )
-    return v
-
-
-# ---------------------------------------------------------------------------------- budget
-class IterationBudget:
-    """Derives OSQP's ``max_iter`` from a time budget.
-
-    ``max_iter = floor((margin * budget_us - overhead_us) / per_iter_us)``, clipped to
-    ``[1, cap]``. ``overhead_us`` is the non-solve part of a step (reference sampling,
-    linearization, QP update, post-processing, safe-command preparation) plus nothing of the
-    solve; ``per_iter_us`` is the solve time divided by the iteration count (which includes the
-    solve's fixed cost, so it over-estimates for short solves: conservative).
-
-    Estimates come from the clock (known exactly for :class:`SimulatedClock`) or from a
-    calibration (:meth:`FixedRateLoop.calibrate`: a few cold solves of the first problem, the
-    largest figures kept), then, if ``adapt``, follow each step's measured timings with an
-    exponential moving average (weight ``alpha``). Two guards keep one bad sample from
-    collapsing the cap: the per-iteration figure is only raised by solves of at least
-    ``min_iter_sample`` iterations (short solves are dominated by the solve's fixed cost; they
-    may still lower it, so a cap driven low can recover), and
-    each sample is clipped to twice the current estimate (a preempted step is a scheduling event,
-    not a per-iteration cost; it still counts as a deadline miss if it was late).
-    """
-
-    min_iter_sample = 10
-
-    def __init__(
-        self,
-        budget_us: float,
-        overhead_us: float,
-        per_iter_us: float,
-        cap: int,
-        margin: float = 0.8,
-        adapt: bool = False,
-        alpha: float = 0.1,
-    ) -> None:
-        self.budget_us = _pos("budget_us", budget_us)
-        self.overhead_us = _pos("overhead_us", overhead_us, allow_zero=True)
-        self.per_iter_us = _pos("per_iter_us", per_iter_us)
-        self.cap = int(cap)
-        self.margin = _pos("margin", margin)
-        self.adapt = bool(adapt)
-        self.alpha = _pos("alpha", alpha)
-
-    def max_iter(self) -> int:
-        """Current iteration cap (>= 1; when even one iteration does not fit, 1: the step will
-        be late and the safe command applied)."""
-        n = (self.margin * self.budget_us - self.overhead_us) / self.per_iter_us
-        return int(min(max(math.floor(n), 1), self.cap))
-
-    def update(self, overhead_us: float, solve_us: float, iterations: int) -> None:
-        """Fold one step's measured timings into the estimates (when ``adapt``)."""
-        if (
-            not self.adapt
-            or iterations < 1
-            or not (math.isfinite(overhead_us) and math.isfinite(solve_us))
-        ):
-            return
-        a = self.alpha
-        o = min(overhead_us, 2.0 * self.overhead_us) if self.overhead_us > 0 else overhead_us
-        self.overhead_us += a * (o - self.overhead_us)
-        sample = min(solve_us / iterations, 2.0 * self.per_iter_us)
-        # A short solve over-estimates the per-iteration cost, so it may only lower the estimate
-        # (otherwise a cap driven below min_iter_sample could never recover).
-        if iterations >= self.min_iter_sample or sample < self.per_iter_us:
-            self.per_iter_us += a * (sample - self.per_iter_us)
-
-
-# ---------------------------------------------------------------------------------- clocks
-class SimulatedClock:
-    """Deterministic clock: never sleeps; a step's compute time is *modelled*.
-
-    ``compute_us = overhead_us + per_iter_us * iterations + extra_us(k)`` for a step that ran the
-    solver, ``overhead_us + extra_us(k)`` for one that did not (bad measurement). ``extra_us`` is
-    a callable ``k -> µs``, a dict ``{k: µs}`` or ``None`` (0), e.g. to make chosen ticks late.
-    """
-
-    kind = "simulated"
-
-    def __init__(self, overhead_us: float = 150.0, per_iter_us: float = 5.0, extra_us=None) -> None:
-        self.overhead_us = _pos("overhead_us", overhead_us, allow_zero=True)
-        self.per_iter_us = _pos("per_iter_us", per_iter_us)
-        if extra_us is None:
-            self._extra = lambda k: 0.0
-        elif isinstance(extra_us, dict):
-            table = {int(k): float(v) for k, v in extra_us.items()}
-            self._extra = lambda k: table.get(k, 0.0)
-        elif callable(extra_us):
-            self._extra = extra_us
-        else:
-            raise ConfigError(f"extra_us must be None, a dict or a callable, got {extra_us!r}")
-
-    def start(self, period_s: float) -> None:
-        """Begin a run (nothing to do)."""
-
-    def wait(self, k: int) -> float:
-        """Wait for tick ``k``; returns its start jitter [µs] (always 0 here)."""
-        return 0.0
-
-    def compute_us(self, k: int, iterations: int | None, measured_us: float) -> float:
-        """The compute time charged to tick ``k`` [µs] (``iterations=None``: no solve ran)."""
-        it = 0 if iterations is None else iterations
-        return self.overhead_us + self.per_iter_us * it + float(self._extra(k))
-
-    def elapsed_in_tick_us(self, k: int, compute_us: float) -> float:
-        """Time from the tick to the end of its work [µs] (for overrun detection)."""
-        return compute_us
-
-
-class WallClock:
-    """Real time: sleeps to each tick (``time.sleep`` until ``spin_us`` before it, then spins).
-
-    Ticks are on a fixed grid ``t_start + k T`` (no drift); when the loop falls more than one
-    period behind, the grid is re-anchored at the current tick (counted in ``resyncs``).
-    """
-
-    kind = "wall"
-
-    def __init__(self, spin_us: float = 200.0) -> None:
-        self.spin_ns = int(_pos("spin_us", spin_us, allow_zero=True) * 1e3)
-        self.resyncs = 0
-
-    def start(self, period_s: float) -> None:
-        self.period_ns = int(round(period_s * 1e9))
-        self.t_start = _ns()
-        self.resyncs = 0
-        self._tick_ns = self.t_start
-
-    def wait(self, k: int) -> float:
-        target = self.t_start + k * self.period_ns
-        now = _ns()
-        if now < target:
-            rest = target - now - self.spin_ns
-            if rest > 0:
-                time.sleep(rest * 1e-9)
-            while _ns() < target:
-                pass
-            now = _ns()
-        jitter = (now - target) * 1e-3
-        if now - target > self.period_ns:
-            self.t_start = now - k * self.period_ns  # re-anchor: later ticks relative to now
-            self.resyncs += 1
-        self._tick_ns = now
-        return jitter
-
-    def compute_us(self, k: int, iterations: int | None, measured_us: float) -> float:
-        return measured_us
-
-    def elapsed_in_tick_us(self, k: int, compute_us: float) -> float:
-        return (_ns() - self._tick_ns) * 1e-3
+FALLBACK_SOURCES = tuple(s.value for s in FallbackSource)
+_SOLVER_FAILURES = (FallbackReason.SOLVER_STATUS, FallbackReason.SOLVER_ERROR)
 
 
 # ---------------------------------------------------------------------------------- result
@@ -296,6 +139,8 @@ class FixedRateLoop:
     ) -> None:
         self.controller = controller
         self.plant = plant if plant is not None else KinematicPlant()
+        require(self.plant, Plant, "plant")
+        require(controller, Controller, "controller")
         cfg = controller.config
         self.period = _pos("period", period if period is not None else cfg.dt)
         self.budget = _pos("budget", budget if budget is not None else 0.5 * self.period)
@@ -311,9 +156,8 @@ class FixedRateLoop:
         if measurement is not None and not callable(measurement):
             raise ConfigError("measurement must be a callable (k, t, pose) -> pose")
         self.measurement = measurement
-        solver = getattr(cfg, "solver", None)
-        self._cap = int(getattr(solver, "max_iter", 4000))
-        self._can_cap = hasattr(controller, "set_max_iter")
+        self._cap = int(cfg.solver.max_iter)
+        self._can_cap = bool(controller.iteration_cap)
         if clock.kind == "simulated":
             est = (clock.overhead_us, clock.per_iter_us)
         else:
@@ -338,8 +182,7 @@ class FixedRateLoop:
         if self._can_cap:
             ctrl.set_max_iter(self._cap)
         for i in range(max(1, int(repeats)) + 1):
-            if hasattr(ctrl, "reset"):
-                ctrl.reset()
+            ctrl.reset()
             a = _ns()
             ctrl.fallback_command(t0, q)
             safe_us = (_ns() - a) * 1e-3
@@ -351,8 +194,7 @@ class FixedRateLoop:
             over = max(over, tm.get("total", 0.0) - solve + safe_us)
             if res.iterations > 0:
                 per = max(per, solve / res.iterations)
-        if hasattr(ctrl, "reset"):
-            ctrl.reset()
+        ctrl.reset()
         ib = self.iteration_budget
         ib.overhead_us = over
         ib.per_iter_us = per if per > 0 else ib.per_iter_us
@@ -368,179 +210,173 @@ class FixedRateLoop:
         progress: Callable[[int, int], None] | None = None,
     ) -> LoopResult:
         """Run ``K = steps`` (default ``round(duration / period)``) ticks from ``pose0`` at t0."""
-        ctrl, plant, clock = self.controller, self.plant, self.clock
-        cfg = ctrl.config
-        T = self.period
         if steps is None:
-            dur = _pos("duration", duration)
-            K = max(1, int(round(dur / T)))
+            K = max(1, int(round(_pos("duration", duration) / self.period)))
         else:
-            if isinstance(steps, bool) or int(steps) != steps or steps < 1:
-                raise ConfigError(f"steps must be an integer >= 1, got {steps!r}")
-            K = int(steps)
+            K = integer("steps", steps, minimum=1)
         q0 = validate_pose(pose0)
-        if clock.kind == "wall" and self.adapt:
+        if self.clock.kind == "wall" and self.adapt:
             self.calibrate(q0, t0)
-        plant.reset(q0, t0)
-        if hasattr(ctrl, "reset"):
-            ctrl.reset()
-        v_max, w_max = cfg.v_max, cfg.w_max
-        budget_us = self.budget * 1e6
-        period_us = T * 1e6
-        ib = self.iteration_budget
-
-        t = t0 + T * np.arange(K)
-        pose = np.empty((K + 1, 3))
-        command = np.empty((K, 2))
-        outcome = np.zeros(K, dtype=np.int8)
-        iters = np.zeros(K, dtype=np.int64)
-        cap_k = np.zeros(K, dtype=np.int64)
-        slack = np.zeros(K, dtype=bool)
-        jitter = np.zeros(K)
-        compute = np.zeros(K)
-        overrun = np.zeros(K, dtype=bool)
-        step_us = np.full(K, np.nan)
-        stage_us = {s: np.full(K, np.nan) for s in (*STAGES, "safe", "plant")}
-        counts = dict.fromkeys(OUTCOMES, 0)
-        sources: list[str | None] = [None] * K
-        src_counts = dict.fromkeys(FALLBACK_SOURCES, 0)
-        saturated = 0
-        late_start = 0
-        cur_cap = -1
-        pose[0] = q0
-        clock.start(T)
+        self.plant.reset(q0, t0)
+        self.controller.reset()
+        rec = _Ticks(K, t0, self.period, q0)
+        self._cur_cap = -1
+        self.clock.start(self.period)
         for k in range(K):
-            tk = float(t[k])
-            jitter[k] = clock.wait(k)
-            a = _ns()
-            meas = pose[k] if self.measurement is None else self.measurement(k, tk, pose[k].copy())
-            u_safe, src_safe = ctrl.fallback_command(tk, meas)
-            b = _ns()
-            stage_us["safe"][k] = (b - a) * 1e-3
-            if self._can_cap:
-                n_cap = ib.max_iter()
-                if n_cap != cur_cap:
-                    ctrl.set_max_iter(n_cap)
-                    cur_cap = n_cap
-                cap_k[k] = n_cap
-            try:
-                res = ctrl.step(meas, tk)
-            except InputError:
-                res = None
-            c = _ns()
-            measured = (c - a) * 1e-3
-            if res is None:
-                code, u, src = _BAD, u_safe, src_safe
-                compute[k] = clock.compute_us(k, None, measured)
-            else:
-                iters[k] = res.iterations
-                slack[k] = res.slack_active
-                tm = res.timings_us
-                for s in STAGES:
-                    if s in tm:
-                        stage_us[s][k] = tm[s]
-                step_us[k] = tm.get("total", np.nan)
-                compute[k] = clock.compute_us(k, res.iterations, measured)
-                u = res.u
-                if compute[k] > budget_us:
-                    code, u, src = _LATE, u_safe, src_safe
-                elif res.fallback:
-                    reason = res.fallback_reason or ""
-                    if res.status_val == OSQP_MAX_ITER and self._can_cap and cap_k[k] < self._cap:
-                        code = _ITER
-                    elif reason.startswith("solver status"):
-                        code = _FAIL
-                    else:
-                        code = _UNUSABLE
-                    src = res.fallback_source or "feedforward"
-                elif not (math.isfinite(u[0]) and math.isfinite(u[1])):
-                    code, u, src = _UNUSABLE, u_safe, src_safe
-                else:
-                    code, src = _OK, None
-                if self.adapt:
-                    ib.update(measured - tm.get("solve", 0.0), tm.get("solve", 0.0), res.iterations)
-            uk = command[k]
-            uk[0], uk[1] = u[0], u[1]
-            v0, w0 = uk[0], uk[1]
-            saturate(uk, v_max, w_max)
-            if uk[0] != v0 or uk[1] != w0:
-                saturated += 1
-            outcome[k] = code
-            counts[OUTCOMES[code]] += 1
-            if code != _LATE and jitter[k] + compute[k] > budget_us:
-                late_start += 1  # computed in budget, but the tick itself started too late
-            if src is not None and code != _OK:
-                src_counts[src] = src_counts.get(src, 0) + 1
-                sources[k] = src
-            d = _ns()
-            pose[k + 1] = plant.advance(uk, tk, T)
-            stage_us["plant"][k] = (_ns() - d) * 1e-3
-            overrun[k] = clock.elapsed_in_tick_us(k, compute[k]) > period_us
+            self._tick(rec, k)
             if progress is not None:
                 progress(k + 1, K)
+        return self._result(rec)
 
-        fallback = outcome != _OK
-        failures = np.isin(outcome, (_ITER, _FAIL, _UNUSABLE))
+    def _tick(self, rec: _Ticks, k: int) -> None:
+        """One tick: wait, measure, safe command, cap, step, classify, apply, advance."""
+        ctrl, clock = self.controller, self.clock
+        tk = float(rec.t[k])
+        rec.jitter[k] = clock.wait(k)
+        a = _ns()
+        pose = rec.pose[k]
+        meas = pose if self.measurement is None else self.measurement(k, tk, pose.copy())
+        u_safe, src_safe = ctrl.fallback_command(tk, meas)
+        rec.stage_us["safe"][k] = (_ns() - a) * 1e-3
+        if self._can_cap:
+            n_cap = self.iteration_budget.max_iter()
+            if n_cap != self._cur_cap:
+                ctrl.set_max_iter(n_cap)
+                self._cur_cap = n_cap
+            rec.cap[k] = n_cap
+        try:
+            res = ctrl.step(meas, tk)
+        except InputError:
+            res = None
+        measured = (_ns() - a) * 1e-3
+        if res is None:
+            code, u, src = _BAD, u_safe, src_safe
+            rec.compute[k] = clock.compute_us(k, None, measured)
+        else:
+            code, u, src = self._classify(rec, k, res, measured, u_safe, src_safe)
+        rec.apply(k, code, u, src, self.controller.config, self.budget * 1e6)
+        d = _ns()
+        rec.pose[k + 1] = self.plant.advance(rec.command[k], tk, self.period)
+        rec.stage_us["plant"][k] = (_ns() - d) * 1e-3
+        rec.overrun[k] = clock.elapsed_in_tick_us(k, rec.compute[k]) > self.period * 1e6
+
+    def _classify(self, rec: _Ticks, k: int, res, measured: float, u_safe, src_safe):
+        """``(outcome code, command, fallback source)`` of a step that returned ``res``."""
+        rec.record_step(k, res)
+        rec.compute[k] = self.clock.compute_us(k, res.iterations, measured)
+        u = res.u
+        if rec.compute[k] > self.budget * 1e6:
+            code, u, src = _LATE, u_safe, src_safe
+        elif res.fallback:
+            capped = self._can_cap and rec.cap[k] < self._cap
+            if res.solver_status == SolverStatus.MAX_ITER and capped:
+                code = _ITER
+            elif res.fallback_reason in _SOLVER_FAILURES:
+                code = _FAIL
+            else:
+                code = _UNUSABLE
+            src = res.fallback_source or FallbackSource.FEEDFORWARD
+        elif not (math.isfinite(u[0]) and math.isfinite(u[1])):
+            code, u, src = _UNUSABLE, u_safe, src_safe
+        else:
+            code, src = _OK, None
+        if self.adapt:
+            solve = res.timings_us.get("solve", 0.0)
+            self.iteration_budget.update(measured - solve, solve, res.iterations)
+        return code, u, src
+
+    def _result(self, rec: _Ticks) -> LoopResult:
+        """The :class:`LoopResult` of the recorded ticks."""
+        ctrl, T = self.controller, self.period
+        cfg = ctrl.config
+        fallback = rec.outcome != _OK
+        failures = np.isin(rec.outcome, (_ITER, _FAIL, _UNUSABLE))
         ref, error, metrics, timing = summarize_run(
-            ctrl.reference,
-            cfg,
-            plant,
-            t,
-            T,
-            pose,
-            command,
-            fallback,
-            failures,
-            counts["late"] + late_start,
-            step_us,
-            stage_us,
-        )
-        metrics["bad_measurements"] = counts["bad_measurement"]
-        metrics["overruns"] = int(overrun.sum())
-        events = dict(counts)
-        events.update({f"fallback_{s}": n for s, n in src_counts.items()})
-        events["overruns"] = int(overrun.sum())
-        events["late_start"] = late_start
-        events["saturated"] = saturated
-        if isinstance(clock, WallClock):
-            events["resyncs"] = clock.resyncs
-        timing["compute"] = percentiles_us(compute)
-        timing["jitter"] = percentiles_us(jitter)
-        extras = dict(plant.log()) if hasattr(plant, "log") else {}
-        extras["loop_events"] = events
-        extras["outcome"] = [OUTCOMES[i] for i in outcome]
-        extras["jitter_us"] = jitter
-        extras["compute_us"] = compute
-        extras["max_iter"] = cap_k
-        extras["fallback_source"] = sources
+            ctrl.reference, cfg, self.plant, rec.t, T, rec.pose, rec.command, fallback,
+            failures, rec.counts["late"] + rec.late_start, rec.step_us, rec.stage_us,
+        )  # fmt: skip
+        n_over = int(rec.overrun.sum())
+        metrics["bad_measurements"] = rec.counts["bad_measurement"]
+        metrics["overruns"] = n_over
+        events = dict(rec.counts)
+        events.update({f"fallback_{s}": n for s, n in rec.src_counts.items()})
+        events.update(overruns=n_over, late_start=rec.late_start, saturated=rec.saturated)
+        if isinstance(self.clock, WallClock):
+            events["resyncs"] = self.clock.resyncs
+        timing["compute"] = percentiles_us(rec.compute)
+        timing["jitter"] = percentiles_us(rec.jitter)
+        extras = dict(self.plant.log())
+        extras.update(
+            loop_events=events, outcome=[OUTCOMES[i] for i in rec.outcome],
+            jitter_us=rec.jitter, compute_us=rec.compute, max_iter=rec.cap,
+            fallback_source=rec.sources,
+        )  # fmt: skip
         return LoopResult(
-            t=t,
-            pose=pose,
-            reference=ref,
-            command=command,
-            error=error,
-            fallback=fallback,
-            solver_failure=failures,
-            iterations=iters,
-            slack_active=slack,
-            step_us=step_us,
-            stage_us={s: a for s, a in stage_us.items() if np.any(np.isfinite(a))},
-            dt=T,
-            v_max=v_max,
-            w_max=w_max,
-            metrics=metrics,
-            timing_us=timing,
-            extras=extras,
-            outcome=outcome,
-            events=events,
-            jitter_us=jitter,
-            compute_us=compute,
-            max_iter=cap_k,
-            source=sources,
-            clock=clock.kind,
-            period=T,
-            budget_us=budget_us,
-        )
+            t=rec.t, pose=rec.pose, reference=ref, command=rec.command, error=error,
+            fallback=fallback, solver_failure=failures, iterations=rec.iters,
+            slack_active=rec.slack, step_us=rec.step_us,
+            stage_us={s: a for s, a in rec.stage_us.items() if np.any(np.isfinite(a))},
+            dt=T, v_max=cfg.v_max, w_max=cfg.w_max, metrics=metrics, timing_us=timing,
+            extras=extras, terminal=terminal_summary(ctrl, rec.certified, rec.imposed, rec.slack),
+            outcome=rec.outcome, events=events, jitter_us=rec.jitter, compute_us=rec.compute,
+            max_iter=rec.cap, source=rec.sources, clock=self.clock.kind, period=T,
+            budget_us=self.budget * 1e6,
+        )  # fmt: skip
+
+
+class _Ticks:
+    """Preallocated per-tick records of one run of ``K`` ticks."""
+
+    def __init__(self, K: int, t0: float, T: float, q0: np.ndarray) -> None:
+        self.t = t0 + T * np.arange(K)
+        self.pose = np.empty((K + 1, 3))
+        self.pose[0] = q0
+        self.command = np.empty((K, 2))
+        self.outcome = np.zeros(K, dtype=np.int8)
+        self.iters = np.zeros(K, dtype=np.int64)
+        self.cap = np.zeros(K, dtype=np.int64)
+        self.slack = np.zeros(K, dtype=bool)
+        self.certified = np.zeros(K, dtype=bool)
+        self.imposed = np.zeros(K, dtype=bool)
+        self.jitter = np.zeros(K)
+        self.compute = np.zeros(K)
+        self.overrun = np.zeros(K, dtype=bool)
+        self.step_us = np.full(K, np.nan)
+        self.stage_us = {s: np.full(K, np.nan) for s in (*STAGES, "safe", "plant")}
+        self.counts = dict.fromkeys(OUTCOMES, 0)
+        self.sources: list[str | None] = [None] * K
+        self.src_counts = dict.fromkeys(FALLBACK_SOURCES, 0)
+        self.saturated = 0
+        self.late_start = 0
+
+    def record_step(self, k: int, res) -> None:
+        """What the controller reported at tick ``k``."""
+        self.iters[k] = res.iterations
+        self.slack[k] = res.slack_active
+        self.certified[k] = res.terminal_certified
+        self.imposed[k] = res.terminal_imposed
+        tm = res.timings_us
+        for s in STAGES:
+            if s in tm:
+                self.stage_us[s][k] = tm[s]
+        self.step_us[k] = tm.get("total", np.nan)
+
+    def apply(self, k: int, code: int, u, src, cfg, budget_us: float) -> None:
+        """Project the command onto ``U`` and count the tick's outcome and fallback source."""
+        uk = self.command[k]
+        uk[0], uk[1] = u[0], u[1]
+        v0, w0 = uk[0], uk[1]
+        saturate(uk, cfg.v_max, cfg.w_max)
+        if uk[0] != v0 or uk[1] != w0:
+            self.saturated += 1
+        self.outcome[k] = code
+        self.counts[OUTCOMES[code]] += 1
+        if code != _LATE and self.jitter[k] + self.compute[k] > budget_us:
+            self.late_start += 1  # computed in budget, but the tick itself started too late
+        if src is not None and code != _OK:
+            src = str(src)
+            self.src_counts[src] = self.src_counts.get(src, 0) + 1
+            self.sources[k] = src
 
 
 __all__ = [

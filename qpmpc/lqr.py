@@ -7,6 +7,7 @@ Convention: the LQR law is ``du = -K p``, i.e. ``u_e = K p`` (``v = v_r cos(the)
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,7 +19,8 @@ from .errors import ConfigError
 
 @dataclass(frozen=True)
 class LQRSolution:
-    """LQR gain ``K (2, 3)``, DARE solution ``P_f (3, 3)``, and the linear model it was built on."""
+    """LQR gain ``K (2, 3)``, DARE solution ``P_f (3, 3)``, and the linear model it was built on:
+    ``A (3, 3)``, ``B (3, 2)`` at the twist ``v_r`` [m/s], ``w_r`` [rad/s]."""
 
     K: np.ndarray
     P_f: np.ndarray
@@ -31,7 +33,8 @@ class LQRSolution:
 def lqr_for_twist(
     v_r: float, w_r: float, dt: float, Q: np.ndarray, P: np.ndarray, v_floor: float = 0.0
 ) -> LQRSolution:
-    """LQR for the reference twist ``(v_r, w_r)`` [m/s, rad/s] held with sample time ``dt`` [s].
+    """LQR for the reference twist ``(v_r, w_r)`` [m/s, rad/s] held with sample time ``dt`` [s]
+    and the stage weights ``Q (3, 3)``, ``P (2, 2)`` (``Qd = Q dt``, ``Rd = P dt``).
 
     ``(A, B)`` is controllable only when ``(v_r, w_r) != (0, 0)``. ``v_floor`` > 0 replaces a
     slower ``v_r`` (used by fallbacks, which must produce *some* stabilizing law when the
@@ -56,6 +59,13 @@ def lqr_for_twist(
             f"slow for a terminal law"
         )
     return LQRSolution(K=K, P_f=S, A=A, B=B, v_r=float(v_r), w_r=float(w_r))
+
+
+def lqr_command(p: np.ndarray, K: np.ndarray, v_r: float, w_r: float) -> np.ndarray:
+    """The command ``(v, w)`` (2,) of the LQR law ``u_e = K p`` for the error ``p (3,)``:
+    ``v = v_r cos(the) - (Kp)_1``, ``w = w_r - (Kp)_2`` (not saturated)."""
+    ue = K @ p
+    return np.array([v_r * math.cos(p[2]) - ue[0], w_r - ue[1]])
 
 
 class LQRCache:

@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 # |w dt| below this uses series expansions instead of the closed forms (which cancel badly).
-_SERIES_BELOW = 1e-2
+SERIES_BELOW = 1e-2
 
 
 def trig_factors(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -21,7 +21,7 @@ def trig_factors(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, n
     Series forms for ``|phi| < 1e-2`` (truncation error below 1e-17), closed forms elsewhere.
     """
     phi = np.asarray(phi, dtype=float)
-    small = np.abs(phi) < _SERIES_BELOW
+    small = np.abs(phi) < SERIES_BELOW
     n_small = int(np.count_nonzero(small))
     if n_small == 0:  # common case: closed forms only, no masking
         sn, cs = np.sin(phi), np.cos(phi)
@@ -44,14 +44,15 @@ def trig_factors(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, n
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
-    """Wrap angles [rad] to ``(-pi, pi]``."""
+    """Wrap angles ``a`` [rad] to ``(-pi, pi]``."""
     a = np.asarray(a, dtype=float)
     w = np.mod(a + np.pi, 2.0 * np.pi) - np.pi
     return np.where(w == -np.pi, np.pi, w)
 
 
 def unicycle_rhs(q: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Unicycle kinematics ``q' = (v cos theta, v sin theta, w)``; shapes ``(..., 3)``."""
+    """Unicycle kinematics ``q' = (v cos theta, v sin theta, w)`` for poses ``q (..., 3)`` and
+    inputs ``u = (v, w) (..., 2)``."""
     q = np.asarray(q, dtype=float)
     u = np.asarray(u, dtype=float)
     return np.stack(
@@ -119,7 +120,8 @@ def tracking_error_single(q: np.ndarray, q_r: np.ndarray, out: np.ndarray) -> np
 def error_rhs(p: np.ndarray, u: np.ndarray, v_r: np.ndarray, w_r: np.ndarray) -> np.ndarray:
     """Exact error dynamics (paper eq. 7).
 
-    ``p' = (w ye - v + v_r cos the, -w xe + v_r sin the, w_r - w)``; shapes ``(..., 3)``.
+    ``p' = (w ye - v + v_r cos the, -w xe + v_r sin the, w_r - w)`` for errors ``p (..., 3)``,
+    inputs ``u = (v, w) (..., 2)`` and the reference twist ``v_r``, ``w_r``.
     """
     p = np.asarray(p, dtype=float)
     u = np.asarray(u, dtype=float)
@@ -159,39 +161,127 @@ def error_jacobians(
     return A, B
 
 
-def _se2_compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Pose composition ``a ∘ b`` in SE(2); shapes ``(..., 3)``."""
-    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
-    return np.stack(
-        [
-            a[..., 0] + c * b[..., 0] - s * b[..., 1],
-            a[..., 1] + s * b[..., 0] + c * b[..., 1],
-            a[..., 2] + b[..., 2],
-        ],
-        axis=-1,
-    )
+def error_map_jacobians(
+    p: np.ndarray,
+    u: np.ndarray,
+    motion: np.ndarray,
+    dt: float,
+    out: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    jacobians: bool = True,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The exact sampled-data error map and its Jacobians, in closed form.
+
+    The error is the reference pose seen from the robot, so after one sample it is
+    ``(robot arc)^-1 ∘ p ∘ D`` in SE(2), where the robot holds ``u = (v, w)`` for ``dt`` s and the
+    reference moves by its relative pose ``D = (dx, dy, dtheta)`` over the sample
+    (:func:`qpmpc.stage.reference_motion`; for a reference holding ``(v_r, w_r)`` it is
+    :func:`arc_displacement`). With ``phi = w dt`` and ``d(v, w)`` the robot's body-frame arc::
+
+        r      = p_xy - d(v, w) + R(the) D_xy
+        p+_xy  = R(-phi) r,        the+ = the + D_theta - phi          (heading *not* wrapped)
+
+    Shapes: ``p (..., 3)``, ``u (..., 2)``, ``motion (..., 3)`` (broadcast). Returns
+    ``F (..., 3)``, ``A = dF/dp (..., 3, 3)``, ``B = dF/du (..., 3, 2)``; ``A[..., 2] = (0, 0, 1)``
+    and ``B[..., 2] = (0, -dt)``. ``out = (F, A, B)`` fills preallocated arrays;
+    ``jacobians=False`` computes ``F`` only (``A``, ``B`` are then ``None``).
+    """
+    p = np.asarray(p, dtype=float)
+    u = np.asarray(u, dtype=float)
+    motion = np.asarray(motion, dtype=float)
+    xe, ye, th = p[..., 0], p[..., 1], p[..., 2]
+    v, w = u[..., 0], u[..., 1]
+    batch = np.broadcast_shapes(p.shape[:-1], u.shape[:-1], motion.shape[:-1])
+    if out is None:
+        F = np.empty(batch + (3,))
+        A = np.zeros(batch + (3, 3)) if jacobians else None
+        B = np.zeros(batch + (3, 2)) if jacobians else None
+    else:
+        F, A, B = out
+    phi = w * dt
+    s1, c1, c2, s2 = trig_factors(phi)
+    cp, sp = np.cos(phi), np.sin(phi)
+    dr0, dr1 = motion[..., 0], motion[..., 1]
+    ct, st = np.cos(th), np.sin(th)
+    # r = p_xy - d + R(the) D_xy, and dr/dthe = R'(the) D_xy.
+    r0 = xe - v * dt * s1 + ct * dr0 - st * dr1
+    r1 = ye - v * dt * c1 + st * dr0 + ct * dr1
+    g0 = -st * dr0 - ct * dr1
+    g1 = ct * dr0 - st * dr1
+    F[..., 0] = cp * r0 + sp * r1
+    F[..., 1] = -sp * r0 + cp * r1
+    F[..., 2] = th + motion[..., 2] - phi
+    if A is None:  # the map only (error_map)
+        return F, None, None
+    A[..., 0, 0] = cp
+    A[..., 0, 1] = sp
+    A[..., 1, 0] = -sp
+    A[..., 1, 1] = cp
+    A[..., 0, 2] = cp * g0 + sp * g1
+    A[..., 1, 2] = -sp * g0 + cp * g1
+    A[..., 2, 2] = 1.0
+    # dr/dv = -dt (s1, c1); dr/dphi = -v dt (s1', c1') with s1' = s2 - c1, c1' = s1 - c2.
+    B[..., 0, 0] = -dt * (cp * s1 + sp * c1)
+    B[..., 1, 0] = -dt * (-sp * s1 + cp * c1)
+    e0 = -v * dt * (s2 - c1)
+    e1 = -v * dt * (s1 - c2)
+    B[..., 0, 1] = dt * (F[..., 1] + cp * e0 + sp * e1)
+    B[..., 1, 1] = dt * (-F[..., 0] - sp * e0 + cp * e1)
+    B[..., 2, 1] = -dt
+    return F, A, B
 
 
-def _se2_inverse(a: np.ndarray) -> np.ndarray:
-    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
-    return np.stack(
-        [-c * a[..., 0] - s * a[..., 1], s * a[..., 0] - c * a[..., 1], -a[..., 2]], axis=-1
-    )
+def error_map(p: np.ndarray, u: np.ndarray, motion: np.ndarray, dt: float) -> np.ndarray:
+    """The exact sampled-data error map of :func:`error_map_jacobians` (heading unwrapped)."""
+    return error_map_jacobians(p, u, motion, dt, jacobians=False)[0]
 
 
 def error_step(
     p: np.ndarray, u: np.ndarray, v_r: np.ndarray, w_r: np.ndarray, dt: float
 ) -> np.ndarray:
-    """Exact sampled-data error map: the error after ``dt`` s with ``u`` and ``(v_r, w_r)`` held.
+    """The exact error after ``dt`` s from ``p (..., 3)`` with ``u`` and the reference twist
+    ``(v_r, w_r)`` held.
 
-    The error is the reference pose seen from the robot, so the new error is
-    ``(robot arc)^-1 ∘ p ∘ (reference arc)`` in SE(2). Shapes broadcast over ``(...,)``;
+    :func:`error_map` with the reference moving on its arc; shapes broadcast over ``(...,)``;
     the heading error is wrapped.
     """
-    p = np.asarray(p, dtype=float)
-    u = np.asarray(u, dtype=float)
-    robot = arc_displacement(u[..., 0], u[..., 1], dt)
-    ref = arc_displacement(np.asarray(v_r, dtype=float), np.asarray(w_r, dtype=float), dt)
-    out = _se2_compose(_se2_compose(_se2_inverse(robot), p), ref)
+    motion = arc_displacement(np.asarray(v_r, dtype=float), np.asarray(w_r, dtype=float), dt)
+    out = error_map(p, u, motion, dt)
     out[..., 2] = wrap_angle(out[..., 2])
     return out
+
+
+def _scalar_trig(phi: float) -> tuple[float, float]:
+    """Scalar ``(sin(phi)/phi, (1 - cos phi)/phi)``, the series of :func:`trig_factors` below
+    ``SERIES_BELOW``."""
+    if abs(phi) < SERIES_BELOW:
+        p2 = phi * phi
+        return (
+            1.0 - p2 / 6.0 * (1.0 - p2 / 20.0 * (1.0 - p2 / 42.0)),
+            phi * (0.5 - p2 / 24.0 * (1.0 - p2 / 30.0 * (1.0 - p2 / 56.0))),
+        )
+    return math.sin(phi) / phi, (1.0 - math.cos(phi)) / phi
+
+
+def rollout(p0: np.ndarray, inputs: np.ndarray, motion: np.ndarray, dt: float) -> np.ndarray:
+    """Errors ``(N+1, 3)`` of :func:`error_map` iterated from ``p0 (3,)`` under ``inputs (N, 2)``
+    with the reference motions ``motion (N, 3)`` (heading unwrapped).
+
+    Sequential by nature, so written in scalar arithmetic (about ten times faster than ``N``
+    calls of the vectorized map); tested equal to :func:`error_map`.
+    """
+    N = inputs.shape[0]
+    X = np.empty((N + 1, 3))
+    xe, ye, th = float(p0[0]), float(p0[1]), float(p0[2])
+    X[0] = xe, ye, th
+    for k in range(N):
+        v, w = float(inputs[k, 0]), float(inputs[k, 1])
+        m0, m1, m2 = float(motion[k, 0]), float(motion[k, 1]), float(motion[k, 2])
+        phi = w * dt
+        s1, c1 = _scalar_trig(phi)
+        ct, st = math.cos(th), math.sin(th)
+        r0 = xe - v * dt * s1 + ct * m0 - st * m1
+        r1 = ye - v * dt * c1 + st * m0 + ct * m1
+        cp, sp = math.cos(phi), math.sin(phi)
+        xe, ye, th = cp * r0 + sp * r1, -sp * r0 + cp * r1, th + m2 - phi
+        X[k + 1] = xe, ye, th
+    return X

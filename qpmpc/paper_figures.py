@@ -26,6 +26,7 @@ from .cascade import build_dynamic_plant
 from .config import MPCConfig
 from .controller import TrackingMPC
 from .errors import ConfigError
+from .io_utils import atomic_save
 from .plotting import _pyplot
 from .report import run_to_dict
 from .scenarios import get_scenario
@@ -168,8 +169,7 @@ def plot_figure2(results: dict, kinematic: dict, path: str | Path) -> Path:
         ax.legend(fontsize=8, loc="best")
         ax.set_title(_case_title(case))
     fig.suptitle("Trajectory response in two cases (counterpart of the paper's Figure 2)")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    atomic_save(path, lambda tmp: fig.savefig(tmp, dpi=110))
     plt.close(fig)
     return path
 
@@ -220,8 +220,7 @@ def plot_figure3(results: dict, path: str | Path) -> Path:
         ax.legend(fontsize=7)
         axes[0, j].set_title(_case_title(case))
     fig.suptitle("Control signals in two cases (counterpart of the paper's Figure 3)")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    atomic_save(path, lambda tmp: fig.savefig(tmp, dpi=110))
     plt.close(fig)
     return path
 

@@ -21,6 +21,10 @@ class KinematicPlant:
         self.pose = unicycle_step(self.pose, u, dt)
         return self.pose
 
+    def metrics(self, t: np.ndarray, dt: float) -> dict:
+        """Plant-specific metrics (none for the kinematic plant)."""
+        return {}
+
     def log(self) -> dict:
         """Extra per-step arrays this plant recorded (none for the kinematic plant)."""
         return {}

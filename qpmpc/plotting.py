@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import QpmpcError
+from .io_utils import atomic_save
 
 
 def _pyplot():
@@ -63,7 +64,8 @@ def plot_run(result, path: str | Path, title: str = "") -> Path:
         a.grid(alpha=0.3)
         a.legend(fontsize=8, ncol=3)
     a.set_xlabel("t [s]")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        atomic_save(path, lambda tmp: fig.savefig(tmp, dpi=110))
+    finally:
+        plt.close(fig)
     return path

@@ -7,7 +7,6 @@ m/s, rad/s, seconds.
 
 from __future__ import annotations
 
-import csv
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -19,20 +18,6 @@ from .errors import ReferenceDataError
 from .models import arc_displacement, unicycle_step
 
 CSV_COLUMNS = ("t", "x", "y", "theta", "v", "omega")
-
-
-def held_twists(samples: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """Twist ``(v, w)`` held over each sample interval, ``(N, 2)``, from samples ``(N+1, 5)``.
-
-    The mean of the twists at the interval's ends: the arc it drives reproduces the reference
-    motion over the interval to second order (on ``figure8`` with dt = 0.1 s the one-step pose
-    error is 6e-6 m against 4e-4 m for the twist at the interval's start). For a constant
-    twist it is that twist exactly.
-    """
-    a, b = samples[:-1, 3:5], samples[1:, 3:5]
-    out = np.add(a, b, out=out)
-    out *= 0.5
-    return out
 
 
 class Reference(ABC):
@@ -47,11 +32,13 @@ class Reference(ABC):
 
     def horizon(self, t_k: float, dt: float, N: int, out: np.ndarray | None = None) -> np.ndarray:
         """Samples at ``t_k + i*dt``, ``i = 0..N``: array ``(N+1, 5)`` (fills ``out`` if given)."""
-        key = (dt, N)
-        if getattr(self, "_offsets_key", None) != key:  # cache the grid, not on the hot path
-            object.__setattr__(self, "_offsets", dt * np.arange(N + 1))
-            object.__setattr__(self, "_offsets_key", key)
-        samples = self.at(t_k + self._offsets)
+        # The offsets ``dt * i`` are cached per (dt, N), stored with their key in one attribute
+        # so that a concurrent call with another grid never sees a mismatched pair.
+        grid = getattr(self, "_horizon_grid", None)
+        if grid is None or grid[0] != dt or grid[1] != N:
+            grid = (dt, N, dt * np.arange(N + 1))
+            object.__setattr__(self, "_horizon_grid", grid)
+        samples = self.at(grid[2] + t_k)
         if out is not None:
             out[...] = samples
             return out
@@ -88,7 +75,8 @@ class Reference(ABC):
 
 @dataclass(frozen=True)
 class ConstantTwist(Reference):
-    """Reference moving with constant ``(v, w)`` from ``start = (x, y, theta)``: line or circle."""
+    """Reference moving with constant ``(v, w)`` [m/s, rad/s] from ``start = (x, y, theta)`` at
+    ``t = 0``: a line or a circle; ``name`` labels it in reports."""
 
     v: float
     w: float
@@ -104,20 +92,30 @@ class ConstantTwist(Reference):
             )
 
     def at(self, t: np.ndarray) -> np.ndarray:
-        t = np.atleast_1d(np.asarray(t, dtype=float))
+        t = np.asarray(t, dtype=float).reshape(-1)
         out = np.empty((t.size, 5))
         x0, y0, th0 = (float(x) for x in self.start)
-        th = th0 + self.w * t
-        out[:, 2] = th
-        if abs(self.w) * max(1.0, float(np.max(np.abs(t)))) < 1e-9:  # straight line
-            out[:, 0] = x0 + self.v * t * math.cos(th0)
-            out[:, 1] = y0 + self.v * t * math.sin(th0)
+        v, w = float(self.v), float(self.w)
+        x, y, th = out[:, 0], out[:, 1], out[:, 2]
+        np.multiply(t, w, out=th)
+        th += th0
+        if w == 0.0 or abs(w) * max(1.0, float(np.max(np.abs(t)))) < 1e-9:  # straight line
+            np.multiply(t, v, out=x)
+            np.multiply(x, math.sin(th0), out=y)
+            x *= math.cos(th0)
+            x += x0
+            y += y0
         else:  # exact arc of radius v / w
-            r = self.v / self.w
-            out[:, 0] = x0 + r * (np.sin(th) - math.sin(th0))
-            out[:, 1] = y0 - r * (np.cos(th) - math.cos(th0))
-        out[:, 3] = self.v
-        out[:, 4] = self.w
+            r = v / w
+            np.sin(th, out=x)
+            x -= math.sin(th0)
+            x *= r
+            x += x0
+            np.cos(th, out=y)
+            y -= math.cos(th0)
+            y *= -r
+            y += y0
+        out[:, 3:] = (v, w)
         return out
 
     def _twist_samples(self, t_end: float | None) -> tuple[np.ndarray, np.ndarray]:
@@ -129,7 +127,8 @@ class Lemniscate(Reference):
     """Gerono lemniscate (figure-eight) ``x = a sin(phi)``, ``y = a sin(phi) cos(phi)``.
 
     ``phi = 2 pi t / period``; ``a`` is chosen so the peak speed (reached at the crossing) is
-    ``peak_speed`` [m/s]. The curve starts at ``center`` heading 45 degrees (plus ``heading``).
+    ``peak_speed`` [m/s]. The curve starts at ``center`` heading 45 degrees (plus ``heading``);
+    ``name`` labels it in reports.
     """
 
     period: float = 30.0
@@ -152,27 +151,41 @@ class Lemniscate(Reference):
         return self.peak_speed / (math.sqrt(2.0) * 2.0 * math.pi / self.period)
 
     def at(self, t: np.ndarray) -> np.ndarray:
-        t = np.atleast_1d(np.asarray(t, dtype=float))
-        a, om = self.amplitude, 2.0 * math.pi / self.period
-        phi = om * t
-        dx = a * om * np.cos(phi)
-        dy = a * om * np.cos(2 * phi)
-        ddx = -a * om**2 * np.sin(phi)
-        ddy = -2 * a * om**2 * np.sin(2 * phi)
-        speed2 = dx * dx + dy * dy
-        x = a * np.sin(phi)
-        y = 0.5 * a * np.sin(2 * phi)
-        # Over a period the tangent angle sweeps [-5pi/4, pi/4] continuously (the first lobe turns
-        # clockwise, the second back), so mapping atan2 into (-3pi/2, pi/2] makes it continuous.
-        theta = np.arctan2(dy, dx)
-        theta = np.where(theta > 0.5 * np.pi, theta - 2.0 * np.pi, theta)
-        c, s = math.cos(self.heading), math.sin(self.heading)
+        # One vectorized pass over (phi, 2 phi); the closed forms below are the textbook ones
+        # (x = a sin phi, y = a sin(2 phi)/2, tangent angle, speed, curvature times speed)
+        # rearranged to need few temporaries.
+        t = np.asarray(t, dtype=float).reshape(-1)
+        om = 2.0 * math.pi / self.period
+        a = self.amplitude
+        ang = np.multiply.outer(t, (om, 2.0 * om))  # (K, 2): phi, 2 phi
+        sn = np.sin(ang)
+        cs = np.cos(ang, out=ang)
+        c1, c2 = cs[:, 0], cs[:, 1]
         out = np.empty((t.size, 5))
-        out[:, 0] = self.center[0] + c * x - s * y
-        out[:, 1] = self.center[1] + s * x + c * y
-        out[:, 2] = theta + self.heading
-        out[:, 3] = np.sqrt(speed2)
-        out[:, 4] = (dx * ddy - dy * ddx) / speed2
+        th, v, w = out[:, 2], out[:, 3], out[:, 4]
+        # Over a period the tangent angle sweeps [-5pi/4, pi/4] continuously (the first lobe turns
+        # clockwise, the second back), so it is taken in (-3pi/2, pi/2]: atan2 of the tangent
+        # turned by +pi/2, minus pi/2.
+        np.arctan2(c1, -c2, out=th)
+        th -= 0.5 * math.pi
+        np.hypot(c1, c2, out=v)  # speed / (a om)
+        # w = (x' y'' - y' x'') / speed^2 = om (c2 s1 - 2 c1 s2) / (c1^2 + c2^2)
+        #   = -om s1 (c2 + 2) / (c1^2 + c2^2)   (s2 = 2 s1 c1, c2 = 2 c1^2 - 1)
+        np.add(c2, 2.0, out=w)
+        w *= sn[:, 0]
+        w /= v
+        w /= v
+        w *= -om
+        v *= a * om
+        if self.heading == 0.0:
+            np.multiply(sn, (a, 0.5 * a), out=out[:, :2])
+        else:
+            sn *= (a, 0.5 * a)
+            c, s = math.cos(self.heading), math.sin(self.heading)
+            np.matmul(sn, ((c, s), (-s, c)), out=out[:, :2])
+            th += self.heading
+        if self.center[0] != 0.0 or self.center[1] != 0.0:
+            out[:, :2] += self.center
         return out
 
     def _twist_samples(self, t_end: float | None) -> tuple[np.ndarray, np.ndarray]:
@@ -182,6 +195,9 @@ class Lemniscate(Reference):
 
 class SampledReference(Reference):
     """A reference given by samples ``(t, x, y, theta, v, omega)``: linear interpolation.
+
+    Columns are 1-D arrays of one length; ``name`` labels the reference in reports and errors,
+    ``row_offset`` is added to sample indices in error messages (the CSV line of sample 0).
 
     ``theta`` is unwrapped before interpolation. Before the first sample the first sample is
     held; past the last one the robot-frame twist is held and the pose follows its exact arc.
@@ -255,7 +271,7 @@ class SampledReference(Reference):
     ) -> SampledReference:
         """The reference a unicycle drives with the twist profile ``v (K,)``, ``omega (K,)``
         [m/s, rad/s] at times ``t (K,)`` [s] from ``start``: each interval is the exact arc of
-        its mean end twist (:func:`held_twists`), so the poses are consistent with the twists."""
+        its mean end twist, so the poses are consistent with the twists."""
         t = np.asarray(t, dtype=float)
         v = np.asarray(v, dtype=float)
         omega = np.asarray(omega, dtype=float)
@@ -278,75 +294,54 @@ class SampledReference(Reference):
     def to_csv(self, path: str | Path) -> Path:
         """Write the samples as a CSV with header ``t,x,y,theta,v,omega`` (readable by
         :meth:`from_csv`)."""
-        path = Path(path)
+        from .io_utils import atomic_save
+
         rows = np.column_stack([self._t, self._data])
-        np.savetxt(
-            path, rows, delimiter=",", header=",".join(CSV_COLUMNS), comments="", fmt="%.12g"
+        return atomic_save(
+            path,
+            lambda tmp: np.savetxt(
+                tmp, rows, delimiter=",", header=",".join(CSV_COLUMNS), comments="", fmt="%.12g"
+            ),
         )
-        return path
 
     @classmethod
     def from_csv(cls, path: str | Path) -> SampledReference:
-        """Read a CSV with header ``t,x,y,theta,v,omega`` (extra columns ignored)."""
-        path = Path(path)
-        try:
-            with path.open(newline="") as fh:
-                rows = list(csv.reader(fh))
-        except OSError as exc:
-            raise ReferenceDataError(f"{path}: cannot read reference CSV: {exc.strerror}") from None
-        except UnicodeDecodeError:
-            raise ReferenceDataError(f"{path}: not a text CSV file") from None
-        rows = [r for r in rows if any(cell.strip() for cell in r)]
-        if not rows:
-            raise ReferenceDataError(f"{path}: empty file; expected header {','.join(CSV_COLUMNS)}")
-        header = [h.strip() for h in rows[0]]
-        missing = [c for c in CSV_COLUMNS if c not in header]
-        if missing:
-            raise ReferenceDataError(
-                f"{path}: missing column(s) {', '.join(missing)}; header must contain "
-                f"{','.join(CSV_COLUMNS)} (got {','.join(header)})"
-            )
-        idx = [header.index(c) for c in CSV_COLUMNS]
-        body = rows[1:]
-        if not body:
-            raise ReferenceDataError(f"{path}: no data rows after the header")
-        data = np.empty((len(body), 6))
-        for r, row in enumerate(body):
-            line = r + 2  # 1-based file line, header is line 1
-            if len(row) < len(header):
-                raise ReferenceDataError(
-                    f"{path}: row {line}: {len(row)} fields, expected {len(header)}"
-                )
-            for j, col in enumerate(idx):
-                cell = row[col].strip()
-                try:
-                    val = float(cell)
-                except ValueError:
-                    raise ReferenceDataError(
-                        f"{path}: row {line}: {CSV_COLUMNS[j]}={cell!r} is not a number"
-                    ) from None
-                if not math.isfinite(val):
-                    raise ReferenceDataError(
-                        f"{path}: row {line}: {CSV_COLUMNS[j]}={cell!r} is not finite"
-                    )
-                data[r, j] = val
-        return cls(*data.T, name=str(path), row_offset=2)
+        """Read a CSV with header ``t,x,y,theta,v,omega`` (extra columns ignored; UTF-8 with or
+        without a byte-order mark; blank lines skipped; ``t`` strictly increasing). Errors name
+        the file line (see :mod:`qpmpc.reference_csv`)."""
+        from .reference_csv import parse_reference_csv
+
+        data, lines = parse_reference_csv(path)
+        ref = cls(*data.T, name=str(path), row_offset=2)
+        ref._csv_lines = lines
+        return ref
+
+    def _row_number(self, i: int) -> int:
+        """The CSV file line of sample ``i`` (``i + row_offset`` when not read from a file)."""
+        lines = getattr(self, "_csv_lines", None)
+        return int(lines[i]) if lines is not None else int(i + self._row_offset)
 
     def at(self, t: np.ndarray) -> np.ndarray:
-        t = np.atleast_1d(np.asarray(t, dtype=float))
-        out = np.empty((t.size, 5))
+        # np.interp per column (one C pass each, on contiguous copies of the columns made once)
+        # measured faster at horizon sizes than index arithmetic with a gather on the uniform
+        # grid; past the end the arc of the held twist, as unicycle_step computes it.
+        t = np.asarray(t, dtype=float).reshape(-1)
         ts = self._t
-        for j in range(5):
-            out[:, j] = np.interp(t, ts, self._data[:, j])
-        past = t > ts[-1]
-        if np.any(past):
+        cols = self.__dict__.get("_columns")
+        if cols is None:
+            cols = self._columns = tuple(np.ascontiguousarray(c) for c in self._data.T)
+        out = np.empty((t.size, 5))
+        for j in range(5):  # the five columns, not the horizon
+            out[:, j] = np.interp(t, ts, cols[j])
+        if t.size and not t.max() <= ts[-1]:  # some t past the end (or NaN)
+            past = t > ts[-1]
             last = self._data[-1]
             tau = t[past] - ts[-1]
-            out[past, :3] = unicycle_step(
-                np.broadcast_to(last[:3], (tau.size, 3)),
-                np.stack([last[3] * tau, last[4] * tau], axis=-1),
-                1.0,
-            )
+            d = arc_displacement(last[3] * tau, last[4] * tau, 1.0)
+            c, s = math.cos(last[2]), math.sin(last[2])
+            out[past, 0] = last[0] + c * d[:, 0] - s * d[:, 1]
+            out[past, 1] = last[1] + s * d[:, 0] + c * d[:, 1]
+            out[past, 2] = last[2] + d[:, 2]
             out[past, 3:] = last[3:]
         return out
 
@@ -361,6 +356,61 @@ class SampledReference(Reference):
         if bad.size:
             i = bad[0]
             raise ReferenceDataError(
-                f"{self.name}: row {i + self._row_offset}: reference twist (v={v[i]:.6g} m/s, "
+                f"{self.name}: row {self._row_number(i)}: reference twist (v={v[i]:.6g} m/s, "
                 f"omega={w[i]:.6g} rad/s) leaves U (0 <= v <= {v_max:g}, |w| <= {w_max:g})"
             )
+
+
+class PiecewiseTwist(Reference):
+    """Segments of constant twist (straight lines and circular arcs) driven one after another.
+
+    ``durations (M,)`` [s] > 0, twists ``v (M,)`` [m/s], ``w (M,)`` [rad/s], from ``start =
+    (x, y, theta)`` at ``t = 0``. Poses are the exact arcs; before ``t = 0`` the first twist and
+    past the end the last twist are extended. The twist at a switching instant is the new one;
+    ``name`` labels the reference in reports.
+    """
+
+    def __init__(
+        self,
+        durations,
+        v,
+        w,
+        start: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        name: str = "piecewise-twist",
+    ) -> None:
+        d, vv, ww = (np.atleast_1d(np.asarray(a, dtype=float)) for a in (durations, v, w))
+        st = np.asarray(start, dtype=float)
+        if not (d.ndim == vv.ndim == ww.ndim == 1 and d.size == vv.size == ww.size > 0):
+            raise ReferenceDataError(
+                f"{name}: durations, v, w must be 1-D of one length >= 1, got shapes "
+                f"{d.shape}, {vv.shape}, {ww.shape}"
+            )
+        if st.shape != (3,) or not all(np.all(np.isfinite(a)) for a in (d, vv, ww, st)):
+            raise ReferenceDataError(f"{name}: durations, twists and start must be finite")
+        if np.any(d <= 0):
+            raise ReferenceDataError(f"{name}: every duration must be > 0 s")
+        self.name = name
+        self.v, self.w = vv, ww
+        self.t_switch = np.concatenate([[0.0], np.cumsum(d)])  # segment k: [t_k, t_k+1)
+        poses = [st]
+        for k in range(d.size):  # one-off construction
+            poses.append(unicycle_step(poses[-1], np.array([vv[k], ww[k]]), float(d[k])))
+        self._start_poses = np.array(poses[:-1])
+
+    @property
+    def t_end(self) -> float:
+        return float(self.t_switch[-1])
+
+    def at(self, t: np.ndarray) -> np.ndarray:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        k = np.clip(np.searchsorted(self.t_switch, t, side="right") - 1, 0, self.v.size - 1)
+        tau = t - self.t_switch[k]
+        out = np.empty((t.size, 5))
+        u = np.stack([self.v[k], self.w[k]], axis=-1)
+        out[:, :3] = unicycle_step(self._start_poses[k], u * tau[:, None], 1.0)
+        out[:, 3] = self.v[k]
+        out[:, 4] = self.w[k]
+        return out
+
+    def _twist_samples(self, t_end: float | None) -> tuple[np.ndarray, np.ndarray]:
+        return self.t_switch[:-1], np.stack([self.v, self.w], axis=-1)

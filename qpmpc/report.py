@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .io_utils import atomic_write
+
 
 def _plain(x):
     """Convert numpy values to JSON-safe Python (non-finite floats become None)."""
@@ -57,22 +59,48 @@ def run_to_dict(
         "fallback": result.fallback,
         "iterations": result.iterations,
     }
+    if result.terminal:
+        doc["terminal"] = result.terminal
     for k, v in result.extras.items():
         doc.setdefault(k, v)
     return _plain(doc)
 
 
 def write_json(doc: dict, path: str | Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(doc, indent=1, allow_nan=False))
-    return path
+    """Write ``doc`` as JSON to ``path`` atomically (temporary file + ``os.replace``).
+
+    The document is serialized before anything is written, so an unserializable document leaves
+    an existing file untouched.
+    """
+    text = json.dumps(doc, indent=1, allow_nan=False)
+    return atomic_write(path, text)
 
 
 def summary_table(rows: list[tuple[str, str]]) -> str:
     """Two-column text table."""
     w = max(len(k) for k, _ in rows)
     return "\n".join(f"  {k:<{w}}  {v}" for k, v in rows)
+
+
+def terminal_line(term: dict) -> str:
+    """One line of the ``terminal`` object of a run."""
+    if not term["terminal_set"]:
+        return f"{term['mode']}: no terminal set (cost only)"
+    return (
+        f"{term['mode']}: certified {term['steps_certified']}/{term['steps']} steps, imposed "
+        f"{term['steps_imposed']}, slack active {term['steps_slack_active']}, uncertified "
+        f"{term['steps_uncertified']}, {term['cells']} cells"
+    )
+
+
+def terminal_warning(term: dict) -> str | None:
+    """The one-line warning when the certified default was unavailable for part of a run."""
+    if term.get("mode") != "lqr" or not term.get("steps_uncertified"):
+        return None
+    return (
+        f"qpmpc: warning: no certified terminal set for the horizon-end twist on "
+        f"{term['steps_uncertified']} of {term['steps']} steps (LQR cost only on those steps)"
+    )
 
 
 def run_summary(result, label: str) -> str:
@@ -90,6 +118,8 @@ def run_summary(result, label: str) -> str:
         ("deadline misses", f"{m['deadline_misses']}"),
         ("step time p50/p99/max", f"{tm['p50']:.0f} / {tm['p99']:.0f} / {tm['max']:.0f} us"),
     ]
+    if result.terminal:
+        rows.append(("terminal", terminal_line(result.terminal)))
     for key in ("max_velocity_tracking_error",):
         if key in m:
             rows.append((key.replace("_", " "), f"{m[key]:.3g}"))

@@ -3,8 +3,48 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from enum import Enum, IntEnum
 
 import numpy as np
+
+
+class _StrEnum(str, Enum):
+    """A string-valued enum that prints, compares and serializes (JSON) as its value."""
+
+    def __str__(self) -> str:
+        return str(self.value)
+
+    __hash__ = str.__hash__  # a member and its value are the same dictionary key
+
+
+class SolverStatus(IntEnum):
+    """What the optimizer of a step reported, solver-independent."""
+
+    NOT_RUN = 0
+    SOLVED = 1
+    SOLVED_INACCURATE = 2
+    MAX_ITER = 3
+    FAILED = 4
+
+
+class FallbackReason(_StrEnum):
+    """Why a step did not apply its fresh optimum."""
+
+    SOLVER_STATUS = "solver_status"  # the solver returned a status the gate does not accept
+    SOLVER_ERROR = "solver_error"  # the solver raised
+    NON_FINITE = "non_finite_solution"
+    INPUT_BOX = "input_box_violation"
+    BAD_INPUT = "bad_input"
+
+
+class FallbackSource(_StrEnum):
+    """What a fallback applied instead: the next input of the previous plan, the LQR law at the
+    current reference twist (saturated to ``U``), or the reference twist itself."""
+
+    SHIFTED = "shifted"
+    LQR_LAW = "lqr_law"
+    FEEDFORWARD = "feedforward"
+
 
 #: Stage names reported in :attr:`StepResult.timings_us`, in execution order.
 STAGES = ("reference", "linearize", "qp_update", "solve", "post")
@@ -22,7 +62,9 @@ class StepResult:
         Solver status (``"solved"``, ...), ``"law"`` for the law baselines, or the failing status
         when ``fallback`` is set.
     status_val : int
-        OSQP status code (0 where no QP was solved).
+        The solver's own status code (OSQP's; 0 where nothing was solved).
+    solver_status : SolverStatus
+        The solver's outcome, solver-independent.
     iterations : int
         OSQP iterations.
     error : ndarray (3,)
@@ -37,11 +79,17 @@ class StepResult:
         Wall time per stage [µs] (keys from ``STAGES`` that were run) and ``"total"``.
     fallback : bool
         True when the command is not the fresh optimum (solve failed, was unusable or the input
-        was bad); ``fallback_reason`` says why and ``fallback_source`` what was applied
-        (``"shifted"``: next input of the previous plan, ``"terminal_law"``, ``"feedforward"``).
+        was bad); ``fallback_reason`` (:class:`FallbackReason`) says why and ``fallback_source``
+        (:class:`FallbackSource`) what was applied.
     slack_active : bool
         True when the soft terminal constraint needed its slack: max slack above
         ``10 * (eps_abs + eps_rel)``, the solver's resolution.
+    slack_max : float
+        Largest terminal slack of the solution (0 without a soft terminal set).
+    terminal_certified : bool
+        The horizon-end twist had a certified terminal set (whether imposed or not).
+    terminal_imposed : bool
+        The certified set's rows were imposed in this step's problem.
     """
 
     u: np.ndarray
@@ -54,10 +102,13 @@ class StepResult:
     cost: float = float("nan")
     timings_us: dict = field(default_factory=dict)
     fallback: bool = False
-    fallback_reason: str | None = None
-    fallback_source: str | None = None
+    fallback_reason: FallbackReason | None = None
+    fallback_source: FallbackSource | None = None
     slack_active: bool = False
     slack_max: float = 0.0
+    terminal_certified: bool = False
+    terminal_imposed: bool = False
+    solver_status: SolverStatus = SolverStatus.NOT_RUN
 
     def __getitem__(self, key: str):
         return getattr(self, key)

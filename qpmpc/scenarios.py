@@ -18,6 +18,8 @@ from .references import ConstantTwist, Lemniscate, Reference
 class Scenario:
     """A named closed-loop test case.
 
+    ``name``: the CLI name; ``description``: one line for ``qpmpc scenarios``;
+    ``make_reference``: a callable returning a fresh :class:`~qpmpc.references.Reference`;
     ``pose0``: robot start (x [m], y [m], theta [rad]); ``config``: keyword arguments for
     :class:`~qpmpc.MPCConfig` (bounds, horizon, dt, weights); ``duration`` [s].
     """

@@ -2,19 +2,20 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .controller import validate_pose
 from .errors import InputError
+from .measurement import validate_pose
 from .metrics import input_violation, percentiles_us, stage_costs
 from .models import tracking_error
 from .plants import KinematicPlant
+from .protocols import Controller, Plant, require
 from .references import Reference
 from .result import STAGES
+from .validation import positive
 
 
 @dataclass
@@ -23,8 +24,11 @@ class SimulationResult:
 
     ``t (K,)`` [s]; ``pose (K+1, 3)``; ``reference (K+1, 5)`` = (x, y, theta, v, w) at each pose
     time; ``command (K, 2)`` applied (v, w); ``error (K+1, 3)`` robot-frame error;
-    ``fallback (K,)`` bool; ``iterations (K,)``; ``step_us (K,)`` controller wall time [µs];
-    ``stage_us``: per-stage times ``(K,)`` [µs]; ``metrics`` and ``timing_us`` as in the JSON.
+    ``fallback (K,)`` bool; ``solver_failure (K,)`` bool; ``iterations (K,)``;
+    ``slack_active (K,)`` bool; ``step_us (K,)`` controller wall time [µs]; ``stage_us``:
+    per-stage times ``(K,)`` [µs]; ``dt`` [s]; ``v_max``, ``w_max``: the bounds of ``U``;
+    ``metrics`` and ``timing_us`` as in the JSON; ``extras``: the plant's arrays; ``terminal``:
+    which terminal ingredients ran (:func:`terminal_summary`).
     """
 
     t: np.ndarray
@@ -44,6 +48,7 @@ class SimulationResult:
     metrics: dict = field(default_factory=dict)
     timing_us: dict = field(default_factory=dict)
     extras: dict = field(default_factory=dict)
+    terminal: dict = field(default_factory=dict)
 
     @property
     def steps(self) -> int:
@@ -79,6 +84,34 @@ def compute_metrics(
     }
 
 
+def terminal_summary(
+    controller, certified: np.ndarray, imposed: np.ndarray, slack: np.ndarray
+) -> dict:
+    """The ``terminal`` object of a run: which terminal ingredients actually ran.
+
+    ``mode``: the configured terminal set (``"lqr"`` certified, ``"paper"``, ``"none"``);
+    ``terminal_set``: whether the controller has terminal rows at all; per-step counts
+    ``steps_certified`` (the horizon-end twist had a certified set), ``steps_imposed`` (its rows
+    were in the problem), ``steps_slack_active``, ``steps_uncertified`` (the certified default
+    was wanted but no set existed for the twist); ``cells``: certified twist cells available.
+    """
+    provider = controller.terminal  # None for the explicit laws
+    n_rows = provider.n_rows if provider is not None else 0
+    mode = controller.config.terminal_set if provider is not None else "none"
+    K = int(certified.size)
+    n_cert = int(np.count_nonzero(certified))
+    return {
+        "mode": mode,
+        "terminal_set": bool(n_rows > 0),
+        "steps": K,
+        "steps_certified": n_cert,
+        "steps_imposed": int(np.count_nonzero(imposed)),
+        "steps_slack_active": int(np.count_nonzero(slack)),
+        "steps_uncertified": K - n_cert if mode == "lqr" and n_rows > 0 else 0,
+        "cells": int(provider.cells) if provider is not None else 0,
+    }
+
+
 def summarize_run(
     reference: Reference,
     cfg,
@@ -111,8 +144,7 @@ def summarize_run(
         solver_failures=int(solver_failure.sum()),
         deadline_misses=deadline_misses,
     )
-    if hasattr(plant, "metrics"):
-        metrics.update(plant.metrics(t, dt))
+    metrics.update(plant.metrics(t, dt))
     timing = {"step": percentiles_us(step_us)}
     for s, arr in stage_us.items():
         if np.any(np.isfinite(arr)):
@@ -131,44 +163,41 @@ def simulate(
 ) -> SimulationResult:
     """Run ``controller`` in closed loop for ``duration`` s (``K = round(duration/dt)`` steps).
 
-    ``controller`` is anything with ``config`` (for ``dt``, bounds, weights) and
-    ``step(pose, t) -> StepResult``; ``reference`` defaults to ``controller.reference``;
+    ``controller`` is a :class:`~qpmpc.protocols.Controller` (``config`` for ``dt``, bounds,
+    weights; ``step(pose, t) -> StepResult``); the run starts at ``pose0 (3,)`` at time ``t0``
+    [s]; ``reference`` defaults to ``controller.reference``;
     ``plant`` defaults to the exact kinematic unicycle; a plant may add metrics through an
     optional ``metrics(t, dt) -> dict`` and arrays through ``log() -> dict`` (JSON extras).
     ``progress(k, K)`` is called every step.
     """
+    require(controller, Controller, "controller")
     cfg = controller.config
     reference = reference if reference is not None else controller.reference
     dt = cfg.dt
-    try:
-        dur = float(duration)
-    except (TypeError, ValueError):
-        raise InputError(f"duration must be a number of seconds, got {duration!r}") from None
-    if not math.isfinite(dur) or dur <= 0:
-        raise InputError(f"duration must be a finite number > 0 s, got {duration!r}")
+    dur = positive("duration [s]", duration, error=InputError)
     K = max(1, int(round(dur / dt)))
     q0 = validate_pose(pose0)
     plant = plant if plant is not None else KinematicPlant()
+    require(plant, Plant, "plant")
     plant.reset(q0, t0)
-    if hasattr(controller, "reset"):
-        controller.reset()
+    controller.reset()
 
     t = t0 + dt * np.arange(K)
     pose = np.empty((K + 1, 3))
+    pose[0] = q0
     command = np.empty((K, 2))
-    fallback = np.zeros(K, dtype=bool)
-    solver_failure = np.zeros(K, dtype=bool)
-    slack = np.zeros(K, dtype=bool)
+    rec = {n: np.zeros(K, dtype=bool) for n in ("fallback", "failure", "slack", "cert", "imp")}
     iters = np.zeros(K, dtype=np.int64)
     step_us = np.empty(K)
     stage_us = {s: np.full(K, np.nan) for s in STAGES}
-    pose[0] = q0
     for k in range(K):
         res = controller.step(pose[k], t[k])
         command[k] = res.u
-        fallback[k] = res.fallback
-        solver_failure[k] = res.fallback and res.status_val != 0
-        slack[k] = res.slack_active
+        rec["fallback"][k] = res.fallback
+        rec["failure"][k] = res.fallback and res.status_val != 0
+        rec["slack"][k] = res.slack_active
+        rec["cert"][k] = res.terminal_certified
+        rec["imp"][k] = res.terminal_imposed
         iters[k] = res.iterations
         step_us[k] = res.timings_us.get("total", np.nan)
         for s in STAGES:
@@ -178,25 +207,14 @@ def simulate(
         if progress is not None:
             progress(k + 1, K)
     ref, error, metrics, timing = summarize_run(
-        reference, cfg, plant, t, dt, pose, command, fallback, solver_failure, 0, step_us, stage_us
-    )
-    stage_us = {s: a for s, a in stage_us.items() if np.any(np.isfinite(a))}
+        reference, cfg, plant, t, dt, pose, command, rec["fallback"], rec["failure"], 0, step_us,
+        stage_us,
+    )  # fmt: skip
     return SimulationResult(
-        t=t,
-        pose=pose,
-        reference=ref,
-        command=command,
-        error=error,
-        fallback=fallback,
-        solver_failure=solver_failure,
-        iterations=iters,
-        slack_active=slack,
-        step_us=step_us,
-        stage_us=stage_us,
-        dt=dt,
-        v_max=cfg.v_max,
-        w_max=cfg.w_max,
-        metrics=metrics,
-        timing_us=timing,
+        t=t, pose=pose, reference=ref, command=command, error=error, fallback=rec["fallback"],
+        solver_failure=rec["failure"], iterations=iters, slack_active=rec["slack"],
+        step_us=step_us, stage_us={s: a for s, a in stage_us.items() if np.any(np.isfinite(a))},
+        dt=dt, v_max=cfg.v_max, w_max=cfg.w_max, metrics=metrics, timing_us=timing,
         extras=plant.log(),
-    )
+        terminal=terminal_summary(controller, rec["cert"], rec["imp"], rec["slack"]),
+    )  # fmt: skip

@@ -6,7 +6,7 @@ provider with ``n_rows = 0`` imposes no terminal set. Providers by ``config.term
 
 * ``"none"``: :class:`TerminalProvider` (cost only);
 * ``"lqr"``: :class:`CertifiedTerminalProvider`, the certified polyhedral set of
-  :mod:`qpmpc.terminal_sets` for the LQR law, looked up in a cache of twist cells, padded to
+  :mod:`qpmpc.terminal_search` for the LQR law, looked up in a cache of twist cells, padded to
   ``n_rows = 64`` with inactive rows ``0 p <= 1``;
 * ``"paper"``: :class:`PaperRegionProvider`, one convex piece of the paper's region Omega
   (:mod:`qpmpc.paper_region`; **not certified**), chosen from the sign pattern of the shifted
@@ -31,15 +31,20 @@ from .paper_region import (
     paper_gain_matrix,
     piece_polyhedron,
 )
-from .terminal_sets import CertifiedSet, SetParams, shared_cache
+from .terminal_cache import CacheStats, shared_cache
+from .terminal_cell import CertifiedSet, SetParams
+from .terminal_store import TerminalSetStore
+
+#: Default of ``CertifiedTerminalProvider(store=...)``: :meth:`TerminalSetStore.from_env`.
+FROM_ENV = "from_env"
 
 
 @dataclass
 class TerminalIngredients:
     """``P_f (3, 3)``: terminal cost ``p' P_f p``; ``H (m, 3)``, ``h (m,)``: set ``H p <= h``;
     ``K (2, 3)`` or ``None``: local terminal law ``u_e = K p`` behind the set; ``certified``:
-    whether set, law and cost pass the checks of :mod:`qpmpc.terminal_sets` for this twist;
-    ``source``: what they came from (a :class:`~qpmpc.terminal_sets.CertifiedSet`, a piece of
+    whether set, law and cost pass the checks of :mod:`qpmpc.terminal_certify` for this twist;
+    ``source``: what they came from (a :class:`~qpmpc.terminal_cell.CertifiedSet`, a piece of
     the paper's region ``(sign xe, sign the)``, or ``None``); ``imposed``: False when the rows
     are all inactive (``0 p <= 1``) this step although a set exists (see
     :class:`CertifiedTerminalProvider`)."""
@@ -68,6 +73,10 @@ class TerminalProvider:
             if config.terminal_cost == "lqr"
             else None
         )
+        self._paper_ingredients = TerminalIngredients(
+            self._paper_Pf, self._empty_H, self._empty_h, None
+        )
+        self._memo: tuple = (None, None)
 
     def ingredients(
         self, v_r: float, w_r: float, p_hint: np.ndarray | None = None
@@ -79,37 +88,63 @@ class TerminalProvider:
         """
         if self._lqr is not None:
             sol = self._lqr.get(v_r, w_r)
-            return TerminalIngredients(sol.P_f, self._empty_H, self._empty_h, sol.K)
-        return TerminalIngredients(self._paper_Pf, self._empty_H, self._empty_h, None)
+            if sol is not self._memo[0]:  # built once per LQR solution (they are cached)
+                self._memo = (
+                    sol,
+                    TerminalIngredients(sol.P_f, self._empty_H, self._empty_h, sol.K),
+                )
+            return self._memo[1]
+        return self._paper_ingredients
 
     def reset(self) -> None:
         """Forget per-run state (e.g. the piece chosen last step)."""
+
+    def prepare(self, twists: np.ndarray, progress=None) -> None:
+        """Build what the twists ``(n, 2)`` need ahead of a run (nothing for this provider)."""
+
+    def solve_failed(self) -> None:
+        """The controller's last solve was unusable (providers with state may react)."""
+
+    #: Certified twist cells available to the provider (none for this one).
+    cells: int = 0
 
 
 class CertifiedTerminalProvider(TerminalProvider):
     """``terminal_set="lqr"``: certified set, LQR law and Lyapunov cost for the horizon-end twist.
 
-    Sets come from a process-wide :class:`~qpmpc.terminal_sets.CertifiedSetCache` (built on
+    Sets come from a process-wide :class:`~qpmpc.terminal_cache.CertifiedSetCache` (built on
     first use of a twist cell, then a dictionary lookup); each set is certified for every twist
     of its cell. Rows are padded to ``n_rows`` with ``0 p <= 1``.
 
     *Activation.* The rows are imposed once the previous plan's terminal state ``p_hint`` lies
     in ``activate_below`` times the set (gauge ``max_i H_i p / h_i``), and dropped again only if
-    it is pushed beyond ``deactivate_above`` times the set (a large disturbance), or when no new
-    plan arrived since the last call (``p_hint`` missing or unchanged: the last solve was
-    unusable). While not imposed the QP has the set's cost but no set rows. Reason: OSQP needs
-    thousands of iterations when the terminal rows are active (or their slack is), e.g. while
-    the start transient makes the set unreachable within the horizon (measured on ``circle``:
-    7000 - 20000 iterations with the L1 slack at penalty 1e3, 900 - 12000 with hard rows,
-    against 25 - 40 without), so imposing the set from the first step costs real-time fallbacks.
+    it is pushed beyond ``deactivate_above`` times the set (a large disturbance), or when the
+    last solve was unusable: the controller calls :meth:`solve_failed` (a missing or non-finite
+    ``p_hint`` has the same effect). While not imposed the QP has the set's cost but no set rows.
+    Reason: OSQP needs thousands of iterations when the terminal rows are active (or their
+    slack is), e.g. while the start transient makes the set unreachable within the horizon
+    (measured on ``circle``: 7000 - 20000 iterations with the L1 slack at penalty 1e3,
+    900 - 12000 with hard rows, against 25 - 40 without), so imposing the set from the first
+    step costs real-time fallbacks.
     Once imposed, the set is rarely active and the standard MPC argument (recursive feasibility,
     decrease of the optimal cost) applies from that step on.
 
     Where no set exists (reference slower than ``params.v_min``, twist at the edge of ``U``, or
     a cell that failed at the finest level) the rows are inactive, ``P_f`` is the DARE cost
     (``v_r`` floored at 5 % of ``v_max``) and ``certified`` is False; :attr:`uncertified_calls`
-    counts such calls. With ``terminal_cost="paper"`` the cost is ``|p|^2 / 2`` and
-    ``certified`` is False (the decrease is only certified for the set's own ``P_f``).
+    counts such calls.
+
+    *Report.* Every returned :class:`TerminalIngredients` says ``certified`` and ``imposed``;
+    :attr:`cells` is the number of certified twist cells available to this provider (built in
+    this process or loaded from the disk store), :attr:`cell_stats` the cache's counters
+    (``builds``, ``disk_loaded``, ``disk_rejected``, build times); :attr:`activations` and
+    :attr:`failed_solves` count per run (since :meth:`reset`).
+
+    *Disk store.* ``store`` is a :class:`~qpmpc.terminal_store.TerminalSetStore`, ``None``
+    (memory only) or, by default, the one of the environment (``QPMPC_CACHE_DIR``, ...;
+    ``QPMPC_TERMINAL_CACHE=off`` disables it). With ``terminal_cost="paper"`` the cost is
+    ``|p|^2 / 2`` and ``certified`` is False (the decrease is only certified for the set's own
+    ``P_f``).
     """
 
     def __init__(
@@ -118,6 +153,7 @@ class CertifiedTerminalProvider(TerminalProvider):
         params: SetParams | None = None,
         activate_below: float = 0.5,
         deactivate_above: float = 2.0,
+        store: TerminalSetStore | None | str = FROM_ENV,
     ) -> None:
         super().__init__(config)
         if not (0.0 < activate_below <= 1.0 <= deactivate_above):
@@ -129,9 +165,7 @@ class CertifiedTerminalProvider(TerminalProvider):
         self.activate_below = float(activate_below)
         self.deactivate_above = float(deactivate_above)
         self.n_rows = self.params.max_rows
-        self.cache = shared_cache(
-            config.dt, config.Q, config.P, config.v_max, config.w_max, self.params
-        )
+        self.use_store(TerminalSetStore.from_env() if store == FROM_ENV else store)
         self._fallback = LQRCache(config.dt, config.Q, config.P, v_floor=0.05 * config.v_max)
         self._padded: dict[int, tuple] = {}  # id(set) -> (set, imposed, not imposed, H/h)
         self._inactive_H = np.zeros((self.n_rows, 3))
@@ -139,12 +173,36 @@ class CertifiedTerminalProvider(TerminalProvider):
         self.uncertified_calls = 0
         self.reset()
 
+    def use_store(self, store: TerminalSetStore | None) -> None:
+        """Take the sets from the process-wide cache for this configuration and ``store``
+        (``None``: memory only). Call before :meth:`prepare`."""
+        c = self.config
+        self.cache = shared_cache(c.dt, c.Q, c.P, c.v_max, c.w_max, self.params, store)
+        self._last_twist = (math.nan, math.nan, None)
+
+    @property
+    def cells(self) -> int:
+        """Number of certified twist cells available (built or loaded)."""
+        return len(self.cache.certified_sets())
+
+    @property
+    def cell_stats(self) -> CacheStats:
+        """The cache's counters (builds, disk loads and rejections, build times)."""
+        return self.cache.stats
+
     def reset(self) -> None:
         """Start a run with the set not imposed."""
         self.active = False
         self.activations = 0
-        self._last_hint: tuple[float, float, float] | None = None
+        self.failed_solves = 0
+        self._failed = False
         self._last_twist: tuple = (math.nan, math.nan, None)
+
+    def solve_failed(self) -> None:
+        """Tell the provider that the last solve was unusable: the next call drops the rows
+        (the previous plan, whose terminal state decided the activation, is not valid)."""
+        self._failed = True
+        self.failed_solves += 1
 
     def gauge(self, cs: CertifiedSet, p: np.ndarray) -> float:
         """``max_i H_i p / h_i``: ``p`` is in ``g X`` iff the gauge is ``<= g``."""
@@ -156,6 +214,9 @@ class CertifiedTerminalProvider(TerminalProvider):
         """Ingredients for the horizon-end twist ``(v_r, w_r)``; ``p_hint (3,)`` (previous
         ``p_N``) decides whether the rows are imposed (see the class docstring)."""
         v_r, w_r = float(v_r), float(w_r)
+        failed, self._failed = self._failed, False  # one solve_failed() drops the rows once
+        if failed:
+            self.active = False
         if v_r == self._last_twist[0] and w_r == self._last_twist[1]:
             cs = self._last_twist[2]  # same twist as last call (constant references)
         else:
@@ -182,19 +243,17 @@ class CertifiedTerminalProvider(TerminalProvider):
             )
             hit = self._padded[id(cs)] = (cs, on, off, cs.H / cs.h[:, None])
         if p_hint is None:
-            self.active, last = False, None
+            self.active = False
         else:
-            last = (float(p_hint[0]), float(p_hint[1]), float(p_hint[2]))
-            if last == self._last_hint or not all(map(math.isfinite, last)):
-                self.active = False  # no new plan since the last call (the solve was unusable)
+            if failed or not np.all(np.isfinite(p_hint)):
+                self.active = False
             else:
-                g = float((hit[3] @ p_hint).max())  # gauge: p in g X
+                g = float(np.maximum.reduce(hit[3].dot(p_hint)))  # gauge: p in g X
                 if not self.active and g <= self.activate_below:
                     self.active = True
                     self.activations += 1
                 elif self.active and g > self.deactivate_above:
                     self.active = False
-        self._last_hint = last
         return hit[1] if self.active else hit[2]
 
     def prepare(self, twists: np.ndarray, progress=None) -> None:

@@ -1,13 +1,16 @@
-"""Independent check of terminal ingredients (issue 3): sample the set, run the nonlinear map.
+"""Independent check of terminal ingredients: sample the set, run the nonlinear map.
 
 For a terminal set ``X``, law ``u_e = K p`` and cost ``V_f = p' P_f p`` at one reference twist,
 :func:`verify_terminal` samples ``X`` (uniform interior points, uniform boundary points and the
 vertices; for the paper's region, uniform points of Omega and its pieces' vertices), applies the
-law over one sample with the **exact** error map (:func:`qpmpc.models.error_step`), and counts
-points that leave ``X``, whose command leaves ``U``, or that violate
-``V_f(p+) - V_f(p) + dt (p'Qp + u_e'P u_e) <= 0``; then it keeps simulating for ``horizon_s``
-(10 s) and counts points whose trajectory does any of these while still inside ``X``. The
-samples are drawn with their own seed, independent of the ones used to build a set.
+law over one sample of the **nonlinear** error dynamics, and counts points that leave ``X``,
+whose command leaves ``U``, or that violate ``V_f(p+) - V_f(p) + dt (p'Qp + u_e'P u_e) <= 0``;
+then it keeps simulating for ``horizon_s`` (10 s) and counts points whose trajectory does any of
+these while still inside ``X``.
+
+Independent of the construction by design: the law, the sampled-data map (RK4 of the error ODE
+on fine substeps), the vertices, the sampling and the membership test are the verifier's own
+(:mod:`qpmpc.verify_primitives`), and the samples are drawn with their own seed.
 """
 
 from __future__ import annotations
@@ -18,10 +21,10 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from scipy.spatial import ConvexHull
 
 from .config import MPCConfig
 from .errors import ConfigError, QpmpcError
-from .models import error_rhs, error_step
 from .paper_region import (
     PIECES,
     check_paper_gains,
@@ -30,13 +33,13 @@ from .paper_region import (
     piece_polyhedron,
     sample_omega,
 )
-from .terminal_sets import (
-    MEMBERSHIP_RTOL,
-    lqr_law,
-    polytope_from_rows,
-    polytope_volume,
-    sample_boundary,
-    sample_polytope,
+from .verify_primitives import (
+    contains,
+    error_flow,
+    polytope_vertices,
+    sample_boundary_radial,
+    sample_interior_rejection,
+    terminal_law,
 )
 
 MODES = ("lqr", "paper")
@@ -46,12 +49,19 @@ MODES = ("lqr", "paper")
 class TerminalVerification:
     """Outcome of :func:`verify_terminal` (``to_dict()`` is the CLI's JSON).
 
-    Issue-3 keys: ``mode, v_r, w_r, v_max, w_max, dt``; ``Q (3,)``, ``P (2,)`` diagonals;
+    Keys: ``mode, v_r, w_r, v_max, w_max, dt``; ``Q (3,)``, ``P (2,)`` diagonals;
     ``K (2, 3)`` (``u_e = K p``), ``P_f (3, 3)``, ``H (m, 3)``, ``h (m,)`` (the set
     ``{H p <= h}``; for ``paper`` one piece); ``samples`` (points checked); ``left_set``,
     ``input_violations``, ``decrease_violations``: points whose closed-loop trajectory leaves the
     set / leaves ``U`` / violates the decrease within ``horizon_s`` (``one_step`` holds the same
     counts after one sample); ``certified``: all counts zero (and, for ``lqr``, a set exists).
+
+    Extras: ``interior_samples``, ``boundary_samples`` (how the points were drawn), ``vertices``,
+    ``rows``, ``volume`` [m^2 rad], ``extent`` (largest ``|xe|, |ye|, |the|``) of the set;
+    ``region`` (what was checked), ``cell`` (the twist cell of an ``lqr`` set),
+    ``continuous_decrease_violations`` (``paper``: points where the continuous-time decrease
+    fails), ``pieces`` (``paper``: per-piece counts), ``seed`` of the sampling, ``time_s`` wall
+    time of the check.
     """
 
     mode: str
@@ -144,9 +154,9 @@ def simulate_terminal_law(
     bad_d = np.zeros(len(p), dtype=bool)
     one = {}
     for k in range(n_steps):
-        u, ue = lqr_law(p, K, v_r, w_r)
+        u, ue = terminal_law(p, K, v_r, w_r)
         bu = (u[:, 0] < 0.0) | (u[:, 0] > v_max) | (np.abs(u[:, 1]) > w_max)
-        pn = error_step(p, u, v_r, w_r, dt)
+        pn = error_flow(p, u, v_r, w_r, dt)
         dec = (
             ((pn @ P_f) * pn).sum(-1)
             - ((p @ P_f) * p).sum(-1)
@@ -206,9 +216,11 @@ def verify_polytope(
 ) -> TerminalVerification:
     """Check any polytope ``{H p <= h}`` (``h > 0``) with law ``K (2, 3)`` and cost ``P_f``.
 
-    Points: ``samples`` uniform interior points, ``samples // 4`` uniform boundary points and
-    all vertices. Used by :func:`verify_terminal` and to show that plausible but uncertified
-    sets fail.
+    At the twist ``(v_r, w_r)`` [m/s, rad/s] with bounds ``v_max``, ``w_max``, sample time
+    ``dt`` [s] and stage weights ``Q``, ``P`` (diagonals or matrices); trajectories are followed
+    for ``horizon_s`` [s]. Points: ``samples`` uniform interior points, ``samples // 4`` uniform
+    boundary points and all vertices, drawn with ``seed``; ``mode`` labels the report. Used by
+    :func:`verify_terminal` and to show that plausible but uncertified sets fail.
     """
     t0 = time.perf_counter()
     cfg = _validated_config(v_r, w_r, v_max, w_max, dt, Q, P, 2.0, 1.0)
@@ -221,17 +233,25 @@ def verify_polytope(
         raise ConfigError("H must be (m, 3) and h (m,) > 0 (the origin inside the set)")
     active = np.any(H != 0, axis=1)
     Ha, ha = H[active], h[active]
-    _, V = polytope_from_rows(Ha / ha[:, None])
+    try:
+        V = polytope_vertices(Ha, ha)
+    except ValueError as exc:
+        raise ConfigError(f"the polytope {{H p <= h}} is not a bounded 3-D set ({exc})") from None
     rng = np.random.default_rng(seed)
     n_b = max(1, n // 4)
-    X = np.vstack([sample_polytope(V, n, rng), sample_boundary(V, n_b, rng), V])
-    tol = MEMBERSHIP_RTOL * float(np.abs(ha).max())
+    X = np.vstack(
+        [
+            sample_interior_rejection(Ha, ha, V, n, rng),
+            sample_boundary_radial(Ha, ha, V, n_b, rng),
+            V,
+        ]
+    )
 
-    def contains(p: np.ndarray) -> np.ndarray:
-        return np.all(p @ Ha.T <= ha + tol, axis=-1)
+    def inside(p: np.ndarray) -> np.ndarray:
+        return contains(p, Ha, ha)
 
     one, within = simulate_terminal_law(
-        X, contains, K, P_f, cfg.Q, cfg.P, v_r, w_r, cfg.v_max, cfg.w_max, cfg.dt, horizon_s
+        X, inside, K, P_f, cfg.Q, cfg.P, v_r, w_r, cfg.v_max, cfg.w_max, cfg.dt, horizon_s
     )
     return _report(
         mode,
@@ -250,7 +270,7 @@ def verify_polytope(
         boundary_samples=n_b,
         vertices=len(V),
         rows=len(ha),
-        volume=polytope_volume(V),
+        volume=float(ConvexHull(V).volume),
         extent=np.abs(V).max(axis=0).tolist(),
         region="polytope {H p <= h}",
         seed=int(seed),
@@ -315,7 +335,9 @@ def verify_terminal(
     :class:`~qpmpc.errors.QpmpcError` if no set exists for that twist. ``mode="paper"``: the
     paper's region Omega with the corrected bounds and law, cost ``|p|^2/2`` (gain conditions
     checked first); ``H``/``h`` report the ``(+, +)`` piece, the counts are for all of Omega.
-    Units: m/s, rad/s, s.
+    Bounds ``v_max``, ``w_max``; sample time ``dt``; ``samples`` interior points (and a quarter
+    as many on the boundary) drawn with ``seed``; stage weights ``Q``, ``P``; the paper's gains
+    ``k1``, ``k2``; trajectories followed for ``horizon_s``. Units: m/s, rad/s, s.
     """
     if mode not in MODES:
         raise ConfigError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
@@ -345,6 +367,7 @@ def verify_terminal(
             "box": cs.box.tolist(),
             "lam": cs.lam,
             "rho": cs.rho,
+            "tau": cs.tau,
             "build_time_s": cs.build_time_s,
         }
         rep.region = (
@@ -374,25 +397,27 @@ def _verify_paper(
         }
         # Vertices of the (closed) piece, moved a hair towards its centroid: Omega is open.
         V = _polyhedron_vertices(H, h)
-        vol += polytope_volume(V)  # the pieces' inner polyhedra: a lower bound on Omega's volume
+        vol += float(
+            ConvexHull(V).volume
+        )  # the pieces' inner polyhedra: a lower bound on Omega's volume
         c = V.mean(axis=0)
         verts.append(V + 1e-6 * (c - V))
     Vall = np.vstack(verts)
     Vall = Vall[omega_contains(Vall, v_r, w_r, cfg.v_max, cfg.w_max, k1, k2)]
     X = np.vstack([X, Vall])
 
-    def contains(p: np.ndarray) -> np.ndarray:
+    def in_omega(p: np.ndarray) -> np.ndarray:
         return omega_contains(p, v_r, w_r, cfg.v_max, cfg.w_max, k1, k2)
 
     one, within = simulate_terminal_law(
-        X, contains, K, P_f, cfg.Q, cfg.P, v_r, w_r, cfg.v_max, cfg.w_max, cfg.dt, horizon_s
+        X, in_omega, K, P_f, cfg.Q, cfg.P, v_r, w_r, cfg.v_max, cfg.w_max, cfg.dt, horizon_s
     )
-    u, ue = lqr_law(X, K, v_r, w_r)
-    gdot_L = (
-        (X * error_rhs(X, u, v_r, w_r)).sum(-1)
-        + ((X @ cfg.Q) * X).sum(-1)
-        + ((ue @ cfg.P) * ue).sum(-1)
+    u, ue = terminal_law(X, K, v_r, w_r)
+    xe, ye, th = X.T
+    pdot = np.column_stack(  # design.md §2
+        [u[:, 1] * ye - u[:, 0] + v_r * np.cos(th), -u[:, 1] * xe + v_r * np.sin(th), w_r - u[:, 1]]
     )
+    gdot_L = (X * pdot).sum(-1) + ((X @ cfg.Q) * X).sum(-1) + ((ue @ cfg.P) * ue).sum(-1)
     H0, h0 = polys[0]
     return _report(
         "paper",

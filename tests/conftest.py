@@ -24,3 +24,17 @@ def references(tmp_path_factory):
         "figure8": Lemniscate(30.0, 0.4),
         "csv": wavy_reference(tmp_path_factory.mktemp("ref")),
     }
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _terminal_cache_in_tmp(tmp_path_factory):
+    """The on-disk terminal-set cache of every test lives in a temporary directory."""
+    import os
+
+    old = os.environ.get("QPMPC_CACHE_DIR")
+    os.environ["QPMPC_CACHE_DIR"] = str(tmp_path_factory.mktemp("qpmpc-cache"))
+    yield
+    if old is None:
+        os.environ.pop("QPMPC_CACHE_DIR", None)
+    else:
+        os.environ["QPMPC_CACHE_DIR"] = old

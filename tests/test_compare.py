@@ -1,11 +1,13 @@
-"""Closed-loop comparison of the linearized MPC with the full NMPC (issue 5).
+"""Closed-loop comparison of the linearized MPC with the full NMPC.
 
 Closed-loop cost is ``metrics["cost"]`` of :func:`qpmpc.simulate` (design.md §2: applied commands,
 exact ``u_e``). Ratios are taken to the CasADi NMPC on ``circle``, ``figure8`` and a CSV reference,
 from gentle (0.1 m off, 0.2 rad turned) and hard (0.5 m off, 1.2 rad turned) starts, each from two
 mirrored directions (behind-left turned left, behind-right turned right). 10 s runs: the
 transient, where the controllers differ, is over after ~6 s. ``bench/bench_nmpc.py`` sweeps eight
-directions and prints the README table.
+directions and prints the table of docs/nmpc.md, where the measured ratios are; the bounds here
+are a few times those. ``tests/test_compare_exact.py`` checks the NMPC itself against an
+independent one.
 
 Terminal options are pinned (the ``--terminal`` presets ``none``: the paper's ``V_f = 0.5|p|^2``,
 and ``lqr-cost``: the LQR ``V_f``, both without a terminal set) so that these figures do not move
@@ -66,19 +68,19 @@ CASES = [(t, n, d) for t in PRESETS for n in ("circle", "figure8", "csv") for d 
 
 
 @pytest.mark.parametrize("preset,name,direction", CASES)
-def test_previous_linearization_is_within_2_percent_on_hard_starts(costs, preset, name, direction):
+def test_previous_linearization_is_within_a_quarter_percent_on_hard_starts(
+    costs, preset, name, direction
+):
     c = costs(preset, name, "hard", direction)
     ratio = c["previous"] / c["nmpc"]
-    assert abs(ratio - 1.0) <= 0.02, ratio
+    assert abs(ratio - 1.0) <= 2.5e-3, ratio
 
 
 @pytest.mark.parametrize("preset,name,direction", CASES)
-def test_previous_linearization_is_within_half_a_percent_on_gentle_starts(
-    costs, preset, name, direction
-):
+def test_previous_linearization_is_within_3e_4_on_gentle_starts(costs, preset, name, direction):
     c = costs(preset, name, "gentle", direction)
     ratio = c["previous"] / c["nmpc"]
-    assert abs(ratio - 1.0) <= 0.005, ratio
+    assert abs(ratio - 1.0) <= 3e-4, ratio
 
 
 @pytest.mark.parametrize("preset,name,direction", CASES)
@@ -92,9 +94,8 @@ def test_reference_linearization_is_within_3_percent_on_gentle_starts(
 
 @pytest.mark.parametrize("preset,name,direction", CASES)
 def test_hard_start_figure_for_the_reference_linearization(costs, preset, name, direction, capsys):
-    """Reported, not bounded (measured +0.1 % .. +22 % depending on the direction; README table).
-    What must hold: re-linearizing is never worse than the plain linearization by more than
-    noise."""
+    """Reported, not bounded (it depends strongly on the direction; docs/nmpc.md). What must
+    hold: re-linearizing is never worse than the plain linearization by more than noise."""
     c = costs(preset, name, "hard", direction)
     r_ref, r_prev = c["reference"] / c["nmpc"], c["previous"] / c["nmpc"]
     with capsys.disabled():
@@ -109,9 +110,9 @@ def test_nmpc_is_at_least_as_good_as_the_linearized_mpc_in_open_loop(references)
     """Sanity of the comparison: at every sampled state the NMPC's optimal value of the *same*
     finite-horizon problem is <= the exact cost of the QP's plan rolled out through the exact map
     (the closed-loop ratio may dip below 1, the open-loop one may not)."""
-    from qpmpc.models import tracking_error
-    from qpmpc.nmpc import rollout, trajectory_cost
-    from qpmpc.references import held_twists
+    from qpmpc.models import rollout, tracking_error
+    from qpmpc.nmpc import trajectory_cost
+    from qpmpc.stage import StageData
 
     cfg = MPCConfig(terminal_cost="paper", terminal_set="none")
     ref = references["figure8"]
@@ -123,7 +124,9 @@ def test_nmpc_is_at_least_as_good_as_the_linearized_mpc_in_open_loop(references)
         nl.reset()
         qp.reset()
         a_nl, a_qp = nl.step(pose, t), qp.step(pose, t)
-        tw = held_twists(r)
-        X = rollout(tracking_error(pose, r[0]), a_qp.predicted_inputs, tw, cfg.dt)
-        J_qp = trajectory_cost(X, a_qp.predicted_inputs, tw, cfg.Q, cfg.P, cfg.dt, 0.5 * np.eye(3))
+        st = StageData(cfg.horizon, cfg.dt, cfg.v_max, cfg.w_max).update(r)
+        X = rollout(tracking_error(pose, r[0]), a_qp.predicted_inputs, st.motion, cfg.dt)
+        J_qp = trajectory_cost(
+            X, a_qp.predicted_inputs, st.cost_twist, cfg.Q, cfg.P, cfg.dt, 0.5 * np.eye(3)
+        )
         assert a_nl.cost <= J_qp * (1 + 1e-9), (a_nl.cost, J_qp)

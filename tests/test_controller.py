@@ -18,7 +18,7 @@ from qpmpc import (
     saturate,
 )
 from qpmpc.discretization import discretize_reference
-from qpmpc.references import held_twists
+from qpmpc.stage import StageData, stage_residual
 
 rng = np.random.default_rng(11)
 
@@ -58,12 +58,14 @@ def test_prediction_obeys_the_linear_model():
     ctl = TrackingMPC(cfg, ref)
     res = ctl.step((0.1, -0.1, 0.5), 3.0)
     r = ref.horizon(3.0, cfg.dt, cfg.horizon)
-    tw = held_twists(r)
+    st = StageData(cfg.horizon, cfg.dt, cfg.v_max, cfg.w_max).update(r)
+    tw = st.held
     A, B = discretize_reference(tw[:, 0], tw[:, 1], cfg.dt)
+    c = stage_residual(st.motion, tw, cfg.dt)
     du = res.predicted_inputs - tw
     p = res.predicted_states
     for k in range(cfg.horizon):
-        np.testing.assert_allclose(p[k + 1], A[k] @ p[k] + B[k] @ du[k], atol=1e-7)
+        np.testing.assert_allclose(p[k + 1], A[k] @ p[k] + B[k] @ du[k] + c[k], atol=1e-7)
 
 
 def test_zero_error_gives_the_reference_twist():
@@ -82,12 +84,12 @@ def test_unusable_solve_falls_back_shifted_then_law():
     ctl.set_max_iter(1)  # one ADMM iteration cannot converge: status max_iter -> unusable
     second = ctl.step((-0.2, 0.0, 0.0), 0.1)
     assert second.fallback and second.fallback_source == "shifted"
-    assert "maximum iterations" in second.fallback_reason
+    assert second.fallback_reason == "solver_status" and "maximum iterations" in second.status
     np.testing.assert_allclose(second.u, first.predicted_inputs[1])
     # After the previous plan is used up, the LQR terminal law (saturated) takes over.
     for k in range(2, cfg.horizon + 1):
         res = ctl.step((-0.2, 0.0, 0.0), 0.1 * k)
-    assert res.fallback and res.fallback_source == "terminal_law" and _in_U(res.u, cfg)
+    assert res.fallback and res.fallback_source == "lqr_law" and _in_U(res.u, cfg)
     ctl.set_max_iter(1000)
     assert not ctl.step((-0.2, 0.0, 0.0), 2.5).fallback
 
@@ -99,7 +101,7 @@ def test_fallback_command_without_a_valid_pose_is_feedforward():
     assert src == "feedforward"
     np.testing.assert_allclose(u, [0.3, 0.2])
     u, src = ctl.fallback_command(0.0, pose=(0.5, 0.5, 0.0))
-    assert src == "terminal_law" and _in_U(u, cfg)
+    assert src == "lqr_law" and _in_U(u, cfg)
 
 
 @pytest.mark.parametrize(
@@ -130,7 +132,7 @@ def test_reset_forgets_plan():
     ctl = TrackingMPC(MPCConfig(), ConstantTwist(0.3, 0.3))
     ctl.step((0.0, 0.0, 0.0), 0.0)
     ctl.reset()
-    assert ctl.fallback_command(0.1, pose=(0, 0, 0))[1] == "terminal_law"
+    assert ctl.fallback_command(0.1, pose=(0, 0, 0))[1] == "lqr_law"
 
 
 def test_paper_terminal_law_formula():

@@ -11,7 +11,6 @@ import pytest
 
 from qpmpc import MPCConfig, TrackingMPC, get_scenario
 from qpmpc.cascade import DynamicPlant
-from qpmpc.controller import saturate
 from qpmpc.errors import ConfigError, InputError
 from qpmpc.loop import (
     FALLBACK_SOURCES,
@@ -22,7 +21,8 @@ from qpmpc.loop import (
     WallClock,
 )
 from qpmpc.metrics import input_violation
-from qpmpc.result import StepResult
+from qpmpc.result import FallbackReason, FallbackSource, SolverStatus, StepResult
+from qpmpc.saturation import saturate
 
 SCEN = get_scenario("circle")
 
@@ -59,6 +59,8 @@ class Recorder:
         self.inner = inner
         self.config = inner.config
         self.reference = inner.reference
+        self.terminal = inner.terminal
+        self.iteration_cap = inner.iteration_cap
         self.plans: dict[int, np.ndarray] = {}
 
     def reset(self):
@@ -88,7 +90,7 @@ def test_budget_below_any_solve_makes_every_tick_late():
     assert np.all(res.max_iter == 1)  # not even one iteration fits: cap at the minimum
     # First tick: no plan yet, so the terminal law; later ticks shift the last usable plan.
     assert res.outcome_names()[0] == "late"
-    assert res.events["fallback_terminal_law"] >= 1
+    assert res.events["fallback_lqr_law"] >= 1
     assert res.events["fallback_feedforward"] == 0  # the pose was always finite
 
 
@@ -179,6 +181,12 @@ def test_tight_iteration_cap_is_counted_as_iteration_limit():
 class ScriptedController:
     """Returns scripted results to exercise every outcome class."""
 
+    terminal = None
+    iteration_cap = False
+
+    def set_max_iter(self, max_iter):
+        pass
+
     def __init__(self, cfg, ref):
         self.config, self.reference = cfg, ref
         self.k = 0
@@ -206,8 +214,9 @@ class ScriptedController:
                 iterations=40,
                 timings_us=tm,
                 fallback=True,
-                fallback_reason="solver status primal infeasible",
-                fallback_source="terminal_law",
+                fallback_reason=FallbackReason.SOLVER_STATUS,
+                solver_status=SolverStatus.FAILED,
+                fallback_source=FallbackSource.LQR_LAW,
             )
         if k == 3:
             return StepResult(
@@ -216,8 +225,8 @@ class ScriptedController:
                 iterations=40,
                 timings_us=tm,
                 fallback=True,
-                fallback_reason="non-finite solution",
-                fallback_source="shifted",
+                fallback_reason=FallbackReason.NON_FINITE,
+                fallback_source=FallbackSource.SHIFTED,
             )
         if k == 4:  # outside U: projected
             return StepResult(u=np.array([5.0, -7.0]), status="solved", iterations=5, timings_us=tm)
@@ -240,7 +249,7 @@ def test_every_outcome_class_is_counted():
     assert res.events["saturated"] == 1
     np.testing.assert_allclose(res.command[4], [cfg.v_max, -cfg.w_max])
     np.testing.assert_allclose(res.command[1], [0.1, 0.0])  # the safe command
-    assert res.events["fallback_terminal_law"] == 1 and res.events["fallback_shifted"] == 1
+    assert res.events["fallback_lqr_law"] == 1 and res.events["fallback_shifted"] == 1
     assert res.metrics["solver_failures"] == 3
 
 

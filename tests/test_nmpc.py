@@ -20,9 +20,9 @@ from qpmpc import (
 )
 from qpmpc.cli import main
 from qpmpc.factory import build_controller
-from qpmpc.models import unicycle_step
-from qpmpc.nmpc import NLP_FAILED, NLP_SOLVED, rollout, trajectory_cost
-from qpmpc.references import held_twists
+from qpmpc.models import arc_displacement, rollout, unicycle_step
+from qpmpc.nmpc import NLP_FAILED, NLP_SOLVED, trajectory_cost
+from qpmpc.stage import StageData
 from qpmpc.terminal import TerminalIngredients, TerminalProvider
 
 rng = np.random.default_rng(21)
@@ -46,7 +46,7 @@ def _problem(ctl, pose, t):
     cfg = ctl.config
     ref = ctl.reference.horizon(t, cfg.dt, cfg.horizon)
     p0 = tracking_error(pose, ref[0])
-    return p0, held_twists(ref), ctl.terminal.ingredients(ref[-1, 3], ref[-1, 4])
+    return p0, ctl.stage.update(ref), ctl.terminal.ingredients(ref[-1, 3], ref[-1, 4])
 
 
 # ---------------------------------------------------------------------- backend agreement
@@ -68,7 +68,15 @@ def _assert_backends_agree(cfg, ref, starts, times, u_tol=1e-5):
             np.testing.assert_allclose(a.slack, b.slack, atol=1e-7)
             s0 = np.maximum(term.H @ guess[0][-1] - term.h, 0.0) if a.slack.size else None
             J0 = trajectory_cost(
-                guess[0], guess[1], tw, cfg.Q, cfg.P, cfg.dt, term.P_f, s0, cfg.terminal_penalty
+                guess[0],
+                guess[1],
+                tw.cost_twist,
+                cfg.Q,
+                cfg.P,
+                cfg.dt,
+                term.P_f,
+                s0,
+                cfg.terminal_penalty,
             )
             assert a.cost <= J0 + 1e-8  # beats the LQR-law guess it started from
 
@@ -106,9 +114,17 @@ def test_casadi_solution_is_dynamically_consistent_and_reports_its_cost():
     p0, tw, term = _problem(ctl, pose, 4.0)
     sol = ctl.solve(p0, tw, term)
     assert sol.success
-    np.testing.assert_allclose(sol.states, rollout(p0, sol.inputs, tw, cfg.dt), atol=1e-8)
+    np.testing.assert_allclose(sol.states, rollout(p0, sol.inputs, tw.motion, cfg.dt), atol=1e-8)
     J = trajectory_cost(
-        sol.states, sol.inputs, tw, cfg.Q, cfg.P, cfg.dt, term.P_f, sol.slack, cfg.terminal_penalty
+        sol.states,
+        sol.inputs,
+        tw.cost_twist,
+        cfg.Q,
+        cfg.P,
+        cfg.dt,
+        term.P_f,
+        sol.slack,
+        cfg.terminal_penalty,
     )
     np.testing.assert_allclose(sol.cost, J, rtol=1e-12)
     if sol.slack.size:  # the slacks are the terminal-row violations
@@ -129,15 +145,19 @@ def test_scipy_gradients_match_finite_differences():
     h = np.array([0.1, 0.05])
     Pf = np.diag([0.7, 0.6, 0.5])
     tw = np.column_stack([rng.uniform(0.1, 0.4, 6), rng.uniform(-0.8, 0.8, 6)])
+    st = StageData(6, cfg.dt, cfg.v_max, cfg.w_max)
+    st.cost_twist[...] = tw
+    # A reference motion that is no unicycle arc of the cost twist (lateral part, other turn).
+    st.motion[...] = arc_displacement(tw[:, 0], tw[:, 1], cfg.dt) + rng.normal(size=(6, 3)) * 1e-2
     p0 = np.array([0.2, -0.3, 1.0])
     z = np.concatenate([(tw + rng.normal(size=(6, 2)) * 0.2).ravel(), [0.02, 0.3]])
-    _, J, g, c, jac = back._evaluate(z, p0, tw, Pf, H, h)
+    _, J, g, c, jac = back._evaluate(z, p0, st, Pf, H, h)
     step = 1e-6
     for i in range(z.size):
         e = np.zeros_like(z)
         e[i] = step
-        _, Jp, _, cp, _ = back._evaluate(z + e, p0, tw, Pf, H, h)
-        _, Jm, _, cm, _ = back._evaluate(z - e, p0, tw, Pf, H, h)
+        _, Jp, _, cp, _ = back._evaluate(z + e, p0, st, Pf, H, h)
+        _, Jm, _, cm, _ = back._evaluate(z - e, p0, st, Pf, H, h)
         assert abs((Jp - Jm) / (2 * step) - g[i]) < 1e-8
         np.testing.assert_allclose((cp - cm) / (2 * step), jac[:, i], atol=1e-8)
 
@@ -203,7 +223,7 @@ def test_failed_solve_falls_back_to_a_command_in_U(backend):
     pose = offset_pose(ref.at([0.0])[0], 0.5, 1.2)
     r = ctl.step(pose, 0.0)
     assert r.fallback and r.status_val == NLP_FAILED
-    assert r.fallback_source == "terminal_law"
+    assert r.fallback_source == "lqr_law"
     assert 0.0 <= r.u[0] <= cfg.v_max and abs(r.u[1]) <= cfg.w_max
 
 
@@ -312,3 +332,22 @@ def test_cli_rejects_unknown_nmpc_backend(capsys):
                  "--nmpc-backend", "ipopt", "--duration", "0.5"])  # fmt: skip
     assert code == 2
     assert "--nmpc-backend" in capsys.readouterr().err
+
+
+def test_casadi_transcription_is_the_numpy_error_map():
+    """The symbolic twin of :func:`qpmpc.models.error_map` (and of the series below
+    ``SERIES_BELOW``) evaluates to the same numbers, incl. w = 0 and the series branch."""
+    ca = pytest.importorskip("casadi")
+    from qpmpc.models import error_map
+    from qpmpc.nmpc_casadi import _ca_error_map
+
+    p, u, m = ca.SX.sym("p", 3), ca.SX.sym("u", 2), ca.SX.sym("m", 3)
+    f = ca.Function("f", [p, u, m], [_ca_error_map(ca, p, u, m, 0.1)])
+    gen = np.random.default_rng(3)
+    for w in (0.0, 1e-4, -0.05, 0.099, 0.7, -1.0):
+        pk = gen.normal(size=3) * [0.3, 0.3, 1.0]
+        uk = np.array([gen.uniform(0, 0.5), w])
+        mk = gen.normal(size=3) * [0.03, 0.003, 0.05]
+        np.testing.assert_allclose(
+            np.asarray(f(pk, uk, mk)).ravel(), error_map(pk, uk, mk, 0.1), atol=1e-15
+        )

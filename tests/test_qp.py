@@ -166,3 +166,40 @@ def test_shifted_warm_start_saves_iterations():
         ctl = TrackingMPC(cfg, Lemniscate())
         totals[ws] = simulate(ctl, pose0=(-0.2, 0.2, 0.3), duration=8.0).iterations.sum()
     assert totals[True] < 0.8 * totals[False]
+
+
+def test_direct_call_path_equals_public_wrapper_on_a_qp_sequence():
+    """The direct extension calls and the osqp.OSQP wrapper give the same solutions and the same
+    iterations on a sequence of QPs (new dynamics, bounds, terminal data, warm starts)."""
+    rng = np.random.default_rng(11)
+    N = 10
+    Q, R = np.diag([0.5, 0.5, 0.5]), np.diag([0.2, 0.2])
+    qps = [TrackingQP(N, 0.1, Q, R, n_terminal_rows=4, direct=d) for d in (True, False)]
+    assert qps[0].direct is not None and qps[1].direct is None
+    prev = [None, None]
+    for step in range(15):
+        A, B, lo, hi, p0 = _random_problem(rng, N)
+        H = rng.normal(size=(4, 3))
+        Pf = np.diag(rng.uniform(0.5, 2.0, 3))
+        c = rng.normal(size=(N, 3)) * 1e-3
+        q_du = rng.normal(size=(N, 2)) * 1e-2
+        sols = []
+        for i, qp in enumerate(qps):
+            if step % 3 == 0:
+                qp.set_dynamics(A, B)
+            qp.set_affine(c)
+            qp.set_initial_error(p0)
+            qp.set_input_box(lo, hi)
+            qp.set_linear_cost(None, q_du)
+            qp.set_terminal(Pf, H, np.full(4, 0.5), imposed=step % 2 == 0)
+            if prev[i] is not None:
+                qp.warm_start_shifted(*prev[i])
+            sol = qp.solve()
+            prev[i] = (sol.x.copy(), sol.y.copy())
+            sols.append(sol)
+        a, b = sols
+        assert a.status_val == b.status_val and a.status == b.status
+        assert a.iterations == b.iterations
+        np.testing.assert_array_equal(a.x, b.x)
+        np.testing.assert_array_equal(a.y, b.y)
+        assert a.objective == b.objective and a.primal_residual == b.primal_residual

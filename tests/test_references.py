@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from qpmpc import ConstantTwist, Lemniscate, ReferenceDataError, SampledReference
-from qpmpc.models import tracking_error, unicycle_step
-from qpmpc.references import held_twists
+from qpmpc.models import unicycle_step
 
 
 def _check_kinematic_consistency(ref, t):
@@ -142,18 +141,6 @@ def test_bad_constructor_values():
         Lemniscate(period=-1.0)
     with pytest.raises(ReferenceDataError, match="column 'x' has 2 samples"):
         SampledReference([0, 1, 2], [0, 1], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0])
-
-
-def test_held_twists_reproduce_the_reference_motion():
-    ct = ConstantTwist(0.3, -0.4)
-    np.testing.assert_array_equal(held_twists(ct.horizon(0, 0.1, 5)), np.tile([0.3, -0.4], (5, 1)))
-    ref = Lemniscate()
-    r = ref.horizon(0.0, 0.1, 300)
-    start = held_twists(r)
-    err_mean = tracking_error(unicycle_step(r[:-1, :3], start, 0.1), r[1:])
-    err_left = tracking_error(unicycle_step(r[:-1, :3], r[:-1, 3:5], 0.1), r[1:])
-    # Second order in dt against first order: about two orders of magnitude smaller.
-    assert np.abs(err_mean).max() < 1e-4 < np.abs(err_left).max()
 
 
 def test_from_twists_matches_stepping_the_unicycle_and_csv_roundtrip(tmp_path):

@@ -15,15 +15,20 @@ from qpmpc import (
     TrackingMPC,
 )
 from qpmpc.discretization import discretize_reference
-from qpmpc.models import error_jacobians, error_rhs, error_step, wrap_angle
-from qpmpc.nmpc import rollout, trajectory_cost
-from qpmpc.qp import A_PATTERN, B_PATTERN, TrackingQP
-from qpmpc.relinearize import (
-    Relinearizer,
+from qpmpc.models import (
+    arc_displacement,
+    error_jacobians,
     error_map,
     error_map_jacobians,
-    zoh_linearization,
+    error_rhs,
+    error_step,
+    rollout,
+    wrap_angle,
 )
+from qpmpc.nmpc import trajectory_cost
+from qpmpc.qp import A_PATTERN, B_PATTERN, TrackingQP
+from qpmpc.relinearize import Relinearizer, zoh_linearization
+from qpmpc.stage import StageData
 
 DT = 0.1
 rng = np.random.default_rng(5)
@@ -39,6 +44,24 @@ def _random_points(n=40):
     u[:m, 1] = [0.0, 1e-4, -3e-3, 0.09][:m]  # |w dt| = 0 and in the series branch (< 1e-2)
     w_r[m : 2 * m] = [0.0, -2e-4, 5e-3, 0.099][:m]
     return p, u, v_r, w_r
+
+
+def _motion(v_r, w_r):
+    """Reference motions over a sample: the arcs of ``(v_r, w_r)`` perturbed (a lateral part and
+    another turn), so that the map is exercised off the constant-twist case too."""
+    m = arc_displacement(v_r, w_r, DT)
+    return m + rng.normal(size=m.shape) * np.array([2e-3, 2e-3, 1e-2])
+
+
+def _se2(x):
+    """Homogeneous 3x3 matrices of poses ``x (..., 3)`` (independent of qpmpc's SE(2) code)."""
+    x = np.atleast_2d(x)
+    T = np.zeros(x.shape[:-1] + (3, 3))
+    c, s = np.cos(x[..., 2]), np.sin(x[..., 2])
+    T[..., 0, 0], T[..., 0, 1], T[..., 0, 2] = c, -s, x[..., 0]
+    T[..., 1, 0], T[..., 1, 1], T[..., 1, 2] = s, c, x[..., 1]
+    T[..., 2, 2] = 1.0
+    return T
 
 
 def pose_from_error(ref_sample, p_e):
@@ -73,13 +96,21 @@ def tight_config(terminal="none"):
 
 
 # ---------------------------------------------------------------------- the map and its Jacobians
-def test_error_map_is_error_step_without_the_wrap():
+def test_error_map_is_the_se2_composition():
+    """``p+ = (robot arc)^-1 p D`` with homogeneous matrices; ``error_step`` is the same map with
+    the reference on its own arc, heading wrapped."""
     p, u, v_r, w_r = _random_points()
-    F = error_map(p, u, v_r, w_r, DT)
+    m = _motion(v_r, w_r)
+    F = error_map(p, u, m, DT)
+    T = np.linalg.inv(_se2(arc_displacement(u[:, 0], u[:, 1], DT))) @ _se2(p) @ _se2(m)
+    np.testing.assert_allclose(F[:, :2], T[:, :2, 2], rtol=0, atol=1e-14)
+    np.testing.assert_allclose(np.cos(F[:, 2]), T[:, 0, 0], atol=1e-14)
+    np.testing.assert_allclose(np.sin(F[:, 2]), T[:, 1, 0], atol=1e-14)
+    np.testing.assert_allclose(F[:, 2], p[:, 2] + m[:, 2] - u[:, 1] * DT, atol=1e-14)  # unwrapped
     E = error_step(p, u, v_r, w_r, DT)
-    np.testing.assert_allclose(F[:, :2], E[:, :2], rtol=0, atol=1e-14)
-    np.testing.assert_allclose(wrap_angle(F[:, 2] - E[:, 2]), 0.0, atol=1e-14)
-    np.testing.assert_allclose(F[:, 2], p[:, 2] + (w_r - u[:, 1]) * DT, atol=1e-14)  # unwrapped
+    G = error_map(p, u, arc_displacement(v_r, w_r, DT), DT)
+    np.testing.assert_allclose(E[:, :2], G[:, :2], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(E[:, 2], wrap_angle(G[:, 2]), atol=1e-15)
 
 
 def test_rollout_matches_vectorized_map():
@@ -87,29 +118,28 @@ def test_rollout_matches_vectorized_map():
     p0 = np.array([0.3, -0.2, 2.9])
     u = np.column_stack([rng.uniform(0, 0.5, N), rng.uniform(-1, 1, N)])
     u[3, 1] = 0.0
-    tw = np.column_stack([rng.uniform(0, 0.5, N), rng.uniform(-1, 1, N)])
-    X = rollout(p0, u, tw, DT)
+    m = _motion(rng.uniform(0, 0.5, N), rng.uniform(-1, 1, N))
+    X = rollout(p0, u, m, DT)
     for k in range(N):
-        np.testing.assert_allclose(
-            X[k + 1], error_map(X[k], u[k], tw[k, 0], tw[k, 1], DT), atol=1e-15
-        )
+        np.testing.assert_allclose(X[k + 1], error_map(X[k], u[k], m[k], DT), atol=1e-15)
 
 
 def test_jacobians_match_central_finite_differences():
     """Central differences with h = 1e-6: truncation ~h^2 |F'''| ~ 1e-12, rounding ~1e-16/h, so
     1e-8 leaves two orders of margin; includes w = 0 and the series branch."""
     p, u, v_r, w_r = _random_points()
-    F, A, B = error_map_jacobians(p, u, v_r, w_r, DT)
+    m = _motion(v_r, w_r)
+    F, A, B = error_map_jacobians(p, u, m, DT)
     h = 1e-6
     for j in range(3):
         e = np.zeros(3)
         e[j] = h
-        fd = (error_map(p + e, u, v_r, w_r, DT) - error_map(p - e, u, v_r, w_r, DT)) / (2 * h)
+        fd = (error_map(p + e, u, m, DT) - error_map(p - e, u, m, DT)) / (2 * h)
         np.testing.assert_allclose(A[:, :, j], fd, rtol=0, atol=1e-8)
     for j in range(2):
         e = np.zeros(2)
         e[j] = h
-        fd = (error_map(p, u + e, v_r, w_r, DT) - error_map(p, u - e, v_r, w_r, DT)) / (2 * h)
+        fd = (error_map(p, u + e, m, DT) - error_map(p, u - e, m, DT)) / (2 * h)
         np.testing.assert_allclose(B[:, :, j], fd, rtol=0, atol=1e-8)
 
 
@@ -122,7 +152,7 @@ def test_at_the_reference_all_linearizations_coincide():
     w_r[:3] = [0.0, 1e-5, -4e-3]
     z = np.zeros((n, 3))
     u_r = np.column_stack([v_r, w_r])
-    F, A, B = error_map_jacobians(z, u_r, v_r, w_r, DT)
+    F, A, B = error_map_jacobians(z, u_r, arc_displacement(v_r, w_r, DT), DT)
     A_ref, B_ref = discretize_reference(v_r, w_r, DT)
     Az, Bz, cz = zoh_linearization(z, u_r, v_r, w_r, DT)
     np.testing.assert_allclose(F, 0.0, atol=1e-16)
@@ -160,7 +190,7 @@ def test_state_dependent_jacobians_fit_the_qp_sparsity(method):
     of A is (0, 0, 1), B[2, 0] = 0), so re-linearizing never changes the QP's sparsity."""
     p, u, v_r, w_r = _random_points()
     if method == "exact":
-        _, A, B = error_map_jacobians(p, u, v_r, w_r, DT)
+        _, A, B = error_map_jacobians(p, u, _motion(v_r, w_r), DT)
     else:
         A, B, _ = zoh_linearization(p, u, v_r, w_r, DT)
     maskA = np.zeros((3, 3), bool)
@@ -174,11 +204,12 @@ def test_state_dependent_jacobians_fit_the_qp_sparsity(method):
 
 
 # ---------------------------------------------------------------------- QP data
-def _exact_cost_of_z(z, N, twist, Q, P, Pf):
-    """J of design.md §2 as a function of the QP variables (p_0..p_N, du) taken as independent."""
+def _exact_cost_of_z(z, N, st, Q, P, Pf):
+    """J of design.md §2 as a function of the QP variables (p_0..p_N, du) taken as independent:
+    inputs ``held + du``, stage cost at the cost twist."""
     p = z[: 3 * (N + 1)].reshape(N + 1, 3)
     du = z[3 * (N + 1) :].reshape(N, 2)
-    return trajectory_cost(p, twist + du, twist, Q, P, DT, Pf)
+    return trajectory_cost(p, st.held + du, st.cost_twist, Q, P, DT, Pf)
 
 
 def test_relinearized_qp_is_the_local_model_of_the_nlp():
@@ -188,27 +219,32 @@ def test_relinearized_qp_is_the_local_model_of_the_nlp():
     Q = np.array([[0.5, 0.1, 0.0], [0.1, 0.7, 0.05], [0.0, 0.05, 0.4]])  # full weights too
     P = np.array([[0.2, 0.03], [0.03, 0.3]])
     Pf = np.diag([0.6, 0.5, 0.4])
-    twist = np.column_stack([rng.uniform(0.1, 0.4, N), rng.uniform(-0.8, 0.8, N)])
-    u = twist + rng.normal(size=(N, 2)) * 0.2
+    st = StageData(N, DT, 0.5, 1.0)
+    st.held[...] = np.column_stack([rng.uniform(0.1, 0.4, N), rng.uniform(-0.8, 0.8, N)])
+    st.cost_twist[...] = st.held + rng.normal(size=(N, 2)) * 0.05  # a stage cost off the held twist
+    st.motion[...] = _motion(st.held[:, 0], st.held[:, 1])
+    u = st.held + rng.normal(size=(N, 2)) * 0.2
     p0 = np.array([0.3, -0.4, 1.1])
-    X = rollout(p0, u, twist, DT)
+    X = rollout(p0, u, st.motion, DT)
     relin = Relinearizer(N, DT, Q, P)
     relin.set_trajectory(X, u)
-    relin.linearize(twist)
+    model = relin.linearize(st)
     np.testing.assert_allclose(relin.F, X[1:], atol=1e-15)
     qp = TrackingQP(N, DT, Q, P)
     qp.set_terminal(Pf)
-    relin.load(qp)
+    qp.set_dynamics(model.A, model.B)
+    qp.set_affine(model.c)
+    qp.set_linear_cost(model.q_p, model.q_du)
     Pm, q, Am, lo, hi = qp.matrices()
-    z = np.concatenate([X.ravel(), (u - twist).ravel()])
+    z = np.concatenate([X.ravel(), (u - st.held).ravel()])
     dyn = slice(3, 3 * (N + 1))
     np.testing.assert_allclose((Am @ z)[dyn], lo[dyn], atol=1e-14)
     np.testing.assert_allclose(lo[dyn], hi[dyn], atol=0)
     Pd = Pm.toarray()
     H = Pd + Pd.T - np.diag(Pd.diagonal())  # P is stored upper-triangular
     obj = 0.5 * z @ H @ z + q @ z
-    J = _exact_cost_of_z(z, N, twist, Q, P, Pf)
-    np.testing.assert_allclose(obj + relin.const, J, rtol=1e-13)
+    J = _exact_cost_of_z(z, N, st, Q, P, Pf)
+    np.testing.assert_allclose(obj + model.const, J, rtol=1e-13)
     grad = H @ z + q
     h = 1e-6
     fd = np.empty_like(z)
@@ -216,8 +252,7 @@ def test_relinearized_qp_is_the_local_model_of_the_nlp():
         e = np.zeros_like(z)
         e[i] = h
         fd[i] = (
-            _exact_cost_of_z(z + e, N, twist, Q, P, Pf)
-            - _exact_cost_of_z(z - e, N, twist, Q, P, Pf)
+            _exact_cost_of_z(z + e, N, st, Q, P, Pf) - _exact_cost_of_z(z - e, N, st, Q, P, Pf)
         ) / (2 * h)
     np.testing.assert_allclose(grad, fd, rtol=0, atol=1e-9)
 
@@ -260,22 +295,26 @@ def test_previous_mode_falls_back_to_the_reference_model_and_restores_it():
     t = 2.0
     pose = hard_pose(ref.at([t])[0])
     ctl.step(pose, t)
-    assert not ctl._relin.loaded  # first step: reference linearization
+    assert not ctl._relin_loaded  # first step: reference linearization
     ctl.step(pose, t + cfg.dt)
-    assert ctl._relin.loaded
-    _, q, A1, lo, _ = ctl.qp.matrices()
-    assert np.any(q[: ctl.qp.ix_s] != 0) and np.any(lo[3 : ctl.qp.nx] != 0)
+    assert ctl._relin_loaded
+    _, q1, A1, lo1, _ = ctl.qp.matrices()
     t_jump = t + 7.0  # no plan for this time: back to the reference linearization
     r = ctl.step(pose, t_jump)
-    assert not r.fallback and not ctl._relin.loaded
+    assert not r.fallback and not ctl._relin_loaded
     _, q, A2, lo, hi = ctl.qp.matrices()
-    np.testing.assert_array_equal(q[: ctl.qp.ix_s], 0.0)
-    np.testing.assert_array_equal(lo[3 : ctl.qp.nx], 0.0)
-    np.testing.assert_array_equal(hi[3 : ctl.qp.nx], 0.0)
-    # the dynamics are the closed-form reference model of the held twists
+    # The QP holds exactly the reference model a fresh controller builds (dynamics, affine
+    # residual, linear cost of the sample-time twist), none of the RTI model.
     fresh = TrackingMPC(cfg, ref)
     fresh.step(pose, t_jump)
-    np.testing.assert_array_equal(A2.toarray(), fresh.qp.matrices()[2].toarray())
+    _, q_f, A_f, lo_f, hi_f = fresh.qp.matrices()
+    np.testing.assert_array_equal(A2.toarray(), A_f.toarray())
+    np.testing.assert_array_equal(q, q_f)
+    np.testing.assert_array_equal(lo[: ctl.qp.nx], lo_f[: ctl.qp.nx])
+    np.testing.assert_array_equal(hi[: ctl.qp.nx], hi_f[: ctl.qp.nx])
+    # and the RTI step had held a different model (state-dependent terms)
+    assert np.abs(lo1[3 : ctl.qp.nx] - lo_f[3 : ctl.qp.nx]).max() > 1e-6
+    assert np.abs(q1 - q_f).max() > 1e-6
     assert A1.nnz == A2.nnz  # same sparsity throughout
 
 
@@ -316,3 +355,47 @@ def test_bad_relinearization_options_raise_config_error(kw):
 def test_relinearizer_rejects_unknown_method():
     with pytest.raises(ConfigError, match="method"):
         Relinearizer(5, DT, np.eye(3), np.eye(2), method="euler")
+
+
+# ---------------------------------------------------------------------- the warm RTI path
+def test_shift_previous_shifts_the_plan_by_one_stage():
+    """Against vectors shifted by hand: stage 0 at the measured error, stages 1..N-1 the old
+    predictions 2..N, inputs 0..N-2 the old 1..N-1, the last input the law at the old p_N with
+    the last stage's cost twist, saturated to U."""
+    N = 6
+    relin = Relinearizer(N, DT, np.eye(3), np.eye(2))
+    states = rng.normal(size=(N + 1, 3))
+    inputs = rng.uniform(0.0, 0.4, size=(N, 2))
+    st = StageData(N, DT, 0.5, 1.0)
+    st.cost_twist[...] = np.column_stack([np.linspace(0.1, 0.4, N), np.linspace(-0.5, 0.5, N)])
+    p0 = np.array([0.01, -0.02, 0.03])
+    K = rng.normal(size=(2, 3))
+    relin.shift_previous(p0, states, inputs, st, 0.5, 1.0, K=K)
+    np.testing.assert_array_equal(relin.p_bar[0], p0)
+    np.testing.assert_array_equal(relin.p_bar[1:], states[2:])
+    np.testing.assert_array_equal(relin.u_bar[:-1], inputs[1:])
+    v_r, w_r = st.cost_twist[-1]
+    ue = K @ states[N]
+    last = [np.clip(v_r * np.cos(states[N, 2]) - ue[0], 0, 0.5), np.clip(w_r - ue[1], -1, 1)]
+    np.testing.assert_allclose(relin.u_bar[-1], last, atol=1e-15)
+
+
+def test_warm_rti_step_linearizes_around_the_shifted_plan():
+    """The second step of ``linearization="previous"`` linearizes around the first step's plan
+    shifted by one stage: its model equals the exact-map Jacobians there, recomputed here."""
+    ref = Lemniscate(30.0, 0.4)
+    cfg = MPCConfig.from_terminal("none")
+    ctl = TrackingMPC(cfg, ref, linearization="previous", cold_start_iterations=1)
+    pose = hard_pose(ref.at([2.0])[0])
+    first = ctl.step(pose, 2.0)
+    second = ctl.step(pose, 2.0 + cfg.dt)
+    assert not first.fallback and not second.fallback and ctl._relin_loaded
+    N = cfg.horizon
+    p_bar = np.vstack([second.error, first.predicted_states[2 : N + 1]])
+    u_bar = np.vstack([first.predicted_inputs[1:], ctl._relin.u_bar[-1:]])
+    np.testing.assert_allclose(ctl._relin.p_bar, p_bar, atol=1e-15)
+    np.testing.assert_allclose(ctl._relin.u_bar, u_bar, atol=1e-15)
+    st = StageData(N, cfg.dt, cfg.v_max, cfg.w_max).update(ref.horizon(2.0 + cfg.dt, cfg.dt, N))
+    _, A, B = error_map_jacobians(p_bar, u_bar, st.motion, cfg.dt)
+    np.testing.assert_allclose(ctl._relin.model.A, A, atol=1e-14)
+    np.testing.assert_allclose(ctl._relin.model.B, B, atol=1e-14)

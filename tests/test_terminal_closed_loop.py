@@ -16,7 +16,7 @@ import pytest
 from qpmpc import MPCConfig, SolverSettings, TrackingMPC, get_scenario
 from qpmpc.discretization import discretize_reference
 from qpmpc.plants import KinematicPlant
-from qpmpc.references import held_twists
+from qpmpc.stage import StageData, stage_residual
 
 TIGHT = SolverSettings(eps_abs=1e-9, eps_rel=1e-9, max_iter=100_000, polish=True)
 
@@ -47,23 +47,33 @@ def _run(name, duration):
 
 
 def _linear_plan(cfg, ref, t, p0, u_plan):
-    """States of the QP's model for commands ``u_plan (N, 2)`` from ``p0``; also ``du`` and the
-    stage models (held twists, closed-form ZOH; recomputed here, not taken from the QP)."""
+    """States of the QP's model for commands ``u_plan (N, 2)`` from ``p0``; also ``du``, the cost
+    offsets ``d`` and the stage data (held twists, closed-form ZOH, residual; recomputed here, not
+    taken from the QP)."""
+    st = _stage(cfg, ref, t)
     N, dt = cfg.horizon, cfg.dt
-    tw = held_twists(ref.horizon(t, dt, N))
+    tw = st.held
     A, B = discretize_reference(tw[:, 0], tw[:, 1], dt)
+    c = stage_residual(st.motion, tw, dt)
     du = u_plan - tw
     p = np.empty((N + 1, 3))
     p[0] = p0
     for j in range(N):
-        p[j + 1] = A[j] @ p[j] + B[j] @ du[j]
-    return p, du, A, B, tw
+        p[j + 1] = A[j] @ p[j] + B[j] @ du[j] + c[j]
+    return p, du, st.offset.copy(), st
 
 
-def _cost(cfg, p, du, P_f):
+def _stage(cfg, ref, t):
+    st = StageData(cfg.horizon, cfg.dt, cfg.v_max, cfg.w_max)
+    return st.update(ref.horizon(t, cfg.dt, cfg.horizon))
+
+
+def _cost(cfg, p, du, d, P_f):
+    """The QP's objective: input cost on ``du - d`` (``u_e ~ -(du - d)``, sample-time twist)."""
     dt, Q, P = cfg.dt, cfg.Q, cfg.P
+    e = du - d
     return float(
-        dt * (np.einsum("ki,ij,kj->", p[:-1], Q, p[:-1]) + np.einsum("ki,ij,kj->", du, P, du))
+        dt * (np.einsum("ki,ij,kj->", p[:-1], Q, p[:-1]) + np.einsum("ki,ij,kj->", e, P, e))
         + p[-1] @ P_f @ p[-1]
     )
 
@@ -81,9 +91,14 @@ def test_cost_decreases_and_qps_stay_feasible_once_the_set_is_imposed(name, dura
     J = np.array([r.cost for r in steps])
     slack = np.array([r.slack_max for r in steps])
     assert slack[k0:].max() < 1e-7  # every later QP is feasible without its slack
-    # Nonlinear plant: optimal cost non-increasing up to solver tolerance / model residual.
-    assert np.diff(J[k0:]).max() <= 1e-8, np.diff(J[k0:]).max()
-    assert J[-1] < 1e-4 * J[k0]
+    # Nonlinear plant, constant twist: optimal cost non-increasing up to solver tolerance.
+    # With a time-varying twist the stage cost at the sample-time twist does not vanish on the
+    # reference (d = cost twist - held != 0), so J decreases only up to the perturbation that the
+    # linear argument below measures (checked there).
+    rise = np.diff(J[k0:])
+    if name == "circle":
+        assert rise.max() <= 1e-8, rise.max()
+        assert J[-1] < 1e-4 * J[k0]
 
     # The provable part, for the QP's linear model.
     same_set = 0
@@ -92,20 +107,29 @@ def test_cost_decreases_and_qps_stay_feasible_once_the_set_is_imposed(name, dura
             continue  # twist moved to another cell: the argument needs the same set
         same_set += 1
         ing, res = used[k], steps[k]
-        p, du, A, B, tw = _linear_plan(cfg, ref, k * dt, res.error, res.predicted_inputs)
+        p, du, d, _ = _linear_plan(cfg, ref, k * dt, res.error, res.predicted_inputs)
         assert np.all(ing.H @ p[N] <= ing.h + 1e-7)  # the plan ends in the set
-        J_k = _cost(cfg, p, du, ing.P_f)
-        # Candidate for step k+1 from the predicted p_1: shifted inputs, then du_N = -K p_N.
-        tw_next = held_twists(ref.horizon((k + 1) * dt, dt, N))
-        A_n, B_n = discretize_reference(tw_next[-1:, 0], tw_next[-1:, 1], dt)
-        du_N = -ing.K @ p[N]
-        v, w = tw_next[-1] + du_N
+        J_k = _cost(cfg, p, du, d, ing.P_f)
+        # Candidate for step k+1 from the predicted p_1: shifted inputs, then the terminal law
+        # u_e = K p_N, i.e. du_N = d_N - K p_N (its stage cost is exactly the law's).
+        nxt = _stage(cfg, ref, (k + 1) * dt)
+        hv, hw = nxt.held[-1]
+        A_n, B_n = discretize_reference(np.array([hv]), np.array([hw]), dt)
+        c_n = stage_residual(nxt.motion[-1:], nxt.held[-1:], dt)[0]
+        du_N = nxt.offset[-1] - ing.K @ p[N]
+        v, w = nxt.held[-1] + du_N
         assert 0 <= v <= cfg.v_max and abs(w) <= cfg.w_max  # admissible
-        p_next = A_n[0] @ p[N] + B_n[0] @ du_N
-        assert np.all(ing.H @ p_next <= ing.h + 1e-9)  # stays in the set
+        p_next = A_n[0] @ p[N] + B_n[0] @ du_N + c_n
+        # The law's own prediction differs by B d_N + c_N (the twist varies inside a stage):
+        # the certified conditions hold for it up to that perturbation.
+        pert = float(np.abs(B_n[0] @ nxt.offset[-1] + c_n).max())
+        assert np.all(ing.H @ p_next <= ing.h + 1e-9 + 2 * pert)  # stays in the set
         cand_p = np.vstack([p[1:], p_next])
         cand_du = np.vstack([du[1:], du_N])
-        l0 = dt * (p[0] @ cfg.Q @ p[0] + du[0] @ cfg.P @ du[0])
-        J_cand = _cost(cfg, cand_p, cand_du, ing.P_f)
-        assert J_cand <= J_k - l0 + 1e-12 * (1 + J_k), (k, J_cand - J_k + l0)
+        cand_d = np.vstack([nxt.offset[:-1], nxt.offset[-1:]])
+        e0 = du[0] - d[0]
+        l0 = dt * (p[0] @ cfg.Q @ p[0] + e0 @ cfg.P @ e0)
+        J_cand = _cost(cfg, cand_p, cand_du, cand_d, ing.P_f)
+        slack_J = 1e-12 * (1 + J_k) + 4 * pert * float(np.abs(ing.P_f @ p_next).sum())
+        assert J_cand <= J_k - l0 + slack_J, (k, J_cand - J_k + l0)
     assert same_set > (len(steps) - k0) // 3

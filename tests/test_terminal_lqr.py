@@ -142,9 +142,11 @@ def test_provider_rows_padding_and_activation():
     m = len(cs.h)
     np.testing.assert_array_equal(on.H[:m], cs.H)
     assert np.all(on.H[m:] == 0) and np.all(on.h[m:] == 1)
-    # Stays imposed inside 2 X, is dropped beyond it or when the hint does not change.
+    # Stays imposed inside 2 X, is dropped beyond it or after a failed solve.
     assert prov.ingredients(0.3, 0.3, 1.5 * cs.vertices[0]).imposed
-    assert not prov.ingredients(0.3, 0.3, 1.5 * cs.vertices[0]).imposed  # stale hint
+    prov.solve_failed()
+    assert not prov.ingredients(0.3, 0.3, 1.5 * cs.vertices[0]).imposed  # the plan is stale
+    assert not prov.ingredients(0.3, 0.3, np.full(3, np.nan)).imposed  # no usable hint
     assert prov.ingredients(0.3, 0.3, 0.2 * cs.vertices[0]).imposed
     assert not prov.ingredients(0.3, 0.3, 2.5 * cs.vertices[0]).imposed
     assert prov.cache.stats.builds == builds  # all lookups, no new construction

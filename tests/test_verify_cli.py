@@ -67,3 +67,12 @@ def test_bad_input_is_one_line_exit_2(argv, match, capsys):
     assert main(["verify-terminal", *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("qpmpc: error:") and match in err and "\n" not in err
+
+
+@pytest.mark.parametrize("dt,v_r,w_r", [(0.02, 0.35, 0.5), (0.01, 0.1, 0.0)])
+def test_small_sample_times_certify(dt, v_r, w_r, capsys):
+    """At 50 and 100 Hz a certified set exists (it used to be missing below dt 0.05)."""
+    argv = ["verify-terminal", "--v-r", str(v_r), "--w-r", str(w_r), "--dt", str(dt),
+            "--samples", "1000"]  # fmt: skip
+    assert main(argv) == 0
+    assert "certified: yes" in capsys.readouterr().out

@@ -1,0 +1,78 @@
+"""The targets the suite reports (ratios within one run, N 20, figure8): which hold."""
+
+from __future__ import annotations
+
+from .stats import ratio
+
+
+def _p50(doc: dict, name: str) -> float | None:
+    return (doc.get("controllers", {}).get(name) or {}).get("p50_us")
+
+
+def _horizon_p50(doc: dict, N: int) -> float | None:
+    for row in doc.get("horizon_scaling", []):
+        if row.get("horizon") == N:
+            return row.get("p50_us")
+    return None
+
+
+def evaluate(doc: dict) -> list[dict]:
+    """``[{"target", "value", "limit", "holds"}]``; ``holds`` is ``None`` when not measured."""
+    c = doc.get("controllers", {})
+    nmpc_backend = doc.get("controllers_details", {}).get("nmpc_backend")
+    out = []
+
+    def add(target: str, value: float | None, limit: float, higher_is_better: bool) -> None:
+        holds = None if value is None else (value >= limit if higher_is_better else value <= limit)
+        out.append({"target": target, "value": value, "limit": limit, "holds": holds})
+
+    add(
+        "mpc (none) vs plain OSQP, p50 speedup >= 1.25x",
+        ratio(_p50(doc, "plain-osqp"), _p50(doc, "mpc")),
+        1.25,
+        True,
+    )
+    add(
+        "mpc-default not slower than plain OSQP (p50 speedup >= 1x)",
+        ratio(_p50(doc, "plain-osqp"), _p50(doc, "mpc-default")),
+        1.0,
+        True,
+    )
+    frac = (c.get("mpc-default") or {}).get("outside_osqp_fraction_p50")
+    add("mpc-default: time outside OSQP's update+solve <= 35 % of the step", frac, 0.35, False)
+    ipopt = nmpc_backend == "casadi"
+    add(
+        "mpc-default >= 10x faster than the IPOPT NMPC",
+        ratio(_p50(doc, "nmpc"), _p50(doc, "mpc-default")) if ipopt else None,
+        10.0,
+        True,
+    )
+    add(
+        "generated >= 25x faster than the IPOPT NMPC",
+        ratio(_p50(doc, "nmpc"), _p50(doc, "generated")) if ipopt else None,
+        25.0,
+        True,
+    )
+    add(
+        "N 160 <= 6x N 20 (mpc-default, p50)",
+        ratio(_horizon_p50(doc, 160), _horizon_p50(doc, 20)),
+        6.0,
+        False,
+    )
+    add(
+        "generated >= 2.5x faster than mpc-default",
+        ratio(_p50(doc, "mpc-default"), _p50(doc, "generated")),
+        2.5,
+        True,
+    )
+    return out
+
+
+def lines(results: list[dict]) -> list[str]:
+    """One printable line per target."""
+    out = []
+    for r in results:
+        mark = {True: "HOLDS ", False: "MISSED", None: "n/a   "}[r["holds"]]
+        val = "not measured" if r["value"] is None else f"{r['value']:.3g}"
+        out.append(f"  [{mark}] {r['target']}: {val}")
+    return out

@@ -1,0 +1,56 @@
+"""Build cache of generated controllers: keyed by the digest of every generated file."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+from .binding import GeneratedController
+from .build import build
+from .generate import GeneratedProject, copy_project, generate
+
+
+def cache_dir() -> Path:
+    """``$QPMPC_CACHE_DIR/codegen``, else ``$XDG_CACHE_HOME/qpmpc/codegen`` (``~/.cache``)."""
+    base = os.environ.get("QPMPC_CACHE_DIR")
+    if base:
+        return Path(base) / "codegen"
+    xdg = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(xdg) / "qpmpc" / "codegen"
+
+
+def cached_controller(
+    mpc, prefix: str = "qpmpc", duration: float | None = None, timing: bool = True
+) -> GeneratedController:
+    """Generate the C controller of ``mpc``, build it unless an identical build is cached, and
+    load it. The cache entry is ``cache_dir() / <digest[:20]>``."""
+    root = cache_dir()
+    root.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix="gen-", dir=root))
+    try:
+        project = generate(mpc, tmp, prefix=prefix, duration=duration)
+        dest = root / project.digest[:20]
+        if not (dest / f"lib{prefix}.so").is_file():
+            staged = copy_project(project, Path(tempfile.mkdtemp(prefix="build-", dir=root)))
+            build(staged)
+            shutil.rmtree(dest, ignore_errors=True)
+            os.replace(staged.directory, dest)
+        final = GeneratedProject(dest, prefix, project.digest, project.manifest)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return GeneratedController(
+        final, mpc.config, mpc.reference, timing=timing, terminal=mpc.terminal
+    )
+
+
+def controller_for(config, reference, options: dict | None = None) -> GeneratedController:
+    """Factory builder of ``--controller generated``: a TrackingMPC from ``config``,
+    ``reference`` and ``options["mpc"]`` (its kwargs), generated, built (cached) and loaded."""
+    from ..controller import TrackingMPC
+
+    kw = dict((options or {}).get("mpc", {}))
+    kw.pop("prepare_terminal", None)  # the tables need the sets
+    mpc = TrackingMPC(config, reference, **kw)
+    return cached_controller(mpc, duration=(options or {}).get("duration"))

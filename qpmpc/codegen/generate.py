@@ -1,0 +1,381 @@
+"""Step 1 of 3 (generate): write a self-contained C99 project for a configured TrackingMPC.
+
+The project holds OSQP's generated solver (``parameters="matrices"``), our step around it
+(``PREFIX_step.c`` from the templates in the ``codegen/`` data folder), the constant tables
+(``PREFIX_data.c``: index maps of :class:`~qpmpc.qp_layout.QPLayout`, terminal cells, LQR
+tables), a CMakeLists.txt, a Makefile, a test/bench driver and a manifest
+``qpmpc_codegen.json``. Nothing is compiled here (see :mod:`qpmpc.codegen.build`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import keyword
+import os
+import re
+import shutil
+import tempfile
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from ..qp import TrackingQP
+from . import tables
+from .errors import CodegenError
+
+#: C keywords (C99) and names a prefix must not take.
+_C_RESERVED = set(
+    "auto break case char const continue default do double else enum extern float for goto "
+    "if inline int long register restrict return short signed sizeof static struct switch "
+    "typedef union unsigned void volatile while _Bool _Complex _Imaginary osqp main".split()
+)
+_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,39}$")
+MANIFEST = "qpmpc_codegen.json"
+
+
+@dataclass
+class GeneratedProject:
+    """A generated C project: ``directory``, ``prefix``, ``digest`` (sha256 of every generated
+    file, OSQP's timestamps removed), ``manifest`` (sizes and options, also in
+    ``qpmpc_codegen.json``)."""
+
+    directory: Path
+    prefix: str
+    digest: str
+    manifest: dict
+
+    @property
+    def library(self) -> Path:
+        """Path of the shared library :func:`~qpmpc.codegen.build` produces."""
+        return self.directory / f"lib{self.prefix}.so"
+
+    @property
+    def driver(self) -> Path:
+        """Path of the test/bench driver executable."""
+        return self.directory / f"{self.prefix}_driver"
+
+
+def template_dir() -> Path:
+    """The ``codegen/`` data folder: installed as ``qpmpc/_codegen_data``, or the repository's
+    top-level ``codegen/`` in a source checkout."""
+    try:
+        p = Path(str(resources.files("qpmpc").joinpath("_codegen_data")))
+        if (p / "templates").is_dir():
+            return p
+    except (ModuleNotFoundError, FileNotFoundError):  # pragma: no cover
+        pass
+    p = Path(__file__).resolve().parents[2] / "codegen"
+    if (p / "templates").is_dir():
+        return p
+    raise CodegenError("C templates not found (qpmpc/_codegen_data or codegen/): broken install")
+
+
+def check_prefix(prefix: str) -> str:
+    """``prefix`` if it is a usable C identifier (<= 40 characters, not a keyword)."""
+    if not isinstance(prefix, str) or not _IDENT.match(prefix) or prefix in _C_RESERVED:
+        raise CodegenError(
+            f"prefix must be a C identifier of at most 40 characters (letters, digits, '_', "
+            f"not starting with a digit, not a C keyword), got {prefix!r}"
+        )
+    if keyword.iskeyword(prefix):
+        raise CodegenError(f"prefix {prefix!r} is a reserved word")
+    return prefix
+
+
+def check_output_dir(out: str | os.PathLike) -> Path:
+    """Create ``out`` if needed and check that files can be written into it; returns the
+    absolute path."""
+    path = Path(out).absolute()
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=path, prefix=".qpmpc-write-test-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise CodegenError(f"cannot write into output directory {str(path)!r}: {exc}") from None
+    if not path.is_dir():
+        raise CodegenError(f"output path {str(path)!r} is not a directory")
+    return path
+
+
+def _check_controller(mpc) -> None:
+    from ..controller import TrackingMPC
+
+    if not isinstance(mpc, TrackingMPC):
+        raise CodegenError(f"need a TrackingMPC, got {type(mpc).__name__}")
+    if mpc.linearization != "reference" or mpc.sqp_iterations != 1:
+        raise CodegenError(
+            "the generated controller supports linearization='reference' with one QP per step "
+            f"only (got {mpc.linearization!r}, sqp_iterations={mpc.sqp_iterations})"
+        )
+    if getattr(mpc.config.solver, "rescue", None):
+        raise CodegenError(
+            f"SolverSettings(rescue={mpc.config.solver.rescue!r}) has no C counterpart (the "
+            "generated step uses OSQP only); generate with rescue=None"
+        )
+    if mpc.config.terminal_set not in ("none", "lqr"):
+        raise CodegenError(
+            f"terminal_set {mpc.config.terminal_set!r} is not supported in C (use 'lqr' or 'none')"
+        )
+
+
+# ---------------------------------------------------------------------- C emission
+def _num(x: float) -> str:
+    x = float(x)
+    if not np.isfinite(x):
+        raise CodegenError(f"non-finite constant {x!r} in the generated tables")
+    r = repr(x)
+    return r if ("." in r or "e" in r or "n" in r) else r + ".0"
+
+
+def _array(ctype: str, name: str, data, per_line: int = 6) -> str:
+    flat = np.asarray(data).reshape(-1)
+    if flat.size == 0:
+        flat = np.zeros(1, dtype=flat.dtype)  # C99 has no empty arrays
+    fmt = _num if ctype == "double" else (lambda v: str(int(v)))
+    items = [fmt(v) for v in flat]
+    lines = [", ".join(items[i : i + per_line]) for i in range(0, len(items), per_line)]
+    body = ",\n    ".join(lines)
+    return f"const {ctype} {name}[{flat.size}] = {{\n    {body}\n}};\n"
+
+
+def _render(text: str, subs: dict[str, str]) -> str:
+    for k, v in subs.items():
+        text = text.replace(f"@{k}@", v)
+    left = re.findall(r"@[A-Za-z_]+@", text)
+    if left:
+        raise CodegenError(f"unfilled template fields {sorted(set(left))}")
+    return text
+
+
+def _data_files(mpc, qp: TrackingQP, prefix: str, duration: float | None) -> tuple[str, str, dict]:
+    """``(PREFIX_data.h, PREFIX_data.c, manifest part)``."""
+    cfg, lay, s = mpc.config, qp.layout, mpc.config.solver
+    P = prefix.upper()
+    twists = tables.twist_grid(mpc, duration)
+    term = mpc.terminal
+    mode = {"none": 0 if cfg.terminal_cost == "paper" else 1, "lqr": 2}[cfg.terminal_set]
+    try:
+        from ..linearization import TWIST_REUSE_TOL
+    except ImportError:  # pragma: no cover - older controller: always re-discretize
+        TWIST_REUSE_TOL = 0.0
+    fl = tables.lqr_table(mpc.safe.lqr, tables.sample_time_twists(mpc, duration), "K")
+    term_lqr = getattr(term, "_fallback", None) or getattr(term, "_lqr", None)
+    if term_lqr is None:
+        term_lqr = tables.LQRCache(cfg.dt, cfg.Q, cfg.P, v_floor=0.05 * cfg.v_max)
+    if mode == 2:
+        cells = tables.cell_tables(term, twists, cfg.terminal_cost)
+        # DARE cost only where no set is found (cost-only ingredients).
+        none_tw = np.array(
+            [tw for tw in np.unique(twists, axis=0) if term.cache.lookup(*map(float, tw)) is None]
+        ).reshape(-1, 2)
+        dare = tables.lqr_table(term_lqr, none_tw if len(none_tw) else twists[:1], "P_f")
+    else:
+        cells = None
+        dare = tables.lqr_table(term_lqr, twists if mode == 1 else twists[:1], "P_f")
+    R = np.asarray(cfg.P, float)
+    defs = {
+        "IX_U": lay.ix_u,
+        "IX_S": lay.ix_s,
+        "IR_BOX": lay.ir_box,
+        "IR_TERM": lay.ir_term,
+        "IR_SLACK": lay.ir_slack,
+        "PENALTY": _num(lay.penalty),
+        "EPS_ABS": _num(s.eps_abs),
+        "EPS_REL": _num(s.eps_rel),
+        "ACCEPT_INACCURATE": int(bool(s.accept_inaccurate)),
+        "ACCEPT_MAX_ITER": int(bool(s.accept_max_iter)),
+        "WARM_START": int(bool(s.warm_start)),
+        "TWIST_REUSE_TOL": _num(TWIST_REUSE_TOL) if TWIST_REUSE_TOL > 0 else "0.0",
+        "TERM_MODE": mode,
+        "TERM_COST_LQR": int(cfg.terminal_cost == "lqr"),
+        "DARE_RES": _num(dare.resolution),
+        "FLQR_RES": _num(fl.resolution),
+    }
+    if cells is not None:
+        prm = cells.params
+        defs.update(
+            SET_V_MIN=_num(prm.v_min),
+            SET_V_LOG_STEP=_num(prm.v_log_step),
+            SET_W_STEP_REL=_num(prm.w_step_rel),
+            SET_MAX_LEVEL=int(prm.max_level),
+            ACTIVATE_BELOW=_num(term.activate_below),
+            DEACTIVATE_ABOVE=_num(term.deactivate_above),
+        )
+    m = max(lay.m, 1)
+    h = [f"/* Tables of {prefix} (generated by qpmpc; do not edit). */",
+         f"#ifndef {P}_DATA_H", f"#define {P}_DATA_H", ""]  # fmt: skip
+    h += [f"#define {P}_{k} {v}" for k, v in defs.items()]
+    decl = [
+        ("int", "idx_A", lay.N * 7), ("int", "idx_B", lay.N * 5), ("int", "idx_H", lay.m * 3),
+        ("int", "idx_Pf", 6), ("int", "shift_x", lay.n), ("int", "shift_y", lay.n_con),
+        ("double", "Ax0", lay.Ax0.size), ("double", "hess_x0", lay.hess_x0.size),
+        ("double", "qvec0", lay.n), ("double", "lower0", lay.n_con),
+        ("double", "upper0", lay.n_con), ("double", "R", 4), ("double", "pf_const", 6),
+    ]  # fmt: skip
+    h += [""] + [f"extern const {t} {prefix}_{n}[{max(k, 1)}];" for t, n, k in decl]
+    h += [
+        f"extern const int {prefix}_n_flqr, {prefix}_n_dare;",
+        f"extern const int {prefix}_flqr_key[][2];",
+        f"extern const double {prefix}_flqr_K[][6];",
+        f"extern const int {prefix}_dare_key[][2];",
+        f"extern const double {prefix}_dare_pf[][6];",
+    ]
+    if cells is not None:
+        h += [
+            f"extern const int {prefix}_n_cells;",
+            f"extern const long {prefix}_cell_key[][3];",
+            f"extern const int {prefix}_cell_entry[];",
+            f"extern const double {prefix}_set_H[][{m * 3}];",
+            f"extern const double {prefix}_set_h[][{m}];",
+            f"extern const double {prefix}_set_Hh[][{m * 3}];",
+            f"extern const int {prefix}_set_m[];",
+            f"extern const double {prefix}_set_pf[][6];",
+        ]
+    h += ["", "#endif", ""]
+    c = [f"/* Tables of {prefix} (generated by qpmpc from qpmpc.qp_layout; do not edit). */",
+         f'#include "{prefix}_data.h"', ""]  # fmt: skip
+    arrays = {
+        "idx_A": lay.idx_A, "idx_B": lay.idx_B, "idx_H": lay.idx_H, "idx_Pf": lay.idx_Pf,
+        "shift_x": lay.shift_x, "shift_y": lay.shift_y, "Ax0": lay.Ax0,
+        "hess_x0": lay.hess_x0, "qvec0": lay.qvec0, "lower0": lay.lower0,
+        "upper0": lay.upper0, "R": R, "pf_const": tables.hess_entries(0.5 * np.eye(3)),
+    }  # fmt: skip
+    for t, n, _ in decl:
+        c.append(_array(t, f"{prefix}_{n}", arrays[n]))
+
+    def twist_table(name: str, tab: tables.TwistTable, vname: str) -> None:
+        c.append(f"const int {prefix}_n_{name} = {len(tab.keys)};")
+        keys = ",\n    ".join(f"{{{int(a)}, {int(b)}}}" for a, b in tab.keys)
+        c.append(f"const int {prefix}_{name}_key[][2] = {{\n    {keys}\n}};")
+        vals = ",\n    ".join("{" + ", ".join(_num(x) for x in row) + "}" for row in tab.values)
+        c.append(f"const double {prefix}_{vname}[][6] = {{\n    {vals}\n}};\n")
+
+    twist_table("flqr", fl, "flqr_K")
+    twist_table("dare", dare, "dare_pf")
+    if cells is not None:
+        ck = cells.keys if len(cells.keys) else np.array([[-1, 0, 0]])
+        ce = cells.entry if len(cells.entry) else np.array([tables.NO_SET])
+        c.append(f"const int {prefix}_n_cells = {len(cells.keys)};")
+        keys = ",\n    ".join(f"{{{a}L, {b}L, {d}L}}" for a, b, d in ck)
+        c.append(f"const long {prefix}_cell_key[][3] = {{\n    {keys}\n}};")
+        c.append(_array("int", f"{prefix}_cell_entry", ce).replace(f"[{len(ce)}]", "[]"))
+
+        def rows2(name: str, arr: np.ndarray, ctype: str = "double", width: int = 0) -> None:
+            arr = arr.reshape(arr.shape[0], -1)
+            body = ",\n    ".join("{" + ", ".join(_num(x) for x in row) + "}" for row in arr)
+            c.append(
+                f"const {ctype} {prefix}_{name}[][{width or arr.shape[1]}] = {{\n    {body}\n}};"
+            )
+
+        rows2("set_H", cells.H)
+        rows2("set_h", cells.h)
+        rows2("set_Hh", cells.Hh)
+        c.append(_array("int", f"{prefix}_set_m", cells.rows).replace(f"[{len(cells.rows)}]", "[]"))
+        rows2("set_pf", cells.pf)
+    manifest = {
+        "terminal_mode": ["cost", "cost-dare-table", "certified-cells"][mode],
+        "terminal_sets": 0 if cells is None else len(cells.sets),
+        "terminal_cells": 0 if cells is None else len(cells.keys),
+        "dare_table": len(dare.keys),
+        "fallback_lqr_table": len(fl.keys),
+        "twists_tabulated": len(twists),
+    }
+    return "\n".join(h), "\n".join(c) + "\n", manifest
+
+
+def _digest(directory: Path) -> str:
+    """sha256 of every file of the project (sorted paths; OSQP's timestamp lines dropped)."""
+    hsh = hashlib.sha256()
+    for p in sorted(directory.rglob("*")):
+        if not p.is_file() or p.name == MANIFEST or p.suffix in (".o", ".so", ".a"):
+            continue
+        if p.name.endswith("_driver") or p.name == "emosqp":
+            continue
+        text = p.read_bytes()
+        text = re.sub(rb"autogenerated by OSQP on [^\n]*", b"", text)
+        hsh.update(str(p.relative_to(directory)).encode() + b"\0" + text + b"\0")
+    return hsh.hexdigest()
+
+
+def generate(
+    mpc,
+    out: str | os.PathLike,
+    prefix: str = "qpmpc",
+    duration: float | None = None,
+) -> GeneratedProject:
+    """Write the C project of the controller ``mpc`` into ``out``.
+
+    Parameters
+    ----------
+    mpc : TrackingMPC
+        A configured controller (``linearization="reference"``, terminal set ``"lqr"`` or
+        ``"none"``). Only its configuration, reference and terminal tables are used; its OSQP
+        solver is set up afresh (same state as a new controller's).
+    out : path
+        Output directory (created; must be writable).
+    prefix : str
+        C identifier prefixed to every public symbol and file.
+    duration : float, optional
+        Run length [s]: tabulate the twists met at the sample times and horizon ends of a run
+        of that length from ``t = 0``; without it, the reference's twist samples (its span or
+        one period). Twists outside the tables get cost-only terminal ingredients.
+
+    Returns
+    -------
+    GeneratedProject
+    """
+    prefix = check_prefix(prefix)
+    _check_controller(mpc)
+    path = check_output_dir(out)
+    cfg = mpc.config
+    qp = TrackingQP(
+        cfg.horizon, cfg.dt, cfg.Q, cfg.P, n_terminal_rows=mpc.terminal.n_rows,
+        soft_terminal=cfg.terminal_soft, terminal_penalty=cfg.terminal_penalty,
+        settings=cfg.solver,
+    )  # fmt: skip
+    lay = qp.layout
+    try:
+        qp.solver.codegen(
+            str(path), parameters="matrices", prefix=f"{prefix}_osqp_", force_rewrite=True,
+            compile=False, extension_name=None,
+        )  # fmt: skip
+    except (AssertionError, OSError) as exc:
+        raise CodegenError(f"OSQP code generation failed: {exc}") from None
+    for stale in ("emosqp.c", "Makefile"):
+        (path / stale).unlink(missing_ok=True)
+    data_h, data_c, tab_info = _data_files(mpc, qp, prefix, duration)
+    subs = {
+        "prefix": prefix, "PREFIX": prefix.upper(), "N": str(lay.N), "NVAR": str(lay.n),
+        "NCON": str(lay.n_con), "NNZA": str(lay.Ax0.size), "NNZP": str(lay.hess_x0.size),
+        "M": str(lay.m), "DT": _num(cfg.dt), "VMAX": _num(cfg.v_max), "WMAX": _num(cfg.w_max),
+    }  # fmt: skip
+    tdir = template_dir() / "templates"
+    files = {
+        f"{prefix}.h": "step.h.in", f"{prefix}_step.c": "step.c.in",
+        f"{prefix}_driver.c": "driver.c.in", "CMakeLists.txt": "CMakeLists.txt.in",
+        "Makefile": "Makefile.in",
+    }  # fmt: skip
+    for name, tmpl in files.items():
+        (path / name).write_text(_render((tdir / tmpl).read_text(), subs))
+    (path / f"{prefix}_data.h").write_text(data_h)
+    (path / f"{prefix}_data.c").write_text(data_c)
+    manifest = {
+        "prefix": prefix, "horizon": lay.N, "dt": cfg.dt, "n_var": lay.n, "n_con": lay.n_con,
+        "nnz_A": int(lay.Ax0.size), "nnz_hess": int(lay.hess_x0.size),
+        "terminal_rows": lay.m, "osqp_parameters": "matrices", "v_max": cfg.v_max,
+        "w_max": cfg.w_max, **tab_info,
+    }  # fmt: skip
+    digest = _digest(path)
+    manifest["digest"] = digest
+    (path / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+    return GeneratedProject(path, prefix, digest, manifest)
+
+
+def copy_project(project: GeneratedProject, dest: Path) -> GeneratedProject:
+    """Copy a generated project into ``dest`` (used by the build cache)."""
+    shutil.copytree(project.directory, dest, dirs_exist_ok=True)
+    return GeneratedProject(dest, project.prefix, project.digest, dict(project.manifest))

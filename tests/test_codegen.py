@@ -1,0 +1,272 @@
+"""The generated C controller: closed-loop commands equal the Python controller's, the C driver
+runs clean under sanitizers and valgrind with bad poses and failing solves, and bad generator
+input is refused. Each project is generated and compiled once per module."""
+
+import shutil
+import socket
+import subprocess
+
+import numpy as np
+import pytest
+
+from qpmpc import (
+    ConstantTwist,
+    Lemniscate,
+    MPCConfig,
+    SampledReference,
+    SolverSettings,
+    TrackingMPC,
+    simulate,
+)
+from qpmpc.cli import main as cli_main
+from qpmpc.codegen import CodegenError, build, generate, load
+from qpmpc.codegen.driver import run_driver, write_reference_bin
+
+pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
+
+DURATION = 20.0
+
+
+def _csv_reference(tmp_path_factory):
+    """Piecewise-constant twists (steps inside stages), written to CSV and read back."""
+    t = np.arange(0.0, 30.0 + 1e-9, 0.05)
+    v = np.where(t < 10.0, 0.25, np.where(t < 20.0, 0.4, 0.15))
+    w = np.where(t < 7.0, 0.0, np.where(t < 17.0, 0.5, -0.3))
+    path = tmp_path_factory.mktemp("csv") / "ref.csv"
+    SampledReference.from_twists(t, v, w, start=(0.0, 0.0, 0.2)).to_csv(path)
+    return SampledReference.from_csv(path)
+
+
+CASES = {
+    "circle": (lambda tpf: ConstantTwist(0.3, 0.3), (-0.3, -0.3, -0.5)),
+    "figure8": (lambda tpf: Lemniscate(period=30.0, peak_speed=0.4), (-0.2, 0.2, 0.3)),
+    "csv": (_csv_reference, (-0.1, 0.1, 0.0)),
+}
+
+
+@pytest.fixture(
+    scope="module",
+    params=[(c, t) for c in CASES for t in ("lqr", "none")],
+    ids=lambda p: f"{p[0]}-{p[1]}",
+)
+def built(request, tmp_path_factory):
+    case, term = request.param
+    make_ref, pose0 = CASES[case]
+    ref = make_ref(tmp_path_factory)
+    cfg = MPCConfig.from_terminal(term)
+    # Terminal sets only for the twists of the run (built by generate); the test session's
+    # terminal-set cache starts empty.
+    mpc = TrackingMPC(cfg, ref, prepare_terminal=False)
+    project = generate(
+        mpc, tmp_path_factory.mktemp(f"{case}_{term}"), prefix="tmpc", duration=DURATION
+    )
+    build(project)
+    return case, term, cfg, ref, pose0, project
+
+
+def test_generated_commands_equal_python_controller(built):
+    """Whole closed-loop runs: same commands within 1e-6 (C follows the Python step's order of
+    OSQP calls, so the runs agree to rounding), same fallbacks, same iterations."""
+    case, term, cfg, ref, pose0, project = built
+    ctl = TrackingMPC(cfg, ref, prepare_terminal=False)
+    py = simulate(ctl, pose0=pose0, duration=DURATION)
+    gen = load(project, cfg, ref)
+    c = simulate(gen, pose0=pose0, duration=DURATION)
+    np.testing.assert_allclose(c.command, py.command, rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(c.fallback, py.fallback)
+    np.testing.assert_array_equal(c.iterations, py.iterations)
+    assert np.all(c.command[:, 0] >= 0) and np.all(c.command[:, 0] <= cfg.v_max)
+    assert np.all(np.abs(c.command[:, 1]) <= cfg.w_max)
+    # A second run after reset() (the solver keeps its internal state in both).
+    py2 = simulate(ctl, pose0=pose0, duration=3.0)
+    c2 = simulate(gen, pose0=pose0, duration=3.0)
+    np.testing.assert_allclose(c2.command, py2.command, rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("built", [("circle", "lqr")], indirect=True, ids=["circle-lqr"])
+def test_generated_step_result_fields(built):
+    case, term, cfg, ref, pose0, project = built
+    py, gen = TrackingMPC(cfg, ref, prepare_terminal=False), load(project, cfg, ref)
+    a, b = py.step(pose0, 0.0), gen.step(pose0, 0.0)
+    np.testing.assert_allclose(b.error, a.error, atol=1e-15)
+    np.testing.assert_allclose(b.predicted_states, a.predicted_states, atol=1e-6)
+    np.testing.assert_allclose(b.predicted_inputs, a.predicted_inputs, atol=1e-6)
+    assert b.cost == pytest.approx(a.cost, rel=1e-6, abs=1e-9)
+    assert b.status == a.status and not b.fallback
+    assert set(b.timings_us) >= {"reference", "linearize", "qp_update", "solve", "post"}
+    with pytest.raises(Exception, match="finite"):
+        gen.step((np.nan, 0.0, 0.0), 0.1)
+    u, src = gen.fallback_command(0.1, (np.nan, 0.0, 0.0))
+    u_py, src_py = py.fallback_command(0.1, (np.nan, 0.0, 0.0))
+    assert src == src_py
+    np.testing.assert_allclose(u, u_py, atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def sanitized(tmp_path_factory):
+    """The circle/lqr project's driver built with ASan + UBSan, and a plain one."""
+    ref = ConstantTwist(0.3, 0.3)
+    cfg = MPCConfig.from_terminal("lqr")
+    project = generate(TrackingMPC(cfg, ref), tmp_path_factory.mktemp("san"), prefix="san")
+    flags = ("-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-g")
+    exe = build(project, driver=True, extra_flags=flags, output=project.directory / "drv_san")
+    plain = build(project, driver=True, output=project.directory / "drv_plain")
+    steps = 3000
+    ref_bin = write_reference_bin(ref, cfg.dt, steps + cfg.horizon + 1, project.directory / "r.bin")
+    return cfg, exe, plain, ref_bin, steps
+
+
+def test_driver_under_sanitizers_with_nan_poses_and_failing_solver(sanitized):
+    cfg, exe, _, ref_bin, steps = sanitized
+    env = {"ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0", "UBSAN_OPTIONS": "print_stacktrace=1"}
+    ok = run_driver(exe, ref_bin, steps, (-0.3, -0.3, -0.5), nan_every=17, env=env)
+    assert ok["returncode"] == 0, ok["stderr"][-2000:]
+    assert "runtime error" not in ok["stderr"] and "ERROR: AddressSanitizer" not in ok["stderr"]
+    assert ok["out_of_U"] == 0 and ok["bad_pose"] == steps // 17
+    assert ok["fallbacks"] >= ok["bad_pose"]
+    # Between the bad poses it tracks: the robot ends on the unit circle of the reference.
+    assert abs(np.hypot(ok["final"][0], ok["final"][1] - 1.0) - 1.0) < 0.05
+    failing = run_driver(exe, ref_bin, steps, (-0.3, -0.3, -0.5), nan_every=0, max_iter=1, env=env)
+    assert failing["returncode"] == 0, failing["stderr"][-2000:]
+    assert failing["out_of_U"] == 0
+    assert failing["fallbacks"] > 0.5 * steps  # one ADMM iteration rarely meets the tolerance
+    assert failing["shifted"] > 0 and failing["lqr_law"] > 0
+    # NaN rows in the reference window: no solve on those steps, commands stay in U.
+    data = np.fromfile(ref_bin, dtype="<f8", offset=4).reshape(-1, 5)
+    data[500:503, 1] = np.nan
+    data[1200, 4] = np.inf
+    bad_ref = ref_bin.with_name("bad.bin")
+    with bad_ref.open("wb") as f:
+        f.write(np.int32(len(data)).tobytes() + data.tobytes())
+    bad = run_driver(exe, bad_ref, steps, (-0.3, -0.3, -0.5), env=env)
+    assert bad["returncode"] == 0, bad["stderr"][-2000:]
+    # Windows holding a bad row: (3 + N) steps for rows 500-502, (1 + N) for row 1200.
+    assert bad["out_of_U"] == 0 and bad["fallbacks"] >= (3 + cfg.horizon) + (1 + cfg.horizon)
+
+
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind not installed")
+def test_driver_under_valgrind(sanitized):
+    cfg, _, plain, ref_bin, _ = sanitized
+    res = run_driver(
+        plain,
+        ref_bin,
+        400,
+        (-0.3, -0.3, -0.5),
+        nan_every=13,
+        wrapper=["valgrind", "--error-exitcode=9", "--leak-check=full", "-q"],
+    )
+    assert res["returncode"] == 0, res["stderr"][-3000:]
+    assert res["out_of_U"] == 0
+
+
+@pytest.fixture(scope="module")
+def small_mpc():
+    return TrackingMPC(MPCConfig.from_terminal("none"), ConstantTwist(0.3, 0.3))
+
+
+@pytest.mark.parametrize("prefix", ["1abc", "a-b", "int", "", "x" * 41, "a b"])
+def test_bad_prefix_refused(small_mpc, tmp_path, prefix):
+    with pytest.raises(CodegenError, match="prefix"):
+        generate(small_mpc, tmp_path, prefix=prefix)
+
+
+def test_unwritable_output_refused(small_mpc, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(CodegenError, match="cannot write"):
+        generate(small_mpc, blocker / "sub", prefix="ok")
+
+
+def test_cli_refuses_bad_prefix_and_output(tmp_path, capsys):
+    assert (
+        cli_main(["codegen", "--scenario", "circle", "--out", str(tmp_path), "--prefix", "9x"]) == 2
+    )
+    err = capsys.readouterr().err
+    assert err.startswith("qpmpc: error:") and "prefix" in err and err.count("\n") == 1
+    blocker = tmp_path / "f"
+    blocker.write_text("")
+    assert cli_main(["codegen", "--scenario", "circle", "--out", str(blocker / "d")]) == 2
+    assert "cannot write" in capsys.readouterr().err
+
+
+def test_generate_and_build_use_no_network_and_no_shell(small_mpc, tmp_path, monkeypatch):
+    calls = []
+    real_run = subprocess.run
+
+    def spy(cmd, *a, **k):
+        assert isinstance(cmd, list) and all(isinstance(x, str) for x in cmd)
+        assert not k.get("shell", False)
+        calls.append(cmd)
+        return real_run(cmd, *a, **k)
+
+    def no_net(*a, **k):
+        raise AssertionError("network access during codegen")
+
+    monkeypatch.setattr(subprocess, "run", spy)
+    monkeypatch.setattr(socket.socket, "connect", no_net)
+    monkeypatch.setenv("QPMPC_CACHE_DIR", str(tmp_path / "cache"))  # no reuse of cached objects
+    project = generate(small_mpc, tmp_path / "p", prefix="nonet")
+    build(project)
+    assert project.library.is_file() and len(calls) >= 3
+    if shutil.which("nm"):  # no dynamic allocation anywhere in the library
+        undefined = real_run(["nm", "-u", str(project.library)], capture_output=True, text=True)
+        names = {line.split()[-1].split("@")[0] for line in undefined.stdout.splitlines()}
+        assert not names & {"malloc", "calloc", "realloc", "free", "aligned_alloc"}
+
+
+@pytest.mark.parametrize("built", [("circle", "lqr")], indirect=True, ids=["circle-lqr"])
+def test_twist_outside_the_tables_gets_cost_only_ingredients(built):
+    """A reference the tables were not generated for: the C controller says so, imposes no
+    terminal rows, and still tracks within U."""
+    case, term, cfg, ref, pose0, project = built
+    other = ConstantTwist(0.2, -0.4)
+    gen = load(project, cfg, other)
+    res = [gen.step((0.0, 0.0, 0.0), 0.0)]
+    assert res[0].terminal == "outside_tables"
+    run = simulate(gen, pose0=(-0.1, 0.1, 0.1), duration=10.0)
+    assert not run.fallback.any()
+    assert np.all(run.command[:, 0] >= 0) and np.all(run.command[:, 0] <= cfg.v_max)
+    assert np.all(np.abs(run.command[:, 1]) <= cfg.w_max)
+    assert np.hypot(*run.error[-1, :2]) < 0.01
+
+
+def test_simulate_generated_controller_from_the_cli(tmp_path, monkeypatch, capsys):
+    """``qpmpc simulate --controller generated``: generated, built into the cache, run; a
+    second run reuses the cached build."""
+    monkeypatch.setenv("QPMPC_CACHE_DIR", str(tmp_path))
+    out = tmp_path / "run.json"
+    args = ["simulate", "--scenario", "circle", "--controller", "generated", "--duration", "3"]
+    assert cli_main([*args, "--no-progress", "--json", str(out)]) == 0
+    builds = sorted(p.name for p in (tmp_path / "codegen").iterdir() if p.is_dir())
+    assert cli_main([*args, "--no-progress"]) == 0
+    assert sorted(p.name for p in (tmp_path / "codegen").iterdir() if p.is_dir()) == builds
+    assert '"controller": "generated"' in out.read_text().replace(": ", ": ")
+
+
+@pytest.mark.skipif(shutil.which("make") is None, reason="make not installed")
+def test_generated_makefile_builds_offline(small_mpc, tmp_path):
+    """The project's own Makefile (our sources with -Werror) builds library and driver."""
+    project = generate(small_mpc, tmp_path / "mk", prefix="mk")
+    res = subprocess.run(["make", "-j2"], cwd=project.directory, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-2000:]
+    for name in ("libmk.a", "libmk.so", "mk_driver"):
+        assert (project.directory / name).is_file()
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: TrackingMPC(MPCConfig.from_terminal("paper"), ConstantTwist(0.3, 0.3)),
+        lambda: TrackingMPC(
+            MPCConfig.from_terminal("none"), ConstantTwist(0.3, 0.3), linearization="previous"
+        ),
+        lambda: TrackingMPC(
+            MPCConfig.from_terminal("none", solver=SolverSettings(rescue="clarabel")),
+            ConstantTwist(0.3, 0.3),
+        ),
+    ],
+    ids=["paper-region", "rti", "rescue"],
+)
+def test_unsupported_controller_options_refused(make, tmp_path):
+    with pytest.raises(CodegenError, match="supported|supports|no C counterpart"):
+        generate(make(), tmp_path, prefix="nope")

@@ -1,0 +1,186 @@
+"""Faults injected while running: the solver raises, returns NaN, returns garbage with a "solved"
+status, hits max_iter; poses that are not finite or jump; a reference window with a NaN; a
+terminal set the plan cannot reach. Every command stays in U, each case is counted by kind, and
+neither the controller nor the fixed-rate loop dies (design.md §7)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from qpmpc import (
+    ConstantTwist,
+    FallbackReason,
+    FallbackSource,
+    FixedRateLoop,
+    InputError,
+    MPCConfig,
+    Reference,
+    SolverStatus,
+    TrackingMPC,
+)
+from qpmpc.metrics import input_violation
+
+REF = ConstantTwist(0.3, 0.3)
+POSE0 = (-0.2, 0.1, 0.2)
+
+
+def _in_U(u, cfg):
+    return 0.0 <= u[0] <= cfg.v_max and abs(u[1]) <= cfg.w_max and np.all(np.isfinite(u))
+
+
+class FaultySolver:
+    """Wraps ``qp.solve``: faults on chosen calls (by index), the real solve otherwise."""
+
+    def __init__(self, qp, faults: dict[int, str]) -> None:
+        self.qp, self.solve, self.faults, self.calls = qp, qp.solve, faults, 0
+
+    def __call__(self):
+        k, self.calls = self.calls, self.calls + 1
+        kind = self.faults.get(k)
+        if kind == "raise":
+            raise RuntimeError("solver crashed")
+        sol = self.solve()
+        if kind == "nan":
+            return dataclasses.replace(sol, x=np.full_like(sol.x, np.nan))
+        if kind == "garbage":  # finite, "solved", but the inputs leave the box by far
+            x = sol.x.copy()
+            self.qp.inputs(x)[...] = 5.0
+            return dataclasses.replace(sol, x=x)
+        if kind == "max_iter":
+            return dataclasses.replace(
+                sol, status="maximum iterations reached", status_val=7, primal_residual=1.0
+            )
+        return sol
+
+
+def _mpc(faults, **cfg_kw):
+    cfg = MPCConfig(**cfg_kw)
+    ctl = TrackingMPC(cfg, REF)
+    ctl.qp.solve = FaultySolver(ctl.qp, faults)
+    return ctl, cfg
+
+
+@pytest.mark.parametrize(
+    "kind,reason",
+    [
+        ("raise", FallbackReason.SOLVER_ERROR),
+        ("nan", FallbackReason.NON_FINITE),
+        ("garbage", FallbackReason.INPUT_BOX),
+        ("max_iter", FallbackReason.SOLVER_STATUS),
+    ],
+)
+def test_each_solver_fault_falls_back_with_its_reason(kind, reason):
+    ctl, cfg = _mpc({1: kind, 2: kind})
+    first = ctl.step(POSE0, 0.0)
+    assert not first.fallback
+    second = ctl.step(POSE0, 0.1)  # the plan of step 0 covers this one
+    assert second.fallback and second.fallback_reason == reason
+    assert second.fallback_source == FallbackSource.SHIFTED and _in_U(second.u, cfg)
+    np.testing.assert_allclose(second.u, first.predicted_inputs[1])
+    third = ctl.step(POSE0, 0.2)
+    assert third.fallback and third.fallback_source == FallbackSource.SHIFTED
+    np.testing.assert_allclose(third.u, first.predicted_inputs[2])
+    if kind == "max_iter":
+        assert second.solver_status == SolverStatus.MAX_ITER
+    fourth = ctl.step(POSE0, 0.3)  # the solver works again: a fresh optimum, cold started
+    assert not fourth.fallback and _in_U(fourth.u, cfg)
+
+
+def test_a_fault_on_the_first_step_uses_the_lqr_law():
+    ctl, cfg = _mpc({0: "raise"})
+    r = ctl.step(POSE0, 0.0)
+    assert r.fallback and r.fallback_source == FallbackSource.LQR_LAW and _in_U(r.u, cfg)
+
+
+def test_no_warm_start_from_an_unusable_solution():
+    ctl, _ = _mpc({1: "nan"})
+    ctl.step(POSE0, 0.0)
+    assert ctl.plan.warm is not None
+    ctl.step(POSE0, 0.1)
+    assert ctl.plan.warm is None  # dropped; the planned inputs are kept for the fallback
+    assert np.all(np.isfinite(ctl.plan.inputs))
+
+
+def test_fixed_rate_loop_counts_every_fault_by_kind_and_never_dies():
+    faults = {3: "raise", 7: "nan", 11: "garbage", 15: "max_iter", 16: "max_iter", 17: "raise"}
+    ctl, cfg = _mpc(faults)
+    # Measurement faults after the solver faults (a bad measurement skips the solver, so solver
+    # call k is loop step k up to there).
+    bad = {25: [np.nan, 0.0, 0.0], 29: [0.0, np.inf, 0.0]}
+    teleport = {32: np.array([2.0, 0.0, 0.0]), 36: np.array([0.0, 0.0, 2 * np.pi])}
+
+    def measurement(k, t, pose):
+        if k in bad:
+            return np.array(bad[k])
+        if k in teleport:
+            return pose + teleport[k]  # a 2 m jump; a heading jump of 2 pi
+        return pose
+
+    res = FixedRateLoop(ctl, measurement=measurement).run(POSE0, steps=40)
+    names = res.outcome_names()
+    assert [names[k] for k in (25, 29)] == ["bad_measurement"] * 2
+    # Solver faults: two raise as failures; NaN and garbage are unusable; max_iter when the loop
+    # has not capped the iterations counts as a solver failure (its status is not accepted).
+    assert names[3] == names[17] == "solver_failure"
+    assert names[7] == names[11] == "unusable"
+    assert names[15] == names[16] == "solver_failure"
+    assert res.events["bad_measurement"] == 2
+    # (a 2 m teleport may cost a real solver failure of its own: at least the injected four)
+    assert res.events["solver_failure"] >= 4 and res.events["unusable"] == 2
+    assert input_violation(res.command, cfg.v_max, cfg.w_max) == 0.0
+    assert np.all(np.isfinite(res.command))
+    # The heading jump of 2 pi is the same pose: solved as usual.
+    assert names[36] == "ok"
+
+
+class NaNWindow(Reference):
+    """A constant-twist reference whose samples are NaN in a time window."""
+
+    name = "nan-window"
+
+    def __init__(self, lo: float, hi: float) -> None:
+        self.lo, self.hi = lo, hi
+
+    def at(self, t):
+        out = REF.at(t)
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        out[(t >= self.lo) & (t < self.hi)] = np.nan
+        return out
+
+    def check_input_bounds(self, v_max, w_max, t_end=None, tol=1e-9):
+        return None
+
+    def _twist_samples(self, t_end):
+        return np.zeros(1), np.array([[0.3, 0.3]])
+
+
+def test_a_reference_window_with_a_nan_is_bad_input_and_the_loop_goes_on():
+    cfg = MPCConfig.from_terminal("none")
+    ctl = TrackingMPC(cfg, NaNWindow(3.0, 3.05))  # one sample inside the horizon of some steps
+    with pytest.raises(InputError, match="reference is not finite"):
+        ctl.step(REF.at([1.0])[0, :3], 1.0)
+    res = FixedRateLoop(ctl).run(POSE0, steps=40)
+    assert res.events["bad_measurement"] > 0
+    assert input_violation(res.command, cfg.v_max, cfg.w_max) == 0.0
+    assert np.all(np.isfinite(res.command))
+
+
+def test_unreachable_terminal_rows_only_activate_the_slack():
+    """Terminal rows no plan can meet (an empty polytope: ``xe <= -1`` and ``xe >= 1``): the soft
+    rows keep the QP feasible with the slack active, and the command stays in U; when the solver
+    gives up on such a problem, the fallback does."""
+    cfg = MPCConfig()
+    ctl = TrackingMPC(cfg, REF)
+    term = ctl.terminal.ingredients(0.3, 0.3)
+    H, h = np.zeros_like(term.H), np.ones_like(term.h)
+    H[0, 0], h[0] = 1.0, -1.0
+    H[1, 0], h[1] = -1.0, -1.0
+    empty = dataclasses.replace(term, H=H, h=h, imposed=True)
+    ctl.terminal.ingredients = lambda v, w, hint=None: empty
+    for k in range(5):
+        r = ctl.step(POSE0, 0.1 * k)
+        assert _in_U(r.u, cfg)
+        assert r.fallback or (r.slack_active and r.slack_max >= 1.0 - 1e-3)

@@ -1,0 +1,173 @@
+"""QPLayout against hand-built dense data, shift maps against hand-shifted vectors, and the
+problem OSQP actually holds against an independent solver (clarabel)."""
+
+import numpy as np
+import pytest
+import qpsolvers
+import scipy.sparse as sp
+
+from qpmpc import ConstantTwist, MPCConfig, SolverSettings, TrackingMPC
+from qpmpc.discretization import discretize_reference
+from qpmpc.qp_layout import INFTY, QPLayout
+
+N, DT = 5, 0.1
+Q = np.array([[0.5, 0.1, 0.0], [0.1, 0.7, 0.05], [0.0, 0.05, 0.3]])
+R = np.array([[0.2, 0.03], [0.03, 0.3]])
+M = 4
+
+
+def _dense_constraints(A, B, H, penalty):
+    """Constraint matrix built by loops, independently of qp_layout."""
+    nx, nu, ns = 3 * (N + 1), 2 * N, M
+    n, ncon = nx + nu + ns, nx + nu + 2 * M
+    D = np.zeros((ncon, n))
+    for i in range(3):
+        D[i, i] = 1.0
+    for k in range(N):
+        for i in range(3):
+            for j in range(3):
+                if (i, j) in ((0, 0), (0, 1), (0, 2), (1, 0), (1, 1), (1, 2), (2, 2)):
+                    D[3 * (k + 1) + i, 3 * k + j] = A[k, i, j]
+            D[3 * (k + 1) + i, 3 * (k + 1) + i] = -1.0
+            for j in range(2):
+                if (i, j) != (2, 0):
+                    D[3 * (k + 1) + i, nx + 2 * k + j] = B[k, i, j]
+    for r in range(nu):
+        D[nx + r, nx + r] = 1.0
+    for r in range(M):
+        for j in range(3):
+            D[nx + nu + r, 3 * N + j] = H[r, j]
+        D[nx + nu + r, nx + nu + r] = -1.0 / penalty
+        D[nx + nu + M + r, nx + nu + r] = 1.0
+    return D
+
+
+def _dense_hessian(Pf):
+    nx, nu = 3 * (N + 1), 2 * N
+    Hs = np.zeros((nx + nu + M, nx + nu + M))
+    for k in range(N):
+        Hs[3 * k : 3 * k + 3, 3 * k : 3 * k + 3] = 2 * DT * Q
+        Hs[nx + 2 * k : nx + 2 * k + 2, nx + 2 * k : nx + 2 * k + 2] = 2 * DT * R
+    Hs[3 * N : nx, 3 * N : nx] = 2 * Pf
+    return Hs
+
+
+def _stage_models(rng):
+    v = rng.uniform(0.05, 0.45, N)
+    w = rng.uniform(-0.9, 0.9, N)
+    return discretize_reference(v, w, DT)
+
+
+def test_layout_data_equal_dense_build_by_hand():
+    rng = np.random.default_rng(0)
+    lay = QPLayout(N, DT, Q, R, n_terminal_rows=M, soft_terminal=True, terminal_penalty=50.0)
+    A, B = _stage_models(rng)
+    H = rng.normal(size=(M, 3))
+    Pf = np.array([[2.0, 0.1, 0.0], [0.1, 1.5, 0.2], [0.0, 0.2, 1.0]])
+    Ax = lay.Ax0.copy()
+    lay.write_dynamics(Ax, A, B)
+    Ax[lay.idx_H] = H
+    hx = lay.hess_x0.copy()
+    hx[lay.idx_Pf] = lay.terminal_cost_data(Pf)
+    np.testing.assert_array_equal(
+        lay.constraint_matrix(Ax).toarray(), _dense_constraints(A, B, H, 50.0)
+    )
+    np.testing.assert_allclose(lay.hessian(hx).toarray(), np.triu(_dense_hessian(Pf)), rtol=1e-15)
+    # Bounds: p0 rows 0, box rows +-1 placeholders, terminal rows free, slacks >= 0.
+    nx, nu = 3 * (N + 1), 2 * N
+    assert np.all(lay.lower0[:nx] == 0) and np.all(lay.upper0[:nx] == 0)
+    assert np.all(lay.lower0[nx + nu : nx + nu + M] == -INFTY)
+    assert np.all(lay.lower0[nx + nu + M :] == 0) and np.all(lay.upper0[nx + nu + M :] == INFTY)
+    np.testing.assert_array_equal(lay.qvec0[nx + nu :], 1.0)
+
+
+def _shift_by_hand(x, y, lay):
+    """One stage forward, last stage repeated; slacks and terminal rows kept."""
+    xs, ys = x.copy(), y.copy()
+    n = lay.N
+    p = x[: lay.nx].reshape(n + 1, 3)
+    du = x[lay.ix_u : lay.ix_s].reshape(n, 2)
+    xs[: lay.nx] = np.vstack([p[1:], p[-1:]]).ravel()
+    xs[lay.ix_u : lay.ix_s] = np.vstack([du[1:], du[-1:]]).ravel()
+    yd = y[: lay.nx].reshape(n + 1, 3)
+    yb = y[lay.ir_box : lay.ir_term].reshape(n, 2)
+    ys[: lay.nx] = np.vstack([yd[1:], yd[-1:]]).ravel()
+    ys[lay.ir_box : lay.ir_term] = np.vstack([yb[1:], yb[-1:]]).ravel()
+    tiny = np.finfo(float).tiny  # subnormals are flushed to zero
+    xs[np.abs(xs) < tiny] = 0.0
+    ys[np.abs(ys) < tiny] = 0.0
+    return xs, ys
+
+
+def test_shift_maps_equal_hand_shift():
+    lay = QPLayout(N, DT, Q, R, n_terminal_rows=M)
+    x = np.arange(lay.n, dtype=float)
+    y = 1000.0 + np.arange(lay.n_con, dtype=float)
+    xs, ys = _shift_by_hand(x, y, lay)
+    np.testing.assert_array_equal(x[lay.shift_x], xs)
+    np.testing.assert_array_equal(y[lay.shift_y], ys)
+
+
+def test_warm_start_is_shifted_one_stage(monkeypatch):
+    """The planted bug "warm start without its one-stage shift" fails here: the point handed
+    to OSQP must be the hand-shifted previous solution."""
+    ctl = TrackingMPC(MPCConfig.from_terminal("lqr"), ConstantTwist(0.3, 0.3))
+    seen = []
+    real = ctl.qp.direct.warm_start
+    monkeypatch.setattr(ctl.qp.direct, "warm_start", lambda x, y: (seen.append((x, y)), real(x, y)))
+    ctl.step((-0.2, 0.2, 0.3), 0.0)
+    x0, y0 = ctl.plan.warm
+    ctl.step((-0.19, 0.2, 0.3), 0.1)
+    xs, ys = _shift_by_hand(x0, y0, ctl.qp.layout)
+    assert len(seen) == 1
+    np.testing.assert_array_equal(seen[0][0], xs)
+    np.testing.assert_array_equal(seen[0][1], ys)
+    assert not np.array_equal(xs, x0)
+
+
+def test_box_bounds_and_violation():
+    lay = QPLayout(N, DT, Q, R)
+    held = np.column_stack([np.linspace(0.0, 0.5, N), np.linspace(-1.0, 1.0, N)])
+    lo, hi = np.empty((N, 2)), np.empty((N, 2))
+    lay.box_bounds(held, 0.5, 1.0, (lo, hi))
+    # u = held + du in U  <=>  lo <= du <= hi, checked on the corners of U.
+    np.testing.assert_allclose(held + lo, np.tile([0.0, -1.0], (N, 1)), atol=1e-15)
+    np.testing.assert_allclose(held + hi, np.tile([0.5, 1.0], (N, 1)), atol=1e-15)
+    du = 0.5 * (lo + hi)
+    assert lay.box_violation(du, lo, hi) == 0.0
+    du[2, 1] = hi[2, 1] + 0.25
+    assert lay.box_violation(du, lo, hi) == pytest.approx(0.25)
+
+
+@pytest.mark.skipif("clarabel" not in qpsolvers.available_solvers, reason="clarabel missing")
+def test_problem_osqp_holds_matches_clarabel_after_ingredients_change():
+    """Default configuration with certified-set rows imposed and an LQR P_f != I/2: OSQP's
+    solution (at tight tolerance) equals clarabel's on the Python copy of the data. If an
+    update did not reach OSQP (planted bug: "P_f update flag dropped"), OSQP solves another
+    problem and the solutions differ."""
+    cfg = MPCConfig(solver=SolverSettings(eps_abs=1e-9, eps_rel=1e-9, max_iter=50000))
+    ctl = TrackingMPC(cfg, ConstantTwist(0.3, 0.3))
+    qp = ctl.qp
+    # A first solve with the placeholder terminal data, then new ingredients.
+    ctl.step((-0.05, 0.05, 0.1), 0.0)
+    cs = ctl.terminal.cache.lookup(*ctl._ref[cfg.horizon, 3:5])
+    assert cs is not None and not np.allclose(cs.P_f, 0.5 * np.eye(3))
+    H = np.zeros((qp.m, 3))
+    h = np.ones(qp.m)
+    H[: len(cs.h)], h[: len(cs.h)] = cs.H, cs.h
+    qp.set_terminal(5.0 * cs.P_f, H, 0.2 * h, imposed=True)  # a cost and rows OSQP never saw
+    sol = qp.solve()
+    assert sol.status == "solved"
+    hess, qvec, A, lo, hi = qp.matrices()
+    full = hess + sp.triu(hess, 1).T
+    eq = np.isclose(lo, hi)
+    x = qpsolvers.solve_qp(
+        sp.csc_matrix(full), qvec, G=sp.vstack([A[~eq], -A[~eq]]).tocsc(),
+        h=np.concatenate([hi[~eq], -lo[~eq]]), A=A[eq], b=lo[eq], solver="clarabel",
+    )  # fmt: skip
+    assert x is not None
+    # Objective at tight tolerances agrees to 1e-8 relative; du is unique (cost strongly
+    # convex in du), |du - du*| <= sqrt(2 gap / mu) with mu = 2 dt min eig(P) = 0.04.
+    f = lambda z: 0.5 * z @ full @ z + qvec @ z  # noqa: E731
+    assert f(sol.x) == pytest.approx(f(x), rel=1e-7, abs=1e-10)
+    np.testing.assert_allclose(qp.inputs(sol.x), qp.inputs(x), atol=1e-4)

@@ -1,0 +1,78 @@
+"""The rescue solver: the QP OSQP holds, solved by Clarabel through qpsolvers, equals OSQP's own
+tight solution (primal and duals), and it removes the fallbacks of the paper's reproduction mode,
+where OSQP cannot finish QPs with an active terminal slack."""
+
+import numpy as np
+import pytest
+
+from qpmpc import ConfigError, MPCConfig, SolverSettings, TrackingMPC, get_scenario, simulate
+
+pytest.importorskip("qpsolvers")
+pytest.importorskip("clarabel")
+
+from qpmpc.rescue import RescueSolver  # noqa: E402
+
+
+def test_rescue_solves_the_problem_osqp_holds():
+    tight = SolverSettings(eps_abs=1e-10, eps_rel=1e-10, max_iter=100_000, polish=True)
+    sc = get_scenario("circle")  # input bounds active on the first steps
+    ctl = TrackingMPC(MPCConfig(**sc.config, solver=tight), sc.reference())
+    pose = np.array(sc.pose0)
+    for k in range(3):  # a few steps so that the QP holds a real warm model
+        r = ctl.step(pose, 0.1 * k)
+    sol = ctl.qp.solve()  # OSQP on the QP of the last step
+    alt = RescueSolver("clarabel").solve(ctl.qp)
+    assert alt is not None and r.status == "solved"
+    # Both solve a strongly convex QP to ~1e-8: the primal solutions agree to that order, the
+    # duals (KKT multipliers, unique here: the active rows are independent) too.
+    np.testing.assert_allclose(alt.x, sol.x, atol=1e-6)
+    np.testing.assert_allclose(alt.y, sol.y, atol=1e-5)
+    assert abs(alt.objective - sol.objective) <= 1e-7 * (1 + abs(sol.objective))
+    assert alt.primal_residual < 1e-7
+
+
+def test_rescue_removes_the_fallbacks_of_the_paper_mode():
+    sc = get_scenario("paper-line")
+    kw = {k: v for k, v in sc.config.items() if k not in ("terminal_set", "terminal_cost")}
+    out = {}
+    for rescue in (None, "clarabel"):
+        cfg = MPCConfig.from_terminal("paper", **kw, solver=SolverSettings(rescue=rescue))
+        run = simulate(TrackingMPC(cfg, sc.reference()), pose0=sc.pose0, duration=15.0)
+        out[rescue] = run
+        assert run.metrics["max_input_violation"] == 0.0
+    assert out[None].metrics["fallbacks"] > 100  # OSQP alone: max_iter on slack-active QPs
+    assert out["clarabel"].metrics["fallbacks"] == 0
+
+
+def test_bad_rescue_settings_are_refused():
+    with pytest.raises(ConfigError, match="rescue"):
+        SolverSettings(rescue="")
+    with pytest.raises(ConfigError, match="not installed"):
+        TrackingMPC(
+            MPCConfig(solver=SolverSettings(rescue="no-such-solver")),
+            get_scenario("circle").reference(),
+        )
+
+
+def test_cli_rescue_flag(tmp_path, capsys):
+    from qpmpc.cli import main
+
+    out = tmp_path / "r.json"
+    argv = ["simulate", "--scenario", "paper-line", "--terminal", "paper", "--duration", "3"]
+    assert main([*argv, "--rescue", "clarabel", "--no-progress", "--json", str(out)]) == 0
+    import json
+
+    assert json.loads(out.read_text())["metrics"]["fallbacks"] == 0
+    assert main([*argv, "--rescue", "no-such-solver", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("qpmpc: error:") and "not installed" in err and "\n" not in err
+
+
+def test_codegen_refuses_a_horizon_too_large(tmp_path, capsys):
+    from qpmpc.cli import main
+
+    assert (
+        main(["codegen", "--scenario", "circle", "--horizon", "100000", "--out", str(tmp_path)])
+        == 2
+    )
+    assert "--horizon" in capsys.readouterr().err

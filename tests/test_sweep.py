@@ -1,0 +1,231 @@
+"""Robustness campaigns: configuration, run expansion, serial vs Dask (loopback LocalCluster),
+resume after an interruption, outputs and the CLI."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sys
+
+import numpy as np
+import pytest
+
+from qpmpc import MPCConfig
+from qpmpc.errors import ConfigError, QpmpcError
+from qpmpc.factory import build_controller
+from qpmpc.scenarios import get_scenario
+from qpmpc.simulation import simulate
+from qpmpc.sweep import import_distributed, read_log, run_campaign
+from qpmpc.sweep_config import expand_runs, load_config, parse_config
+from qpmpc.sweep_plots import success_grid
+from qpmpc.sweep_run import execute_run
+
+try:
+    import distributed
+
+    HAVE_DASK = True
+except ImportError:
+    distributed = None
+    HAVE_DASK = False
+needs_dask = pytest.mark.skipif(not HAVE_DASK, reason="needs dask.distributed (qpmpc[sweep])")
+
+SMALL = {
+    "name": "small",
+    "seed": 3,
+    "duration": 4.0,
+    "success_bound": 0.3,
+    "heatmap": ["model_error", "noise"],
+    "axes": {
+        "reference": ["circle"],
+        "plant": ["kinematic", "dynamic"],
+        "model_error": [0.7, 1.3],
+        "noise": [0.0, 0.02],
+    },
+}  # 8 runs
+
+
+def _table(path) -> list[list[str]]:
+    with open(path, newline="") as f:
+        return list(csv.reader(f))
+
+
+def test_toml_and_json_give_the_same_campaign(tmp_path):
+    toml = tmp_path / "c.toml"
+    toml.write_text(
+        'name = "small"\nseed = 3\nduration = 4.0\nsuccess_bound = 0.3\n'
+        'heatmap = ["model_error", "noise"]\n[axes]\nreference = ["circle"]\n'
+        'plant = ["kinematic", "dynamic"]\nmodel_error = [0.7, 1.3]\nnoise = [0.0, 0.02]\n'
+    )
+    js = tmp_path / "c.json"
+    js.write_text(json.dumps(SMALL))
+    a, b = load_config(toml), load_config(js)
+    assert a == b and a.digest() == b.digest()
+    runs = expand_runs(a)
+    assert len(runs) == 8 and [r["run_id"] for r in runs] == list(range(8))
+    assert {(r["plant"], r["model_error"], r["noise"]) for r in runs} == {
+        (p, m, n) for p in ("kinematic", "dynamic") for m in (0.7, 1.3) for n in (0.0, 0.02)
+    }
+    assert len({r["seed"] for r in runs}) == 8
+    assert all(r["controller"] == "mpc" and r["terminal"] == "lqr" for r in runs)
+
+
+def test_random_mode_is_seeded_and_in_range():
+    axes = {"model_error": {"low": 0.7, "high": 1.3}, "plant": ["kinematic", "dynamic"]}
+    doc = {"mode": "random", "samples": 50, "seed": 7, "axes": axes}
+    a, b = expand_runs(parse_config(doc)), expand_runs(parse_config(doc))
+    assert a == b
+    me = np.array([r["model_error"] for r in a])
+    assert me.min() >= 0.7 and me.max() <= 1.3 and me.std() > 0.1
+    assert {r["plant"] for r in a} == {"kinematic", "dynamic"}
+    doc["seed"] = 8
+    assert expand_runs(parse_config(doc)) != a
+
+
+@pytest.mark.parametrize(
+    ("doc", "match"),
+    [
+        ({"axes": {"plant": ["tank"]}}, "unknown plant"),
+        ({"axes": {"wind": [1]}}, "unknown axes"),
+        ({"bogus": 1}, "unknown campaign keys"),
+        ({"mode": "sobol"}, "mode must be"),
+        ({"axes": {"noise": [-0.1]}}, "noise"),
+        ({"axes": {"noise": {"low": 0, "high": 1}}}, "random"),
+        ({"heatmap": ["noise", "noise"]}, "heatmap"),
+        ({"duration": 0}, "duration"),
+    ],
+)
+def test_bad_campaigns_raise(doc, match):
+    with pytest.raises(ConfigError, match=match):
+        parse_config(doc)
+
+
+def test_a_run_row_matches_a_direct_simulation():
+    spec = expand_runs(parse_config({"duration": 5.0, "axes": {"disturbance": [0.0]}}))[0]
+    row = execute_run(spec, 5.0, 0.05, 5)["row"]
+    s = get_scenario("circle")
+    cfg = MPCConfig.from_terminal("lqr", **s.config)
+    ref = s.reference()
+    res = simulate(build_controller("mpc", cfg, ref, {}), ref, s.pose0, 5.0)
+    for key in ("cost", "rms_position_error", "final_position_error", "fallbacks"):
+        assert row[key] == pytest.approx(res.metrics[key], rel=1e-12, abs=1e-15)
+    assert row["success"] == (res.metrics["final_position_error"] < 0.05)
+
+
+@needs_dask
+def test_dask_campaign_equals_serial(tmp_path):
+    cfg = parse_config(SMALL)
+    serial = run_campaign(cfg, tmp_path / "serial", workers=0, plots=False)
+    dask = run_campaign(cfg, tmp_path / "dask", workers=2, processes=False, plots=False)
+    assert serial.executed == dask.executed == 8
+    assert _table(serial.paths["results"]) == _table(dask.paths["results"])
+    assert [r["run_id"] for r in dask.rows] == list(range(8))
+    # noise changed the runs, model error changed the dynamic runs only
+    rows = {(r["plant"], r["model_error"], r["noise"]): r for r in serial.rows}
+    assert rows[("kinematic", 0.7, 0.0)]["cost"] == rows[("kinematic", 1.3, 0.0)]["cost"]
+    assert rows[("dynamic", 0.7, 0.0)]["cost"] != rows[("dynamic", 1.3, 0.0)]["cost"]
+    assert rows[("dynamic", 0.7, 0.0)]["cost"] != rows[("dynamic", 0.7, 0.02)]["cost"]
+
+
+@needs_dask
+def test_resumed_campaign_equals_uninterrupted(tmp_path):
+    cfg = parse_config(SMALL)
+    full = run_campaign(cfg, tmp_path / "full", workers=0)
+    part = run_campaign(cfg, tmp_path / "part", workers=2, processes=False, stop_after=3)
+    assert part.executed == 3 and "results" not in part.paths
+    log = tmp_path / "part" / "runs.jsonl"
+    with log.open("a") as f:
+        f.write('{"row": {"run_id": 5, "cost"')  # a line torn by the interruption
+    assert len(read_log(log, 8)) == 3
+    resumed = run_campaign(cfg, tmp_path / "part", workers=0)
+    assert resumed.executed == 5
+    assert _table(resumed.paths["results"]) == _table(full.paths["results"])
+    assert resumed.summary["overall"] == full.summary["overall"]
+    assert (tmp_path / "part" / "heatmap.png").stat().st_size > 0
+    again = run_campaign(cfg, tmp_path / "part", workers=0)
+    assert again.executed == 0
+    other = parse_config({**SMALL, "seed": 4})
+    with pytest.raises(ConfigError, match="another campaign"):
+        run_campaign(other, tmp_path / "part", workers=0)
+
+
+@needs_dask
+def test_campaign_on_an_existing_scheduler(tmp_path):
+    cfg = parse_config({**SMALL, "axes": {"plant": ["kinematic"], "noise": [0.0, 0.01]}})
+    serial = run_campaign(cfg, tmp_path / "serial", workers=0, plots=False)
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None
+    ) as cluster:
+        res = run_campaign(cfg, tmp_path / "sched", scheduler=cluster.scheduler_address)
+    assert res.executed == 2
+    assert _table(res.paths["results"]) == _table(serial.paths["results"])
+
+
+def test_unknown_controller_is_refused_before_running(tmp_path):
+    cfg = parse_config({"axes": {"controller": ["mpc", "telepathy"]}})
+    with pytest.raises(ConfigError, match="unknown controller 'telepathy'"):
+        run_campaign(cfg, tmp_path / "x", workers=0)
+    assert not (tmp_path / "x").exists()
+
+
+def test_success_grid_counts():
+    rows = [
+        {"a": 1.0, "b": "x", "success": True},
+        {"a": 1.0, "b": "x", "success": False},
+        {"a": 2.0, "b": "x", "success": True},
+        {"a": 2.0, "b": "y", "success": False},
+    ]
+    xl, yl, rate, cnt = success_grid(rows, ("a", "b"))
+    assert xl == ["1", "2"] and yl == ["x", "y"]
+    np.testing.assert_array_equal(cnt, [[2, 1], [0, 1]])
+    assert rate[0, 0] == 0.5 and rate[0, 1] == 1.0 and rate[1, 1] == 0.0
+    assert np.isnan(rate[1, 0])
+
+
+def test_cli_sweep(tmp_path, capsys):
+    from qpmpc.cli import main
+
+    conf = tmp_path / "c.json"
+    conf.write_text(json.dumps({**SMALL, "axes": {"plant": ["kinematic"], "noise": [0.0, 0.01]}}))
+    out = tmp_path / "out"
+    rc = main(["sweep", "--config", str(conf), "--out", str(out), "--workers", "0",
+               "--no-progress", "--no-plots"])  # fmt: skip
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "2 runs executed" in text and "success" in text
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["runs"] == 2
+    assert len(_table(out / "results.csv")) == 3
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"axes": {"plant": ["tank"]}}')
+    assert main(["sweep", "--config", str(bad), "--out", str(out), "--workers", "0"]) == 2
+    assert "unknown plant" in capsys.readouterr().err
+    assert main(["sweep", "--config", str(tmp_path / "nope.toml"), "--out", str(out)]) == 2
+
+
+def test_missing_dask_says_how_to_install(monkeypatch):
+    monkeypatch.setitem(sys.modules, "distributed", None)
+    with pytest.raises(QpmpcError, match=r"pip install 'qpmpc\[sweep\]'"):
+        import_distributed()
+
+
+def test_csv_reference_and_start_offset(tmp_path):
+    from qpmpc import SampledReference
+    from qpmpc.sweep_run import _reference, _start
+
+    t = np.arange(0.0, 6.0, 0.05)
+    SampledReference.from_twists(t, 0.2 + 0 * t, 0.1 + 0 * t, (1.0, 2.0, 0.5)).to_csv(
+        tmp_path / "ref.csv"
+    )
+    conf = tmp_path / "c.json"
+    conf.write_text(json.dumps({"axes": {"reference": ["ref.csv"], "start_distance": [0.3],
+                                         "start_heading": [0.2]}}))  # fmt: skip
+    spec = expand_runs(load_config(conf))[0]
+    assert spec["reference"] == str(tmp_path / "ref.csv")
+    ref, _, pose0, dur, t0 = _reference(spec)
+    x, y, th = _start(spec, ref, pose0, t0)
+    # 0.3 m to the left of (1, 2) heading 0.5 rad, heading offset by 0.2 rad
+    assert (x, y) == pytest.approx((1.0 - 0.3 * math.sin(0.5), 2.0 + 0.3 * math.cos(0.5)))
+    assert th == pytest.approx(0.7)
+    row = execute_run(spec, 3.0, 0.05, 5)["row"]
+    assert row["error"] == "" and row["max_position_error"] >= 0.29

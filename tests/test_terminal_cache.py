@@ -1,0 +1,214 @@
+"""The on-disk store of certified cells and the provider's report/failure interface.
+
+Every test uses a ``tmp_path`` cache directory (never ``~/.cache``). A warm start must give the
+very sets of the cold one; corrupt, truncated, foreign-key and other-version files are rebuilt
+and counted; an unwritable directory degrades to memory.
+"""
+
+import dataclasses
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from qpmpc import ConstantTwist, MPCConfig, TrackingMPC
+from qpmpc.cli import main
+from qpmpc.terminal import CertifiedTerminalProvider
+from qpmpc.terminal_cache import CertifiedSetCache
+from qpmpc.terminal_cell import CertifiedSet, SetParams
+from qpmpc.terminal_store import TerminalSetStore, default_cache_root
+
+DT, VMAX, WMAX = 0.1, 0.5, 1.0
+Q = np.diag([0.5, 0.5, 0.5])
+P = np.diag([0.2, 0.2])
+TWISTS = ((0.3, 0.3), (0.32, 0.3))  # two neighbouring cells (the second warm-started)
+# A cheap construction (smaller sets, fewer samples): the store does not depend on the tuning.
+FAST = SetParams(search_interior=60, search_boundary=60, search_evals=8, polish_evals=0,
+                 final_interior=300, final_boundary=200)  # fmt: skip
+
+
+def _cache(store):
+    return CertifiedSetCache(DT, Q, P, VMAX, WMAX, params=FAST, store=store)
+
+
+def _same(a: CertifiedSet, b: CertifiedSet) -> None:
+    for f in dataclasses.fields(CertifiedSet):
+        if f.name == "build_time_s":
+            continue
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            np.testing.assert_array_equal(x, y, err_msg=f.name)
+        else:
+            assert x == y, f.name
+
+
+@pytest.fixture(scope="module")
+def cold(tmp_path_factory):
+    """A store filled by a cold start: ``(root, {twist: set})``."""
+    root = tmp_path_factory.mktemp("store")
+    cache = _cache(TerminalSetStore(root))
+    sets = {tw: cache.lookup(*tw) for tw in TWISTS}
+    assert cache.stats.builds == 2 and cache.stats.disk_saved == 2 and cache.stats.disk_loaded == 0
+    return root, sets
+
+
+def _copy(root: Path, tmp_path: Path) -> Path:
+    dst = tmp_path / "copy"
+    shutil.copytree(root, dst)
+    return dst
+
+
+def _file(root: Path, twist) -> Path:
+    store = TerminalSetStore(root)
+    c = _cache(store)
+    key = c._key(*twist, 0)
+    return store.path(c._config, key)
+
+
+def test_warm_start_loads_identical_sets_without_building(cold):
+    root, sets = cold
+    cache = _cache(TerminalSetStore(root))
+    for tw in TWISTS:
+        cs = cache.lookup(*tw)
+        _same(cs, sets[tw])
+        assert cs.build_time_s == 0.0
+    assert cache.stats.builds == 0 and cache.stats.disk_loaded == 2
+    assert cache.stats.disk_rejected == {}
+
+
+@pytest.mark.parametrize("damage", ["truncate", "garbage", "empty"])
+def test_a_corrupt_file_is_rebuilt(cold, tmp_path, damage):
+    root, sets = cold
+    root = _copy(root, tmp_path)
+    f = _file(root, TWISTS[0])
+    data = f.read_bytes()
+    f.write_bytes({"truncate": data[: len(data) // 2], "garbage": b"\x00junk" * 50,
+                   "empty": b""}[damage])  # fmt: skip
+    cache = _cache(TerminalSetStore(root))
+    _same(cache.lookup(*TWISTS[0]), sets[TWISTS[0]])
+    assert cache.stats.disk_rejected == {"corrupt": 1} and cache.stats.builds == 1
+    assert cache.stats.disk_saved == 1  # replaced by a good file
+    again = _cache(TerminalSetStore(root))
+    again.lookup(*TWISTS[0])
+    assert again.stats.disk_loaded == 1 and again.stats.builds == 0
+
+
+def test_a_file_with_another_key_is_rebuilt(cold, tmp_path):
+    root, sets = cold
+    root = _copy(root, tmp_path)
+    shutil.copy(_file(root, TWISTS[1]), _file(root, TWISTS[0]))  # the neighbour's cell
+    cache = _cache(TerminalSetStore(root))
+    _same(cache.lookup(*TWISTS[0]), sets[TWISTS[0]])
+    assert cache.stats.disk_rejected == {"key": 1} and cache.stats.builds == 1
+
+
+def test_a_file_from_another_version_is_rebuilt(cold, tmp_path):
+    root, sets = cold
+    old = _cache(TerminalSetStore(tmp_path, version="0.0.0-old"))
+    old.lookup(*TWISTS[0])
+    assert old.stats.disk_saved == 1
+    cache = _cache(TerminalSetStore(tmp_path))
+    _same(cache.lookup(*TWISTS[0]), sets[TWISTS[0]])
+    assert cache.stats.disk_rejected == {"version": 1} and cache.stats.builds == 1
+
+
+def test_a_file_with_bad_numbers_is_rebuilt(cold, tmp_path):
+    """Right key, wrong content: non-finite rows, wrong shapes, another cell's bounds."""
+    root, sets = cold
+    root = _copy(root, tmp_path)
+    f = _file(root, TWISTS[0])
+    with np.load(f) as z:
+        good = {k: z[k] for k in z.files}
+    bad_H = dict(good, H=np.full_like(good["H"], np.nan))
+    bad_K = dict(good, K=good["K"][:1])
+    bad_cell = dict(good, cell=good["cell"] * 1.01)
+    for bad in (bad_H, bad_K, bad_cell):
+        np.savez(f, **bad)
+        cache = _cache(TerminalSetStore(root))
+        _same(cache.lookup(*TWISTS[0]), sets[TWISTS[0]])
+        assert cache.stats.disk_rejected == {"invalid": 1}
+
+
+def test_unwritable_cache_dir_degrades_to_memory(tmp_path):
+    blocker = tmp_path / "not-a-dir"
+    blocker.write_text("a file where the cache directory should be")
+    cache = _cache(TerminalSetStore(blocker / "qpmpc"))
+    cs = cache.lookup(*TWISTS[0])
+    assert isinstance(cs, CertifiedSet)
+    assert cache.stats.disk_errors == 1 and cache.stats.disk_saved == 0
+    assert cache.lookup(*TWISTS[0]) is cs  # kept in memory
+
+
+def test_default_location_and_switch(monkeypatch, tmp_path):
+    monkeypatch.setenv("QPMPC_CACHE_DIR", str(tmp_path / "explicit"))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    monkeypatch.delenv("QPMPC_TERMINAL_CACHE", raising=False)
+    assert default_cache_root() == tmp_path / "explicit"
+    monkeypatch.delenv("QPMPC_CACHE_DIR")
+    assert default_cache_root() == tmp_path / "xdg" / "qpmpc"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert default_cache_root() == tmp_path / "home" / ".cache" / "qpmpc"
+    assert TerminalSetStore.from_env().root == tmp_path / "home" / ".cache" / "qpmpc"
+    for off in ("off", "OFF", "0"):
+        monkeypatch.setenv("QPMPC_TERMINAL_CACHE", off)
+        assert TerminalSetStore.from_env() is None
+
+
+def test_provider_uses_the_environment_store(monkeypatch, tmp_path):
+    monkeypatch.setenv("QPMPC_CACHE_DIR", str(tmp_path))
+    monkeypatch.delenv("QPMPC_TERMINAL_CACHE", raising=False)
+    prov = CertifiedTerminalProvider(MPCConfig())
+    assert prov.cache.store.root == tmp_path
+    prov.ingredients(*TWISTS[0])
+    assert prov.cells == 1 and len(list(tmp_path.rglob("*.npz"))) == 1
+    monkeypatch.setenv("QPMPC_TERMINAL_CACHE", "off")
+    assert CertifiedTerminalProvider(MPCConfig()).cache.store is None
+
+
+def test_simulate_no_terminal_cache_writes_nothing(monkeypatch, tmp_path, capsys):
+    monkeypatch.setenv("QPMPC_CACHE_DIR", str(tmp_path))
+    monkeypatch.delenv("QPMPC_TERMINAL_CACHE", raising=False)
+    argv = ["simulate", "--scenario", "circle", "--duration", "0.5", "--no-progress",
+            "--no-terminal-cache", "--dt", "0.09"]  # fmt: skip
+    assert main(argv) == 0
+    assert list(tmp_path.rglob("*.npz")) == []
+    assert main(argv[:-3] + ["--dt", "0.09"]) == 0  # the default writes its cells
+    assert len(list(tmp_path.rglob("*.npz"))) >= 1
+    capsys.readouterr()
+
+
+def test_solve_failed_drops_the_rows_and_cells_are_counted(monkeypatch, tmp_path):
+    monkeypatch.setenv("QPMPC_CACHE_DIR", str(tmp_path))
+    monkeypatch.delenv("QPMPC_TERMINAL_CACHE", raising=False)
+    prov = CertifiedTerminalProvider(MPCConfig())
+    cs = prov.ingredients(0.3, 0.3).source
+    assert prov.cells == 1 and prov.cell_stats.lookups >= 1
+    inside = 0.3 * cs.vertices[0]
+    assert prov.ingredients(0.3, 0.3, inside).imposed
+    prov.solve_failed()
+    assert not prov.ingredients(0.3, 0.3, 0.31 * cs.vertices[0]).imposed  # new, valid hint
+    assert prov.failed_solves == 1
+    assert prov.ingredients(0.3, 0.3, 0.32 * cs.vertices[0]).imposed  # re-activated
+    assert prov.activations == 2
+    prov.reset()
+    assert prov.failed_solves == 0 and prov.activations == 0
+
+
+def test_controller_second_start_builds_nothing(monkeypatch, tmp_path):
+    """Two constructions of the same configuration in fresh caches (as two processes): the
+    second loads every cell from disk."""
+    import qpmpc.terminal_cache as tc
+
+    monkeypatch.setenv("QPMPC_CACHE_DIR", str(tmp_path))
+    monkeypatch.delenv("QPMPC_TERMINAL_CACHE", raising=False)
+    ref = ConstantTwist(0.25, 0.1)
+    cfg = MPCConfig(dt=0.07)
+    monkeypatch.setattr(tc, "_SHARED", {})
+    first = TrackingMPC(cfg, ref).terminal
+    monkeypatch.setattr(tc, "_SHARED", {})
+    second = TrackingMPC(cfg, ref).terminal
+    assert first.cell_stats.builds >= 1 and second.cell_stats.builds == 0
+    assert second.cell_stats.disk_loaded == first.cell_stats.builds
+    assert second.cells == first.cells

@@ -1,0 +1,102 @@
+"""The verifier is independent of the set construction, and its own parts are right.
+
+Its map (RK4 of the error ODE) against the closed-form SE(2) map of :mod:`qpmpc.models` and its
+own convergence order; its vertices against Qhull's (the construction's); its sampling against
+uniform moments; and a planted bug in the construction's membership tolerance, which the
+construction's own checks cannot see, caught by the verifier.
+"""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from qpmpc import terminal_certify
+from qpmpc.models import error_step
+from qpmpc.terminal_cache import CertifiedSetCache
+from qpmpc.terminal_geometry import polytope_from_rows
+from qpmpc.verify import verify_polytope
+from qpmpc.verify_primitives import (
+    error_flow,
+    polytope_vertices,
+    sample_boundary_radial,
+    sample_interior_rejection,
+    terminal_law,
+)
+
+Q = np.diag([0.5, 0.5, 0.5])
+P = np.diag([0.2, 0.2])
+
+
+def _random_states(n, seed=0):
+    rng = np.random.default_rng(seed)
+    p = rng.uniform([-0.3, -0.3, -1.0], [0.3, 0.3, 1.0], (n, 3))
+    u = np.column_stack([rng.uniform(0, 0.5, n), rng.uniform(-1, 1, n)])
+    return p, u
+
+
+@pytest.mark.parametrize("dt", [0.01, 0.1, 0.25])
+@pytest.mark.parametrize("v_r,w_r", [(0.3, 0.3), (0.2, 0.0), (0.02, -0.9)])
+def test_rk4_map_matches_the_closed_form_error_map(dt, v_r, w_r):
+    """The deviation grows like dt (fixed substep): measured max 4.5e-13 - 6.4e-13 at dt 0.01,
+    4.4e-12 - 6.1e-12 at 0.1, 1.1e-11 - 1.5e-11 at 0.25 for |p| <= 0.3, 1 rad; bound 3e-11 per
+    0.1 s of flow."""
+    p, u = _random_states(5000)
+    a, b = error_flow(p, u, v_r, w_r, dt), error_step(p, u, v_r, w_r, dt)
+    d = np.abs(a - b)
+    d[:, 2] = np.abs(np.mod(a[:, 2] - b[:, 2] + np.pi, 2 * np.pi) - np.pi)
+    assert d.max() < 3e-11 * dt / 0.1, d.max()
+
+
+def test_rk4_map_converges_with_order_four():
+    """Independent of :mod:`qpmpc.models`: halving the substep divides the error by 2^4 = 16
+    (measured 16.0)."""
+    p, u = _random_states(2000, seed=1)
+    ref = error_flow(p, u, 0.3, 0.3, 0.4, max_step=0.4 / 256)
+    e = [np.abs(error_flow(p, u, 0.3, 0.3, 0.4, max_step=0.4 / n) - ref).max() for n in (4, 8)]
+    assert 14 < e[0] / e[1] < 18, e
+
+
+def test_terminal_law_is_design_section_5():
+    p, _ = _random_states(100)
+    K = np.array([[0.7, 0.1, -0.2], [0.05, 0.9, 1.3]])
+    u, ue = terminal_law(p, K, 0.3, -0.2)
+    np.testing.assert_allclose(ue, p @ K.T, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(u[:, 0], 0.3 * np.cos(p[:, 2]) - ue[:, 0], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(u[:, 1], -0.2 - ue[:, 1], rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_vertex_enumeration_matches_qhull(seed):
+    rng = np.random.default_rng(seed)
+    rows = np.vstack([np.eye(3), -np.eye(3), rng.normal(size=(20, 3))])
+    H, V_qhull = polytope_from_rows(rows)
+    V = polytope_vertices(rows, np.ones(len(rows)))
+    key = lambda A: np.array(sorted(map(tuple, np.round(A, 7))))  # noqa: E731
+    np.testing.assert_allclose(key(V), key(V_qhull), atol=1e-8)
+
+
+def test_rejection_and_radial_sampling():
+    V = np.array(list(itertools.product([-1.0, 1.0], repeat=3)))
+    H = np.vstack([np.eye(3), -np.eye(3)])
+    h = np.ones(6)
+    rng = np.random.default_rng(3)
+    X = sample_interior_rejection(H, h, V, 40_000, rng)
+    assert len(X) == 40_000 and np.all(np.abs(X) <= 1)
+    np.testing.assert_allclose(X.mean(axis=0), 0.0, atol=0.02)  # sd of the mean ~ 0.003
+    np.testing.assert_allclose(X.var(axis=0), 1 / 3, atol=0.02)
+    B = sample_boundary_radial(H, h, V, 6000, rng)
+    np.testing.assert_allclose(np.abs(B).max(axis=1), 1.0, rtol=1e-12)
+    face = np.argmax(np.abs(B), axis=1) * 2 + (B[np.arange(len(B)), np.argmax(np.abs(B), 1)] > 0)
+    np.testing.assert_allclose(np.bincount(face, minlength=6) / len(B), 1 / 6, atol=0.02)
+
+
+def test_a_loosened_construction_tolerance_is_caught(monkeypatch):
+    """The planted bug: membership tolerance 1e-9 -> 0.05 in the construction's checks. The
+    construction then certifies a set that points leave after one sample; the verifier, with its
+    own membership test and map, says so."""
+    monkeypatch.setattr(terminal_certify, "MEMBERSHIP_RTOL", 0.05)
+    cs = CertifiedSetCache(0.1, Q, P, 0.5, 1.0).lookup(0.3, 0.3)
+    assert cs is not None  # the construction is fooled
+    rep = verify_polytope(cs.H, cs.h, cs.K, cs.P_f, 0.3, 0.3, samples=3000, horizon_s=0.1)
+    assert not rep.certified and rep.one_step["left_set"] > 0, rep.one_step

@@ -1,0 +1,153 @@
+"""Mutation testing of the core modules with mutmut, each module against its own tests.
+
+Not part of the default test run (pytest does not collect ``tests/tools``). Needs mutmut::
+
+    pip install 'mutmut>=3.2'          # or: pip install -e '.[mutation]'
+    python tests/tools/mutation.py models discretization
+    python tests/tools/mutation.py            # every core module (hours on 2 cores)
+
+Each module is tested in a scratch copy of the repository (``--workdir``, default
+``/tmp/qpmpc-mutation``), so the working tree is never touched. Prints, per module, the score
+``killed / (killed + survived)`` (timeouts count as killed, mutants no test reaches as
+survived) and the diff of every surviving mutant; ``--json`` writes the same as a document.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+#: Module -> its own tests: files (globs) under tests/, or pytest node ids ``file::test``.
+CORE_MODULES: dict[str, list[str]] = {
+    "models": [
+        "test_models.py",
+        # the exact error map (error_map_jacobians, rollout) is tested next to its users
+        "test_relinearize.py::test_error_map_is_the_se2_composition",
+        "test_relinearize.py::test_rollout_matches_vectorized_map",
+        "test_relinearize.py::test_jacobians_match_central_finite_differences",
+        "test_properties.py::test_error_map_jacobians_match_central_differences",
+        "test_properties.py::test_error_step_matches_moving_both_poses",
+        "test_properties.py::test_trig_factor_series_match_the_exact_series",
+        "test_properties.py::test_error_map_broadcasts_each_argument_and_fills_out",
+        "test_properties.py::test_batched_model_functions_equal_per_sample",
+        "test_properties.py::test_opposite_headings_give_plus_pi_in_both_error_forms",
+        "test_properties.py::test_continuous_jacobians_broadcast_a_batch_in_any_argument",
+        "test_properties.py::test_the_reference_is_an_equilibrium_of_the_error_dynamics",
+        "test_properties.py::test_rollout_is_the_iterated_error_map",
+    ],
+    "discretization": ["test_discretization.py"],
+    "references": ["test_references.py"],
+    "qp": ["test_qp.py"],
+    "controller": ["test_controller.py"],
+    "terminal": ["test_terminal_lqr.py", "test_terminal_soft.py", "test_terminal_closed_loop.py"],
+    "terminal_sets": ["test_terminal_sets.py"],
+    "verify": ["test_verify_cli.py"],
+}
+KILLED = ("killed", "timeout", "segfault", "suspicious")
+NOT_KILLED = ("survived", "no tests")
+
+
+def _mutmut_config(module: str, tests: list[str]) -> str:
+    sel = ", ".join(json.dumps(f"tests/{t}") for t in tests)
+    return (
+        "\n[tool.mutmut]\n"
+        'source_paths = ["qpmpc/"]\n'
+        f'only_mutate = ["qpmpc/{module}.py"]\n'
+        f"pytest_add_cli_args_test_selection = [{sel}]\n"
+        'pytest_add_cli_args = ["-q", "-x", "-p", "no:cacheprovider"]\n'
+    )
+
+
+def prepare(module: str, workdir: Path) -> Path:
+    """A scratch copy of the package, the tests and pyproject.toml with a mutmut section."""
+    tests = CORE_MODULES.get(module) or [f"test_{module}*.py"]
+    found = []
+    for pat in tests:
+        name, sep, node = pat.partition("::")
+        found += sorted(p.name + sep + node for p in (ROOT / "tests").glob(name))
+    if not found:
+        raise SystemExit(f"mutation: no tests for module {module!r} ({tests})")
+    dest = workdir / module
+    shutil.rmtree(dest, ignore_errors=True)
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "tools")
+    shutil.copytree(ROOT / "qpmpc", dest / "qpmpc", ignore=ignore)
+    shutil.copytree(ROOT / "tests", dest / "tests", ignore=ignore)
+    text = (ROOT / "pyproject.toml").read_text()
+    (dest / "pyproject.toml").write_text(text + _mutmut_config(module, found))
+    return dest
+
+
+def _run(cmd: list[str], cwd: Path, log) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    r = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
+    log.write(f"$ {' '.join(cmd)}\n{r.stdout}\n{r.stderr}\n")
+    return r
+
+
+def mutate(module: str, workdir: Path, jobs: int) -> dict:
+    """Run mutmut on ``module``; returns counts, score and the surviving mutants' diffs."""
+    dest = prepare(module, workdir)
+    t0 = time.monotonic()
+    with open(dest / "mutation.log", "w") as log:
+        run = _run([sys.executable, "-m", "mutmut", "run", "--max-children", str(jobs)], dest, log)
+        if run.returncode != 0:
+            raise SystemExit(f"mutation: mutmut run failed for {module}; see {dest}/mutation.log")
+        res = _run([sys.executable, "-m", "mutmut", "results", "--all", "true"], dest, log)
+        statuses: dict[str, str] = {}
+        for line in res.stdout.splitlines():
+            name, _, status = line.strip().rpartition(": ")
+            if name:
+                statuses[name] = status.strip()
+        survivors = {}
+        for name, status in statuses.items():
+            if status in NOT_KILLED:
+                diff = _run([sys.executable, "-m", "mutmut", "show", name], dest, log).stdout
+                survivors[name] = {"status": status, "diff": diff.strip()}
+    counts: dict[str, int] = {}
+    for s in statuses.values():
+        counts[s] = counts.get(s, 0) + 1
+    killed = sum(counts.get(k, 0) for k in KILLED)
+    alive = sum(counts.get(k, 0) for k in NOT_KILLED)
+    return {
+        "module": module,
+        "tests": CORE_MODULES.get(module),
+        "counts": counts,
+        "score": killed / (killed + alive) if killed + alive else None,
+        "survivors": survivors,
+        "seconds": round(time.monotonic() - t0, 1),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("modules", nargs="*", help=f"default: {' '.join(CORE_MODULES)}")
+    ap.add_argument("--workdir", type=Path, default=Path("/tmp/qpmpc-mutation"))
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--json", type=Path, help="write the results to this file")
+    args = ap.parse_args(argv)
+    out = []
+    for module in args.modules or list(CORE_MODULES):
+        r = mutate(module, args.workdir, args.jobs)
+        out.append(r)
+        score = "n/a" if r["score"] is None else f"{100 * r['score']:.1f}%"
+        print(f"{module}: score {score} {r['counts']} ({r['seconds']} s)")
+        for name, s in r["survivors"].items():
+            print(
+                f"  {s['status']}: {name}\n"
+                + "\n".join("    " + ln for ln in s["diff"].split("\n"))
+            )
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
