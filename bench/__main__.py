@@ -2,7 +2,7 @@
 
 Writes ``bench/results/<name>.json``, ``<name>.md`` and PNG plots (``<name>_stages.png``,
 ``<name>_horizon.png``, ``<name>_cost_time.png``); prints the summary and which targets hold.
-Flags: see ``python -m bench --help`` (defined in :mod:`qpmpc.cli_bench`).
+Flags: see ``python -m bench --help`` (defined in ``bench/options.py``).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-from qpmpc.cli_bench import CASES, CONTROLLER_NAMES, add_arguments
+from bench.options import CASES, CONTROLLER_NAMES, add_arguments
 
 from . import case_controllers, case_horizon, case_loop, case_reference, case_startup
 from .machine import finish, machine_info

@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from qpmpc import MPCConfig, SampledReference, get_scenario
-from qpmpc.bullet_plant import BulletPlant
-from qpmpc.factory import build_controller
-from qpmpc.simulation import simulate
+from qpmpc.plants.bullet import BulletPlant
+from qpmpc.run.factory import build_controller
+from qpmpc.run.simulation import simulate
 
 SETTLE = 5.0
 

@@ -33,7 +33,7 @@ from qpmpc import ConstantTwist, Lemniscate, MPCConfig, TrackingMPC, simulate
 from qpmpc.codegen import build, generate, load
 from qpmpc.codegen.build import CFLAGS, OSQP_CFLAGS, _includes, _run, compiler
 from qpmpc.codegen.driver import run_driver, write_reference_bin
-from qpmpc.models import unicycle_step
+from qpmpc.model.models import unicycle_step
 
 REFERENCES = {
     "circle": (ConstantTwist(0.3, 0.3), (-0.3, -0.3, -0.5)),

@@ -1,6 +1,6 @@
 """Wall-clock fixed-rate loop benchmark: tick jitter, compute time and overruns.
 
-Runs :class:`qpmpc.loop.FixedRateLoop` with the wall clock (sleep to each tick, then spin the
+Runs :class:`qpmpc.run.loop.FixedRateLoop` with the wall clock (sleep to each tick, then spin the
 last ``--spin-us``) on the ``circle`` scenario with the MPC at ``dt = period`` (N = 20), against
 the kinematic plant and the dynamic cascade (1 kHz inner loop simulated inside each tick), and
 prints median / p99 / max of
@@ -30,8 +30,8 @@ import time
 import numpy as np
 
 from qpmpc import MPCConfig, TrackingMPC, get_scenario
-from qpmpc.cascade import DynamicPlant
-from qpmpc.loop import FixedRateLoop, WallClock
+from qpmpc.plants.cascade import DynamicPlant
+from qpmpc.run.loop import FixedRateLoop, WallClock
 
 
 def _cpu() -> str:

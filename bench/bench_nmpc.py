@@ -93,8 +93,8 @@ def independent_run(ref, breaks, pose, duration: float) -> tuple[float, np.ndarr
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     from independent_nmpc import IndependentNMPC
 
-    from qpmpc.metrics import stage_costs
-    from qpmpc.models import tracking_error, unicycle_step
+    from qpmpc.model.metrics import stage_costs
+    from qpmpc.model.models import tracking_error, unicycle_step
 
     ctl = IndependentNMPC(ref, breaks=breaks)
     cfg, K = ctl.config, int(round(duration / 0.1))

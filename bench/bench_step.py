@@ -20,9 +20,9 @@ import time
 import numpy as np
 
 from qpmpc import Lemniscate, MPCConfig, TrackingMPC, simulate
-from qpmpc.discretization import discretize_reference
-from qpmpc.models import tracking_error
-from qpmpc.qp import TrackingQP
+from qpmpc.model.discretization import discretize_reference
+from qpmpc.model.models import tracking_error
+from qpmpc.mpc.qp import TrackingQP
 
 STAGES = ("reference", "linearize", "qp_update", "solve", "post", "total")
 

@@ -19,8 +19,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from qpmpc.sweep import import_distributed, run_campaign
-from qpmpc.sweep_config import parse_config
+from qpmpc.run.sweep import import_distributed, run_campaign
+from qpmpc.run.sweep_config import parse_config
 
 CAMPAIGN = {
     "name": "bench",

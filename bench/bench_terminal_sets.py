@@ -23,8 +23,8 @@ import time
 import numpy as np
 
 from qpmpc import Lemniscate, MPCConfig, TrackingMPC
-from qpmpc.terminal_cache import CertifiedSetCache
-from qpmpc.terminal_store import TerminalSetStore
+from qpmpc.terminal.cache import CertifiedSetCache
+from qpmpc.terminal.store import TerminalSetStore
 
 V_MAX, W_MAX = 0.5, 1.0
 Q, P = np.diag([0.5, 0.5, 0.5]), np.diag([0.2, 0.2])
@@ -78,7 +78,7 @@ def startup() -> dict:
         os.environ.pop("QPMPC_TERMINAL_CACHE", None)
         res = {}
         for label in ("cold", "warm"):
-            import qpmpc.terminal_cache as tc
+            import qpmpc.terminal.cache as tc
 
             tc._SHARED.clear()  # a new process: no in-memory sets
             t0 = time.perf_counter()

@@ -22,7 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from qpmpc import MPCConfig, TrackingMPC
-from qpmpc.models import unicycle_step
+from qpmpc.model.models import unicycle_step
 
 from .case_controllers import scenario_setup
 from .stats import summary

@@ -1,4 +1,4 @@
-"""The real-time loop: :class:`qpmpc.loop.FixedRateLoop` on the wall clock at 100 Hz and 50 Hz.
+"""The real-time loop: :class:`qpmpc.run.loop.FixedRateLoop` on the wall clock at 100 Hz and 50 Hz.
 
 The MPC (default terminal set, N 20) runs at ``dt = T`` on the ``circle`` scenario (one twist, so
 one certified cell per rate) against the kinematic plant and the dynamic cascade, with a budget
@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 from qpmpc import MPCConfig, TrackingMPC, get_scenario
-from qpmpc.cascade import DynamicPlant
-from qpmpc.loop import FixedRateLoop, WallClock
+from qpmpc.plants.cascade import DynamicPlant
+from qpmpc.run.loop import FixedRateLoop, WallClock
 
 from .stats import summary
 

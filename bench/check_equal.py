@@ -19,7 +19,7 @@ import numpy as np
 
 import qpmpc
 from qpmpc import MPCConfig, SampledReference, TrackingMPC
-from qpmpc.scenarios import get_scenario
+from qpmpc.run.scenarios import get_scenario
 
 DURATION = 30.0
 

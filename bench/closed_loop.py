@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from qpmpc.metrics import stage_costs
-from qpmpc.models import tracking_error, unicycle_step
+from qpmpc.model.metrics import stage_costs
+from qpmpc.model.models import tracking_error, unicycle_step
 
 _ns = time.perf_counter_ns
 

@@ -21,7 +21,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from qpmpc.result import StepResult
+from qpmpc.core.result import StepResult
 
 _ns = time.perf_counter_ns
 

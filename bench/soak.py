@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from qpmpc import ConstantTwist, Lemniscate, MPCConfig, TrackingMPC
-from qpmpc.io_utils import atomic_write
+from qpmpc.core.io_utils import atomic_write
 
 _PAGE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
 

@@ -3,25 +3,12 @@
 The public API is re-exported here; see the README for an example.
 """
 
-from .baselines import LQRLaw, PaperTerminalLaw
-from .cascade import DynamicPlant
-from .config import MPCConfig, SolverSettings
-from .controller import TrackingMPC
-from .discretization import continuous_linearization, discretize_reference, zoh_expm
-from .dynamics import (
-    ConstantDisturbance,
-    DiffDriveDynamics,
-    NoDisturbance,
-    RandomBoundedDisturbance,
-    RobotParameters,
-    SinusoidalDisturbance,
-)
-from .errors import ConfigError, InputError, QpmpcError, ReferenceDataError
-from .inner import ComputedTorquePD, NominalModel, SlidingModeInner
-from .linearization import LinearizationSettings
-from .loop import FixedRateLoop, IterationBudget, LoopResult, SimulatedClock, WallClock
-from .lqr import LQRSolution, lqr_for_twist
-from .models import (
+from .core.config import MPCConfig, SolverSettings
+from .core.errors import ConfigError, InputError, QpmpcError, ReferenceDataError
+from .core.result import FallbackReason, FallbackSource, SolverStatus, StepResult
+from .model.discretization import continuous_linearization, discretize_reference, zoh_expm
+from .model.lqr import LQRSolution, lqr_for_twist
+from .model.models import (
     error_jacobians,
     error_rhs,
     error_step,
@@ -30,25 +17,38 @@ from .models import (
     unicycle_step,
     wrap_angle,
 )
-from .nmpc import NLPSolution, NonlinearMPC
-from .plants import KinematicPlant
-from .references import ConstantTwist, Lemniscate, PiecewiseTwist, Reference, SampledReference
-from .result import FallbackReason, FallbackSource, SolverStatus, StepResult
-from .saturation import saturate
-from .scenarios import SCENARIOS, Scenario, get_scenario
-from .simulation import SimulationResult, simulate
-from .stage import StageData
-from .terminal import (
+from .model.references import ConstantTwist, Lemniscate, PiecewiseTwist, Reference, SampledReference
+from .model.saturation import saturate
+from .model.stage import StageData
+from .mpc.baselines import LQRLaw, PaperTerminalLaw
+from .mpc.controller import TrackingMPC
+from .mpc.linearization import LinearizationSettings
+from .mpc.nmpc import NLPSolution, NonlinearMPC
+from .plants.cascade import DynamicPlant
+from .plants.dynamics import (
+    ConstantDisturbance,
+    DiffDriveDynamics,
+    NoDisturbance,
+    RandomBoundedDisturbance,
+    RobotParameters,
+    SinusoidalDisturbance,
+)
+from .plants.inner import ComputedTorquePD, NominalModel, SlidingModeInner
+from .plants.kinematic import KinematicPlant
+from .run.loop import FixedRateLoop, IterationBudget, LoopResult, SimulatedClock, WallClock
+from .run.scenarios import SCENARIOS, Scenario, get_scenario
+from .run.simulation import SimulationResult, simulate
+from .terminal.cache import CertifiedSetCache
+from .terminal.cell import CertifiedSet, SetParams, TwistCell
+from .terminal.providers import (
     CertifiedTerminalProvider,
     PaperRegionProvider,
     TerminalIngredients,
     TerminalProvider,
     make_terminal_provider,
 )
-from .terminal_cache import CertifiedSetCache
-from .terminal_cell import CertifiedSet, SetParams, TwistCell
-from .terminal_store import TerminalSetStore
-from .verify import TerminalVerification, verify_polytope, verify_terminal
+from .terminal.store import TerminalSetStore
+from .terminal.verify import TerminalVerification, verify_polytope, verify_terminal
 
 __version__ = "0.1.0"
 

@@ -29,7 +29,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from qpmpc.models import unicycle_step
+from qpmpc.model.models import unicycle_step
 
 #: Offset [s] at which an RK4 node lying on a twist jump samples the twist (one-sided limit).
 BREAK_EPS = 1e-9
@@ -314,7 +314,8 @@ class ClosedLoop:
 
 
 def run_closed_loop(controller, pose0, duration: float, dt: float) -> ClosedLoop:
-    """Drive the exact unicycle (:func:`qpmpc.models.unicycle_step`, the plant every project run
+    """Drive the exact unicycle (:func:`qpmpc.model.models.unicycle_step`, the plant every project
+    run
     uses) with ``controller.step(pose, t).u`` held over each sample, for ``duration`` s."""
     K = int(round(duration / dt))
     t = dt * np.arange(K)

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from qpmpc import MPCConfig
-from qpmpc.animate import RecordingController, animate_run, body_outline, rollout
-from qpmpc.factory import build_controller
-from qpmpc.scenarios import get_scenario
-from qpmpc.simulation import simulate
+from qpmpc.run.animate import RecordingController, animate_run, body_outline, rollout
+from qpmpc.run.factory import build_controller
+from qpmpc.run.scenarios import get_scenario
+from qpmpc.run.simulation import simulate
 
 pytest.importorskip("matplotlib")
 Image = pytest.importorskip("PIL.Image")
@@ -61,7 +61,7 @@ def test_animate_without_predictions(tmp_path):
 
 
 def test_cli_animate(tmp_path, capsys):
-    from qpmpc.cli import main
+    from qpmpc.cli.main import main
 
     out = tmp_path / "c.gif"
     args = ["simulate", "--scenario", "circle", "--duration", "1", "--no-progress"]

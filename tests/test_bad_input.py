@@ -1,6 +1,6 @@
 """Bad input on every CLI path: exit code 2, one line on stderr, no traceback, nothing lost.
 
-Each case runs ``qpmpc.cli.main`` in-process with a pre-existing output file (or directory) and
+Each case runs ``qpmpc.cli.main.main`` in-process with a pre-existing output file (or directory) and
 checks that it is untouched afterwards: every check happens before the work starts, and outputs
 are written atomically.
 """
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pytest
 
-from qpmpc.cli import build_parser, main
+from qpmpc.cli.main import build_parser, main
 
 SENTINEL = b"previous output, must survive\n"
 

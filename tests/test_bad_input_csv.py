@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from qpmpc import ConstantTwist, SampledReference
-from qpmpc.cli import main
-from qpmpc.errors import ReferenceDataError
+from qpmpc.cli.main import main
+from qpmpc.core.errors import ReferenceDataError
 
 HEADER = "t,x,y,theta,v,omega"
 GOOD_ROWS = ["0,0,0,0,0.1,0", "1,0.1,0,0,0.1,0", "2,0.2,0,0,0.1,0"]

@@ -1,4 +1,5 @@
-"""qpmpc.validation, atomic outputs (qpmpc.io_utils) and MPCConfig.from_dict on bad input."""
+"""qpmpc.core.validation, atomic outputs (qpmpc.core.io_utils) and MPCConfig.from_dict on bad
+input."""
 
 from __future__ import annotations
 
@@ -9,11 +10,10 @@ import numpy as np
 import pytest
 
 from qpmpc import MPCConfig
-from qpmpc.config import SolverSettings
-from qpmpc.errors import ConfigError, InputError
-from qpmpc.io_utils import atomic_save, atomic_write, check_output_dir, check_output_file
-from qpmpc.report import write_json
-from qpmpc.validation import (
+from qpmpc.core.config import SolverSettings
+from qpmpc.core.errors import ConfigError, InputError
+from qpmpc.core.io_utils import atomic_save, atomic_write, check_output_dir, check_output_file
+from qpmpc.core.validation import (
     c_identifier,
     finite_array,
     finite_number,
@@ -22,6 +22,7 @@ from qpmpc.validation import (
     one_of,
     positive,
 )
+from qpmpc.run.report import write_json
 
 NON_FINITE = [float("inf"), float("-inf"), float("nan"), "Inf", "-INF", "NaN", "nan", "1e999"]
 

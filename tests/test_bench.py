@@ -24,7 +24,7 @@ if str(ROOT) not in sys.path:
 
 from bench.plain_osqp import PlainOSQPController, robot_frame_error, zoh  # noqa: E402
 from qpmpc import ConstantTwist, Lemniscate, MPCConfig  # noqa: E402
-from qpmpc.cli import main as qpmpc_main  # noqa: E402
+from qpmpc.cli.main import main as qpmpc_main  # noqa: E402
 
 CONTRACT_CONTROLLERS = {
     "mpc",
@@ -119,7 +119,7 @@ def test_bad_options_one_line_exit_2(tmp_path):
 
 
 def test_qpmpc_bench_without_checkout_says_how(monkeypatch, capsys):
-    import qpmpc.cli_bench as cli_bench
+    import qpmpc.cli.bench as cli_bench
 
     assert cli_bench.find_suite() == ROOT  # the editable checkout is found
     monkeypatch.setattr(cli_bench, "find_suite", lambda: None)

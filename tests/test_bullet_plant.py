@@ -13,17 +13,17 @@ import numpy as np
 import pytest
 
 from qpmpc import MPCConfig
-from qpmpc.errors import ConfigError, InputError, QpmpcError
-from qpmpc.factory import build_controller
-from qpmpc.scenarios import get_scenario
-from qpmpc.simulation import simulate
+from qpmpc.core.errors import ConfigError, InputError, QpmpcError
+from qpmpc.run.factory import build_controller
+from qpmpc.run.scenarios import get_scenario
+from qpmpc.run.simulation import simulate
 
 pb = pytest.importorskip("pybullet")
 pybullet_data = pytest.importorskip("pybullet_data")
 
-from qpmpc.bullet_calibration import calibrate  # noqa: E402
-from qpmpc.bullet_plant import BulletPlant, build_bullet_plant  # noqa: E402
-from qpmpc.bullet_world import BulletWorld, import_pybullet, yaw_of  # noqa: E402
+from qpmpc.plants.bullet import BulletPlant, build_bullet_plant  # noqa: E402
+from qpmpc.plants.bullet_calibration import calibrate  # noqa: E402
+from qpmpc.plants.bullet_world import BulletWorld, import_pybullet, yaw_of  # noqa: E402
 
 SETTLE = 5.0  # s: the start transient excluded from the tracking bound
 
@@ -194,7 +194,7 @@ def test_missing_pybullet_says_how_to_install(monkeypatch):
 
 
 def test_cli_simulate_bullet_json(tmp_path, capsys):
-    from qpmpc.cli import main
+    from qpmpc.cli.main import main
 
     out = tmp_path / "run.json"
     rc = main(["simulate", "--scenario", "circle", "--plant", "bullet", "--duration", "2",

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from qpmpc import MPCConfig, TrackingMPC, get_scenario, simulate
-from qpmpc.cascade import DynamicPlant, build_dynamic_plant
-from qpmpc.cli import main
-from qpmpc.errors import ConfigError, InputError
-from qpmpc.factory import build_plant
+from qpmpc.cli.main import main
+from qpmpc.core.errors import ConfigError, InputError
+from qpmpc.plants.cascade import DynamicPlant, build_dynamic_plant
+from qpmpc.run.factory import build_plant
 
 
 def _run(name, plant=None, duration=None, terminal="lqr-cost"):

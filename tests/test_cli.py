@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from qpmpc import ConstantTwist
-from qpmpc.cli import main
+from qpmpc.cli.main import main
 
 JSON_KEYS = {
     "scenario",
@@ -146,7 +146,7 @@ def test_malformed_csv_names_the_row(tmp_path, capsys):
 
 def test_console_script_entry_point():
     r = subprocess.run(
-        [sys.executable, "-m", "qpmpc.cli", "simulate", "--scenario", "nope"],
+        [sys.executable, "-m", "qpmpc.cli.main", "simulate", "--scenario", "nope"],
         capture_output=True,
         text=True,
     )

@@ -18,7 +18,7 @@ from qpmpc import (
     TrackingMPC,
     simulate,
 )
-from qpmpc.cli import main as cli_main
+from qpmpc.cli.main import main as cli_main
 from qpmpc.codegen import CodegenError, build, generate, load
 from qpmpc.codegen.driver import run_driver, write_reference_bin
 

@@ -110,9 +110,9 @@ def test_nmpc_is_at_least_as_good_as_the_linearized_mpc_in_open_loop(references)
     """Sanity of the comparison: at every sampled state the NMPC's optimal value of the *same*
     finite-horizon problem is <= the exact cost of the QP's plan rolled out through the exact map
     (the closed-loop ratio may dip below 1, the open-loop one may not)."""
-    from qpmpc.models import rollout, tracking_error
-    from qpmpc.nmpc import trajectory_cost
-    from qpmpc.stage import StageData
+    from qpmpc.model.models import rollout, tracking_error
+    from qpmpc.model.stage import StageData
+    from qpmpc.mpc.nmpc import trajectory_cost
 
     cfg = MPCConfig(terminal_cost="paper", terminal_set="none")
     ref = references["figure8"]

@@ -42,8 +42,8 @@ from qpmpc import (  # noqa: E402
     get_scenario,
     simulate,
 )
-from qpmpc.metrics import stage_costs  # noqa: E402
-from qpmpc.models import tracking_error  # noqa: E402
+from qpmpc.model.metrics import stage_costs  # noqa: E402
+from qpmpc.model.models import tracking_error  # noqa: E402
 
 DT = 0.1
 DURATION = 10.0
@@ -79,7 +79,8 @@ def start_pose(ref, start: str, direction: str) -> tuple[float, float, float]:
 
 
 def metric(ref, loop) -> np.ndarray:
-    """Per-step reported metric (:func:`qpmpc.metrics.stage_costs`) of a :class:`ClosedLoop`."""
+    """Per-step reported metric (:func:`qpmpc.model.metrics.stage_costs`) of a
+    :class:`ClosedLoop`."""
     r = ref.at(loop.t)
     return stage_costs(tracking_error(loop.poses[:-1], r), loop.commands, r, Q, P, DT)
 

@@ -17,8 +17,8 @@ from qpmpc import (
     TrackingMPC,
     saturate,
 )
-from qpmpc.discretization import discretize_reference
-from qpmpc.stage import StageData, stage_residual
+from qpmpc.model.discretization import discretize_reference
+from qpmpc.model.stage import StageData, stage_residual
 
 rng = np.random.default_rng(11)
 

@@ -5,7 +5,7 @@ import pytest
 import scipy.linalg
 from scipy.integrate import solve_ivp
 
-from qpmpc.discretization import continuous_linearization, discretize_reference, zoh_expm
+from qpmpc.model.discretization import continuous_linearization, discretize_reference, zoh_expm
 
 TWISTS = [
     (0.3, 0.3),

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from qpmpc.dynamics import (
+from qpmpc.core.errors import ConfigError
+from qpmpc.plants.dynamics import (
     ConstantDisturbance,
     DiffDriveDynamics,
     NoDisturbance,
@@ -25,7 +26,6 @@ from qpmpc.dynamics import (
     SinusoidalDisturbance,
     make_disturbance,
 )
-from qpmpc.errors import ConfigError
 
 FRICTIONLESS = RobotParameters(viscous=0.0, coulomb=0.0)
 

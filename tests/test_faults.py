@@ -21,7 +21,7 @@ from qpmpc import (
     SolverStatus,
     TrackingMPC,
 )
-from qpmpc.metrics import input_violation
+from qpmpc.model.metrics import input_violation
 
 REF = ConstantTwist(0.3, 0.3)
 POSE0 = (-0.2, 0.1, 0.2)

@@ -12,7 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from qpmpc.dynamics import (
+from qpmpc.core.errors import ConfigError
+from qpmpc.plants.dynamics import (
     ConstantDisturbance,
     DiffDriveDynamics,
     NoDisturbance,
@@ -20,8 +21,7 @@ from qpmpc.dynamics import (
     RobotParameters,
     SinusoidalDisturbance,
 )
-from qpmpc.errors import ConfigError
-from qpmpc.inner import ComputedTorquePD, NominalModel, SlidingModeInner, make_inner
+from qpmpc.plants.inner import ComputedTorquePD, NominalModel, SlidingModeInner, make_inner
 
 PARAMS = RobotParameters()
 

@@ -10,9 +10,12 @@ import numpy as np
 import pytest
 
 from qpmpc import MPCConfig, TrackingMPC, get_scenario
-from qpmpc.cascade import DynamicPlant
-from qpmpc.errors import ConfigError, InputError
-from qpmpc.loop import (
+from qpmpc.core.errors import ConfigError, InputError
+from qpmpc.core.result import FallbackReason, FallbackSource, SolverStatus, StepResult
+from qpmpc.model.metrics import input_violation
+from qpmpc.model.saturation import saturate
+from qpmpc.plants.cascade import DynamicPlant
+from qpmpc.run.loop import (
     FALLBACK_SOURCES,
     OUTCOMES,
     FixedRateLoop,
@@ -20,9 +23,6 @@ from qpmpc.loop import (
     SimulatedClock,
     WallClock,
 )
-from qpmpc.metrics import input_violation
-from qpmpc.result import FallbackReason, FallbackSource, SolverStatus, StepResult
-from qpmpc.saturation import saturate
 
 SCEN = get_scenario("circle")
 

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from qpmpc.discretization import discretize_reference
-from qpmpc.errors import ConfigError
-from qpmpc.lqr import LQRCache, lqr_command, lqr_for_twist
+from qpmpc.core.errors import ConfigError
+from qpmpc.model.discretization import discretize_reference
+from qpmpc.model.lqr import LQRCache, lqr_command, lqr_for_twist
 
 control = pytest.importorskip("control")
 

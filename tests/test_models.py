@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from qpmpc.models import (
+from qpmpc.model.models import (
     error_jacobians,
     error_rhs,
     error_step,

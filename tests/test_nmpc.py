@@ -18,12 +18,12 @@ from qpmpc import (
     TrackingMPC,
     tracking_error,
 )
-from qpmpc.cli import main
-from qpmpc.factory import build_controller
-from qpmpc.models import arc_displacement, rollout, unicycle_step
-from qpmpc.nmpc import NLP_FAILED, NLP_SOLVED, trajectory_cost
-from qpmpc.stage import StageData
-from qpmpc.terminal import TerminalIngredients, TerminalProvider
+from qpmpc.cli.main import main
+from qpmpc.model.models import arc_displacement, rollout, unicycle_step
+from qpmpc.model.stage import StageData
+from qpmpc.mpc.nmpc import NLP_FAILED, NLP_SOLVED, trajectory_cost
+from qpmpc.run.factory import build_controller
+from qpmpc.terminal.providers import TerminalIngredients, TerminalProvider
 
 rng = np.random.default_rng(21)
 
@@ -246,7 +246,7 @@ def test_terminal_set_rows_hard_and_soft(monkeypatch, soft):
     """Soft: a box too small to reach in 2 s activates the L1 slack, identically in both backends.
     Hard: a reachable box holds at the optimum."""
     pytest.importorskip("casadi")
-    import qpmpc.nmpc as nmpc_mod
+    import qpmpc.mpc.nmpc as nmpc_mod
 
     b = (1e-3, 1e-3, 1e-3) if soft else (0.02, 0.02, 0.02)
     monkeypatch.setattr(nmpc_mod, "make_terminal_provider", lambda cfg: _BoxProvider(cfg, b))
@@ -335,11 +335,11 @@ def test_cli_rejects_unknown_nmpc_backend(capsys):
 
 
 def test_casadi_transcription_is_the_numpy_error_map():
-    """The symbolic twin of :func:`qpmpc.models.error_map` (and of the series below
+    """The symbolic twin of :func:`qpmpc.model.models.error_map` (and of the series below
     ``SERIES_BELOW``) evaluates to the same numbers, incl. w = 0 and the series branch."""
     ca = pytest.importorskip("casadi")
-    from qpmpc.models import error_map
-    from qpmpc.nmpc_casadi import _ca_error_map
+    from qpmpc.model.models import error_map
+    from qpmpc.mpc.nmpc_casadi import _ca_error_map
 
     p, u, m = ca.SX.sym("p", 3), ca.SX.sym("u", 2), ca.SX.sym("m", 3)
     f = ca.Function("f", [p, u, m], [_ca_error_map(ca, p, u, m, 0.1)])

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from qpmpc.cli import main
-from qpmpc.paper_figures import PaperSettings, run_paper_case
+from qpmpc.cli.main import main
+from qpmpc.run.paper_figures import PaperSettings, run_paper_case
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from qpmpc import ConfigError, MPCConfig, TrackingMPC
-from qpmpc.models import error_rhs, error_step
-from qpmpc.paper_region import (
+from qpmpc.model.models import error_rhs, error_step
+from qpmpc.model.references import ConstantTwist
+from qpmpc.terminal.paper_region import (
     PIECES,
     check_paper_gains,
     corrected_law,
@@ -18,9 +19,8 @@ from qpmpc.paper_region import (
     printed_law,
     sample_omega,
 )
-from qpmpc.references import ConstantTwist
-from qpmpc.terminal import PaperRegionProvider, make_terminal_provider
-from qpmpc.verify import verify_terminal
+from qpmpc.terminal.providers import PaperRegionProvider, make_terminal_provider
+from qpmpc.terminal.verify import verify_terminal
 
 VMAX, WMAX, DT, K1, K2 = 0.5, 1.0, 0.1, 2.0, 1.0
 Q = np.diag([0.5, 0.5, 0.5])
@@ -29,7 +29,7 @@ CASES = [(0.015, 0.0), (0.015, 0.04)]
 
 
 def _in_omega_by_hand(p, v_r, w_r, printed):
-    """Eq. 13 written out again, independently of qpmpc.paper_region."""
+    """Eq. 13 written out again, independently of qpmpc.terminal.paper_region."""
     xe, ye, th = p.T
     c = v_r * np.cos(th)
     lo, hi = ((c - VMAX) / K1, (c + VMAX) / K1) if printed else (-c / K1, (VMAX - c) / K1)

@@ -16,9 +16,9 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from qpmpc import ConstantTwist, MPCConfig, SampledReference, TrackingMPC
-from qpmpc.config import TERMINAL_PRESETS, SolverSettings
-from qpmpc.errors import ReferenceDataError
-from qpmpc.models import (
+from qpmpc.core.config import TERMINAL_PRESETS, SolverSettings
+from qpmpc.core.errors import ReferenceDataError
+from qpmpc.model.models import (
     SERIES_BELOW,
     _scalar_trig,
     arc_displacement,

@@ -6,8 +6,8 @@ import qpsolvers
 import scipy.sparse as sp
 
 from qpmpc import ConstantTwist, Lemniscate, MPCConfig, SolverSettings, TrackingMPC
-from qpmpc.discretization import discretize_reference
-from qpmpc.qp import TrackingQP
+from qpmpc.model.discretization import discretize_reference
+from qpmpc.mpc.qp import TrackingQP
 
 OTHER = [
     s

@@ -7,8 +7,8 @@ import qpsolvers
 import scipy.sparse as sp
 
 from qpmpc import ConstantTwist, MPCConfig, SolverSettings, TrackingMPC
-from qpmpc.discretization import discretize_reference
-from qpmpc.qp_layout import INFTY, QPLayout
+from qpmpc.model.discretization import discretize_reference
+from qpmpc.mpc.layout import INFTY, QPLayout
 
 N, DT = 5, 0.1
 Q = np.array([[0.5, 0.1, 0.0], [0.1, 0.7, 0.05], [0.0, 0.05, 0.3]])

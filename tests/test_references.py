@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from qpmpc import ConstantTwist, Lemniscate, ReferenceDataError, SampledReference
-from qpmpc.models import unicycle_step
+from qpmpc.model.models import unicycle_step
 
 
 def _check_kinematic_consistency(ref, t):

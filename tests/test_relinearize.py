@@ -14,8 +14,8 @@ from qpmpc import (
     SolverSettings,
     TrackingMPC,
 )
-from qpmpc.discretization import discretize_reference
-from qpmpc.models import (
+from qpmpc.model.discretization import discretize_reference
+from qpmpc.model.models import (
     arc_displacement,
     error_jacobians,
     error_map,
@@ -25,10 +25,10 @@ from qpmpc.models import (
     rollout,
     wrap_angle,
 )
-from qpmpc.nmpc import trajectory_cost
-from qpmpc.qp import A_PATTERN, B_PATTERN, TrackingQP
-from qpmpc.relinearize import Relinearizer, zoh_linearization
-from qpmpc.stage import StageData
+from qpmpc.model.stage import StageData
+from qpmpc.mpc.nmpc import trajectory_cost
+from qpmpc.mpc.qp import A_PATTERN, B_PATTERN, TrackingQP
+from qpmpc.mpc.relinearize import Relinearizer, zoh_linearization
 
 DT = 0.1
 rng = np.random.default_rng(5)

@@ -10,7 +10,7 @@ from qpmpc import ConfigError, MPCConfig, SolverSettings, TrackingMPC, get_scena
 pytest.importorskip("qpsolvers")
 pytest.importorskip("clarabel")
 
-from qpmpc.rescue import RescueSolver  # noqa: E402
+from qpmpc.mpc.rescue import RescueSolver  # noqa: E402
 
 
 def test_rescue_solves_the_problem_osqp_holds():
@@ -55,7 +55,7 @@ def test_bad_rescue_settings_are_refused():
 
 
 def test_cli_rescue_flag(tmp_path, capsys):
-    from qpmpc.cli import main
+    from qpmpc.cli.main import main
 
     out = tmp_path / "r.json"
     argv = ["simulate", "--scenario", "paper-line", "--terminal", "paper", "--duration", "3"]
@@ -69,7 +69,7 @@ def test_cli_rescue_flag(tmp_path, capsys):
 
 
 def test_codegen_refuses_a_horizon_too_large(tmp_path, capsys):
-    from qpmpc.cli import main
+    from qpmpc.cli.main import main
 
     assert (
         main(["codegen", "--scenario", "circle", "--horizon", "100000", "--out", str(tmp_path)])

@@ -18,7 +18,7 @@ from qpmpc import (
     get_scenario,
     simulate,
 )
-from qpmpc.models import tracking_error
+from qpmpc.model.models import tracking_error
 
 
 def _run(name, controller=TrackingMPC, **cfg_over):

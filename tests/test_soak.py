@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from qpmpc.models import unicycle_step
+from qpmpc.model.models import unicycle_step
 
 _SOAK = Path(__file__).resolve().parents[1] / "bench" / "soak.py"
 
@@ -71,7 +71,7 @@ def test_step_time_does_not_grow(run):
 
 
 def test_soak_plant_is_the_exact_unicycle():
-    """The soak's scalar plant against :func:`qpmpc.models.unicycle_step` (to a few ulp)."""
+    """The soak's scalar plant against :func:`qpmpc.model.models.unicycle_step` (to a few ulp)."""
     soak = _load_soak()
     rng = np.random.default_rng(3)
     for _ in range(300):

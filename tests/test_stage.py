@@ -9,8 +9,8 @@ import scipy.linalg
 from scipy.integrate import solve_ivp
 
 from qpmpc import Lemniscate, PiecewiseTwist
-from qpmpc.linearization import ReferenceLinearization
-from qpmpc.stage import StageData, held_twists, log_twist, reference_motion, stage_residual
+from qpmpc.model.stage import StageData, held_twists, log_twist, reference_motion, stage_residual
+from qpmpc.mpc.linearization import ReferenceLinearization
 
 DT = 0.1
 

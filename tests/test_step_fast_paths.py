@@ -1,9 +1,10 @@
 """The fused fast paths of the controller step against the straightforward functions they
 replace: identical floating-point results (bit for bit), identical decisions at the boundaries.
 
-Straightforward references: :func:`qpmpc.stage.reference_motion`, :func:`~qpmpc.stage.log_twist`,
-:func:`~qpmpc.models.trig_factors`, :func:`~qpmpc.discretization.discretize_reference`,
-:func:`~qpmpc.stage.stage_residual`, and the gate and validation written out with NumPy's
+Straightforward references: :func:`qpmpc.model.stage.reference_motion`,
+:func:`~qpmpc.model.stage.log_twist`,
+:func:`~qpmpc.model.models.trig_factors`, :func:`~qpmpc.model.discretization.discretize_reference`,
+:func:`~qpmpc.model.stage.stage_residual`, and the gate and validation written out with NumPy's
 plain reductions.
 """
 
@@ -13,13 +14,13 @@ import numpy as np
 import pytest
 
 from qpmpc import ConstantTwist, InputError, Lemniscate, MPCConfig, TrackingMPC
-from qpmpc.discretization import discretize_reference
-from qpmpc.linearization import ReferenceLinearization
-from qpmpc.measurement import sample_reference
-from qpmpc.models import trig_factors
-from qpmpc.qp import OSQP_SOLVED, QPSolution
-from qpmpc.result import FallbackReason
-from qpmpc.stage import StageData, log_twist, reference_motion, stage_residual
+from qpmpc.core.result import FallbackReason
+from qpmpc.model.discretization import discretize_reference
+from qpmpc.model.measurement import sample_reference
+from qpmpc.model.models import trig_factors
+from qpmpc.model.stage import StageData, log_twist, reference_motion, stage_residual
+from qpmpc.mpc.linearization import ReferenceLinearization
+from qpmpc.mpc.qp import OSQP_SOLVED, QPSolution
 
 N, DT, V_MAX, W_MAX = 20, 0.1, 0.5, 1.0
 
@@ -177,8 +178,8 @@ def test_step_results_do_not_share_memory_with_the_controller_or_each_other():
 
 
 def test_cache_lookup_finds_the_cells_of_the_per_level_keys():
-    from qpmpc.terminal_cache import CertifiedSetCache
-    from qpmpc.terminal_store import SUBDIVIDED
+    from qpmpc.terminal.cache import CertifiedSetCache
+    from qpmpc.terminal.store import SUBDIVIDED
 
     cache = CertifiedSetCache(DT, np.eye(3), np.eye(2), V_MAX, W_MAX)
     rng = np.random.default_rng(14)

@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 
 from qpmpc import MPCConfig
-from qpmpc.errors import ConfigError, QpmpcError
-from qpmpc.factory import build_controller
-from qpmpc.scenarios import get_scenario
-from qpmpc.simulation import simulate
-from qpmpc.sweep import import_distributed, read_log, run_campaign
-from qpmpc.sweep_config import expand_runs, load_config, parse_config
-from qpmpc.sweep_plots import success_grid
-from qpmpc.sweep_run import execute_run
+from qpmpc.core.errors import ConfigError, QpmpcError
+from qpmpc.run.factory import build_controller
+from qpmpc.run.scenarios import get_scenario
+from qpmpc.run.simulation import simulate
+from qpmpc.run.sweep import import_distributed, read_log, run_campaign
+from qpmpc.run.sweep_config import expand_runs, load_config, parse_config
+from qpmpc.run.sweep_plots import success_grid
+from qpmpc.run.sweep_run import execute_run
 
 try:
     import distributed
@@ -183,7 +183,7 @@ def test_success_grid_counts():
 
 
 def test_cli_sweep(tmp_path, capsys):
-    from qpmpc.cli import main
+    from qpmpc.cli.main import main
 
     conf = tmp_path / "c.json"
     conf.write_text(json.dumps({**SMALL, "axes": {"plant": ["kinematic"], "noise": [0.0, 0.01]}}))
@@ -211,7 +211,7 @@ def test_missing_dask_says_how_to_install(monkeypatch):
 
 def test_csv_reference_and_start_offset(tmp_path):
     from qpmpc import SampledReference
-    from qpmpc.sweep_run import _reference, _start
+    from qpmpc.run.sweep_run import _reference, _start
 
     t = np.arange(0.0, 6.0, 0.05)
     SampledReference.from_twists(t, 0.2 + 0 * t, 0.1 + 0 * t, (1.0, 2.0, 0.5)).to_csv(

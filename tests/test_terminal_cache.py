@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 
 from qpmpc import ConstantTwist, MPCConfig, TrackingMPC
-from qpmpc.cli import main
-from qpmpc.terminal import CertifiedTerminalProvider
-from qpmpc.terminal_cache import CertifiedSetCache
-from qpmpc.terminal_cell import CertifiedSet, SetParams
-from qpmpc.terminal_store import TerminalSetStore, default_cache_root
+from qpmpc.cli.main import main
+from qpmpc.terminal.cache import CertifiedSetCache
+from qpmpc.terminal.cell import CertifiedSet, SetParams
+from qpmpc.terminal.providers import CertifiedTerminalProvider
+from qpmpc.terminal.store import TerminalSetStore, default_cache_root
 
 DT, VMAX, WMAX = 0.1, 0.5, 1.0
 Q = np.diag([0.5, 0.5, 0.5])
@@ -199,7 +199,7 @@ def test_solve_failed_drops_the_rows_and_cells_are_counted(monkeypatch, tmp_path
 def test_controller_second_start_builds_nothing(monkeypatch, tmp_path):
     """Two constructions of the same configuration in fresh caches (as two processes): the
     second loads every cell from disk."""
-    import qpmpc.terminal_cache as tc
+    import qpmpc.terminal.cache as tc
 
     monkeypatch.setenv("QPMPC_CACHE_DIR", str(tmp_path))
     monkeypatch.delenv("QPMPC_TERMINAL_CACHE", raising=False)

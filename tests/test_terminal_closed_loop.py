@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from qpmpc import MPCConfig, SolverSettings, TrackingMPC, get_scenario
-from qpmpc.discretization import discretize_reference
-from qpmpc.plants import KinematicPlant
-from qpmpc.stage import StageData, stage_residual
+from qpmpc.model.discretization import discretize_reference
+from qpmpc.model.stage import StageData, stage_residual
+from qpmpc.plants.kinematic import KinematicPlant
 
 TIGHT = SolverSettings(eps_abs=1e-9, eps_rel=1e-9, max_iter=100_000, polish=True)
 

@@ -8,12 +8,12 @@ import pytest
 from scipy.optimize import minimize
 
 from qpmpc import MPCConfig
-from qpmpc.config import TERMINAL_PRESETS
-from qpmpc.discretization import discretize_reference
-from qpmpc.lqr import lqr_for_twist
-from qpmpc.terminal import CertifiedTerminalProvider, make_terminal_provider
-from qpmpc.terminal_sets import linear_checks
-from qpmpc.verify import verify_polytope, verify_terminal
+from qpmpc.core.config import TERMINAL_PRESETS
+from qpmpc.model.discretization import discretize_reference
+from qpmpc.model.lqr import lqr_for_twist
+from qpmpc.terminal import linear_checks
+from qpmpc.terminal.providers import CertifiedTerminalProvider, make_terminal_provider
+from qpmpc.terminal.verify import verify_polytope, verify_terminal
 
 VMAX, WMAX, DT = 0.5, 1.0, 0.1
 Q = np.diag([0.5, 0.5, 0.5])
@@ -161,8 +161,8 @@ def test_scaling_the_plain_invariant_polytope_never_makes_it_invariant():
     the linear loop (lam = 1) has vertices mapped onto its boundary, so the O(s^2) terms of the
     exact map push some out at every scale s (the overshoot shrinks only like s). With
     lam = (1 + rho)/2 the margin (1 - lam) s wins once s is small."""
-    from qpmpc.models import error_step
-    from qpmpc.terminal_sets import lqr_law, maximal_admissible_set
+    from qpmpc.model.models import error_step
+    from qpmpc.terminal import lqr_law, maximal_admissible_set
 
     sol = lqr_for_twist(0.3, 0.3, DT, Q, P)
     K, Acl = sol.K, sol.A - sol.B @ sol.K

@@ -1,4 +1,4 @@
-"""Polytope machinery of qpmpc.terminal_sets against independent LP (HiGHS) computations."""
+"""Polytope machinery of qpmpc.terminal against independent LP (HiGHS) computations."""
 
 import itertools
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from qpmpc.lqr import lqr_for_twist
-from qpmpc.terminal_sets import (
+from qpmpc.model.lqr import lqr_for_twist
+from qpmpc.terminal import (
     maximal_admissible_set,
     maximal_admissible_set_lp,
     polytope_from_rows,

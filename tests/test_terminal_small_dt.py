@@ -3,7 +3,8 @@
 Each set is built from scratch (memory only; a smaller search budget than the default, to keep the
 grid affordable: the default is measured on a larger grid by ``bench/bench_terminal_sets.py``
 and checked at dt 0.02 and 0.01 by ``test_verify_cli.py``) and checked by the independent verifier
-(:mod:`qpmpc.verify`: its own law, RK4 map, sampling and membership) at its twist and at a random
+(:mod:`qpmpc.terminal.verify`: its own law, RK4 map, sampling and membership) at its twist and at a
+random
 twist of its cell: invariance, law inside ``U`` and decrease of ``V_f`` plus stage cost along the
 nonlinear sampled map. Then the sets must not vanish as ``dt`` shrinks, and the reason they used
 to (rows ~ 1/dt) is shown. v_max 0.5, w_max 1, paper weights.
@@ -12,12 +13,12 @@ to (rows ~ 1/dt) is shown. v_max 0.5, w_max 1, paper weights.
 import numpy as np
 import pytest
 
-from qpmpc.lqr import lqr_for_twist
-from qpmpc.terminal_cache import CertifiedSetCache
-from qpmpc.terminal_cell import SetParams
-from qpmpc.terminal_geometry import maximal_admissible_set
-from qpmpc.verify import verify_polytope
-from qpmpc.verify_primitives import polytope_vertices
+from qpmpc.model.lqr import lqr_for_twist
+from qpmpc.terminal.cache import CertifiedSetCache
+from qpmpc.terminal.cell import SetParams
+from qpmpc.terminal.geometry import maximal_admissible_set
+from qpmpc.terminal.verify import verify_polytope
+from qpmpc.terminal.verify_primitives import polytope_vertices
 
 VMAX, WMAX = 0.5, 1.0
 Q = np.diag([0.5, 0.5, 0.5])

@@ -15,7 +15,7 @@ import scipy.sparse as sp
 from scipy.optimize import linprog
 
 from qpmpc import ConstantTwist, MPCConfig, SolverSettings, TrackingMPC
-from qpmpc.terminal import CertifiedTerminalProvider
+from qpmpc.terminal.providers import CertifiedTerminalProvider
 
 DIRECTION = np.array([-0.3, -0.3, -0.5])
 

@@ -1,6 +1,7 @@
 """The verifier is independent of the set construction, and its own parts are right.
 
-Its map (RK4 of the error ODE) against the closed-form SE(2) map of :mod:`qpmpc.models` and its
+Its map (RK4 of the error ODE) against the closed-form SE(2) map of :mod:`qpmpc.model.models` and
+its
 own convergence order; its vertices against Qhull's (the construction's); its sampling against
 uniform moments; and a planted bug in the construction's membership tolerance, which the
 construction's own checks cannot see, caught by the verifier.
@@ -11,12 +12,12 @@ import itertools
 import numpy as np
 import pytest
 
-from qpmpc import terminal_certify
-from qpmpc.models import error_step
-from qpmpc.terminal_cache import CertifiedSetCache
-from qpmpc.terminal_geometry import polytope_from_rows
-from qpmpc.verify import verify_polytope
-from qpmpc.verify_primitives import (
+from qpmpc.model.models import error_step
+from qpmpc.terminal import certify as terminal_certify
+from qpmpc.terminal.cache import CertifiedSetCache
+from qpmpc.terminal.geometry import polytope_from_rows
+from qpmpc.terminal.verify import verify_polytope
+from qpmpc.terminal.verify_primitives import (
     error_flow,
     polytope_vertices,
     sample_boundary_radial,
@@ -49,7 +50,7 @@ def test_rk4_map_matches_the_closed_form_error_map(dt, v_r, w_r):
 
 
 def test_rk4_map_converges_with_order_four():
-    """Independent of :mod:`qpmpc.models`: halving the substep divides the error by 2^4 = 16
+    """Independent of :mod:`qpmpc.model.models`: halving the substep divides the error by 2^4 = 16
     (measured 16.0)."""
     p, u = _random_states(2000, seed=1)
     ref = error_flow(p, u, 0.3, 0.3, 0.4, max_step=0.4 / 256)

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from qpmpc.cli import EXTRA_COMMANDS, main
+from qpmpc.cli.main import EXTRA_COMMANDS, main
 
 ISSUE_KEYS = {
     "mode", "v_r", "w_r", "v_max", "w_max", "dt", "Q", "P", "K", "P_f", "H", "h", "samples",
@@ -14,7 +14,7 @@ ISSUE_KEYS = {
 
 
 def test_registered():
-    assert "qpmpc.cli_verify" in EXTRA_COMMANDS
+    assert "qpmpc.cli.verify" in EXTRA_COMMANDS
 
 
 def test_lqr_mode_certifies_and_writes_the_issue_keys(tmp_path, capsys):

@@ -8,6 +8,11 @@
 :func:`build` compiles it with the system compiler, :func:`load` opens it as a
 :class:`GeneratedController` with the ``step``/``reset`` API of :class:`~qpmpc.TrackingMPC`.
 :func:`cached_controller` does all three with a build cache keyed by the generated sources.
+
+
+Owns the generator, the build (system C compiler, no network) and the ctypes binding; the C
+templates are package data. May import: :mod:`qpmpc.core`, :mod:`qpmpc.model`,
+:mod:`qpmpc.terminal`, :mod:`qpmpc.mpc`.
 """
 
 from __future__ import annotations

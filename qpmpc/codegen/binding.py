@@ -2,7 +2,7 @@
 
 :class:`GeneratedController` has the ``step(pose, t) -> StepResult`` / ``reset()`` /
 ``fallback_command(t, pose)`` / ``set_max_iter(n)`` API of :class:`~qpmpc.TrackingMPC`, so
-:func:`~qpmpc.simulate` and :class:`~qpmpc.loop.FixedRateLoop` run it. Python samples the
+:func:`~qpmpc.simulate` and :class:`~qpmpc.run.loop.FixedRateLoop` run it. Python samples the
 reference window into a preallocated buffer and calls the C step; the C library's workspace is
 a global of the generated solver, so every controller opens a private copy of the library.
 """
@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import MPCConfig
-from ..errors import InputError
-from ..measurement import finite_pose_or_none, reference_at, validate_pose, validate_time
-from ..references import Reference
-from ..result import FallbackReason, FallbackSource, SolverStatus, StepResult
+from ..core.config import MPCConfig
+from ..core.errors import InputError
+from ..core.result import FallbackReason, FallbackSource, SolverStatus, StepResult
+from ..model.measurement import finite_pose_or_none, reference_at, validate_pose, validate_time
+from ..model.references import Reference
 from .errors import CodegenError
 from .generate import GeneratedProject
 
@@ -173,7 +173,7 @@ class GeneratedController:
 
     def step(self, pose, t: float) -> StepResult:
         """Command for ``pose (3,)`` = (x [m], y [m], theta [rad]) at ``t`` [s] (see
-        :meth:`qpmpc.TrackingMPC.step`; raises :class:`~qpmpc.errors.InputError` likewise)."""
+        :meth:`qpmpc.TrackingMPC.step`; raises :class:`~qpmpc.core.errors.InputError` likewise)."""
         t0 = time.perf_counter_ns()
         cfg = self.config
         self._load_pose(pose)

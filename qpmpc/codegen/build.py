@@ -22,6 +22,15 @@ CFLAGS = ("-O2", "-std=c99", "-Wall", "-Wextra", "-Werror")
 OSQP_CFLAGS = ("-O2", "-std=c99", "-w")
 
 
+def cache_dir() -> Path:
+    """``$QPMPC_CACHE_DIR/codegen``, else ``$XDG_CACHE_HOME/qpmpc/codegen`` (``~/.cache``)."""
+    base = os.environ.get("QPMPC_CACHE_DIR")
+    if base:
+        return Path(base) / "codegen"
+    xdg = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(xdg) / "qpmpc" / "codegen"
+
+
 def compiler() -> str:
     """The C compiler: ``$CC``, else ``cc``/``gcc``/``clang`` on the PATH."""
     for cand in (os.environ.get("CC"), "cc", "gcc", "clang"):
@@ -40,7 +49,6 @@ def _sources(project: GeneratedProject) -> tuple[list[str], list[str]]:
 def _osqp_objects(project: GeneratedProject, cc: str, flags: list[str], objdir: Path) -> None:
     """Compile OSQP's library sources into ``objdir``, reusing the objects of an identical
     earlier compile (same compiler, flags, sources and headers) from the user cache."""
-    from .cache import cache_dir
 
     d = project.directory
     h = hashlib.sha256("\0".join([cc, *flags]).encode())

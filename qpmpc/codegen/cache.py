@@ -8,17 +8,8 @@ import tempfile
 from pathlib import Path
 
 from .binding import GeneratedController
-from .build import build
+from .build import build, cache_dir
 from .generate import GeneratedProject, copy_project, generate
-
-
-def cache_dir() -> Path:
-    """``$QPMPC_CACHE_DIR/codegen``, else ``$XDG_CACHE_HOME/qpmpc/codegen`` (``~/.cache``)."""
-    base = os.environ.get("QPMPC_CACHE_DIR")
-    if base:
-        return Path(base) / "codegen"
-    xdg = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(xdg) / "qpmpc" / "codegen"
 
 
 def cached_controller(
@@ -48,7 +39,7 @@ def cached_controller(
 def controller_for(config, reference, options: dict | None = None) -> GeneratedController:
     """Factory builder of ``--controller generated``: a TrackingMPC from ``config``,
     ``reference`` and ``options["mpc"]`` (its kwargs), generated, built (cached) and loaded."""
-    from ..controller import TrackingMPC
+    from ..mpc.controller import TrackingMPC
 
     kw = dict((options or {}).get("mpc", {}))
     kw.pop("prepare_terminal", None)  # the tables need the sets

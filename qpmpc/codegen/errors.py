@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ..errors import QpmpcError
+from ..core.errors import QpmpcError
 
 
 class CodegenError(QpmpcError):

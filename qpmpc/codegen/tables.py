@@ -1,9 +1,9 @@
 """Constant tables of the generated C controller, taken from a configured TrackingMPC.
 
 Terminal ingredients: the certified cells that the controller's terminal provider built (keyed
-like :meth:`~qpmpc.terminal_cache.CertifiedSetCache.lookup`: per level a cell is a set, "no
+like :meth:`~qpmpc.terminal.cache.CertifiedSetCache.lookup`: per level a cell is a set, "no
 set", or subdivided), the DARE terminal cost on the twists the reference visits (rounded like
-:class:`~qpmpc.lqr.LQRCache`), and the LQR gain of the fallback law on the same twists.
+:class:`~qpmpc.model.lqr.LQRCache`), and the LQR gain of the fallback law on the same twists.
 """
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..lqr import LQRCache
-from ..qp_layout import TRIU3
+from ..model.lqr import LQRCache
+from ..mpc.layout import TRIU3
 
 SUBDIVIDED = -1  # cell split into finer ones
 NO_SET = -2  # finest cell without a certified set

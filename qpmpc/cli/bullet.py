@@ -1,0 +1,65 @@
+"""The ``--bullet-*`` flags of ``simulate`` (the PyBullet Husky plant, :mod:`qpmpc.plants.bullet`;
+pybullet itself is imported only when the plant is built)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from ..core.errors import ConfigError
+from ..plants.bullet import ACTUATIONS
+from ..plants.inner import INNER_CONTROLLERS
+
+_FLAGS = (
+    "bullet_actuation",
+    "bullet_rate",
+    "bullet_inner",
+    "bullet_tau_max",
+    "bullet_noise",
+    "bullet_push",
+    "bullet_seed",
+)
+
+
+def _floats(name: str, n: int):
+    def conv(s: str) -> tuple[float, ...]:
+        try:
+            vals = tuple(float(x) for x in s.split(","))
+        except ValueError:
+            vals = ()
+        if len(vals) != n or not all(math.isfinite(v) for v in vals):
+            raise argparse.ArgumentTypeError(
+                f"{name} must be {n} comma-separated numbers, got {s!r}"
+            )
+        return vals
+
+    return conv
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Add the ``--bullet-*`` flags to ``simulate`` (valid only with ``--plant bullet``)."""
+    g = p.add_argument_group("bullet plant (only with --plant bullet; needs qpmpc[bullet])")
+    g.add_argument("--bullet-actuation", choices=ACTUATIONS,
+                   help="velocity (wheel-speed targets; default) or torque")  # fmt: skip
+    g.add_argument("--bullet-rate", type=float, metavar="HZ",
+                   help="physics rate (default 240; dt * rate must be an integer)")  # fmt: skip
+    g.add_argument("--bullet-inner", choices=INNER_CONTROLLERS,
+                   help="torque-mode inner law: smc (default) or pd")  # fmt: skip
+    g.add_argument("--bullet-tau-max", type=float, metavar="NM",
+                   help="torque limit of each wheel motor (default 50 N m)")  # fmt: skip
+    g.add_argument("--bullet-noise", type=_floats("--bullet-noise", 3), metavar="SX,SY,STH",
+                   help="pose measurement noise std [m, m, rad] (default none)")  # fmt: skip
+    g.add_argument("--bullet-push", type=_floats("--bullet-push", 3), metavar="T0,DUR,F",
+                   help="lateral force F [N] on the body from T0 for DUR s")  # fmt: skip
+    g.add_argument("--bullet-seed", type=int, metavar="N", help="noise seed (default 0)")
+
+
+def bullet_options(args) -> dict:
+    """``options["bullet"]`` for :func:`build_bullet_plant` from the ``--bullet-*`` flags."""
+    given = {k: getattr(args, k, None) for k in _FLAGS}
+    given = {k: v for k, v in given.items() if v is not None}
+    if given and getattr(args, "plant", "bullet") != "bullet":
+        flags = ", ".join("--" + k.replace("_", "-") for k in given)
+        raise ConfigError(f"{flags}: only valid with --plant bullet")
+    rename = {"bullet_rate": "physics_rate", "bullet_seed": "seed"}
+    return {rename.get(k, k.removeprefix("bullet_")): v for k, v in given.items()}

@@ -1,0 +1,230 @@
+"""Shared pieces of the ``qpmpc`` subcommands: the usage error, the one-line-error parser,
+argument converters, the progress bar, checks of output paths and of run sizes.
+
+Subcommand modules import from here (never from :mod:`qpmpc.cli.main`), so imports run one way:
+``cli -> cli_<command> -> cli_common``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+from ..core.errors import QpmpcError
+from ..core.io_utils import check_output_dir, check_output_file
+
+#: Largest number of control samples (``duration / dt``) one run may have: the run's arrays
+#: stay in the hundreds of MB and its time in minutes.
+MAX_STEPS = 1_000_000
+#: Largest prediction horizon: the QP has about ``5 N`` variables and ``8 N`` constraints.
+MAX_HORIZON = 1000
+#: Largest ``steps * horizon`` (the work of a run is about proportional to it).
+MAX_STAGE_STEPS = 40_000_000
+#: Largest number of inner-loop substeps of a dynamic-plant run (``duration * inner_rate``).
+MAX_INNER_STEPS = 100_000_000
+
+
+class CLIError(QpmpcError):
+    """A usage error: printed as one line, exit code 2."""
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (argparse's default also prints usage)."""
+
+    def error(self, message: str):
+        raise CLIError(message)
+
+
+def _number(name: str, s: str) -> float:
+    try:
+        return float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{name} must be a number, got {s!r}") from None
+
+
+def float_arg(name: str, positive: bool = True):
+    """Converter: a finite number (``> 0`` when ``positive``); ``inf``/``nan`` in any case
+    refused."""
+
+    def conv(s: str) -> float:
+        v = _number(name, s)
+        if not math.isfinite(v) or (positive and v <= 0):
+            raise argparse.ArgumentTypeError(f"{name} must be a finite number > 0, got {s!r}")
+        return v
+
+    return conv
+
+
+def checked_float_arg(name: str, positive: bool, allow_zero: bool = False):
+    """Converter with the messages of ``verify-terminal``: "must be finite", "must be > 0" or
+    "must be >= 0"."""
+
+    def conv(s: str) -> float:
+        v = _number(name, s)
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{name} must be finite, got {s!r}")
+        if positive and (v < 0 or (v == 0 and not allow_zero)):
+            what = ">= 0" if allow_zero else "> 0"
+            raise argparse.ArgumentTypeError(f"{name} must be {what}, got {s!r}")
+        return v
+
+    return conv
+
+
+def int_arg(name: str, minimum: int = 1, maximum: int | None = None):
+    """Converter: an integer in ``[minimum, maximum]``."""
+
+    def conv(s: str) -> int:
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
+        if v < minimum:
+            raise argparse.ArgumentTypeError(f"{name} must be >= {minimum}, got {v}")
+        if maximum is not None and v > maximum:
+            raise argparse.ArgumentTypeError(f"{name} must be <= {maximum}, got {v}")
+        return v
+
+    return conv
+
+
+def pose_arg(s: str) -> tuple[float, float, float]:
+    """Converter of ``--initial-pose X,Y,THETA`` [m, m, rad]."""
+    try:
+        vals = tuple(float(p) for p in s.split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(
+            f"--initial-pose must be three finite numbers X,Y,THETA, got {s!r}"
+        )
+    return vals  # type: ignore[return-value]
+
+
+def pair_arg(name: str, positive: bool = False):
+    """Converter: ``A,B`` (or one number ``A`` meaning ``A,A``), finite (``> 0`` if
+    ``positive``)."""
+
+    def conv(s: str) -> tuple[float, float]:
+        try:
+            vals = tuple(float(p) for p in s.split(","))
+        except ValueError:
+            vals = ()
+        if len(vals) == 1:
+            vals = (vals[0], vals[0])
+        ok = len(vals) == 2 and all(math.isfinite(v) for v in vals)
+        if ok and positive:
+            ok = all(v > 0 for v in vals)
+        if not ok:
+            need = " > 0" if positive else ""
+            raise argparse.ArgumentTypeError(
+                f"{name} must be two finite numbers{need} A,B, got {s!r}"
+            )
+        return vals  # type: ignore[return-value]
+
+    return conv
+
+
+def choice(name: str, value: str | None, choices) -> None:
+    """Raise :class:`CLIError` unless ``value`` is ``None`` or one of ``choices``."""
+    if value is not None and value not in choices:
+        raise CLIError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
+
+
+def output_file(flag: str, path: str | None, suffixes: tuple[str, ...]) -> None:
+    """Check an output file flag (``--json``, ``--plot``) before any work starts."""
+    if path is not None:
+        check_output_file(path, suffixes, what=flag, error=CLIError)
+
+
+def output_dir(flag: str, path: str | Path) -> Path:
+    """Check an output directory flag (``--out``) before any work starts; nothing is created."""
+    return check_output_dir(path, what=flag, error=CLIError)
+
+
+def check_run_size(duration: float, dt: float, horizon: int = 1, inner_rate: float | None = None):
+    """Refuse runs that cannot fit in memory or reasonable time, with a one-line reason.
+
+    ``duration`` and ``dt`` [s], ``horizon`` in stages, ``inner_rate`` [Hz] of a dynamic plant.
+    """
+    ratio = duration / dt
+    if not ratio <= MAX_STEPS:  # also catches an overflow to inf
+        raise CLIError(
+            f"duration / dt = {duration:g} / {dt:g} = {ratio:.4g} control steps; at most "
+            f"{MAX_STEPS} per run (shorten --duration or raise --dt)"
+        )
+    steps = math.ceil(ratio - 1e-9)
+    if horizon > MAX_HORIZON:
+        raise CLIError(f"--horizon {horizon}: at most {MAX_HORIZON} (the QP grows with 5 N)")
+    if steps * horizon > MAX_STAGE_STEPS:
+        raise CLIError(
+            f"{steps} steps x horizon {horizon} = {steps * horizon} QP stages; at most "
+            f"{MAX_STAGE_STEPS} per run (shorten --duration or --horizon)"
+        )
+    if inner_rate is not None and duration * inner_rate > MAX_INNER_STEPS:
+        raise CLIError(
+            f"duration x inner rate = {duration:g} s x {inner_rate:g} Hz = "
+            f"{duration * inner_rate:.3g} inner-loop steps; at most {MAX_INNER_STEPS:.0e}"
+        )
+    return steps
+
+
+def require_matplotlib() -> None:
+    """Fail before the run (exit 2) when a plot is asked for and matplotlib is missing."""
+    from ..run.plotting import _pyplot
+
+    _pyplot()
+
+
+class Progress:
+    """A progress bar on stderr that appears only once a run has lasted ``after`` seconds."""
+
+    def __init__(self, label: str, enabled: bool = True, after: float = 2.0) -> None:
+        self.label, self.enabled, self.after = label, enabled, after
+        self.t0 = time.monotonic()
+        self.shown = False
+        self._last = 0.0
+        self.tty = sys.stderr.isatty()
+
+    def __call__(self, k: int, total: int) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if now - self.t0 < self.after or (
+            now - self._last < (0.1 if self.tty else 5.0) and k < total
+        ):
+            return
+        self._last = now
+        self.shown = True
+        frac = k / total
+        eta = (now - self.t0) * (1 - frac) / max(frac, 1e-9)
+        bar = "#" * int(30 * frac)
+        msg = f"{self.label} [{bar:<30}] {k}/{total} ({100 * frac:3.0f}%, eta {eta:4.1f} s)"
+        sys.stderr.write(("\r" + msg) if self.tty else (msg + "\n"))
+        if k >= total and self.tty:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+__all__ = [
+    "CLIError",
+    "MAX_HORIZON",
+    "MAX_INNER_STEPS",
+    "MAX_STAGE_STEPS",
+    "MAX_STEPS",
+    "Parser",
+    "Progress",
+    "check_run_size",
+    "checked_float_arg",
+    "choice",
+    "float_arg",
+    "int_arg",
+    "output_dir",
+    "output_file",
+    "pair_arg",
+    "pose_arg",
+    "require_matplotlib",
+]

@@ -1,0 +1,252 @@
+"""Validated configuration of the tracking controllers.
+
+Bad values raise :class:`~qpmpc.core.errors.ConfigError` at construction, naming the field.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field, fields, replace
+
+import numpy as np
+
+from .errors import ConfigError
+from .validation import integer, one_of, positive
+
+TERMINAL_COSTS = ("paper", "lqr")
+TERMINAL_SETS = ("none", "lqr", "paper")
+#: CLI / preset names for ``--terminal``: (terminal_cost, terminal_set).
+TERMINAL_PRESETS = {
+    "lqr": ("lqr", "lqr"),
+    "paper": ("paper", "paper"),
+    "none": ("paper", "none"),
+    "lqr-cost": ("lqr", "none"),
+}
+
+
+def _known_keys(cls, d, what: str) -> dict:
+    """``d`` as keyword arguments of dataclass ``cls``; unknown keys raise ``ConfigError``."""
+    if not isinstance(d, dict):
+        raise ConfigError(f"{what} must be a dict, got {type(d).__name__}")
+    names = {f.name for f in fields(cls)}
+    unknown = sorted(set(map(str, d)) - names)
+    if unknown:
+        raise ConfigError(f"unknown {what} key(s): {', '.join(unknown)}")
+    return dict(d)
+
+
+def _weight(name: str, value, n: int) -> np.ndarray:
+    """Turn a diagonal (n,) or full (n, n) weight into a symmetric positive-semidefinite matrix."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name} must be numeric, got {value!r}") from None
+    if arr.shape == (n,):
+        arr = np.diag(arr)
+    if arr.shape != (n, n):
+        raise ConfigError(f"{name} must have shape ({n},) or ({n}, {n}), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f"{name} must be finite, got {arr.tolist()}")
+    if not np.allclose(arr, arr.T, rtol=0, atol=1e-12):
+        raise ConfigError(f"{name} must be symmetric, got {arr.tolist()}")
+    return 0.5 * (arr + arr.T)
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """OSQP settings used by :class:`~qpmpc.TrackingMPC`.
+
+    ``check_termination`` defaults to 5 (OSQP's 25 hides warm-start gains); ``max_iter`` bounds
+    the work per solve (``time_limit`` is not honoured by every OSQP build, see design.md §4).
+    ``accept_inaccurate`` accepts OSQP's "solved inaccurate" status; ``accept_max_iter`` accepts a
+    max-iteration result if its primal residual is below ``10 * eps_abs``. ``rescue``: a
+    qpsolvers solver name (e.g. ``"clarabel"``) that re-solves a QP whose OSQP result is
+    unusable before the controller falls back (:mod:`qpmpc.mpc.rescue`; milliseconds per rescue, so
+    off by default). The other fields (``eps_rel``, ``polish``, ``rho``, ``adaptive_rho``,
+    ``scaling``, ``warm_start``) are OSQP's settings of the same names.
+    """
+
+    eps_abs: float = 1e-5
+    eps_rel: float = 1e-5
+    max_iter: int = 400
+    check_termination: int = 5
+    polish: bool = False
+    rho: float = 0.1
+    adaptive_rho: bool = True
+    scaling: int = 10
+    warm_start: bool = True
+    accept_inaccurate: bool = True
+    accept_max_iter: bool = False
+    rescue: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.rescue is not None and not (isinstance(self.rescue, str) and self.rescue):
+            raise ConfigError(
+                f"solver.rescue must be None or a qpsolvers solver name, got {self.rescue!r}"
+            )
+        for name in ("eps_abs", "eps_rel", "rho"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float, np.floating)) or isinstance(v, bool):
+                raise ConfigError(f"solver.{name} must be a finite number > 0, got {v!r}")
+            positive(f"solver.{name}", v)
+        for name in ("max_iter", "check_termination", "scaling"):
+            v = getattr(self, name)
+            minimum = 1 if name == "max_iter" else 0
+            object.__setattr__(self, name, integer(f"solver.{name}", v, minimum))
+        for name in (
+            "polish",
+            "adaptive_rho",
+            "warm_start",
+            "accept_inaccurate",
+            "accept_max_iter",
+        ):
+            v = getattr(self, name)
+            if not isinstance(v, (bool, np.bool_)):
+                raise ConfigError(f"solver.{name} must be True or False, got {v!r}")
+            object.__setattr__(self, name, bool(v))
+
+    def to_dict(self) -> dict:
+        """Plain-JSON view of the settings."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> SolverSettings:
+        """Settings from :meth:`to_dict` output (unknown keys raise :class:`ConfigError`)."""
+        return cls(**_known_keys(cls, d, "solver"))
+
+    def osqp_kwargs(self) -> dict:
+        """Keyword arguments for ``osqp.OSQP.setup``."""
+        return dict(
+            eps_abs=self.eps_abs,
+            eps_rel=self.eps_rel,
+            max_iter=int(self.max_iter),
+            check_termination=int(self.check_termination),
+            polishing=bool(self.polish),
+            rho=self.rho,
+            adaptive_rho=bool(self.adaptive_rho),
+            scaling=int(self.scaling),
+            warm_starting=bool(self.warm_start),
+            verbose=False,
+        )
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Configuration of the kinematic tracking MPC and its baselines.
+
+    Parameters
+    ----------
+    horizon : int
+        Prediction horizon ``N`` (stages).
+    dt : float
+        Sample time [s].
+    Q : array_like
+        State weight on ``p = (xe, ye, the)``: diagonal ``(3,)`` or full ``(3, 3)``, PSD.
+    P : array_like
+        Input weight on ``u_e``: diagonal ``(2,)`` or full ``(2, 2)``, positive definite.
+    v_max, w_max : float
+        Input set ``U = {0 <= v <= v_max, |w| <= w_max}`` [m/s, rad/s].
+    terminal_cost : {"paper", "lqr"}
+        ``"paper"``: ``V_f = 0.5 |p_N|^2``; ``"lqr"`` (default): ``V_f = p_N' P_f p_N`` with
+        ``P_f`` from the DARE of the horizon-end linearization (``Q dt``, ``P dt``), or with
+        ``terminal_set="lqr"`` the certified set's Lyapunov cost.
+    terminal_set : {"none", "lqr", "paper"}
+        Terminal constraint on ``p_N`` (polyhedral; see :mod:`qpmpc.terminal.providers`): ``"lqr"``
+        (default) the certified set of :mod:`qpmpc.terminal`, ``"paper"`` one piece of the
+        paper's region (not certified).
+    terminal_soft : bool
+        Soften the terminal rows with a slack and an exact L1 penalty ``terminal_penalty``.
+    k1, k2 : float
+        Gains of the (corrected) paper terminal law ``v = v_r cos(the) + k1 xe``,
+        ``w = w_r + k2 the``.
+    solver : SolverSettings
+        OSQP settings.
+    """
+
+    horizon: int = 20
+    dt: float = 0.1
+    Q: np.ndarray = field(default_factory=lambda: np.array([0.5, 0.5, 0.5]))
+    P: np.ndarray = field(default_factory=lambda: np.array([0.2, 0.2]))
+    v_max: float = 0.5
+    w_max: float = 1.0
+    terminal_cost: str = "lqr"
+    terminal_set: str = "lqr"
+    terminal_soft: bool = True
+    terminal_penalty: float = 1e3
+    k1: float = 2.0
+    k2: float = 1.0
+    solver: SolverSettings = field(default_factory=SolverSettings)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "horizon", integer("horizon", self.horizon, 1))
+        for name in ("dt", "v_max", "w_max", "terminal_penalty", "k1", "k2"):
+            object.__setattr__(self, name, positive(name, getattr(self, name)))
+        Q = _weight("Q", self.Q, 3)
+        P = _weight("P", self.P, 2)
+        if np.linalg.eigvalsh(Q).min() < -1e-12:
+            raise ConfigError(f"Q must be positive semidefinite, got {Q.tolist()}")
+        if np.linalg.eigvalsh(P).min() <= 0:
+            raise ConfigError(f"P must be positive definite, got {P.tolist()}")
+        Q.setflags(write=False)
+        P.setflags(write=False)
+        object.__setattr__(self, "Q", Q)
+        object.__setattr__(self, "P", P)
+        one_of("terminal_cost", self.terminal_cost, TERMINAL_COSTS)
+        one_of("terminal_set", self.terminal_set, TERMINAL_SETS)
+        if not isinstance(self.terminal_soft, (bool, np.bool_)):
+            raise ConfigError(f"terminal_soft must be True or False, got {self.terminal_soft!r}")
+        object.__setattr__(self, "terminal_soft", bool(self.terminal_soft))
+        if not isinstance(self.solver, SolverSettings):
+            raise ConfigError(f"solver must be a SolverSettings, got {type(self.solver).__name__}")
+
+    @classmethod
+    def from_terminal(cls, terminal: str, **kwargs) -> MPCConfig:
+        """Build a config from a ``--terminal`` preset name (see ``TERMINAL_PRESETS``)."""
+        if terminal not in TERMINAL_PRESETS:
+            raise ConfigError(
+                f"unknown terminal option {terminal!r}; choose from {', '.join(TERMINAL_PRESETS)}"
+            )
+        cost, tset = TERMINAL_PRESETS[terminal]
+        return cls(terminal_cost=cost, terminal_set=tset, **kwargs)
+
+    def replace(self, **changes) -> MPCConfig:
+        """A copy with some fields changed (validated again)."""
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        """Plain-JSON view of the config (weights as full matrices, ``solver`` as a dict)."""
+        out = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, np.ndarray):
+                v = v.tolist()
+            elif isinstance(v, SolverSettings):
+                v = v.to_dict()
+            out[f.name] = v
+        return out
+
+    @classmethod
+    def from_dict(cls, d: dict) -> MPCConfig:
+        """The config of a :meth:`to_dict` document (or any subset of its keys), validated.
+
+        Unknown keys raise :class:`~qpmpc.core.errors.ConfigError`; ``solver`` may be a dict of
+        :class:`SolverSettings` fields or a ``SolverSettings``.
+        """
+        kw = _known_keys(cls, d, "config")
+        solver = kw.get("solver")
+        if isinstance(solver, dict):
+            kw["solver"] = SolverSettings.from_dict(solver)
+        return cls(**kw)
+
+    def to_json(self) -> str:
+        """:meth:`to_dict` as a JSON string."""
+        return json.dumps(self.to_dict())
+
+    @classmethod
+    def from_json(cls, text: str) -> MPCConfig:
+        """The config of a :meth:`to_json` string; malformed JSON raises ``ConfigError``."""
+        try:
+            d = json.loads(text)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"config JSON is malformed: {exc}") from None
+        return cls.from_dict(d)

@@ -1,0 +1,287 @@
+"""Unicycle kinematics, the robot-frame tracking error and its exact dynamics (design.md §2).
+
+Conventions: pose ``q = (x, y, theta)`` [m, m, rad]; input ``u = (v, w)`` [m/s, rad/s];
+error ``p = (xe, ye, the) = R(theta) (q_r - q)`` with ``the`` wrapped to ``(-pi, pi]``.
+Every function accepts a single sample (shape ``(3,)``) or a batch (shape ``(..., 3)``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+# |w dt| below this uses series expansions instead of the closed forms (which cancel badly).
+SERIES_BELOW = 1e-2
+
+
+def trig_factors(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(sin(phi)/phi, (1-cos phi)/phi, (1-cos phi)/phi^2, (phi-sin phi)/phi^2)``, elementwise.
+
+    Series forms for ``|phi| < 1e-2`` (truncation error below 1e-17), closed forms elsewhere.
+    """
+    phi = np.asarray(phi, dtype=float)
+    small = np.abs(phi) < SERIES_BELOW
+    n_small = int(np.count_nonzero(small))
+    if n_small == 0:  # common case: closed forms only, no masking
+        sn, cs = np.sin(phi), np.cos(phi)
+        inv = 1.0 / phi
+        s1 = sn * inv
+        c1 = (1.0 - cs) * inv
+        return s1, c1, c1 * inv, (1.0 - s1) * inv
+    p2 = phi * phi
+    s1 = 1.0 - p2 / 6.0 * (1.0 - p2 / 20.0 * (1.0 - p2 / 42.0))
+    c2 = 0.5 - p2 / 24.0 * (1.0 - p2 / 30.0 * (1.0 - p2 / 56.0))
+    s2 = phi / 6.0 * (1.0 - p2 / 20.0 * (1.0 - p2 / 42.0))
+    if n_small < small.size:
+        big = ~small
+        pb = phi[big]
+        sn, cs = np.sin(pb), np.cos(pb)
+        s1[big] = sn / pb
+        c2[big] = (1.0 - cs) / (pb * pb)
+        s2[big] = (pb - sn) / (pb * pb)
+    return s1, phi * c2, c2, s2
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray:
+    """Wrap angles ``a`` [rad] to ``(-pi, pi]``."""
+    a = np.asarray(a, dtype=float)
+    w = np.mod(a + np.pi, 2.0 * np.pi) - np.pi
+    return np.where(w == -np.pi, np.pi, w)
+
+
+def unicycle_rhs(q: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Unicycle kinematics ``q' = (v cos theta, v sin theta, w)`` for poses ``q (..., 3)`` and
+    inputs ``u = (v, w) (..., 2)``."""
+    q = np.asarray(q, dtype=float)
+    u = np.asarray(u, dtype=float)
+    return np.stack(
+        [u[..., 0] * np.cos(q[..., 2]), u[..., 0] * np.sin(q[..., 2]), u[..., 1]], axis=-1
+    )
+
+
+def arc_displacement(v: np.ndarray, w: np.ndarray, dt: float) -> np.ndarray:
+    """Body-frame displacement ``(dx, dy, dtheta)`` of a unicycle holding ``(v, w)`` for ``dt`` s.
+
+    Exact (constant twist moves on a circular arc); series form for ``|w dt|`` tiny.
+    """
+    v = np.asarray(v, dtype=float)
+    phi = np.asarray(w, dtype=float) * dt
+    s1, c1, _, _ = trig_factors(phi)
+    return np.stack(np.broadcast_arrays(v * dt * s1, v * dt * c1, phi), axis=-1)
+
+
+def unicycle_step(q: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+    """Exact pose after holding ``u = (v, w)`` for ``dt`` s from pose ``q``; shapes ``(..., 3)``.
+
+    The heading is not wrapped, so it stays continuous along a run.
+    """
+    q = np.asarray(q, dtype=float)
+    u = np.asarray(u, dtype=float)
+    d = arc_displacement(u[..., 0], u[..., 1], dt)
+    c, s = np.cos(q[..., 2]), np.sin(q[..., 2])
+    return np.stack(
+        [
+            q[..., 0] + c * d[..., 0] - s * d[..., 1],
+            q[..., 1] + s * d[..., 0] + c * d[..., 1],
+            q[..., 2] + d[..., 2],
+        ],
+        axis=-1,
+    )
+
+
+def tracking_error(q: np.ndarray, q_r: np.ndarray) -> np.ndarray:
+    """Robot-frame tracking error ``p = R(theta)(q_r - q)`` (paper eq. 6), heading wrapped.
+
+    ``q``, ``q_r``: poses ``(..., 3)`` (only the first three entries of ``q_r`` are used, so a
+    reference sample ``(x_r, y_r, theta_r, v_r, w_r)`` can be passed directly).
+    """
+    q = np.asarray(q, dtype=float)
+    q_r = np.asarray(q_r, dtype=float)
+    dx = q_r[..., 0] - q[..., 0]
+    dy = q_r[..., 1] - q[..., 1]
+    c, s = np.cos(q[..., 2]), np.sin(q[..., 2])
+    return np.stack(
+        [c * dx + s * dy, -s * dx + c * dy, wrap_angle(q_r[..., 2] - q[..., 2])], axis=-1
+    )
+
+
+def tracking_error_single(q: np.ndarray, q_r: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """:func:`tracking_error` for one pose ``(3,)``, written into ``out (3,)`` (no temporaries)."""
+    c, s = math.cos(q[2]), math.sin(q[2])
+    dx, dy = q_r[0] - q[0], q_r[1] - q[1]
+    out[0] = c * dx + s * dy
+    out[1] = -s * dx + c * dy
+    d = math.remainder(q_r[2] - q[2], 2.0 * math.pi)  # in [-pi, pi]
+    out[2] = math.pi if d == -math.pi else d
+    return out
+
+
+def error_rhs(p: np.ndarray, u: np.ndarray, v_r: np.ndarray, w_r: np.ndarray) -> np.ndarray:
+    """Exact error dynamics (paper eq. 7).
+
+    ``p' = (w ye - v + v_r cos the, -w xe + v_r sin the, w_r - w)`` for errors ``p (..., 3)``,
+    inputs ``u = (v, w) (..., 2)`` and the reference twist ``v_r``, ``w_r``.
+    """
+    p = np.asarray(p, dtype=float)
+    u = np.asarray(u, dtype=float)
+    v, w = u[..., 0], u[..., 1]
+    xe, ye, th = p[..., 0], p[..., 1], p[..., 2]
+    return np.stack(
+        [w * ye - v + v_r * np.cos(th), -w * xe + v_r * np.sin(th), w_r - w + 0.0 * xe], axis=-1
+    )
+
+
+def error_jacobians(
+    p: np.ndarray, u: np.ndarray, v_r: np.ndarray, w_r: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Jacobians of :func:`error_rhs` w.r.t. ``p`` and ``u``: ``(..., 3, 3)``, ``(..., 3, 2)``.
+
+    At the reference (``p = 0``, ``u = (v_r, w_r)``) they reduce to design.md §3's ``A_c``, ``B_c``.
+    """
+    p = np.asarray(p, dtype=float)
+    u = np.asarray(u, dtype=float)
+    v_r = np.asarray(v_r, dtype=float)
+    batch = np.broadcast_shapes(p.shape[:-1], u.shape[:-1], v_r.shape)
+    w = np.broadcast_to(u[..., 1], batch)
+    xe = np.broadcast_to(p[..., 0], batch)
+    ye = np.broadcast_to(p[..., 1], batch)
+    th = np.broadcast_to(p[..., 2], batch)
+    vr = np.broadcast_to(v_r, batch)
+    A = np.zeros(batch + (3, 3))
+    A[..., 0, 1] = w
+    A[..., 0, 2] = -vr * np.sin(th)
+    A[..., 1, 0] = -w
+    A[..., 1, 2] = vr * np.cos(th)
+    B = np.zeros(batch + (3, 2))
+    B[..., 0, 0] = -1.0
+    B[..., 0, 1] = ye
+    B[..., 1, 1] = -xe
+    B[..., 2, 1] = -1.0
+    return A, B
+
+
+def error_map_jacobians(
+    p: np.ndarray,
+    u: np.ndarray,
+    motion: np.ndarray,
+    dt: float,
+    out: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    jacobians: bool = True,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The exact sampled-data error map and its Jacobians, in closed form.
+
+    The error is the reference pose seen from the robot, so after one sample it is
+    ``(robot arc)^-1 ∘ p ∘ D`` in SE(2), where the robot holds ``u = (v, w)`` for ``dt`` s and the
+    reference moves by its relative pose ``D = (dx, dy, dtheta)`` over the sample
+    (:func:`qpmpc.model.stage.reference_motion`; for a reference holding ``(v_r, w_r)`` it is
+    :func:`arc_displacement`). With ``phi = w dt`` and ``d(v, w)`` the robot's body-frame arc::
+
+        r      = p_xy - d(v, w) + R(the) D_xy
+        p+_xy  = R(-phi) r,        the+ = the + D_theta - phi          (heading *not* wrapped)
+
+    Shapes: ``p (..., 3)``, ``u (..., 2)``, ``motion (..., 3)`` (broadcast). Returns
+    ``F (..., 3)``, ``A = dF/dp (..., 3, 3)``, ``B = dF/du (..., 3, 2)``; ``A[..., 2] = (0, 0, 1)``
+    and ``B[..., 2] = (0, -dt)``. ``out = (F, A, B)`` fills preallocated arrays;
+    ``jacobians=False`` computes ``F`` only (``A``, ``B`` are then ``None``).
+    """
+    p = np.asarray(p, dtype=float)
+    u = np.asarray(u, dtype=float)
+    motion = np.asarray(motion, dtype=float)
+    xe, ye, th = p[..., 0], p[..., 1], p[..., 2]
+    v, w = u[..., 0], u[..., 1]
+    batch = np.broadcast_shapes(p.shape[:-1], u.shape[:-1], motion.shape[:-1])
+    if out is None:
+        F = np.empty(batch + (3,))
+        A = np.zeros(batch + (3, 3)) if jacobians else None
+        B = np.zeros(batch + (3, 2)) if jacobians else None
+    else:
+        F, A, B = out
+    phi = w * dt
+    s1, c1, c2, s2 = trig_factors(phi)
+    cp, sp = np.cos(phi), np.sin(phi)
+    dr0, dr1 = motion[..., 0], motion[..., 1]
+    ct, st = np.cos(th), np.sin(th)
+    # r = p_xy - d + R(the) D_xy, and dr/dthe = R'(the) D_xy.
+    r0 = xe - v * dt * s1 + ct * dr0 - st * dr1
+    r1 = ye - v * dt * c1 + st * dr0 + ct * dr1
+    g0 = -st * dr0 - ct * dr1
+    g1 = ct * dr0 - st * dr1
+    F[..., 0] = cp * r0 + sp * r1
+    F[..., 1] = -sp * r0 + cp * r1
+    F[..., 2] = th + motion[..., 2] - phi
+    if A is None:  # the map only (error_map)
+        return F, None, None
+    A[..., 0, 0] = cp
+    A[..., 0, 1] = sp
+    A[..., 1, 0] = -sp
+    A[..., 1, 1] = cp
+    A[..., 0, 2] = cp * g0 + sp * g1
+    A[..., 1, 2] = -sp * g0 + cp * g1
+    A[..., 2, 2] = 1.0
+    # dr/dv = -dt (s1, c1); dr/dphi = -v dt (s1', c1') with s1' = s2 - c1, c1' = s1 - c2.
+    B[..., 0, 0] = -dt * (cp * s1 + sp * c1)
+    B[..., 1, 0] = -dt * (-sp * s1 + cp * c1)
+    e0 = -v * dt * (s2 - c1)
+    e1 = -v * dt * (s1 - c2)
+    B[..., 0, 1] = dt * (F[..., 1] + cp * e0 + sp * e1)
+    B[..., 1, 1] = dt * (-F[..., 0] - sp * e0 + cp * e1)
+    B[..., 2, 1] = -dt
+    return F, A, B
+
+
+def error_map(p: np.ndarray, u: np.ndarray, motion: np.ndarray, dt: float) -> np.ndarray:
+    """The exact sampled-data error map of :func:`error_map_jacobians` (heading unwrapped)."""
+    return error_map_jacobians(p, u, motion, dt, jacobians=False)[0]
+
+
+def error_step(
+    p: np.ndarray, u: np.ndarray, v_r: np.ndarray, w_r: np.ndarray, dt: float
+) -> np.ndarray:
+    """The exact error after ``dt`` s from ``p (..., 3)`` with ``u`` and the reference twist
+    ``(v_r, w_r)`` held.
+
+    :func:`error_map` with the reference moving on its arc; shapes broadcast over ``(...,)``;
+    the heading error is wrapped.
+    """
+    motion = arc_displacement(np.asarray(v_r, dtype=float), np.asarray(w_r, dtype=float), dt)
+    out = error_map(p, u, motion, dt)
+    out[..., 2] = wrap_angle(out[..., 2])
+    return out
+
+
+def _scalar_trig(phi: float) -> tuple[float, float]:
+    """Scalar ``(sin(phi)/phi, (1 - cos phi)/phi)``, the series of :func:`trig_factors` below
+    ``SERIES_BELOW``."""
+    if abs(phi) < SERIES_BELOW:
+        p2 = phi * phi
+        return (
+            1.0 - p2 / 6.0 * (1.0 - p2 / 20.0 * (1.0 - p2 / 42.0)),
+            phi * (0.5 - p2 / 24.0 * (1.0 - p2 / 30.0 * (1.0 - p2 / 56.0))),
+        )
+    return math.sin(phi) / phi, (1.0 - math.cos(phi)) / phi
+
+
+def rollout(p0: np.ndarray, inputs: np.ndarray, motion: np.ndarray, dt: float) -> np.ndarray:
+    """Errors ``(N+1, 3)`` of :func:`error_map` iterated from ``p0 (3,)`` under ``inputs (N, 2)``
+    with the reference motions ``motion (N, 3)`` (heading unwrapped).
+
+    Sequential by nature, so written in scalar arithmetic (about ten times faster than ``N``
+    calls of the vectorized map); tested equal to :func:`error_map`.
+    """
+    N = inputs.shape[0]
+    X = np.empty((N + 1, 3))
+    xe, ye, th = float(p0[0]), float(p0[1]), float(p0[2])
+    X[0] = xe, ye, th
+    for k in range(N):
+        v, w = float(inputs[k, 0]), float(inputs[k, 1])
+        m0, m1, m2 = float(motion[k, 0]), float(motion[k, 1]), float(motion[k, 2])
+        phi = w * dt
+        s1, c1 = _scalar_trig(phi)
+        ct, st = math.cos(th), math.sin(th)
+        r0 = xe - v * dt * s1 + ct * m0 - st * m1
+        r1 = ye - v * dt * c1 + st * m0 + ct * m1
+        cp, sp = math.cos(phi), math.sin(phi)
+        xe, ye, th = cp * r0 + sp * r1, -sp * r0 + cp * r1, th + m2 - phi
+        X[k + 1] = xe, ye, th
+    return X

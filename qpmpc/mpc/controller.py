@@ -1,0 +1,413 @@
+"""The kinematic tracking MPC: one warm-started OSQP solve per sample (design.md §3-4)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..core.config import MPCConfig
+from ..core.errors import InputError
+from ..core.result import STAGES, FallbackReason, SolverStatus, StepResult, stage_timings
+from ..core.validation import integer
+from ..model.measurement import finite_pose_or_none, reference_at, sample_reference, validate_time
+from ..model.models import tracking_error_single
+from ..model.references import Reference
+from ..model.saturation import clip_into
+from ..model.stage import StageData
+from ..terminal.providers import TerminalIngredients, TerminalProvider, make_terminal_provider
+from .fallback import SafeCommand
+from .linearization import LinearizationSettings, LinearModel, ReferenceLinearization
+from .plan import Plan
+from .qp import OSQP_MAX_ITER, OSQP_SOLVED, OSQP_SOLVED_INACCURATE, QPSolution, TrackingQP
+from .relinearize import Relinearizer
+from .rescue import RescueSolver
+
+__all__ = ["TrackingMPC", "osqp_outcome"]
+
+_ns = time.perf_counter_ns
+
+_SOLVER_STATUS = {
+    OSQP_SOLVED: SolverStatus.SOLVED,
+    OSQP_SOLVED_INACCURATE: SolverStatus.SOLVED_INACCURATE,
+    OSQP_MAX_ITER: SolverStatus.MAX_ITER,
+}
+
+
+def osqp_outcome(status_val: int) -> SolverStatus:
+    """:class:`~qpmpc.core.result.SolverStatus` of an OSQP status code."""
+    return _SOLVER_STATUS.get(int(status_val), SolverStatus.FAILED)
+
+
+class TrackingMPC:
+    """Linearized tracking MPC for a unicycle, solved with OSQP.
+
+    Parameters
+    ----------
+    config : MPCConfig
+        Horizon, sample time, weights, bounds, terminal options and solver settings.
+    reference : Reference
+        The trajectory to track; rejected if its twist leaves ``U`` anywhere.
+    linearization : {"reference", "previous"}
+        ``"reference"``: linearize around the reference (design.md §3). ``"previous"`` (RTI):
+        linearize the exact sampled-data error map around the shifted previous prediction
+        (states and inputs; stage 0 at the measured error) with its affine term, and give the
+        QP the exact gradient of the cost through a linear term (:mod:`qpmpc.mpc.relinearize`); the
+        first step, or one after a fallback, uses the reference linearization.
+    sqp_iterations : int
+        QP solves per step (default 1, i.e. RTI); each extra one re-linearizes around the last
+        QP solution. Converged SQP iterations reach the NMPC's KKT point.
+    relinearization : {"exact", "zoh"}
+        Model used by ``"previous"`` and by extra SQP iterations: Jacobians of the exact sampled
+        map, or the ZOH (augmented ``expm``) of the continuous linearization frozen at each stage
+        start.
+    cold_start_iterations : int
+        With ``"previous"``: SQP iterations on a step without a usable previous plan (the first
+        one), which starts from the reference linearization (default 10; stops early when the
+        iterates stop moving). Set 1 to bound the first step's time like the others.
+    prepare_terminal : bool
+        Build the terminal sets for all twists of the reference at construction (default), so
+        that no step pays for a set construction; ``False`` builds them lazily.
+    settings : LinearizationSettings, optional
+        The four linearization options above as one validated object (takes precedence).
+
+    Each :meth:`step` samples the reference over the horizon, forms the robot-frame error, takes
+    the reference's own motion over each stage and the twist that stands in for it
+    (:mod:`qpmpc.model.stage`), linearizes, updates the QP in place, solves warm-started from the
+    shifted previous solution and gates the result. The stage cost uses the twist sampled at each
+    stage start, as the closed-loop metric does. The command is always inside ``U``; when the
+    solve is unusable the fallback chain of :mod:`qpmpc.mpc.fallback` applies and ``fallback`` is
+    set.
+    """
+
+    def __init__(
+        self,
+        config: MPCConfig,
+        reference: Reference,
+        linearization: str = "reference",
+        sqp_iterations: int = 1,
+        relinearization: str = "exact",
+        cold_start_iterations: int = 10,
+        prepare_terminal: bool = True,
+        *,
+        settings: LinearizationSettings | None = None,
+    ) -> None:
+        if settings is None:
+            settings = LinearizationSettings(
+                linearization, sqp_iterations, relinearization, cold_start_iterations
+            )
+        elif not isinstance(settings, LinearizationSettings):
+            raise TypeError(
+                f"settings must be a LinearizationSettings, got {type(settings).__name__}"
+            )
+        self.settings = settings
+        if not isinstance(config, MPCConfig):
+            raise TypeError(f"config must be an MPCConfig, got {type(config).__name__}")
+        if not isinstance(reference, Reference):
+            raise TypeError(f"reference must be a qpmpc Reference, got {type(reference).__name__}")
+        reference.check_input_bounds(config.v_max, config.w_max)
+        self.linearization = settings.linearization
+        self.sqp_iterations = settings.sqp_iterations
+        self.cold_start_iterations = settings.cold_start_iterations
+        self.config = config
+        self.reference = reference
+        self.terminal: TerminalProvider = make_terminal_provider(config)
+        if prepare_terminal:
+            # Build the certified sets for every twist the reference visits now, not on the
+            # first step that reaches a new twist cell.
+            self.terminal.prepare(reference.twist_samples())
+        N = config.horizon
+        self.qp = TrackingQP(
+            N,
+            config.dt,
+            config.Q,
+            config.P,
+            n_terminal_rows=self.terminal.n_rows,
+            soft_terminal=config.terminal_soft,
+            terminal_penalty=config.terminal_penalty,
+            settings=config.solver,
+        )
+        self.rescue = RescueSolver(config.solver.rescue) if config.solver.rescue else None
+        self.plan = Plan(N)
+        self.safe = SafeCommand(config, self.plan)
+        self.stage = StageData(N, config.dt, config.v_max, config.w_max)
+        self._ref = np.empty((N + 1, 5))
+        self._p0 = np.empty(3)
+        self._lo = np.empty((N, 2))
+        self._hi = np.empty((N, 2))
+        self._u_lo = np.array([0.0, -config.w_max])
+        self._u_hi = np.array([config.v_max, config.w_max])
+        # Gate buffers: the box widened by the gate's tolerance, and the margins to it.
+        s = config.solver
+        self._box_tol = 1e2 * (s.eps_abs + s.eps_rel)
+        self._lo_shift = np.array([0.0, config.w_max])
+        self._lo_tol = np.empty((N, 2))
+        self._hi_tol = np.empty((N, 2))
+        margin = np.empty((N, 4))
+        self._margin = (margin, margin[:, :2], margin[:, 2:])
+        self._slack_tol = 10.0 * (s.eps_abs + s.eps_rel)
+        lay = self.qp.layout
+        self._ix_u, self._ix_s, self._nx = lay.ix_u, lay.ix_s, lay.nx
+        self._reflin = ReferenceLinearization(N, config.dt, config.P)
+        self._relin = Relinearizer(
+            N, config.dt, config.Q, config.P, method=settings.relinearization
+        )
+        self._relin_loaded = False  # whether the QP holds an RTI model (affine + linear cost)
+        self._qp_terminal: TerminalIngredients | None = None  # what the QP's terminal data is
+        self._const = 0.0  # QP objective + this = quadratic model of J
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget the warm start and the stored plan (call before a new run)."""
+        self.plan.clear()
+        self.terminal.reset()
+
+    def set_max_iter(self, max_iter: int) -> None:
+        """Change OSQP's iteration cap at run time (the fixed-rate loop sets it from a budget)."""
+        n = integer("max_iter", max_iter, minimum=1, error=InputError)
+        self.qp.solver.update_settings(max_iter=n)
+
+    #: :meth:`set_max_iter` bounds OSQP's work (the fixed-rate loop relies on it).
+    iteration_cap = True
+
+    @property
+    def horizon(self) -> int:
+        """Prediction horizon ``N`` (stages)."""
+        return self.config.horizon
+
+    # ------------------------------------------------------------------ step
+    def step(self, pose, t: float) -> StepResult:
+        """Command for the measured ``pose (3,)`` = (x [m], y [m], theta [rad]) at time ``t`` [s].
+
+        Raises :class:`~qpmpc.core.errors.InputError` on a malformed pose or time (use
+        :meth:`fallback_command` to obtain a safe command in that case).
+        """
+        t0 = _ns()
+        cfg = self.config
+        N = cfg.horizon
+        q, t, ref = sample_reference(self.reference, pose, t, cfg.dt, N, self._ref)
+        p0 = tracking_error_single(q, ref[0], self._p0)
+        stage = self.stage.update(ref)
+        t1 = _ns()
+        n_sqp = self._linearize(p0, t)
+        t2 = _ns()
+        term = self._update_qp(p0, ref)
+        t3 = _ns()
+        sol = self._solve(n_sqp)
+        reason = self._gate(sol)
+        if reason is not None and self.rescue is not None:
+            sol, reason = self._rescue(sol, reason)
+        t4 = _ns()
+        if reason is None:
+            result = self._accept(sol, t, p0, stage, term)
+        else:
+            result = self._reject(sol, reason, t, q, ref[0], p0, term)
+        t5 = _ns()
+        result.timings_us = stage_timings(STAGES, (t0, t1, t2, t3, t4, t5))
+        return result
+
+    def _load(self, model: LinearModel) -> None:
+        """Write a linear model into the QP (only what changed)."""
+        qp = self.qp
+        if model.dynamics_changed:
+            qp.set_dynamics(model.A, model.B)
+        qp.set_affine(model.c)
+        if model.cost_changed:
+            qp.set_linear_cost(model.q_p, model.q_du)
+        self._const = model.const
+
+    def _linearize(self, p0: np.ndarray, t: float) -> int:
+        """Give the QP its linear model for this step; returns the number of QP solves."""
+        cfg, stage = self.config, self.stage
+        n_sqp = self.sqp_iterations
+        warm_relin = False
+        if self.linearization == "previous":
+            warm_relin = self.plan.follows(t, cfg.dt)
+            if not warm_relin:
+                n_sqp = max(n_sqp, self.cold_start_iterations)
+        if warm_relin:
+            relin = self._relin
+            relin.shift_previous(
+                p0, self.plan.states, self.plan.inputs, stage, cfg.v_max, cfg.w_max
+            )
+            self._load(relin.linearize(stage))
+            self._reflin.invalidate()  # the QP no longer holds the reference model
+            self._relin_loaded = True
+        else:
+            if self._relin_loaded:
+                self._reflin.invalidate()
+                self._relin_loaded = False
+            model = self._reflin.linearize(stage)
+            self._load(model)
+            if not model.dynamics_changed:
+                # Within the reuse tolerance the QP's model is the one of the cached held
+                # twists (when rebuilt, they are the stage's already).
+                stage.held[...] = self._reflin.held
+                np.subtract(stage.cost_twist, stage.held, out=stage.offset)
+        return n_sqp
+
+    def _update_qp(self, p0: np.ndarray, ref: np.ndarray) -> TerminalIngredients:
+        """Initial error, input box, terminal ingredients and warm start."""
+        cfg, qp, held = self.config, self.qp, self.stage.held
+        qp.set_initial_error(p0)
+        lo, hi = self._lo, self._hi
+        np.negative(held, out=lo)
+        np.subtract(lo, self._lo_shift, out=lo)  # (-v - 0, -w - w_max)
+        np.subtract(self._u_hi, held, out=hi)  # (v_max - v, w_max - w)
+        qp.set_input_box(lo, hi)
+        np.subtract(lo, self._box_tol, out=self._lo_tol)
+        np.add(hi, self._box_tol, out=self._hi_tol)
+        N = cfg.horizon
+        term = self.terminal.ingredients(ref[N, 3], ref[N, 4], self.plan.terminal_state)
+        if term is not self._qp_terminal:
+            # Providers return the same (unchanged) object for the same set and activation; the
+            # QP still holds it then (only this method writes the QP's terminal data).
+            qp.set_terminal(term.P_f, term.H, term.h, imposed=term.imposed)
+            self._qp_terminal = term
+        if self.plan.warm is not None and cfg.solver.warm_start:
+            x, y = self.plan.warm
+            qp.warm_start_shifted(x, y)
+        return term
+
+    def _solve(self, n_sqp: int) -> QPSolution | None:
+        """Solve (and iterate SQP); ``None`` if the solver raised."""
+        try:
+            sol = self.qp.solve()
+            if n_sqp > 1:
+                sol = self._sqp_iterate(sol, n_sqp)
+        except (ValueError, RuntimeError, FloatingPointError, ArithmeticError):
+            return None
+        return sol
+
+    def _sqp_iterate(self, sol: QPSolution, n_sqp: int) -> QPSolution:
+        """SQP iterations 2..``n_sqp``: re-linearize around the last QP solution and solve again
+        (OSQP warm-starts from it). Stops early on an unusable solve or once the iterate moves
+        less than ``10 * max(eps_abs, eps_rel)`` (OSQP's own resolution)."""
+        qp, relin, iters, stage = self.qp, self._relin, sol.iterations, self.stage
+        s = self.config.solver
+        tol = 10.0 * max(s.eps_abs, s.eps_rel)
+        for _ in range(n_sqp - 1):
+            if self._gate(sol) is not None:
+                break
+            states, du = qp.states(sol.x), qp.inputs(sol.x)
+            step = max(
+                float(np.max(np.abs(states[: self.config.horizon] - relin.p_bar))),
+                float(np.max(np.abs(du + stage.held - relin.u_bar))),
+            )
+            if self._relin_loaded and step < tol:
+                break
+            relin.set_trajectory(states, du + stage.held)
+            self._load(relin.linearize(stage))
+            self._reflin.invalidate()
+            self._relin_loaded = True
+            sol = qp.solve()
+            iters += sol.iterations
+        sol.iterations = iters
+        return sol
+
+    def _rescue(self, sol, reason: FallbackReason):
+        """Re-solve the QP OSQP holds with the rescue solver; keep OSQP's outcome if that fails
+        too (the rescue's iteration count is not OSQP's: the step reports OSQP's)."""
+        try:
+            alt = self.rescue.solve(self.qp)
+        except (ValueError, RuntimeError, ArithmeticError):
+            alt = None
+        if alt is None or self._gate(alt) is not None:
+            return sol, reason
+        if sol is not None:
+            alt.iterations = sol.iterations
+        return alt, None
+
+    def _gate(self, sol: QPSolution | None) -> FallbackReason | None:
+        """``None`` if the solution is usable, else the reason it is not."""
+        if sol is None:
+            return FallbackReason.SOLVER_ERROR
+        s = self.config.solver
+        ok = (
+            sol.status_val == OSQP_SOLVED
+            or (s.accept_inaccurate and sol.status_val == OSQP_SOLVED_INACCURATE)
+            or (
+                s.accept_max_iter
+                and sol.status_val == OSQP_MAX_ITER
+                and sol.primal_residual <= 10 * s.eps_abs
+            )
+        )
+        if not ok:
+            return FallbackReason.SOLVER_STATUS
+        x = sol.x
+        if x is None or not np.logical_and.reduce(np.isfinite(x)):  # np.all without its wrapper
+            return FallbackReason.NON_FINITE
+        du = x[self._ix_u : self._ix_s].reshape(-1, 2)
+        # du < lo - tol  <=>  du - (lo - tol) < 0 (exact sign of a float difference).
+        m, m_lo, m_hi = self._margin
+        np.subtract(du, self._lo_tol, out=m_lo)
+        np.subtract(self._hi_tol, du, out=m_hi)
+        if np.minimum.reduce(m, axis=None) < 0.0:
+            return FallbackReason.INPUT_BOX
+        return None
+
+    def _accept(
+        self, sol: QPSolution, t: float, p0: np.ndarray, stage: StageData, term
+    ) -> StepResult:
+        """Store the plan and report the fresh optimum."""
+        x = sol.x
+        # OSQP meets the box only to its tolerance: project the whole plan onto U.
+        u_plan = np.add(stage.held, x[self._ix_u : self._ix_s].reshape(-1, 2))
+        clip_into(u_plan, self._u_lo, self._u_hi, out=u_plan)
+        states = x[: self._nx].reshape(-1, 3)
+        # The solution's x, y are its own arrays (no solver buffer), read only by the next
+        # step's warm start: kept without a copy. What the result gets is copied.
+        self.plan.store(t, u_plan, states, (x, sol.y))
+        slack = self.qp.slacks(x)
+        slack_max = float(np.maximum.reduce(slack)) if slack.size else 0.0
+        return StepResult(
+            u=u_plan[0].copy(),
+            status=sol.status,
+            status_val=sol.status_val,
+            iterations=sol.iterations,
+            error=p0.copy(),
+            predicted_states=states.copy(),
+            predicted_inputs=u_plan,
+            cost=sol.objective + self._const,
+            # Above OSQP's resolution: at eps 1e-5 an inactive slack reads up to ~6e-6.
+            slack_active=slack_max > self._slack_tol,
+            slack_max=slack_max,
+            terminal_certified=term.certified,
+            terminal_imposed=bool(term.imposed and term.H.shape[0] > 0),
+            solver_status=osqp_outcome(sol.status_val),
+        )
+
+    def _reject(
+        self, sol, reason: FallbackReason, t: float, q, ref0: np.ndarray, p0: np.ndarray, term
+    ) -> StepResult:
+        """Apply the fallback chain; never warm start from an unusable solution."""
+        self.plan.drop_warm_start()
+        self.terminal.solve_failed()
+        u, source = self.safe(t, q, ref0)
+        return StepResult(
+            u=u,
+            status=sol.status if sol is not None else "solver error",
+            status_val=sol.status_val if sol is not None else 0,
+            iterations=sol.iterations if sol is not None else 0,
+            error=p0.copy(),
+            fallback=True,
+            fallback_reason=reason,
+            fallback_source=source,
+            terminal_certified=term.certified,
+            terminal_imposed=bool(term.imposed and term.H.shape[0] > 0),
+            solver_status=osqp_outcome(sol.status_val) if sol is not None else SolverStatus.FAILED,
+        )
+
+    # ------------------------------------------------------------------ fallback
+    def fallback_command(self, t: float, pose=None) -> tuple[np.ndarray, str]:
+        """A safe command in ``U`` without solving: ``(u (2,), source)``.
+
+        Sources in order (:class:`~qpmpc.core.result.FallbackSource`): ``"shifted"`` (next input of
+        the last plan, while it lasts), ``"lqr_law"`` (LQR law at the current reference twist on
+        the current error, saturated; needs a finite pose), ``"feedforward"`` (the reference
+        twist, which is in ``U``).
+        """
+        return self.safe(
+            validate_time(t), finite_pose_or_none(pose), reference_at(self.reference, t)
+        )

@@ -1,0 +1,280 @@
+"""Solver-independent layout of the sparse tracking QP (design.md §4).
+
+:class:`QPLayout` owns everything about the QP that does not depend on the solver: dimensions,
+variable and row offsets, the CSC structure of the constraint matrix and of the cost Hessian,
+the index maps from the stage models, terminal rows and terminal cost into their data arrays,
+the warm-start shift maps, the constant bounds and the input-box rows. The OSQP adapter
+(:class:`qpmpc.mpc.qp.TrackingQP`) and the C generator (:mod:`qpmpc.codegen`) both read it, so the
+Python solver and the generated C index the same arrays the same way.
+
+Variables ``z = (p_0..p_N, du_0..du_{N-1}, sigma_1..sigma_m)``: errors ``(N+1, 3)``, input
+deviations ``du = u - h`` ``(N, 2)`` from the twist ``h_k`` held over each stage, and (soft
+terminal set only) one scaled slack ``sigma = penalty * s`` per terminal row.
+
+Rows, in order:
+  ``p_0 = p_init``;  ``A_k p_k + B_k du_k - p_{k+1} = -c_k`` (``k < N``);
+  ``lo_k <= du_k <= hi_k`` (exact box for ``U``);  ``H p_N - sigma / penalty <= h``;
+  ``sigma >= 0``.
+Cost ``1/2 z' Hess z + qvec' z`` with ``Hess`` block-diagonal: ``2 dt Q`` per state stage
+``k < N``, ``2 P_f`` for ``p_N``, ``2 dt R`` per input stage (``R``: the input weight, called
+``P`` in the paper and in :class:`~qpmpc.core.config.MPCConfig`); the slack cost is linear (1 per
+unit of ``sigma``). Only the upper triangle of ``Hess`` is stored (OSQP's convention).
+
+Infinite bounds are stored as ``INFTY = 1e30``, OSQP's own infinity (the OSQP Python wrapper
+clips to it anyway; the direct call path and the generated C do not).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+#: OSQP's infinity (``OSQP_INFTY``): bounds at or beyond it are treated as absent.
+INFTY = 1e30
+
+# Structural nonzeros of A_d (row 2 is always (0, 0, 1)) and B_d (B_d[2, 0] is always 0).
+A_PATTERN = ((0, 0), (0, 1), (0, 2), (1, 0), (1, 1), (1, 2), (2, 2))
+B_PATTERN = ((0, 0), (0, 1), (1, 0), (1, 1), (2, 1))
+A_ROWS, A_COLS = (np.array(x) for x in zip(*A_PATTERN, strict=True))
+B_ROWS, B_COLS = (np.array(x) for x in zip(*B_PATTERN, strict=True))
+TRIU3 = np.triu_indices(3)
+TRIU2 = np.triu_indices(2)
+
+
+def _coo_to_csc(
+    rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, shape: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """CSC ``(indices, indptr, data)`` of the COO entries and ``pos``: entry ``i`` -> slot."""
+    nnz = rows.size
+    marker = sp.csc_matrix((np.arange(1, nnz + 1, dtype=float), (rows, cols)), shape=shape)
+    marker.sort_indices()
+    if marker.nnz != nnz:
+        raise ValueError("duplicate entries in a QP sparsity pattern")
+    pos = np.empty(nnz, dtype=np.int64)
+    pos[marker.data.astype(np.int64) - 1] = np.arange(nnz)
+    data = np.empty(nnz)
+    data[pos] = vals
+    return marker.indices.astype(np.int64), marker.indptr.astype(np.int64), data, pos
+
+
+class QPLayout:
+    """Dimensions, sparsity, index maps and constant data of the tracking QP.
+
+    Parameters
+    ----------
+    N : int
+        Horizon (stages).
+    dt : float
+        Sample time [s].
+    Q : ndarray (3, 3)
+        State weight.
+    R : ndarray (2, 2)
+        Input weight (``MPCConfig.P``).
+    n_terminal_rows : int
+        Number ``m`` of terminal rows ``H p_N <= h`` (fixed, so the sparsity never changes).
+    soft_terminal : bool
+        Add one slack per terminal row with an exact L1 penalty.
+    terminal_penalty : float
+        The L1 penalty (cost per unit of slack).
+
+    Attributes (offsets): ``ix_p, ix_u, ix_s`` (variable blocks), ``ir_dyn, ir_box, ir_term,
+    ir_slack`` (row blocks), ``n`` variables, ``n_con`` rows. Index maps into the data arrays:
+    ``idx_A (N, 7)``, ``idx_B (N, 5)`` (entries of :data:`A_PATTERN`, :data:`B_PATTERN`),
+    ``idx_H (m, 3)`` into ``Ax0``; ``idx_Pf (6,)`` (upper triangle of ``P_f``, row-major) into
+    ``hess_x0``. Shift maps ``shift_x (n,)``, ``shift_y (n_con,)``: ``x[shift_x]`` is ``x`` one
+    stage forward with the last stage repeated.
+    """
+
+    def __init__(
+        self,
+        N: int,
+        dt: float,
+        Q: np.ndarray,
+        R: np.ndarray,
+        n_terminal_rows: int = 0,
+        soft_terminal: bool = True,
+        terminal_penalty: float = 1e3,
+    ) -> None:
+        self.N, self.dt, self.m = int(N), float(dt), int(n_terminal_rows)
+        self.Q = np.asarray(Q, float)
+        self.R = np.asarray(R, float)
+        self.soft = bool(soft_terminal) and self.m > 0
+        self.penalty = float(terminal_penalty)
+        N, m = self.N, self.m
+        self.nx, self.nu = 3 * (N + 1), 2 * N
+        self.ns = m if self.soft else 0
+        self.n = self.nx + self.nu + self.ns
+        self.ix_p, self.ix_u, self.ix_s = 0, self.nx, self.nx + self.nu
+        self.ir_dyn, self.ir_box = 0, self.nx
+        self.ir_term = self.nx + self.nu
+        self.ir_slack = self.ir_term + m
+        self.n_con = self.ir_slack + self.ns
+        self._build_constraints()
+        self._build_hessian()
+        self._build_shift_maps()
+        self._build_bounds()
+
+    # ------------------------------------------------------------------ construction
+    def _build_constraints(self) -> None:
+        N, m = self.N, self.m
+        rows, cols, vals = [], [], []
+
+        def add(r, c, v) -> int:
+            start = sum(x.size for x in rows)
+            r = np.asarray(r).ravel()
+            rows.append(r)
+            cols.append(np.asarray(c).ravel())
+            vals.append(np.broadcast_to(np.asarray(v, float), r.shape).ravel())
+            return start
+
+        k = np.arange(N)
+        add(np.arange(3), np.arange(3), 1.0)  # p_0 = p_init
+        r_next = 3 * (k[:, None] + 1) + np.arange(3)
+        add(r_next, r_next, -1.0)  # -p_{k+1}
+        a_start = add(3 * (k[:, None] + 1) + A_ROWS, 3 * k[:, None] + A_COLS, 1.0)
+        b_start = add(3 * (k[:, None] + 1) + B_ROWS, self.ix_u + 2 * k[:, None] + B_COLS, 1.0)
+        add(self.ir_box + np.arange(2 * N), self.ix_u + np.arange(2 * N), 1.0)  # input box
+        h_start = add(
+            self.ir_term + np.repeat(np.arange(m), 3), np.tile(3 * N + np.arange(3), m), 1.0
+        )
+        if self.soft:
+            # The variable is sigma = penalty * s (cost 1 per unit): with the penalty in the
+            # cost instead, OSQP's cost scaling is dominated by it and ADMM needs several times
+            # the iterations.
+            add(self.ir_term + np.arange(m), self.ix_s + np.arange(m), -1.0 / self.penalty)
+            add(self.ir_slack + np.arange(m), self.ix_s + np.arange(m), 1.0)
+        r, c, v = (np.concatenate(x) for x in (rows, cols, vals))
+        self.A_indices, self.A_indptr, self.Ax0, pos = _coo_to_csc(r, c, v, (self.n_con, self.n))
+        self.idx_A = pos[a_start : a_start + 7 * N].reshape(N, 7)
+        self.idx_B = pos[b_start : b_start + 5 * N].reshape(N, 5)
+        self.idx_H = pos[h_start : h_start + 3 * m].reshape(m, 3)
+
+    def _build_hessian(self) -> None:
+        N, dt = self.N, self.dt
+        rows, cols, vals = [], [], []
+        for k in range(N):  # one-off construction
+            rows.append(3 * k + TRIU3[0])
+            cols.append(3 * k + TRIU3[1])
+            vals.append(2 * dt * self.Q[TRIU3])
+        pf_start = sum(x.size for x in rows)
+        rows.append(3 * N + TRIU3[0])
+        cols.append(3 * N + TRIU3[1])
+        vals.append(np.eye(3)[TRIU3])  # placeholder P_f = I / 2
+        for k in range(N):
+            rows.append(self.ix_u + 2 * k + TRIU2[0])
+            cols.append(self.ix_u + 2 * k + TRIU2[1])
+            vals.append(2 * dt * self.R[TRIU2])
+        r, c, v = (np.concatenate(x) for x in (rows, cols, vals))
+        self.hess_indices, self.hess_indptr, self.hess_x0, pos = _coo_to_csc(
+            r, c, v, (self.n, self.n)
+        )
+        self.idx_Pf = pos[pf_start : pf_start + 6]
+        self.qvec0 = np.zeros(self.n)
+        self.qvec0[self.ix_s :] = 1.0
+
+    def _build_shift_maps(self) -> None:
+        N = self.N
+        k_next = np.minimum(np.arange(N + 1) + 1, N)
+        xp = (3 * k_next[:, None] + np.arange(3)).ravel()
+        ku = np.minimum(np.arange(N) + 1, N - 1)
+        xu = self.ix_u + (2 * ku[:, None] + np.arange(2)).ravel()
+        xs = self.ix_s + np.arange(self.ns)
+        self.shift_x = np.concatenate([xp, xu, xs]).astype(np.int64)
+        yd = xp  # dynamics rows are stage-indexed like p
+        yb = self.ir_box + (2 * ku[:, None] + np.arange(2)).ravel()
+        yt = self.ir_term + np.arange(self.m + self.ns)
+        self.shift_y = np.concatenate([yd, yb, yt]).astype(np.int64)
+
+    def _build_bounds(self) -> None:
+        lo = np.zeros(self.n_con)
+        hi = np.zeros(self.n_con)
+        lo[self.ir_box : self.ir_term] = -1.0
+        hi[self.ir_box : self.ir_term] = 1.0
+        lo[self.ir_term : self.ir_slack] = -INFTY
+        hi[self.ir_term : self.ir_slack] = INFTY  # set_terminal fills it
+        lo[self.ir_slack :] = 0.0
+        hi[self.ir_slack :] = INFTY
+        self.lower0, self.upper0 = lo, hi
+
+    # ------------------------------------------------------------------ row / column blocks
+    @property
+    def rows_init(self) -> slice:
+        """Rows of ``p_0 = p_init``."""
+        return slice(0, 3)
+
+    @property
+    def rows_dyn(self) -> slice:
+        """Rows of the stage models (``= -c_k``)."""
+        return slice(3, self.nx)
+
+    @property
+    def rows_box(self) -> slice:
+        """Rows of the input box."""
+        return slice(self.ir_box, self.ir_term)
+
+    @property
+    def rows_term(self) -> slice:
+        """Terminal rows ``H p_N - sigma / penalty <= h``."""
+        return slice(self.ir_term, self.ir_slack)
+
+    @property
+    def rows_slack(self) -> slice:
+        """Rows ``sigma >= 0``."""
+        return slice(self.ir_slack, self.n_con)
+
+    # ------------------------------------------------------------------ data writers
+    def write_dynamics(self, Ax: np.ndarray, A: np.ndarray, B: np.ndarray) -> None:
+        """Stage models ``A (N, 3, 3)``, ``B (N, 3, 2)`` into the constraint data ``Ax``."""
+        Ax[self.idx_A] = A[:, A_ROWS, A_COLS]
+        Ax[self.idx_B] = B[:, B_ROWS, B_COLS]
+
+    def terminal_cost_data(self, P_f: np.ndarray) -> np.ndarray:
+        """Hessian entries ``(6,)`` of the terminal cost ``p' P_f p`` (at :attr:`idx_Pf`)."""
+        return 2.0 * np.asarray(P_f, float)[TRIU3]
+
+    def box_bounds(
+        self,
+        held_twist: np.ndarray,
+        v_max: float,
+        w_max: float,
+        out: tuple[np.ndarray, np.ndarray],
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Exact box on ``du = u - h`` for ``u in U``: ``lo = (-v_h, -w_max - w_h)``, ``hi =
+        (v_max - v_h, w_max - w_h)``; ``held_twist (N, 2)`` [m/s, rad/s], written into ``out =
+        (lo (N, 2), hi (N, 2))``."""
+        lo, hi = out
+        np.negative(held_twist, out=lo)
+        lo[:, 1] -= w_max
+        hi[:, 0] = v_max - held_twist[:, 0]
+        hi[:, 1] = w_max - held_twist[:, 1]
+        return lo, hi
+
+    @staticmethod
+    def box_violation(du: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+        """Largest violation ``max(lo - du, du - hi, 0)`` of the box by ``du (N, 2)``."""
+        return max(float(np.max(lo - du)), float(np.max(du - hi)), 0.0)
+
+    # ------------------------------------------------------------------ views
+    def constraint_matrix(self, Ax: np.ndarray) -> sp.csc_matrix:
+        """The constraint matrix with data ``Ax`` (copied)."""
+        return sp.csc_matrix(
+            (np.array(Ax, float), self.A_indices, self.A_indptr), shape=(self.n_con, self.n)
+        )
+
+    def hessian(self, hess_x: np.ndarray) -> sp.csc_matrix:
+        """The upper triangle of the cost Hessian with data ``hess_x`` (copied)."""
+        return sp.csc_matrix(
+            (np.array(hess_x, float), self.hess_indices, self.hess_indptr), shape=(self.n, self.n)
+        )
+
+    def states(self, x: np.ndarray) -> np.ndarray:
+        """Predicted errors ``(N+1, 3)`` (a view of ``x``)."""
+        return x[: self.nx].reshape(self.N + 1, 3)
+
+    def inputs(self, x: np.ndarray) -> np.ndarray:
+        """Input deviations ``du (N, 2)`` (a view of ``x``)."""
+        return x[self.ix_u : self.ix_s].reshape(self.N, 2)
+
+    def slacks(self, x: np.ndarray) -> np.ndarray:
+        """Terminal slacks ``s (m,)`` (empty when the set is hard or absent)."""
+        return x[self.ix_s :] / self.penalty

@@ -1,0 +1,321 @@
+"""The tracking QP on OSQP: a thin adapter over :class:`~qpmpc.mpc.layout.QPLayout`.
+
+The layout (dimensions, sparsity, index maps, shift maps, constant bounds) lives in
+:mod:`qpmpc.mpc.layout`; this module holds the numbers of the current QP and pushes only what
+changed to OSQP. Per step it calls OSQP's extension object directly (:class:`OSQPDirect`): the
+``osqp.OSQP`` wrapper's ``update``/``solve`` rebuild a result namespace and look constants up
+on every call, which costs more than the solver's own bookkeeping on this problem.
+
+Naming: ``hess_x`` is the data of OSQP's cost matrix (OSQP calls it ``P``; here ``P`` is the
+input weight), ``qvec`` its linear cost, ``lower``/``upper`` the row bounds (OSQP's ``l``/``u``;
+``u`` is the command elsewhere).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from ..core.config import SolverSettings
+from .layout import A_PATTERN, B_PATTERN, INFTY, QPLayout
+
+__all__ = [
+    "A_PATTERN",
+    "B_PATTERN",
+    "OSQP_MAX_ITER",
+    "OSQP_SOLVED",
+    "OSQP_SOLVED_INACCURATE",
+    "OSQPDirect",
+    "QPSolution",
+    "TrackingQP",
+]
+
+_TINY = np.finfo(float).tiny  # smallest normal float64
+
+OSQP_SOLVED = osqp.SolverStatus.OSQP_SOLVED.value
+OSQP_SOLVED_INACCURATE = osqp.SolverStatus.OSQP_SOLVED_INACCURATE.value
+OSQP_MAX_ITER = osqp.SolverStatus.OSQP_MAX_ITER_REACHED.value
+
+
+@dataclass
+class QPSolution:
+    """Raw outcome of one OSQP solve: ``x (n,)``, ``y (n_con,)`` primal and dual solutions."""
+
+    x: np.ndarray
+    y: np.ndarray
+    status: str
+    status_val: int
+    iterations: int
+    objective: float
+    primal_residual: float
+    solve_time_s: float
+
+
+class OSQPDirect:
+    """The few calls the MPC makes per step, on OSQP's extension object (``osqp.OSQP._solver``).
+
+    Arrays must be float64, contiguous, of the set-up sizes, with infinities clipped to
+    :data:`~qpmpc.mpc.layout.INFTY` (the wrapper's ``update`` checks and clips; this does not).
+    """
+
+    def __init__(self, solver: osqp.OSQP) -> None:
+        self.wrapper = solver
+        self.ext = solver._solver
+
+    def update_bounds(self, lower: np.ndarray, upper: np.ndarray) -> None:
+        """Row bounds ``lower, upper (n_con,)``."""
+        self.ext.update_data_vec(None, lower, upper)
+
+    def update_qvec(self, qvec: np.ndarray) -> None:
+        """Linear cost ``(n,)``."""
+        self.ext.update_data_vec(qvec, None, None)
+
+    def update_vectors(self, qvec: np.ndarray | None, lower, upper) -> None:
+        """Any of linear cost and bounds in one call (``None``: unchanged)."""
+        self.ext.update_data_vec(qvec, lower, upper)
+
+    def update_matrices(self, hess_x: np.ndarray | None, Ax: np.ndarray | None) -> None:
+        """All nonzeros of the cost matrix and/or the constraint matrix (``None``: unchanged)."""
+        self.ext.update_data_mat(hess_x, None, Ax, None)
+
+    def warm_start(self, x: np.ndarray, y: np.ndarray) -> None:
+        """Primal ``x (n,)`` and dual ``y (n_con,)`` starting point."""
+        self.ext.warm_start(x, y)
+
+    def solve(self) -> QPSolution:
+        """Solve; ``x``/``y`` are fresh copies owned by the result."""
+        ext = self.ext
+        ext.solve()
+        info = ext.info
+        sol = ext.solution
+        return QPSolution(
+            x=sol.x,
+            y=sol.y,
+            status=info.status,
+            status_val=info.status_val,
+            iterations=info.iter,
+            objective=info.obj_val,
+            primal_residual=info.prim_res,
+            solve_time_s=info.solve_time,
+        )
+
+
+class TrackingQP:
+    """The tracking QP for horizon ``N`` with ``m`` terminal rows, set up once on OSQP.
+
+    Update the numbers with :meth:`set_initial_error`, :meth:`set_dynamics`, :meth:`set_affine`,
+    :meth:`set_input_box`, :meth:`set_terminal`, :meth:`set_linear_cost`; call :meth:`solve`.
+    Only what changed is sent to OSQP. ``R`` is the input weight (``MPCConfig.P``). With
+    ``direct=False`` every call goes through the public ``osqp.OSQP`` wrapper (the reference the
+    direct path is tested against).
+    """
+
+    def __init__(
+        self,
+        N: int,
+        dt: float,
+        Q: np.ndarray,
+        R: np.ndarray,
+        n_terminal_rows: int = 0,
+        soft_terminal: bool = True,
+        terminal_penalty: float = 1e3,
+        settings: SolverSettings | None = None,
+        direct: bool = True,
+    ) -> None:
+        self.layout = lay = QPLayout(N, dt, Q, R, n_terminal_rows, soft_terminal, terminal_penalty)
+        self.settings = settings or SolverSettings()
+        self.Ax = lay.Ax0.copy()
+        self.hess_x = lay.hess_x0.copy()
+        self.qvec = lay.qvec0.copy()
+        self.lower = lay.lower0.copy()
+        self.upper = lay.upper0.copy()
+        self.solver = osqp.OSQP()
+        self.solver.setup(
+            P=lay.hessian(self.hess_x),
+            q=self.qvec,
+            A=lay.constraint_matrix(self.Ax),
+            l=self.lower,
+            u=self.upper,
+            **self.settings.osqp_kwargs(),
+        )
+        self.direct = OSQPDirect(self.solver) if direct else None
+        self._dirty_A = self._dirty_hess = self._dirty_q = self._dirty_bounds = False
+
+    # Dimensions and offsets of the layout (read-only views kept for callers).
+    N = property(lambda self: self.layout.N)
+    dt = property(lambda self: self.layout.dt)
+    m = property(lambda self: self.layout.m)
+    n = property(lambda self: self.layout.n)
+    n_con = property(lambda self: self.layout.n_con)
+    nx = property(lambda self: self.layout.nx)
+    nu = property(lambda self: self.layout.nu)
+    ns = property(lambda self: self.layout.ns)
+    ix_u = property(lambda self: self.layout.ix_u)
+    ix_s = property(lambda self: self.layout.ix_s)
+    ir_box = property(lambda self: self.layout.ir_box)
+    ir_term = property(lambda self: self.layout.ir_term)
+    ir_slack = property(lambda self: self.layout.ir_slack)
+    soft = property(lambda self: self.layout.soft)
+    penalty = property(lambda self: self.layout.penalty)
+
+    # ------------------------------------------------------------------ per-step updates
+    def set_initial_error(self, p0: np.ndarray) -> None:
+        """``p_0 = p0`` (3,)."""
+        self.lower[:3] = p0
+        self.upper[:3] = p0
+        self._dirty_bounds = True
+
+    def set_dynamics(self, A: np.ndarray, B: np.ndarray, c: np.ndarray | None = None) -> None:
+        """Stage models ``A (N, 3, 3)``, ``B (N, 3, 2)``, optional affine term ``c (N, 3)``."""
+        self.layout.write_dynamics(self.Ax, A, B)
+        self._dirty_A = True
+        if c is not None:
+            self.set_affine(c)
+
+    def set_affine(self, c: np.ndarray) -> None:
+        """Affine terms ``c (N, 3)`` of the stage models (rows read ``... = -c_k``)."""
+        rows = self.layout.rows_dyn
+        np.negative(c.reshape(-1), out=self.lower[rows])
+        self.upper[rows] = self.lower[rows]
+        self._dirty_bounds = True
+
+    def set_input_box(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        """Bounds on ``du``: ``lo (N, 2) <= du <= hi (N, 2)``."""
+        rows = self.layout.rows_box
+        self.lower[rows] = lo.reshape(-1)
+        self.upper[rows] = hi.reshape(-1)
+        self._dirty_bounds = True
+
+    def set_terminal(
+        self,
+        P_f: np.ndarray,
+        H: np.ndarray | None = None,
+        h: np.ndarray | None = None,
+        imposed: bool = True,
+    ) -> None:
+        """Terminal cost ``p' P_f p`` (``P_f (3, 3)``) and rows ``H (m, 3) p_N <= h (m,)``.
+
+        With ``imposed=False`` the rows are switched off through their bounds only (upper bound
+        +inf, slacks fixed at 0): ``Ax`` is not touched, so OSQP does not refactorize, and the
+        slacks with their large linear cost do not slow ADMM down.
+        """
+        lay = self.layout
+        new_pf = lay.terminal_cost_data(P_f)
+        if not np.array_equal(self.hess_x[lay.idx_Pf], new_pf):
+            self.hess_x[lay.idx_Pf] = new_pf
+            self._dirty_hess = True
+        if not lay.m:
+            return
+        if imposed:
+            if not np.array_equal(self.Ax[lay.idx_H], H):
+                self.Ax[lay.idx_H] = H
+                self._dirty_A = True
+            self.upper[lay.rows_term] = h
+            self.upper[lay.rows_slack] = INFTY
+        else:
+            self.upper[lay.rows_term] = INFTY
+            self.upper[lay.rows_slack] = 0.0
+        self._dirty_bounds = True
+
+    def set_linear_cost(
+        self, q_p: np.ndarray | None = None, q_du: np.ndarray | None = None
+    ) -> None:
+        """Linear cost on the states ``q_p (N+1, 3)`` and input deviations ``q_du (N, 2)``.
+
+        ``None`` sets a block to zero; the slack penalty is kept.
+        """
+        lay = self.layout
+        self.qvec[: lay.nx] = 0.0 if q_p is None else q_p.reshape(-1)
+        self.qvec[lay.ix_u : lay.ix_s] = 0.0 if q_du is None else q_du.reshape(-1)
+        self._dirty_q = True
+
+    def warm_start_shifted(self, x: np.ndarray, y: np.ndarray) -> None:
+        """Warm start from a previous solution shifted one stage forward."""
+        xs, ys = x[self.layout.shift_x], y[self.layout.shift_y]
+        # Subnormals to zero: ADMM iterates decaying towards zero (slacks fixed at 0, inactive
+        # multipliers) otherwise reach the subnormal range, where arithmetic is many times
+        # slower. The generated C does the same.
+        xs[np.abs(xs) < _TINY] = 0.0
+        ys[np.abs(ys) < _TINY] = 0.0
+        if self.direct is not None:
+            self.direct.warm_start(xs, ys)
+        else:
+            self.solver.warm_start(x=xs, y=ys)
+
+    def set_max_iter(self, max_iter: int) -> None:
+        """OSQP's iteration cap (a positive int)."""
+        self.solver.update_settings(max_iter=int(max_iter))
+
+    # ------------------------------------------------------------------ solve
+    def solve(self) -> QPSolution:
+        """Push pending updates to OSQP and solve."""
+        if self.direct is None:
+            return self._solve_wrapper()
+        d = self.direct
+        if self._dirty_q or self._dirty_bounds:
+            d.update_vectors(
+                self.qvec if self._dirty_q else None,
+                self.lower if self._dirty_bounds else None,
+                self.upper if self._dirty_bounds else None,
+            )
+        if self._dirty_A or self._dirty_hess:
+            d.update_matrices(
+                self.hess_x if self._dirty_hess else None, self.Ax if self._dirty_A else None
+            )
+        self._dirty_A = self._dirty_hess = self._dirty_bounds = self._dirty_q = False
+        return d.solve()
+
+    def _solve_wrapper(self) -> QPSolution:
+        kw = {}
+        if self._dirty_bounds:
+            kw["l"], kw["u"] = self.lower, self.upper
+        if self._dirty_A:
+            kw["Ax"] = self.Ax
+        if self._dirty_hess:
+            kw["Px"] = self.hess_x
+        if self._dirty_q:
+            kw["q"] = self.qvec
+        if kw:
+            self.solver.update(**kw)
+        self._dirty_A = self._dirty_hess = self._dirty_bounds = self._dirty_q = False
+        res = self.solver.solve(raise_error=False)
+        info = res.info
+        return QPSolution(
+            x=res.x,
+            y=res.y,
+            status=str(info.status),
+            status_val=int(info.status_val),
+            iterations=int(info.iter),
+            objective=float(info.obj_val),
+            primal_residual=float(info.prim_res),
+            solve_time_s=float(info.solve_time),
+        )
+
+    # ------------------------------------------------------------------ views
+    def states(self, x: np.ndarray) -> np.ndarray:
+        """Predicted errors ``(N+1, 3)`` from a solution vector."""
+        return self.layout.states(x)
+
+    def inputs(self, x: np.ndarray) -> np.ndarray:
+        """Input deviations ``du (N, 2)`` from a solution vector."""
+        return self.layout.inputs(x)
+
+    def slacks(self, x: np.ndarray) -> np.ndarray:
+        """Terminal slacks ``(m,)`` (empty when the terminal set is hard or absent)."""
+        return self.layout.slacks(x)
+
+    def matrices(self) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matrix, np.ndarray, np.ndarray]:
+        """The current QP ``(hess, qvec, A, lower, upper)`` held on the Python side (``hess``
+        upper triangular; bounds at :data:`~qpmpc.mpc.layout.INFTY` returned as ``inf``)."""
+        lo = np.where(self.lower <= -INFTY, -np.inf, self.lower)
+        hi = np.where(self.upper >= INFTY, np.inf, self.upper)
+        return (
+            self.layout.hessian(self.hess_x),
+            self.qvec.copy(),
+            self.layout.constraint_matrix(self.Ax),
+            lo,
+            hi,
+        )

@@ -1,0 +1,160 @@
+"""Re-linearization of the tracking problem around a trajectory (RTI-style SQP, design.md §3).
+
+:class:`Relinearizer` linearizes the exact sampled-data error map
+(:func:`qpmpc.model.models.error_map_jacobians`, the reference moving by its own relative pose over
+each
+stage) around a trajectory ``(p_bar, u_bar)`` and returns the QP data as a
+:class:`~qpmpc.mpc.linearization.LinearModel` (decision variable ``du = u - held``): ``A_k``,
+``B_k``,
+the affine term ``c_k`` and a linear cost term that makes the QP's gradient equal to the gradient
+of the exact cost ``dt (p'Qp + u_e'P u_e)``, ``u_e = (v_r cos the - v, w_r - w)`` with the
+sample-time twist, at the linearization point (the QP's Hessian stays the fixed block diagonal
+``2 dt diag(Q, P)``). A fixed point of the resulting SQP therefore satisfies the KKT conditions of
+the NMPC. The alternative :func:`zoh_linearization` (ZOH of the continuous Jacobians frozen at the
+stage start, via :func:`~qpmpc.model.discretization.zoh_expm`) coincides with it on the reference
+but
+not away from it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..core.errors import ConfigError
+from ..model.discretization import zoh_expm
+from ..model.lqr import lqr_command
+from ..model.models import error_jacobians, error_map_jacobians, error_rhs
+from ..model.saturation import saturate
+from ..model.stage import StageData
+from .linearization import RELINEARIZATIONS, LinearModel
+
+METHODS = RELINEARIZATIONS
+
+
+def zoh_linearization(
+    p: np.ndarray, u: np.ndarray, v_r: np.ndarray, w_r: np.ndarray, dt: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ZOH of the continuous error dynamics linearized at ``(p, u)`` (frozen over the sample).
+
+    ``p' ~ A_c p + B_c u + c_c`` with ``c_c = f(p, u) - A_c p - B_c u``, discretized exactly by the
+    batched augmented matrix exponential. Returns ``(A_d (N, 3, 3), B_d (N, 3, 2), c_d (N, 3))``
+    with ``p+ ~ A_d p + B_d u + c_d`` (``u`` absolute). Shapes as in :func:`error_map_jacobians`.
+    """
+    p = np.asarray(p, dtype=float)
+    u = np.asarray(u, dtype=float)
+    A_c, B_c = error_jacobians(p, u, v_r, w_r)
+    f = error_rhs(p, u, v_r, w_r)
+    c_c = f - np.einsum("...ij,...j->...i", A_c, p) - np.einsum("...ij,...j->...i", B_c, u)
+    return zoh_expm(A_c, B_c, dt, c_c)
+
+
+class Relinearizer:
+    """Builds the QP data of a linearization around a trajectory; buffers preallocated.
+
+    Parameters
+    ----------
+    N : int
+        Horizon.
+    dt : float
+        Sample time [s].
+    Q, P : ndarray (3, 3), (2, 2)
+        Stage weights of design.md §2.
+    method : {"exact", "zoh"}
+        ``"exact"``: Jacobians of the exact sampled-data map (consistent with the NMPC);
+        ``"zoh"``: ZOH of the frozen continuous linearization (:func:`zoh_linearization`, at the
+        held twists).
+    """
+
+    def __init__(
+        self, N: int, dt: float, Q: np.ndarray, P: np.ndarray, method: str = "exact"
+    ) -> None:
+        if method not in METHODS:
+            raise ConfigError(f"relinearization method must be one of {METHODS}, got {method!r}")
+        self.N, self.dt, self.method = N, float(dt), method
+        self.Q = np.asarray(Q, dtype=float)
+        self.P = np.asarray(P, dtype=float)
+        self.p_bar = np.zeros((N, 3))
+        self.u_bar = np.zeros((N, 2))
+        self.F = np.empty((N, 3))
+        self.model = LinearModel.zeros(N)
+        self._ue = np.empty((N, 2))
+        self._g = np.zeros((N, 2))
+        self._du = np.empty((N, 2))
+        self._tmp = np.empty((N, 2))
+
+    # -------------------------------------------------------------- linearization trajectory
+    def shift_previous(
+        self,
+        p0: np.ndarray,
+        states: np.ndarray,
+        inputs: np.ndarray,
+        stage: StageData,
+        v_max: float,
+        w_max: float,
+        K: np.ndarray | None = None,
+    ) -> None:
+        """Linearization trajectory from the previous plan shifted by one sample.
+
+        ``p0 (3,)``: measured error (stage 0 is linearized there); ``states (N+1, 3)``: previous
+        predicted errors; ``inputs (N, 2)``: previous planned ``(v, w)``; ``stage``: the current
+        stage data. The last input is the law ``u_e = K p_N`` (``u_e = 0`` if ``K`` is ``None``,
+        the default: no DARE on the hot path) at the previous terminal state with the last
+        stage's cost twist, saturated to ``U``.
+        """
+        N = self.N
+        self.p_bar[0] = p0
+        self.p_bar[1:] = states[2 : N + 1]
+        self.u_bar[: N - 1] = inputs[1:]
+        v_r, w_r = stage.cost_twist[N - 1]
+        last = lqr_command(states[N], np.zeros((2, 3)) if K is None else K, v_r, w_r)
+        self.u_bar[N - 1] = saturate(last, v_max, w_max)
+
+    def set_trajectory(self, states: np.ndarray, inputs: np.ndarray) -> None:
+        """Linearize around ``states[:N] (N(+1), 3)`` and absolute ``inputs (N, 2)`` as given."""
+        self.p_bar[...] = states[: self.N]
+        self.u_bar[...] = inputs
+
+    # -------------------------------------------------------------- QP data
+    def linearize(self, stage: StageData) -> LinearModel:
+        """The QP data (:class:`~qpmpc.mpc.linearization.LinearModel`, owned by this object and
+        overwritten by the next call) of the linearization around ``(p_bar, u_bar)``."""
+        dt, P, mdl = self.dt, self.P, self.model
+        held, tw = stage.held, stage.cost_twist
+        pb, ub = self.p_bar, self.u_bar
+        du = np.subtract(ub, held, out=self._du)
+        if self.method == "exact":
+            error_map_jacobians(pb, ub, stage.motion, dt, out=(self.F, mdl.A, mdl.B))
+        else:
+            A, B, c_d = zoh_linearization(pb, ub, held[:, 0], held[:, 1], dt)
+            mdl.A[...] = A
+            mdl.B[...] = B
+            # The linear model's prediction at the point: F = A p_bar + B u_bar + c_d.
+            np.einsum("nij,nj->ni", B, ub, out=self.F)
+            self.F += c_d
+            self.F += np.einsum("nij,nj->ni", A, pb)
+        # Model in du: p+ = A p + B du + c with c = F - A p_bar - B du_bar.
+        np.einsum("nij,nj->ni", mdl.A, pb, out=mdl.c)
+        np.subtract(self.F, mdl.c, out=mdl.c)
+        mdl.c -= np.einsum("nij,nj->ni", mdl.B, du)
+        # Exact cost gradient through the linear term (design.md §2 u_e, sample-time twist).
+        cth, sth = np.cos(pb[:, 2]), np.sin(pb[:, 2])
+        ue = self._ue
+        ue[:, 0] = tw[:, 0] * cth - ub[:, 0]
+        ue[:, 1] = tw[:, 1] - ub[:, 1]
+        Pue = np.matmul(ue, P, out=self._tmp)  # rows (P u_e)' (P symmetric)
+        mdl.q_p[:-1, 2] = -2.0 * dt * tw[:, 0] * sth * Pue[:, 0]
+        # u_e = g(the) - du with g = (v_r cos the - v_held, w_r - w_held).
+        self._g[:, 0] = tw[:, 0] * cth - held[:, 0]
+        self._g[:, 1] = tw[:, 1] - held[:, 1]
+        np.matmul(self._g, P, out=mdl.q_du)
+        mdl.q_du *= -2.0 * dt
+        # Constant so that (QP objective + const) is the quadratic model of J at the point.
+        mdl.const = float(
+            dt * np.einsum("ni,ni->", ue, Pue)
+            - mdl.q_p[:-1, 2] @ pb[:, 2]
+            + 2.0 * dt * np.einsum("ni,ni->", du, Pue)
+            + dt * np.einsum("ni,ij,nj->", du, P, du)
+        )
+        mdl.dynamics_changed = True
+        mdl.cost_changed = True
+        return mdl

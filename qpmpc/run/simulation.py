@@ -1,0 +1,220 @@
+"""Closed-loop simulation of a controller against a plant, with the metrics of design.md §2."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..core.errors import InputError
+from ..core.protocols import Controller, Plant, require
+from ..core.result import STAGES
+from ..core.validation import positive
+from ..model.measurement import validate_pose
+from ..model.metrics import input_violation, percentiles_us, stage_costs
+from ..model.models import tracking_error
+from ..model.references import Reference
+from ..plants.kinematic import KinematicPlant
+
+
+@dataclass
+class SimulationResult:
+    """Arrays of a closed-loop run of ``K`` steps.
+
+    ``t (K,)`` [s]; ``pose (K+1, 3)``; ``reference (K+1, 5)`` = (x, y, theta, v, w) at each pose
+    time; ``command (K, 2)`` applied (v, w); ``error (K+1, 3)`` robot-frame error;
+    ``fallback (K,)`` bool; ``solver_failure (K,)`` bool; ``iterations (K,)``;
+    ``slack_active (K,)`` bool; ``step_us (K,)`` controller wall time [µs]; ``stage_us``:
+    per-stage times ``(K,)`` [µs]; ``dt`` [s]; ``v_max``, ``w_max``: the bounds of ``U``;
+    ``metrics`` and ``timing_us`` as in the JSON; ``extras``: the plant's arrays; ``terminal``:
+    which terminal ingredients ran (:func:`terminal_summary`).
+    """
+
+    t: np.ndarray
+    pose: np.ndarray
+    reference: np.ndarray
+    command: np.ndarray
+    error: np.ndarray
+    fallback: np.ndarray
+    solver_failure: np.ndarray
+    iterations: np.ndarray
+    slack_active: np.ndarray
+    step_us: np.ndarray
+    stage_us: dict
+    dt: float
+    v_max: float
+    w_max: float
+    metrics: dict = field(default_factory=dict)
+    timing_us: dict = field(default_factory=dict)
+    extras: dict = field(default_factory=dict)
+    terminal: dict = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int:
+        return int(self.t.size)
+
+
+def compute_metrics(
+    error: np.ndarray,
+    command: np.ndarray,
+    reference: np.ndarray,
+    Q: np.ndarray,
+    P: np.ndarray,
+    dt: float,
+    v_max: float,
+    w_max: float,
+    fallbacks: int = 0,
+    solver_failures: int = 0,
+    deadline_misses: int = 0,
+) -> dict:
+    """The ``metrics`` dict of a run (``error``, ``reference``: K+1 rows; ``command``: K)."""
+    K = command.shape[0]
+    pos = np.hypot(error[:, 0], error[:, 1])
+    return {
+        "cost": float(stage_costs(error[:K], command, reference[:K], Q, P, dt).sum()),
+        "rms_position_error": float(np.sqrt(np.mean(pos**2))),
+        "max_position_error": float(pos.max()),
+        "final_position_error": float(pos[-1]),
+        "final_heading_error": float(abs(error[-1, 2])),
+        "max_input_violation": input_violation(command, v_max, w_max),
+        "fallbacks": int(fallbacks),
+        "solver_failures": int(solver_failures),
+        "deadline_misses": int(deadline_misses),
+    }
+
+
+def terminal_summary(
+    controller, certified: np.ndarray, imposed: np.ndarray, slack: np.ndarray
+) -> dict:
+    """The ``terminal`` object of a run: which terminal ingredients actually ran.
+
+    ``mode``: the configured terminal set (``"lqr"`` certified, ``"paper"``, ``"none"``);
+    ``terminal_set``: whether the controller has terminal rows at all; per-step counts
+    ``steps_certified`` (the horizon-end twist had a certified set), ``steps_imposed`` (its rows
+    were in the problem), ``steps_slack_active``, ``steps_uncertified`` (the certified default
+    was wanted but no set existed for the twist); ``cells``: certified twist cells available.
+    """
+    provider = controller.terminal  # None for the explicit laws
+    n_rows = provider.n_rows if provider is not None else 0
+    mode = controller.config.terminal_set if provider is not None else "none"
+    K = int(certified.size)
+    n_cert = int(np.count_nonzero(certified))
+    return {
+        "mode": mode,
+        "terminal_set": bool(n_rows > 0),
+        "steps": K,
+        "steps_certified": n_cert,
+        "steps_imposed": int(np.count_nonzero(imposed)),
+        "steps_slack_active": int(np.count_nonzero(slack)),
+        "steps_uncertified": K - n_cert if mode == "lqr" and n_rows > 0 else 0,
+        "cells": int(provider.cells) if provider is not None else 0,
+    }
+
+
+def summarize_run(
+    reference: Reference,
+    cfg,
+    plant,
+    t: np.ndarray,
+    dt: float,
+    pose: np.ndarray,
+    command: np.ndarray,
+    fallback: np.ndarray,
+    solver_failure: np.ndarray,
+    deadline_misses: int,
+    step_us: np.ndarray,
+    stage_us: dict,
+) -> tuple[np.ndarray, np.ndarray, dict, dict]:
+    """The end of a closed-loop run: reference ``(K+1, 5)`` and error ``(K+1, 3)`` at the pose
+    times, the ``metrics`` (plus the plant's own, if it has ``metrics(t, dt)``) and the timing
+    percentiles of the step and of every stage that was measured."""
+    ref = reference.at(np.append(t, t[-1] + dt))
+    error = tracking_error(pose, ref)
+    metrics = compute_metrics(
+        error,
+        command,
+        ref,
+        cfg.Q,
+        cfg.P,
+        dt,
+        cfg.v_max,
+        cfg.w_max,
+        fallbacks=int(fallback.sum()),
+        solver_failures=int(solver_failure.sum()),
+        deadline_misses=deadline_misses,
+    )
+    metrics.update(plant.metrics(t, dt))
+    timing = {"step": percentiles_us(step_us)}
+    for s, arr in stage_us.items():
+        if np.any(np.isfinite(arr)):
+            timing[s] = percentiles_us(arr)
+    return ref, error, metrics, timing
+
+
+def simulate(
+    controller,
+    reference: Reference | None = None,
+    pose0=(0.0, 0.0, 0.0),
+    duration: float = 10.0,
+    plant=None,
+    t0: float = 0.0,
+    progress: Callable[[int, int], None] | None = None,
+) -> SimulationResult:
+    """Run ``controller`` in closed loop for ``duration`` s (``K = round(duration/dt)`` steps).
+
+    ``controller`` is a :class:`~qpmpc.core.protocols.Controller` (``config`` for ``dt``, bounds,
+    weights; ``step(pose, t) -> StepResult``); the run starts at ``pose0 (3,)`` at time ``t0``
+    [s]; ``reference`` defaults to ``controller.reference``;
+    ``plant`` defaults to the exact kinematic unicycle; a plant may add metrics through an
+    optional ``metrics(t, dt) -> dict`` and arrays through ``log() -> dict`` (JSON extras).
+    ``progress(k, K)`` is called every step.
+    """
+    require(controller, Controller, "controller")
+    cfg = controller.config
+    reference = reference if reference is not None else controller.reference
+    dt = cfg.dt
+    dur = positive("duration [s]", duration, error=InputError)
+    K = max(1, int(round(dur / dt)))
+    q0 = validate_pose(pose0)
+    plant = plant if plant is not None else KinematicPlant()
+    require(plant, Plant, "plant")
+    plant.reset(q0, t0)
+    controller.reset()
+
+    t = t0 + dt * np.arange(K)
+    pose = np.empty((K + 1, 3))
+    pose[0] = q0
+    command = np.empty((K, 2))
+    rec = {n: np.zeros(K, dtype=bool) for n in ("fallback", "failure", "slack", "cert", "imp")}
+    iters = np.zeros(K, dtype=np.int64)
+    step_us = np.empty(K)
+    stage_us = {s: np.full(K, np.nan) for s in STAGES}
+    for k in range(K):
+        res = controller.step(pose[k], t[k])
+        command[k] = res.u
+        rec["fallback"][k] = res.fallback
+        rec["failure"][k] = res.fallback and res.status_val != 0
+        rec["slack"][k] = res.slack_active
+        rec["cert"][k] = res.terminal_certified
+        rec["imp"][k] = res.terminal_imposed
+        iters[k] = res.iterations
+        step_us[k] = res.timings_us.get("total", np.nan)
+        for s in STAGES:
+            if s in res.timings_us:
+                stage_us[s][k] = res.timings_us[s]
+        pose[k + 1] = plant.advance(command[k], t[k], dt)
+        if progress is not None:
+            progress(k + 1, K)
+    ref, error, metrics, timing = summarize_run(
+        reference, cfg, plant, t, dt, pose, command, rec["fallback"], rec["failure"], 0, step_us,
+        stage_us,
+    )  # fmt: skip
+    return SimulationResult(
+        t=t, pose=pose, reference=ref, command=command, error=error, fallback=rec["fallback"],
+        solver_failure=rec["failure"], iterations=iters, slack_active=rec["slack"],
+        step_us=step_us, stage_us={s: a for s, a in stage_us.items() if np.any(np.isfinite(a))},
+        dt=dt, v_max=cfg.v_max, w_max=cfg.w_max, metrics=metrics, timing_us=timing,
+        extras=plant.log(),
+        terminal=terminal_summary(controller, rec["cert"], rec["imp"], rec["slack"]),
+    )  # fmt: skip
