@@ -6,6 +6,7 @@ The public API is re-exported here; see the README for an example.
 from .core.config import MPCConfig, SolverSettings
 from .core.errors import ConfigError, InputError, QpmpcError, ReferenceDataError
 from .core.result import FallbackReason, FallbackSource, SolverStatus, StepResult
+from .core.version import __version__ as __version__
 from .model.discretization import continuous_linearization, discretize_reference, zoh_expm
 from .model.lqr import LQRSolution, lqr_for_twist
 from .model.models import (
@@ -49,8 +50,6 @@ from .terminal.providers import (
 )
 from .terminal.store import TerminalSetStore
 from .terminal.verify import TerminalVerification, verify_polytope, verify_terminal
-
-__version__ = "0.1.0"
 
 __all__ = [
     "ConfigError",

@@ -49,7 +49,7 @@ def default_cache_root() -> Path:
 
 
 def _package_version() -> str:
-    from .. import __version__
+    from ..core.version import __version__
 
     return __version__
 
