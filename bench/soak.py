@@ -24,6 +24,7 @@ import math
 import os
 import platform
 import sys
+import tempfile
 import time
 import tracemalloc
 from pathlib import Path
@@ -156,21 +157,46 @@ def full_case() -> tuple[TrackingMPC, TrackingMPC, tuple[float, float, float], f
     return TrackingMPC(cfg, ref), TrackingMPC(cfg, ref), (-0.2, 0.2, 0.3), cfg.dt
 
 
+def generated_case(
+    workdir: Path, horizon: int = 20, terminal: str = "lqr"
+) -> tuple[object, object, tuple[float, float, float], float]:
+    """The generated C step (circle, ``horizon``, ``terminal`` preset), generated and compiled
+    into ``workdir``, through its binding; the twin opens its own copy of the library."""
+    from qpmpc.codegen import build, generate, load
+
+    cfg = MPCConfig.from_terminal(terminal, horizon=horizon, dt=0.1)
+    ref = ConstantTwist(0.3, 0.3)
+    mpc = TrackingMPC(cfg, ref, prepare_terminal=False)
+    project = generate(mpc, Path(workdir), prefix="soak", duration=60.0)
+    build(project)
+    return load(project, cfg, ref), load(project, cfg, ref), (-0.3, -0.3, -0.5), cfg.dt
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="soak: memory and step time over long runs")
     ap.add_argument("--steps", type=int, default=200_000, help="steps per case (default 2e5)")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "soak.json")
+    ap.add_argument(
+        "--generated",
+        action="store_true",
+        help="soak the generated C step (circle, N = 20, certified set) instead",
+    )
     args = ap.parse_args(argv)
     doc = {
         "date": time.strftime("%Y-%m-%d"),
         "machine": f"{platform.machine()} {os.cpu_count()} cpu, Python {platform.python_version()}",
         "cases": {},
     }
-    for name, make in (
-        ("cheap N=5 none circle", cheap_case),
-        ("default N=20 lqr figure8", full_case),
-    ):
-        ctl, twin, pose0, dt = make()
+    cases = (
+        (("cheap N=5 none circle", cheap_case), ("default N=20 lqr figure8", full_case))
+        if not args.generated
+        else (("generated C N=20 lqr circle", None),)
+    )
+    if args.generated and args.out == ap.get_default("out"):
+        args.out = args.out.with_name("soak_generated.json")
+    tmp = tempfile.TemporaryDirectory(prefix="qpmpc-soak-")
+    for name, make in cases:
+        ctl, twin, pose0, dt = make() if make is not None else generated_case(Path(tmp.name))
         t0 = time.monotonic()
         r = soak(ctl, pose0, args.steps, dt, twin=twin)
         r["wall_s"] = round(time.monotonic() - t0, 1)
@@ -184,6 +210,7 @@ def main(argv: list[str] | None = None) -> int:
             f"fallbacks {r['fallbacks']}",
             flush=True,
         )
+    tmp.cleanup()
     atomic_write(args.out, json.dumps(doc, indent=1))
     print(f"wrote {args.out}")
     return 0

@@ -39,16 +39,18 @@ from .plants.kinematic import KinematicPlant
 from .run.loop import FixedRateLoop, IterationBudget, LoopResult, SimulatedClock, WallClock
 from .run.scenarios import SCENARIOS, Scenario, get_scenario
 from .run.simulation import SimulationResult, simulate
-from .terminal.cache import CertifiedSetCache
-from .terminal.cell import CertifiedSet, SetParams, TwistCell
-from .terminal.providers import (
+from .terminal import (
+    CertifiedSet,
+    CertifiedSetCache,
     CertifiedTerminalProvider,
     PaperRegionProvider,
+    SetParams,
     TerminalIngredients,
     TerminalProvider,
+    TerminalSetStore,
+    TwistCell,
     make_terminal_provider,
 )
-from .terminal.store import TerminalSetStore
 from .terminal.verify import TerminalVerification, verify_polytope, verify_terminal
 
 __all__ = [

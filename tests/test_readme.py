@@ -3,8 +3,6 @@
 import re
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
 PY_BLOCKS = re.findall(r"```python\n(.*?)```", README, flags=re.S)
@@ -15,11 +13,12 @@ def test_api_example_runs(capsys):
     assert "solved" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("i", range(1, len(PY_BLOCKS)))
-def test_other_examples_run(i):
-    if "NonlinearMPC" in PY_BLOCKS[i]:
-        pytest.importorskip("casadi")
-    exec(compile(PY_BLOCKS[i], f"README.md block {i}", "exec"), {})
+def test_every_readme_python_block_runs():
+    """The API example above is the README's only Python block; the others live in docs/ and
+    run in tests/test_docs.py. Any block added here runs too."""
+    assert PY_BLOCKS
+    for i, block in enumerate(PY_BLOCKS[1:], start=1):
+        exec(compile(block, f"README.md block {i}", "exec"), {})
 
 
 def test_ci_runs_the_readme_test_command():

@@ -141,3 +141,52 @@ def test_on_figure8_the_linear_model_at_zero_deviation_is_the_exact_error():
         expect = np.array([_robot_error(ref[k], ref[k + 1], stage.held[k]) for k in range(N)])
         np.testing.assert_allclose(pred, expect, rtol=0.0, atol=2e-15)
         assert np.max(np.abs(expect)) > 1e-7  # the curvature varies: not a trivially zero residual
+
+
+def test_reference_motion_wraps_headings_given_in_minus_pi_to_pi():
+    """Headings as a sensor or ``atan2`` gives them, wrapped to ``(-pi, pi]``: a turn across
+    ``+-pi`` is a step of almost ``2 pi`` in the samples, and the motion is still the small
+    relative pose of the homogeneous matrices."""
+    rng = np.random.default_rng(8)
+    N = 60
+    ref = np.zeros((N + 1, 5))
+    ref[:, :2] = rng.uniform(-5.0, 5.0, (N + 1, 2))
+    th = np.cumsum(rng.uniform(-3.0, 3.0, N + 1))
+    ref[:, 2] = np.remainder(th + np.pi, 2 * np.pi) - np.pi
+    assert np.max(np.abs(np.diff(ref[:, 2]))) > 4.0  # the wrap is needed
+    out = np.empty((N, 3))
+    D = reference_motion(ref, out=out)
+    assert D is out
+    expect = np.array([relative(ref[k], ref[k + 1]) for k in range(N)])
+    np.testing.assert_allclose(D, expect, rtol=0.0, atol=3e-14)
+
+
+def test_held_twists_project_both_bounds_and_the_plain_functions_fill_out():
+    """``held_twists`` is :func:`log_twist` clipped to ``U`` on every side (backwards, too fast,
+    turning too fast either way); ``out=`` is filled and returned; ``stage_residual`` computes
+    its own trig factors when not given them."""
+    v_max, w_max = 0.5, 1.0
+    twists = [(-0.2, 0.3), (0.8, -0.4), (0.3, 1.6), (0.3, -1.7), (0.2, 0.5), (-0.1, -1.3)]
+    motion = np.array([pose_of(arc(v, w, DT)) for v, w in twists])
+    log = log_twist(motion, DT)
+    np.testing.assert_allclose(log, twists, rtol=0.0, atol=1e-15)
+    want = np.column_stack([np.clip(log[:, 0], 0.0, v_max), np.clip(log[:, 1], -w_max, w_max)])
+    out = np.full((len(twists), 2), np.nan)
+    held = held_twists(motion, DT, v_max, w_max, out=out)
+    assert held is out
+    np.testing.assert_array_equal(held, want)
+    np.testing.assert_array_equal(held_twists(motion, DT, v_max, w_max), want)
+    out3 = np.full((len(twists), 3), np.nan)
+    res = stage_residual(motion, held, DT, out=out3)
+    assert res is out3
+    trig = (
+        np.sin(held[:, 1] * DT) / (held[:, 1] * DT),
+        (1 - np.cos(held[:, 1] * DT)) / (held[:, 1] * DT),
+    )
+    np.testing.assert_allclose(res, stage_residual(motion, held, DT, trig=trig), atol=1e-15)
+    # Independent: the residual is the reference's next pose seen from where the held twist
+    # drives the robot (the matrices of the arc).
+    for k, (v, w) in enumerate(held):
+        np.testing.assert_allclose(
+            res[k], pose_of(np.linalg.solve(arc(v, w, DT), hom(motion[k]))), atol=1e-15
+        )

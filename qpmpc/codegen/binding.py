@@ -39,11 +39,11 @@ REASONS = {
 }
 SOURCES = {1: FallbackSource.SHIFTED, 2: FallbackSource.LQR_LAW, 3: FallbackSource.FEEDFORWARD}
 TERMINAL = {0: "cost_only", 1: "certified_set", 2: "uncertified", 3: "outside_tables"}
-_OSQP_STATUS = {1: "solved", 2: "solved inaccurate", -2: "maximum iterations reached"}
+_OSQP_STATUS = {1: "solved", 2: "solved inaccurate", 7: "maximum iterations reached"}
 _SOLVER_STATUS = {
     1: SolverStatus.SOLVED,
     2: SolverStatus.SOLVED_INACCURATE,
-    -2: SolverStatus.MAX_ITER,
+    7: SolverStatus.MAX_ITER,
 }
 _STAGES = ("reference", "linearize", "qp_update", "solve", "post", "total")
 

@@ -58,10 +58,15 @@ class Reference(ABC):
         if bad.size:
             i = bad[0]
             raise ReferenceDataError(
-                f"{self.name}: reference leaves the input set U at t={t[i]:.6g} s "
-                f"(v_r={v[i]:.6g} m/s, w_r={w[i]:.6g} rad/s; U is 0 <= v <= {v_max:g}, "
-                f"|w| <= {w_max:g}); the tracking problem is infeasible"
+                f"{self.name}: {self._where(i, t[i])}: reference twist (v={v[i]:.6g} m/s, "
+                f"omega={w[i]:.6g} rad/s) leaves the input set U (0 <= v <= {v_max:g}, "
+                f"|w| <= {w_max:g}); "
+                "the tracking problem is infeasible"
             )
+
+    def _where(self, i: int, t: float) -> str:
+        """Where sample ``i`` (at ``t`` [s]) of :meth:`_twist_samples` is, for error messages."""
+        return f"t={t:.6g} s"
 
     def _twist_samples(self, t_end: float | None) -> tuple[np.ndarray, np.ndarray]:
         t = np.linspace(0.0, 60.0 if t_end is None else t_end, 6001)
@@ -348,17 +353,8 @@ class SampledReference(Reference):
     def _twist_samples(self, t_end: float | None) -> tuple[np.ndarray, np.ndarray]:
         return self._t, self._data[:, 3:5]
 
-    def check_input_bounds(
-        self, v_max: float, w_max: float, t_end: float | None = None, tol: float = 1e-9
-    ) -> None:
-        v, w = self._data[:, 3], self._data[:, 4]
-        bad = np.flatnonzero((v < -tol) | (v > v_max + tol) | (np.abs(w) > w_max + tol))
-        if bad.size:
-            i = bad[0]
-            raise ReferenceDataError(
-                f"{self.name}: row {self._row_number(i)}: reference twist (v={v[i]:.6g} m/s, "
-                f"omega={w[i]:.6g} rad/s) leaves U (0 <= v <= {v_max:g}, |w| <= {w_max:g})"
-            )
+    def _where(self, i: int, t: float) -> str:
+        return f"row {self._row_number(i)}"
 
 
 class PiecewiseTwist(Reference):

@@ -108,24 +108,17 @@ class TrackingQP:
 
     Update the numbers with :meth:`set_initial_error`, :meth:`set_dynamics`, :meth:`set_affine`,
     :meth:`set_input_box`, :meth:`set_terminal`, :meth:`set_linear_cost`; call :meth:`solve`.
-    Only what changed is sent to OSQP. ``R`` is the input weight (``MPCConfig.P``). With
-    ``direct=False`` every call goes through the public ``osqp.OSQP`` wrapper (the reference the
-    direct path is tested against).
+    Only what changed is sent to OSQP. ``layout_args`` are those of
+    :class:`~qpmpc.mpc.layout.QPLayout` (``N``, ``dt``, ``Q``, ``R`` = the input weight
+    ``MPCConfig.P``, ``n_terminal_rows``, ``soft_terminal``, ``terminal_penalty``);
+    ``settings``: the OSQP settings. With ``direct=False`` every call goes through the public
+    ``osqp.OSQP`` wrapper (the reference the direct path is tested against).
     """
 
     def __init__(
-        self,
-        N: int,
-        dt: float,
-        Q: np.ndarray,
-        R: np.ndarray,
-        n_terminal_rows: int = 0,
-        soft_terminal: bool = True,
-        terminal_penalty: float = 1e3,
-        settings: SolverSettings | None = None,
-        direct: bool = True,
+        self, *layout_args, settings: SolverSettings | None = None, direct: bool = True, **layout_kw
     ) -> None:
-        self.layout = lay = QPLayout(N, dt, Q, R, n_terminal_rows, soft_terminal, terminal_penalty)
+        self.layout = lay = QPLayout(*layout_args, **layout_kw)
         self.settings = settings or SolverSettings()
         self.Ax = lay.Ax0.copy()
         self.hess_x = lay.hess_x0.copy()

@@ -35,7 +35,7 @@ from ..core.errors import ConfigError, InputError
 from ..core.validation import non_negative, positive
 from .bullet_calibration import BulletCalibration, calibrate
 from .bullet_world import BulletWorld, yaw_of
-from .cascade import _Growable
+from .cascade import _Growable, whole_steps
 from .inner import INNER_CONTROLLERS, ComputedTorquePD, NominalModel, SlidingModeInner
 
 ACTUATIONS = ("velocity", "torque")
@@ -303,13 +303,7 @@ class BulletPlant:
 
     def advance(self, u: np.ndarray, t: float, dt: float) -> np.ndarray:
         """Hold ``u = (v, w)`` over ``[t, t + dt)``; return the measured pose ``(3,)``."""
-        n_f = dt * self.physics_rate
-        n = int(round(n_f))
-        if n < 1 or abs(n_f - n) > 1e-6 * max(1.0, n_f):
-            raise InputError(
-                f"the outer period dt={dt:g} s must be a whole number of physics steps "
-                f"(physics rate {self.physics_rate:g} Hz)"
-            )
+        n = whole_steps(dt, self.physics_rate, "physics")
         vc, wc = float(u[0]), float(u[1])
         if not (math.isfinite(vc) and math.isfinite(wc)):
             raise InputError(f"the command must be finite, got {u!r}")

@@ -37,6 +37,19 @@ from .dynamics import (
 from .inner import make_inner
 
 
+def whole_steps(dt: float, rate: float, what: str) -> int:
+    """How many steps of a ``rate`` [Hz] loop make the outer period ``dt`` [s]; an
+    :class:`~qpmpc.core.errors.InputError` unless that is a whole number >= 1."""
+    n_f = dt * rate
+    n = int(round(n_f))
+    if n < 1 or abs(n_f - n) > 1e-6 * max(1.0, n_f):
+        raise InputError(
+            f"the outer period dt={dt:g} s must be a whole number of {what} periods "
+            f"({what} rate {rate:g} Hz)"
+        )
+    return n
+
+
 class _Growable:
     """A ``(n, width)`` float buffer with amortized appends (capacity doubles)."""
 
@@ -124,13 +137,7 @@ class DynamicPlant:
 
     def advance(self, u: np.ndarray, t: float, dt: float) -> np.ndarray:
         """Hold ``u = (v, w)`` over ``[t, t + dt)`` under the inner loop; return the pose (3,)."""
-        n_f = dt * self.inner_rate
-        n = int(round(n_f))
-        if n < 1 or abs(n_f - n) > 1e-6 * max(1.0, n_f):
-            raise InputError(
-                f"the outer period dt={dt:g} s must be a whole number of inner periods "
-                f"(inner rate {self.inner_rate:g} Hz)"
-            )
+        n = whole_steps(dt, self.inner_rate, "inner")
         vc, wc = float(u[0]), float(u[1])
         h = dt / n
         m = self.substeps

@@ -28,7 +28,7 @@ from ..core.errors import ConfigError
 from ..core.io_utils import atomic_save
 from ..mpc.controller import TrackingMPC
 from ..plants.cascade import build_dynamic_plant
-from .plotting import _pyplot
+from .plotting import _pyplot, finish_path_axes
 from .report import run_to_dict
 from .scenarios import get_scenario
 from .simulation import SimulationResult, simulate
@@ -161,13 +161,7 @@ def plot_figure2(results: dict, kinematic: dict, path: str | Path) -> Path:
         if case in kinematic:
             kp = kinematic[case].pose
             ax.plot(kp[:, 0], kp[:, 1], "C1:", lw=1.2, label="robot (ideal kinematic plant)")
-        ax.plot(pose[0, 0], pose[0, 1], "C0o", ms=6, label="robot start")
-        ax.plot(ref[0, 0], ref[0, 1], "ks", ms=5, label="reference start")
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.set_xlabel("x [m]")
-        ax.set_ylabel("y [m]")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="best")
+        finish_path_axes(ax, ref, pose)
         ax.set_title(_case_title(case))
     fig.suptitle("Trajectory response in two cases (counterpart of the paper's Figure 2)")
     atomic_save(path, lambda tmp: fig.savefig(tmp, dpi=110))

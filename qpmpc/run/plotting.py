@@ -10,6 +10,17 @@ from ..core.errors import QpmpcError
 from ..core.io_utils import atomic_save
 
 
+def finish_path_axes(ax, ref, pose) -> None:
+    """Start markers, equal aspect, labels, grid and legend of an x-y path plot."""
+    ax.plot(pose[0, 0], pose[0, 1], "C0o", ms=6, label="robot start")
+    ax.plot(ref[0, 0], ref[0, 1], "ks", ms=5, label="reference start")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+
+
 def _pyplot():
     try:
         import matplotlib
@@ -33,13 +44,7 @@ def plot_run(result, path: str | Path, title: str = "") -> Path:
     ref, pose = result.reference, result.pose
     ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1.2, label="reference")
     ax.plot(pose[:, 0], pose[:, 1], "C0", lw=1.6, label="robot")
-    ax.plot(pose[0, 0], pose[0, 1], "C0o", ms=6, label="robot start")
-    ax.plot(ref[0, 0], ref[0, 1], "ks", ms=5, label="reference start")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.legend(loc="best", fontsize=8)
-    ax.grid(alpha=0.3)
+    finish_path_axes(ax, ref, pose)
     ax.set_title(title or "path")
 
     tp = np.append(result.t, result.t[-1] + result.dt)

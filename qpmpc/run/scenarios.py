@@ -38,27 +38,24 @@ class Scenario:
 
 _PAPER_START = (0.0, 0.0, math.pi / 3)
 
+
+def _paper_case(name: str, what: str, w_r: float) -> Scenario:
+    """One of the paper's two section-4 cases (``v_r = 0.015 m/s``, the robot 0.14 m off)."""
+    return Scenario(
+        name,
+        f"{what} from (0, 0, pi/3); robot starts (-0.1, -0.1, 0); v_max=0.1, w_max=0.5",
+        lambda: ConstantTwist(0.015, w_r, _PAPER_START, name=name),
+        (-0.1, -0.1, 0.0),
+        60.0,
+        {"v_max": 0.1, "w_max": 0.5},
+    )
+
+
 SCENARIOS: dict[str, Scenario] = {
     s.name: s
     for s in (
-        Scenario(
-            "paper-line",
-            "paper case 1: straight line v_r=0.015 m/s from (0, 0, pi/3); robot starts "
-            "(-0.1, -0.1, 0); v_max=0.1, w_max=0.5",
-            lambda: ConstantTwist(0.015, 0.0, _PAPER_START, name="paper-line"),
-            (-0.1, -0.1, 0.0),
-            60.0,
-            {"v_max": 0.1, "w_max": 0.5},
-        ),
-        Scenario(
-            "paper-circle",
-            "paper case 2: circle v_r=0.015 m/s, w_r=0.04 rad/s from (0, 0, pi/3); robot "
-            "starts (-0.1, -0.1, 0); v_max=0.1, w_max=0.5",
-            lambda: ConstantTwist(0.015, 0.04, _PAPER_START, name="paper-circle"),
-            (-0.1, -0.1, 0.0),
-            60.0,
-            {"v_max": 0.1, "w_max": 0.5},
-        ),
+        _paper_case("paper-line", "paper case 1: straight line v_r=0.015 m/s", 0.0),
+        _paper_case("paper-circle", "paper case 2: circle v_r=0.015 m/s, w_r=0.04 rad/s", 0.04),
         Scenario(
             "circle",
             "circle of radius 1 m, v_r=w_r=0.3 from (0, 0, 0); robot starts (-0.3, -0.3, -0.5); "

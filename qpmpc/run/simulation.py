@@ -56,23 +56,19 @@ class SimulationResult:
 
 
 def compute_metrics(
-    error: np.ndarray,
-    command: np.ndarray,
-    reference: np.ndarray,
-    Q: np.ndarray,
-    P: np.ndarray,
-    dt: float,
-    v_max: float,
-    w_max: float,
-    fallbacks: int = 0,
-    solver_failures: int = 0,
-    deadline_misses: int = 0,
+    error: np.ndarray, command: np.ndarray, reference: np.ndarray, cfg, dt: float, **counts
 ) -> dict:
-    """The ``metrics`` dict of a run (``error``, ``reference``: K+1 rows; ``command``: K)."""
+    """The ``metrics`` dict of a run (``error``, ``reference``: K+1 rows; ``command``: K) with
+    the weights and bounds of ``cfg`` (an :class:`~qpmpc.MPCConfig`), the sample time ``dt``
+    [s] and the counts ``fallbacks``, ``solver_failures``, ``deadline_misses`` (default 0)."""
     K = command.shape[0]
     pos = np.hypot(error[:, 0], error[:, 1])
+    v_max, w_max = cfg.v_max, cfg.w_max
+    fallbacks, solver_failures, deadline_misses = (
+        counts.get(k, 0) for k in ("fallbacks", "solver_failures", "deadline_misses")
+    )
     return {
-        "cost": float(stage_costs(error[:K], command, reference[:K], Q, P, dt).sum()),
+        "cost": float(stage_costs(error[:K], command, reference[:K], cfg.Q, cfg.P, dt).sum()),
         "rms_position_error": float(np.sqrt(np.mean(pos**2))),
         "max_position_error": float(pos.max()),
         "final_position_error": float(pos[-1]),
@@ -135,11 +131,8 @@ def summarize_run(
         error,
         command,
         ref,
-        cfg.Q,
-        cfg.P,
+        cfg,
         dt,
-        cfg.v_max,
-        cfg.w_max,
         fallbacks=int(fallback.sum()),
         solver_failures=int(solver_failure.sum()),
         deadline_misses=deadline_misses,

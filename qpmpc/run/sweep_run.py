@@ -196,7 +196,7 @@ def execute_run(spec: dict, duration: float | None, success_bound: float, max_fa
         true = res.extras["true_pose"]
         err = tracking_error(true, res.reference)
         m = compute_metrics(
-            err, res.command, res.reference, cfg.Q, cfg.P, res.dt, cfg.v_max, cfg.w_max,
+            err, res.command, res.reference, cfg, res.dt,
             fallbacks=int(res.fallback.sum()), solver_failures=int(res.solver_failure.sum()),
         )  # fmt: skip
         pos = np.hypot(err[:, 0], err[:, 1])

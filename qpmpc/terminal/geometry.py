@@ -17,16 +17,6 @@ import numpy as np
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, Delaunay, QhullError
 
-__all__ = [
-    "maximal_admissible_set",
-    "maximal_admissible_set_lp",
-    "polytope_from_rows",
-    "polytope_volume",
-    "remove_redundant_rows_lp",
-    "sample_boundary",
-    "sample_polytope",
-]
-
 
 def polytope_from_rows(rows: np.ndarray, dedupe: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Irredundant rows and vertices of ``{p : rows @ p <= 1}`` (``rows (m, 3)``).

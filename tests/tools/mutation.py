@@ -18,6 +18,7 @@ import argparse
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -25,9 +26,10 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 
-#: Module -> its own tests: files (globs) under tests/, or pytest node ids ``file::test``.
+#: Module (dotted path under ``qpmpc``) -> its own tests: files (globs) under tests/, or pytest
+#: node ids ``file::test``.
 CORE_MODULES: dict[str, list[str]] = {
-    "models": [
+    "model.models": [
         "test_models.py",
         # the exact error map (error_map_jacobians, rollout) is tested next to its users
         "test_relinearize.py::test_error_map_is_the_se2_composition",
@@ -43,16 +45,42 @@ CORE_MODULES: dict[str, list[str]] = {
         "test_properties.py::test_the_reference_is_an_equilibrium_of_the_error_dynamics",
         "test_properties.py::test_rollout_is_the_iterated_error_map",
     ],
-    "discretization": ["test_discretization.py"],
-    "references": ["test_references.py"],
-    "qp": ["test_qp.py"],
-    "controller": ["test_controller.py"],
-    "terminal": ["test_terminal_lqr.py", "test_terminal_soft.py", "test_terminal_closed_loop.py"],
-    "terminal_sets": ["test_terminal_sets.py"],
-    "verify": ["test_verify_cli.py"],
+    "model.discretization": ["test_discretization.py"],
+    "model.stage": [
+        "test_stage.py",
+        # StageData.update is the fused form of the plain functions, tested bit for bit there
+        "test_step_fast_paths.py::test_stage_update_is_bitwise_the_composed_plain_functions",
+        "test_step_fast_paths.py::test_fused_linearization_is_bitwise_discretize_reference_plus_stage_residual",
+    ],
+    "model.references": ["test_references.py", "test_references_speed_paths.py"],
+    "mpc.layout": ["test_qp_layout.py"],
+    "mpc.qp": ["test_qp.py", "test_qp_layout.py"],
+    "mpc.linearization": ["test_relinearize.py", "test_stage.py"],
+    "mpc.controller": ["test_controller.py", "test_step_fast_paths.py"],
+    "mpc.fallback": [
+        "test_faults.py",
+        "test_controller.py::test_fallback_command_without_a_valid_pose_is_feedforward",
+        "test_controller.py::test_reset_forgets_plan",
+    ],
+    "mpc.plan": [
+        "test_faults.py",
+        "test_qp_layout.py",
+        "test_controller.py::test_fallback_command_without_a_valid_pose_is_feedforward",
+        "test_controller.py::test_reset_forgets_plan",
+    ],
+    "terminal.certify": ["test_terminal_sets.py"],
+    "terminal.verify_primitives": ["test_terminal_verify.py"],
+    "codegen.binding": ["test_codegen.py"],
 }
+#: The flat names used before the subpackages, still accepted on the command line.
+ALIASES = {"models": "model.models", "discretization": "model.discretization"}
 KILLED = ("killed", "timeout", "segfault", "suspicious")
 NOT_KILLED = ("survived", "no tests")
+
+
+def module_path(module: str) -> str:
+    """``model.stage`` -> ``qpmpc/model/stage.py`` (relative to the repository root)."""
+    return "qpmpc/" + ALIASES.get(module, module).replace(".", "/") + ".py"
 
 
 def _mutmut_config(module: str, tests: list[str]) -> str:
@@ -60,7 +88,7 @@ def _mutmut_config(module: str, tests: list[str]) -> str:
     return (
         "\n[tool.mutmut]\n"
         'source_paths = ["qpmpc/"]\n'
-        f'only_mutate = ["qpmpc/{module}.py"]\n'
+        f'only_mutate = ["{module_path(module)}"]\n'
         f"pytest_add_cli_args_test_selection = [{sel}]\n"
         'pytest_add_cli_args = ["-q", "-x", "-p", "no:cacheprovider"]\n'
     )
@@ -68,7 +96,10 @@ def _mutmut_config(module: str, tests: list[str]) -> str:
 
 def prepare(module: str, workdir: Path) -> Path:
     """A scratch copy of the package, the tests and pyproject.toml with a mutmut section."""
-    tests = CORE_MODULES.get(module) or [f"test_{module}*.py"]
+    module = ALIASES.get(module, module)
+    if not (ROOT / module_path(module)).is_file():
+        raise SystemExit(f"mutation: no module {module_path(module)}")
+    tests = CORE_MODULES.get(module) or [f"test_{module.rpartition('.')[2]}*.py"]
     found = []
     for pat in tests:
         name, sep, node = pat.partition("::")
@@ -85,20 +116,45 @@ def prepare(module: str, workdir: Path) -> Path:
     return dest
 
 
-def _run(cmd: list[str], cwd: Path, log) -> subprocess.CompletedProcess:
+def _run(
+    cmd: list[str], cwd: Path, log, time_limit: float | None = None
+) -> subprocess.CompletedProcess | None:
+    """Run ``cmd``; ``None`` when it was stopped after ``time_limit`` seconds."""
     env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
-    r = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
-    log.write(f"$ {' '.join(cmd)}\n{r.stdout}\n{r.stderr}\n")
-    return r
+    proc = subprocess.Popen(
+        cmd,
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        out, err = proc.communicate(timeout=time_limit)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGTERM)  # mutmut and its forked test workers
+        out, err = proc.communicate()
+        log.write(f"$ {' '.join(cmd)}  [stopped after {time_limit} s]\n{out}\n{err}\n")
+        return None
+    log.write(f"$ {' '.join(cmd)}\n{out}\n{err}\n")
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
 
-def mutate(module: str, workdir: Path, jobs: int) -> dict:
-    """Run mutmut on ``module``; returns counts, score and the surviving mutants' diffs."""
+def mutate(module: str, workdir: Path, jobs: int, time_limit: float | None = None) -> dict:
+    """Run mutmut on ``module``; returns counts, score and the surviving mutants' diffs.
+
+    With ``time_limit`` (seconds) the run is stopped then and the counts are partial: mutants
+    not yet run are counted as ``not checked`` and left out of the score.
+    """
+    module = ALIASES.get(module, module)
     dest = prepare(module, workdir)
     t0 = time.monotonic()
     with open(dest / "mutation.log", "w") as log:
-        run = _run([sys.executable, "-m", "mutmut", "run", "--max-children", str(jobs)], dest, log)
-        if run.returncode != 0:
+        cmd = [sys.executable, "-m", "mutmut", "run", "--max-children", str(jobs)]
+        run = _run(cmd, dest, log, time_limit)
+        partial = run is None
+        if run is not None and run.returncode != 0:
             raise SystemExit(f"mutation: mutmut run failed for {module}; see {dest}/mutation.log")
         res = _run([sys.executable, "-m", "mutmut", "results", "--all", "true"], dest, log)
         statuses: dict[str, str] = {}
@@ -123,6 +179,7 @@ def mutate(module: str, workdir: Path, jobs: int) -> dict:
         "score": killed / (killed + alive) if killed + alive else None,
         "survivors": survivors,
         "seconds": round(time.monotonic() - t0, 1),
+        "partial": partial,
     }
 
 
@@ -132,20 +189,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workdir", type=Path, default=Path("/tmp/qpmpc-mutation"))
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--json", type=Path, help="write the results to this file")
+    ap.add_argument(
+        "--time-limit", type=float, help="stop each module after this many seconds (partial counts)"
+    )
     args = ap.parse_args(argv)
     out = []
     for module in args.modules or list(CORE_MODULES):
-        r = mutate(module, args.workdir, args.jobs)
+        r = mutate(module, args.workdir, args.jobs, args.time_limit)
         out.append(r)
         score = "n/a" if r["score"] is None else f"{100 * r['score']:.1f}%"
-        print(f"{module}: score {score} {r['counts']} ({r['seconds']} s)")
+        part = " PARTIAL" if r["partial"] else ""
+        print(f"{r['module']}: score {score}{part} {r['counts']} ({r['seconds']} s)", flush=True)
         for name, s in r["survivors"].items():
             print(
                 f"  {s['status']}: {name}\n"
                 + "\n".join("    " + ln for ln in s["diff"].split("\n"))
             )
-    if args.json:
-        args.json.write_text(json.dumps(out, indent=1))
+        if args.json:
+            args.json.write_text(json.dumps(out, indent=1))
     return 0
 
 
