@@ -184,3 +184,61 @@ def test_unreachable_terminal_rows_only_activate_the_slack():
         r = ctl.step(POSE0, 0.1 * k)
         assert _in_U(r.u, cfg)
         assert r.fallback or (r.slack_active and r.slack_max >= 1.0 - 1e-3)
+
+
+def test_safe_command_chain_uses_the_reference_twist_in_the_right_places():
+    """The chain of :class:`~qpmpc.mpc.fallback.SafeCommand` on a reference with ``v_r != w_r``:
+    the LQR law is ``lqr_command`` with the gain of *that* twist (the slow reference's speed
+    floored at 5 % of ``v_max``), saturated; the feedforward is the reference twist with NaN
+    entries as zero, saturated; a stored plan comes first while it lasts."""
+    from qpmpc.model.lqr import lqr_command, lqr_for_twist
+    from qpmpc.model.models import tracking_error
+    from qpmpc.mpc.fallback import SafeCommand
+    from qpmpc.mpc.plan import Plan
+
+    cfg = MPCConfig()
+    plan = Plan(cfg.horizon)
+    safe = SafeCommand(cfg, plan)
+    q = np.array([0.05, -0.03, 0.1])
+    for v_r, w_r in [(0.4, -0.2), (0.01, 0.3)]:  # the second below the floor 0.05 v_max
+        ref0 = np.array([0.1, 0.0, 0.05, v_r, w_r])
+        u, src = safe(1.0, q, ref0)
+        assert src == FallbackSource.LQR_LAW
+        K = lqr_for_twist(v_r, w_r, cfg.dt, cfg.Q, cfg.P, v_floor=0.05 * cfg.v_max).K
+        want = lqr_command(tracking_error(q, ref0), K, v_r, w_r)
+        want = np.array([np.clip(want[0], 0, cfg.v_max), np.clip(want[1], -cfg.w_max, cfg.w_max)])
+        np.testing.assert_allclose(u, want, rtol=0, atol=1e-12)
+    u, src = safe(1.0, None, np.array([0.0, 0.0, 0.0, np.nan, 0.3]))
+    assert src == FallbackSource.FEEDFORWARD
+    np.testing.assert_array_equal(u, [0.0, 0.3])
+    u, src = safe(1.0, None, np.array([0.0, 0.0, 0.0, 0.7, np.nan]))
+    np.testing.assert_array_equal(u, [cfg.v_max, 0.0])
+    u, src = safe(1.0, None, np.array([0.0, 0.0, 0.0, 0.2, -2.0]))
+    np.testing.assert_array_equal(u, [0.2, -cfg.w_max])
+    inputs = np.column_stack([np.linspace(0.1, 0.9, cfg.horizon), np.full(cfg.horizon, -0.4)])
+    plan.store(1.0, inputs, np.zeros((cfg.horizon + 1, 3)), warm=None)
+    u, src = safe(1.0 + 2 * cfg.dt, q, np.array([0.1, 0.0, 0.05, 0.4, -0.2]))
+    assert src == FallbackSource.SHIFTED
+    np.testing.assert_array_equal(u, [min(inputs[2, 0], cfg.v_max), -0.4])
+
+
+def test_plan_keeps_the_solution_and_follows_only_the_next_sample_with_a_warm_start():
+    from qpmpc.mpc.plan import Plan
+
+    N, dt = 4, 0.1
+    plan = Plan(N)
+    assert plan.terminal_state is None and not plan.follows(0.1, dt)
+    assert plan.input_at(0.1, dt) is None
+    u = np.arange(2.0 * N).reshape(N, 2)
+    x = np.arange(3.0 * (N + 1)).reshape(N + 1, 3)
+    plan.store(1.0, u, x, warm=("x", "y"))
+    np.testing.assert_array_equal(plan.states, x)
+    np.testing.assert_array_equal(plan.terminal_state, x[N])
+    assert plan.follows(1.1, dt) and not plan.follows(1.2, dt) and not plan.follows(1.0, dt)
+    np.testing.assert_array_equal(plan.input_at(1.2, dt), u[2])
+    assert plan.input_at(1.0 + N * dt, dt) is None  # the plan has run out
+    plan.drop_warm_start()
+    assert not plan.follows(1.1, dt)
+    np.testing.assert_array_equal(plan.input_at(1.1, dt), u[1])  # inputs outlive the warm start
+    plan.clear()
+    assert plan.t is None and np.all(np.isnan(plan.inputs)) and np.all(np.isnan(plan.states))

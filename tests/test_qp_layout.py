@@ -171,3 +171,29 @@ def test_problem_osqp_holds_matches_clarabel_after_ingredients_change():
     f = lambda z: 0.5 * z @ full @ z + qvec @ z  # noqa: E731
     assert f(sol.x) == pytest.approx(f(x), rel=1e-7, abs=1e-10)
     np.testing.assert_allclose(qp.inputs(sol.x), qp.inputs(x), atol=1e-4)
+
+
+def test_views_dimensions_and_the_lower_side_of_the_box():
+    """The variable views against a vector assembled by hand, the dimensions with a hard, a
+    soft and no terminal set, and the box violation below ``lo``."""
+    nx, nu = 3 * (N + 1), 2 * N
+    soft = QPLayout(N, DT, Q, R, n_terminal_rows=M, soft_terminal=True, terminal_penalty=50.0)
+    p, u, s = np.arange(nx) + 0.5, -np.arange(nu) - 0.25, np.arange(1.0, M + 1)
+    x = np.concatenate([p, u, 50.0 * s])  # the QP's slack variable is penalty * slack
+    np.testing.assert_array_equal(soft.states(x), p.reshape(N + 1, 3))
+    np.testing.assert_array_equal(soft.inputs(x), u.reshape(N, 2))
+    np.testing.assert_array_equal(soft.slacks(x), s)
+    assert (soft.n, soft.n_con, soft.ns) == (nx + nu + M, nx + nu + 2 * M, M)
+    hard = QPLayout(N, DT, Q, R, n_terminal_rows=M, soft_terminal=False)
+    assert (hard.n, hard.n_con, hard.ns, hard.soft) == (nx + nu, nx + nu + M, 0, False)
+    assert hard.slacks(np.zeros(hard.n)).size == 0
+    one = QPLayout(N, DT, Q, R, n_terminal_rows=1, soft_terminal=True)
+    assert (one.n, one.ns, one.soft) == (nx + nu + 1, 1, True)
+    assert hard.constraint_matrix(hard.Ax0).shape == (nx + nu + M, nx + nu)
+    none = QPLayout(N, DT, Q, R)
+    assert (none.n, none.n_con, none.ns, none.soft) == (nx + nu, nx + nu, 0, False)
+    assert (none.rows_dyn.start, none.rows_box.start) == (3, nx)
+    lo, hi = np.full((N, 2), -1.0), np.full((N, 2), 1.0)
+    du = np.zeros((N, 2))
+    du[3, 0] = -1.3
+    assert none.box_violation(du, lo, hi) == pytest.approx(0.3)

@@ -158,3 +158,77 @@ def test_from_twists_matches_stepping_the_unicycle_and_csv_roundtrip(tmp_path):
         SampledReference.from_twists(t, v[:-1], w)
     with pytest.raises(ReferenceDataError, match="non-decreasing"):
         SampledReference.from_twists(t[::-1], v, w)
+
+
+def test_horizon_follows_a_change_of_dt_alone_and_of_N_alone():
+    """The cached sample grid is keyed on both ``dt`` and ``N``: changing only one of them
+    gives the samples of the new grid (``at`` at ``t + i dt``)."""
+    ref = ConstantTwist(0.3, 0.4, (0.1, -0.2, 0.3))
+    for dt, N in [(0.1, 5), (0.2, 5), (0.2, 7), (0.1, 7), (0.1, 5)]:
+        got = ref.horizon(2.0, dt, N)
+        assert got.shape == (N + 1, 5)
+        np.testing.assert_array_equal(got, ref.at(2.0 + dt * np.arange(N + 1)))
+
+
+@pytest.mark.parametrize("v,w", [(0.3, 1.0), (0.2, -1.0), (0.25, 2.0)])
+def test_constant_twist_with_a_unit_turn_rate_is_an_arc(v, w):
+    """Turn rates of exactly +-1 rad/s (and 2) are arcs, not the straight-line branch: the
+    exact unicycle stepped from the start reproduces the samples."""
+    q = np.array([0.5, -1.0, 0.7])
+    ref = ConstantTwist(v, w, tuple(q))
+    for _ in range(30):
+        q = unicycle_step(q, [v, w], 0.1)
+    got = ref.at([3.0])[0]
+    np.testing.assert_allclose(got[:2], q[:2], atol=1e-12)
+    assert abs(math.remainder(got[2] - q[2], 2 * math.pi)) < 1e-12
+
+
+@pytest.mark.parametrize("center", [(1.5, 0.0), (0.0, -2.0), (1.0, 3.0)])
+@pytest.mark.parametrize("heading", [0.0, 1.0])
+def test_lemniscate_with_a_center_and_heading_is_the_moved_curve(center, heading):
+    """Any centre (one coordinate or both non-zero) and heading: the curve is the one about the
+    origin rotated by ``heading`` about its start and moved by ``center``; twists unchanged."""
+    base = Lemniscate(period=30.0, peak_speed=0.4)
+    moved = Lemniscate(period=30.0, peak_speed=0.4, center=center, heading=heading)
+    t = np.linspace(0.0, 30.0, 61)
+    a, b = base.at(t), moved.at(t)
+    c, s = math.cos(heading), math.sin(heading)
+    x0, y0 = a[0, 0], a[0, 1]
+    dx, dy = a[:, 0] - x0, a[:, 1] - y0
+    np.testing.assert_allclose(b[:, 0] - b[0, 0], c * dx - s * dy, atol=1e-12)
+    np.testing.assert_allclose(b[:, 1] - b[0, 1], s * dx + c * dy, atol=1e-12)
+    np.testing.assert_allclose(b[0, :2], np.add(a[0, :2], center), atol=1e-12)
+    np.testing.assert_allclose(
+        np.remainder(b[:, 2] - a[:, 2] - heading + 1, 2 * np.pi), 1, atol=1e-12
+    )
+    np.testing.assert_allclose(b[:, 3:], a[:, 3:], atol=1e-12)
+
+
+def test_piecewise_twist_and_from_twists_start_at_start_and_drive_the_exact_unicycle():
+    """``PiecewiseTwist`` (first twist extended before 0, last past the end) and
+    ``SampledReference.from_twists`` against the exact unicycle stepped from ``start``."""
+    from qpmpc import PiecewiseTwist
+
+    start = (0.5, -1.0, 0.3)
+    ref = PiecewiseTwist((1.0, 2.0), (0.2, 0.4), (0.1, -0.3), start=start)
+    got = ref.at([-0.5, 0.0, 0.5, 1.5, 3.0, 5.0])
+    want_twist = [(0.2, 0.1), (0.2, 0.1), (0.2, 0.1), (0.4, -0.3), (0.4, -0.3), (0.4, -0.3)]
+    np.testing.assert_array_equal(got[:, 3:5], want_twist)
+    np.testing.assert_allclose(got[1, :3], start, atol=1e-15)
+    q = unicycle_step(np.array(start), [0.2, 0.1], 1.0)
+    q = unicycle_step(q, [0.4, -0.3], 4.0)
+    np.testing.assert_allclose(got[5, :3], q, atol=1e-12)
+    q = unicycle_step(np.array(start), [0.2, 0.1], -0.5)
+    np.testing.assert_allclose(got[0, :3], q, atol=1e-12)
+    t = np.arange(0.0, 3.0 + 1e-9, 0.5)
+    v, w = np.where(t < 1.0, 0.2, 0.4), np.where(t < 1.0, 0.1, -0.3)
+    sref = SampledReference.from_twists(t, v, w, start=start)
+    np.testing.assert_allclose(sref.at([0.0])[0, :3], start, atol=1e-15)
+    # The profile from ``start`` is the one from the origin moved rigidly onto ``start``.
+    base = SampledReference.from_twists(t, v, w).at(t)
+    got = sref.at(t)
+    c, s = math.cos(start[2]), math.sin(start[2])
+    np.testing.assert_allclose(got[:, 0], start[0] + c * base[:, 0] - s * base[:, 1], atol=1e-14)
+    np.testing.assert_allclose(got[:, 1], start[1] + s * base[:, 0] + c * base[:, 1], atol=1e-14)
+    np.testing.assert_allclose(got[:, 2], start[2] + base[:, 2], atol=1e-14)
+    np.testing.assert_array_equal(got[:, 3:5], base[:, 3:5])

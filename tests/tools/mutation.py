@@ -52,7 +52,12 @@ CORE_MODULES: dict[str, list[str]] = {
         "test_step_fast_paths.py::test_stage_update_is_bitwise_the_composed_plain_functions",
         "test_step_fast_paths.py::test_fused_linearization_is_bitwise_discretize_reference_plus_stage_residual",
     ],
-    "model.references": ["test_references.py", "test_references_speed_paths.py"],
+    "model.references": [
+        "test_references.py",
+        "test_references_speed_paths.py",
+        "test_bad_input_csv.py",
+        "test_stage.py",  # PiecewiseTwist
+    ],
     "mpc.layout": ["test_qp_layout.py"],
     "mpc.qp": ["test_qp.py", "test_qp_layout.py"],
     "mpc.linearization": ["test_relinearize.py", "test_stage.py"],
@@ -70,7 +75,14 @@ CORE_MODULES: dict[str, list[str]] = {
     ],
     "terminal.certify": ["test_terminal_sets.py"],
     "terminal.verify_primitives": ["test_terminal_verify.py"],
-    "codegen.binding": ["test_codegen.py"],
+    # one compiled project per run; the soak of the same file is left out (8 s per mutant)
+    "codegen.binding": [
+        "test_codegen_faults.py::test_a_bad_pose_is_input_error_as_in_python_and_the_c_step_goes_on",
+        "test_codegen_faults.py::test_teleport_and_heading_jump_match_python_in_lockstep",
+        "test_codegen_faults.py::test_a_nan_in_the_reference_window_is_input_error_and_the_loop_goes_on",
+        "test_codegen_faults.py::test_one_iteration_solver_falls_back_like_python",
+        "test_codegen_faults.py::test_fixed_rate_loop_around_the_c_step_counts_every_outcome_and_never_dies",
+    ],
 }
 #: The flat names used before the subpackages, still accepted on the command line.
 ALIASES = {"models": "model.models", "discretization": "model.discretization"}
