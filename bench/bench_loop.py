@@ -26,23 +26,15 @@ import os
 import platform
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from qpmpc import MPCConfig, TrackingMPC, get_scenario
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the checkout, for bench.*
+from bench.machine import cpu_model  # noqa: E402
+from qpmpc import MPCConfig, TrackingMPC, get_scenario  # noqa: E402
 from qpmpc.plants.cascade import DynamicPlant
 from qpmpc.run.loop import FixedRateLoop, WallClock
-
-
-def _cpu() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def _stats(a: np.ndarray) -> tuple[float, float, float]:
@@ -101,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(
         f"# qpmpc wall-clock loop benchmark, {time.strftime('%Y-%m-%d %H:%M')}, "
-        f"{_cpu()}, {os.cpu_count()} CPUs, Linux {platform.release()}, "
+        f"{cpu_model()}, {os.cpu_count()} CPUs, Linux {platform.release()}, "
         f"Python {platform.python_version()}, load avg {os.getloadavg()[0]:.2f}"
     )
     print(f"# spin {args.spin_us:g} us, budget {args.budget_frac:g} T, MPC N=20 on circle")

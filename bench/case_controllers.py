@@ -16,19 +16,12 @@ import numpy as np
 from qpmpc import MPCConfig, TrackingMPC, get_scenario
 
 from .closed_loop import Run, interleave
+from .options import CONTROLLER_NAMES
 from .plain_osqp import PlainOSQPController
 from .stats import summary
 
 #: Every controller key of the JSON contract, in report order.
-CONTROLLERS = (
-    "mpc",
-    "mpc-default",
-    "mpc-previous",
-    "nmpc",
-    "plain-osqp",
-    "generated",
-    "generated-c",
-)
+CONTROLLERS = CONTROLLER_NAMES
 STAGES = ("reference", "linearize", "qp_update", "solve", "post", "total")
 
 

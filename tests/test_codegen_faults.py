@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fault_references import NaNWindow
 
 from qpmpc import (
     ConstantTwist,
@@ -20,7 +21,6 @@ from qpmpc import (
     FixedRateLoop,
     InputError,
     MPCConfig,
-    Reference,
     SolverStatus,
     TrackingMPC,
 )
@@ -38,27 +38,6 @@ ATOL = 1e-6
 
 def _in_U(u, cfg) -> bool:
     return bool(np.all(np.isfinite(u)) and 0.0 <= u[0] <= cfg.v_max and abs(u[1]) <= cfg.w_max)
-
-
-class NaNWindow(Reference):
-    """The circle reference with NaN samples for ``lo <= t < hi``."""
-
-    name = "nan-window"
-
-    def __init__(self, lo: float, hi: float) -> None:
-        self.lo, self.hi = lo, hi
-
-    def at(self, t):
-        out = REF.at(t)
-        t = np.atleast_1d(np.asarray(t, dtype=float))
-        out[(t >= self.lo) & (t < self.hi)] = np.nan
-        return out
-
-    def check_input_bounds(self, v_max, w_max, t_end=None, tol=1e-9):
-        return None
-
-    def _twist_samples(self, t_end):
-        return np.zeros(1), np.array([[0.3, 0.3]])
 
 
 @pytest.fixture(scope="module")
@@ -136,7 +115,7 @@ def test_teleport_and_heading_jump_match_python_in_lockstep(project):
 
 def test_a_nan_in_the_reference_window_is_input_error_and_the_loop_goes_on(project):
     cfg = project[0]
-    py, gen, _ = _pair(project, NaNWindow(3.0, 3.05))
+    py, gen, _ = _pair(project, NaNWindow(REF, 3.0, 3.05))
     q = REF.at([2.5])[0, :3]  # its window (2.5 .. 3.3 s) holds the NaN at 3.0 s
     with pytest.raises(InputError, match="reference is not finite") as e_py:
         py.step(q, 2.5)

@@ -9,6 +9,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from fault_references import NaNWindow
 
 from qpmpc import (
     ConstantTwist,
@@ -17,7 +18,6 @@ from qpmpc import (
     FixedRateLoop,
     InputError,
     MPCConfig,
-    Reference,
     SolverStatus,
     TrackingMPC,
 )
@@ -136,30 +136,9 @@ def test_fixed_rate_loop_counts_every_fault_by_kind_and_never_dies():
     assert names[36] == "ok"
 
 
-class NaNWindow(Reference):
-    """A constant-twist reference whose samples are NaN in a time window."""
-
-    name = "nan-window"
-
-    def __init__(self, lo: float, hi: float) -> None:
-        self.lo, self.hi = lo, hi
-
-    def at(self, t):
-        out = REF.at(t)
-        t = np.atleast_1d(np.asarray(t, dtype=float))
-        out[(t >= self.lo) & (t < self.hi)] = np.nan
-        return out
-
-    def check_input_bounds(self, v_max, w_max, t_end=None, tol=1e-9):
-        return None
-
-    def _twist_samples(self, t_end):
-        return np.zeros(1), np.array([[0.3, 0.3]])
-
-
 def test_a_reference_window_with_a_nan_is_bad_input_and_the_loop_goes_on():
     cfg = MPCConfig.from_terminal("none")
-    ctl = TrackingMPC(cfg, NaNWindow(3.0, 3.05))  # one sample inside the horizon of some steps
+    ctl = TrackingMPC(cfg, NaNWindow(REF, 3.0, 3.05))  # one sample inside the horizon of some steps
     with pytest.raises(InputError, match="reference is not finite"):
         ctl.step(REF.at([1.0])[0, :3], 1.0)
     res = FixedRateLoop(ctl).run(POSE0, steps=40)

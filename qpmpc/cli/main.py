@@ -14,7 +14,7 @@ import importlib
 import sys
 
 from ..core.errors import QpmpcError
-from .common import CLIError, Parser, Progress, float_arg, int_arg, pose_arg
+from .common import CLIError, Parser, Progress
 
 #: Built-in subcommand modules, in the order ``--help`` lists them.
 COMMANDS: list[str] = ["qpmpc.cli.scenarios", "qpmpc.cli.simulate"]
@@ -26,12 +26,6 @@ EXTRA_COMMANDS: list[str] = [
     "qpmpc.cli.sweep",
     "qpmpc.cli.bench",
 ]
-
-# Former private names, kept for modules written against them.
-_Parser = Parser
-_float = float_arg
-_int_pos = int_arg
-_pose = pose_arg
 
 
 def _register(sub, mod_name: str) -> None:

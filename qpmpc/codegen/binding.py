@@ -21,9 +21,10 @@ import numpy as np
 
 from ..core.config import MPCConfig
 from ..core.errors import InputError
-from ..core.result import FallbackReason, FallbackSource, SolverStatus, StepResult
+from ..core.result import FallbackReason, FallbackSource, StepResult
 from ..model.measurement import finite_pose_or_none, reference_at, validate_pose, validate_time
 from ..model.references import Reference
+from ..mpc.qp import osqp_outcome, osqp_status_name
 from .errors import CodegenError
 from .generate import GeneratedProject
 
@@ -39,12 +40,6 @@ REASONS = {
 }
 SOURCES = {1: FallbackSource.SHIFTED, 2: FallbackSource.LQR_LAW, 3: FallbackSource.FEEDFORWARD}
 TERMINAL = {0: "cost_only", 1: "certified_set", 2: "uncertified", 3: "outside_tables"}
-_OSQP_STATUS = {1: "solved", 2: "solved inaccurate", 7: "maximum iterations reached"}
-_SOLVER_STATUS = {
-    1: SolverStatus.SOLVED,
-    2: SolverStatus.SOLVED_INACCURATE,
-    7: SolverStatus.MAX_ITER,
-}
 _STAGES = ("reference", "linearize", "qp_update", "solve", "post", "total")
 
 
@@ -188,7 +183,7 @@ class GeneratedController:
         status_val = info.status_val
         res = StepResult(
             u=u,
-            status=_OSQP_STATUS.get(status_val, f"osqp status {status_val}"),
+            status=osqp_status_name(status_val),
             status_val=status_val,
             iterations=info.iterations,
             error=np.array(info.error[:]),
@@ -197,7 +192,7 @@ class GeneratedController:
             slack_max=info.slack_max,
             terminal_certified=info.terminal == 1 and cfg.terminal_cost == "lqr",
             terminal_imposed=bool(info.terminal_imposed) and cfg.terminal_cost == "lqr",
-            solver_status=_SOLVER_STATUS.get(status_val, SolverStatus.FAILED),
+            solver_status=osqp_outcome(status_val),
         )
         if info.fallback:
             res.fallback = True

@@ -48,8 +48,6 @@ def discretize_reference(
     if out is None:
         A = np.zeros(phi.shape + (3, 3))
         B = np.zeros(phi.shape + (3, 2))
-        A[..., 2, 2] = 1.0
-        B[..., 2, 1] = -dt
     else:
         A, B = out
     A[..., 0, 0] = c

@@ -19,24 +19,20 @@ from ..terminal.providers import TerminalIngredients, TerminalProvider, make_ter
 from .fallback import SafeCommand
 from .linearization import LinearizationSettings, LinearModel, ReferenceLinearization
 from .plan import Plan
-from .qp import OSQP_MAX_ITER, OSQP_SOLVED, OSQP_SOLVED_INACCURATE, QPSolution, TrackingQP
+from .qp import (
+    OSQP_MAX_ITER,
+    OSQP_SOLVED,
+    OSQP_SOLVED_INACCURATE,
+    QPSolution,
+    TrackingQP,
+    osqp_outcome,
+)
 from .relinearize import Relinearizer
 from .rescue import RescueSolver
 
-__all__ = ["TrackingMPC", "osqp_outcome"]
+__all__ = ["TrackingMPC"]
 
 _ns = time.perf_counter_ns
-
-_SOLVER_STATUS = {
-    OSQP_SOLVED: SolverStatus.SOLVED,
-    OSQP_SOLVED_INACCURATE: SolverStatus.SOLVED_INACCURATE,
-    OSQP_MAX_ITER: SolverStatus.MAX_ITER,
-}
-
-
-def osqp_outcome(status_val: int) -> SolverStatus:
-    """:class:`~qpmpc.core.result.SolverStatus` of an OSQP status code."""
-    return _SOLVER_STATUS.get(int(status_val), SolverStatus.FAILED)
 
 
 class TrackingMPC:

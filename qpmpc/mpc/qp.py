@@ -20,6 +20,7 @@ import osqp
 import scipy.sparse as sp
 
 from ..core.config import SolverSettings
+from ..core.result import SolverStatus
 from .layout import A_PATTERN, B_PATTERN, INFTY, QPLayout
 
 __all__ = [
@@ -38,6 +39,21 @@ _TINY = np.finfo(float).tiny  # smallest normal float64
 OSQP_SOLVED = osqp.SolverStatus.OSQP_SOLVED.value
 OSQP_SOLVED_INACCURATE = osqp.SolverStatus.OSQP_SOLVED_INACCURATE.value
 OSQP_MAX_ITER = osqp.SolverStatus.OSQP_MAX_ITER_REACHED.value
+_OUTCOMES = {
+    OSQP_SOLVED: ("solved", SolverStatus.SOLVED),
+    OSQP_SOLVED_INACCURATE: ("solved inaccurate", SolverStatus.SOLVED_INACCURATE),
+    OSQP_MAX_ITER: ("maximum iterations reached", SolverStatus.MAX_ITER),
+}
+
+
+def osqp_outcome(status_val: int) -> SolverStatus:
+    """:class:`~qpmpc.core.result.SolverStatus` of an OSQP status code."""
+    return _OUTCOMES.get(int(status_val), (None, SolverStatus.FAILED))[1]
+
+
+def osqp_status_name(status_val: int) -> str:
+    """OSQP's name of a status code (as ``info.status``), for the codes the gate knows."""
+    return _OUTCOMES.get(int(status_val), (f"osqp status {status_val}",))[0]
 
 
 @dataclass
