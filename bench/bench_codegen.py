@@ -13,6 +13,7 @@ Measured per reference (N, terminal preset as given; default N 20, certified ter
   and solve of every step, timed in C.
 
     python bench/bench_codegen.py [--horizon 20] [--terminal lqr] [--duration 60] [--json F]
+        [--linearization reference|previous]
 """
 
 from __future__ import annotations
@@ -167,20 +168,22 @@ def _both(wall, cpu) -> dict:
     return {"wall": _stats(wall), "cpu": _stats(cpu)}
 
 
-def run_one(name: str, horizon: int, terminal: str, duration: float, work: Path) -> dict:
+def run_one(
+    name: str, horizon: int, terminal: str, duration: float, work: Path, lin: str = "reference"
+) -> dict:
     ref, pose0 = REFERENCES[name]
     cfg = MPCConfig.from_terminal(terminal, horizon=horizon)
-    mpc = TrackingMPC(cfg, ref)
+    mpc = TrackingMPC(cfg, ref, linearization=lin)
     project = generate(mpc, work / name, prefix="bmpc", duration=duration)
     build(project, driver=True)
     steps = int(round(duration / cfg.dt))
     # The QP sequence the Python controller sends to OSQP (a separate, untimed run).
-    rec_ctl = TrackingMPC(cfg, ref)
+    rec_ctl = TrackingMPC(cfg, ref, linearization=lin)
     rec = _Recorder(rec_ctl.qp, work / f"{name}.qplog")
     _closed_loop(rec_ctl, pose0, steps, cfg.dt)
     rec.close()
     # Python step and the generated controller from Python, same closed loop.
-    py = _closed_loop(TrackingMPC(cfg, ref), pose0, steps, cfg.dt)
+    py = _closed_loop(TrackingMPC(cfg, ref, linearization=lin), pose0, steps, cfg.dt)
     g = _closed_loop(load(project, cfg, ref, timing=False), pose0, steps, cfg.dt)
     # The C step in C (closed loop in the driver).
     ref_bin = write_reference_bin(ref, cfg.dt, steps + horizon + 2, work / f"{name}.bin")
@@ -260,6 +263,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--horizon", type=int, default=20)
     ap.add_argument("--terminal", default="lqr")
+    ap.add_argument("--linearization", choices=("reference", "previous"), default="reference")
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--references", nargs="+", default=list(REFERENCES))
     ap.add_argument("--json")
@@ -271,14 +275,17 @@ def main() -> None:
         "load_average": os.getloadavg(),
         "horizon": a.horizon,
         "terminal": a.terminal,
+        "linearization": a.linearization,
         "flags": {"ours": list(CFLAGS), "osqp": list(OSQP_CFLAGS)},
         "references": {
-            n: run_one(n, a.horizon, a.terminal, a.duration, work) for n in a.references
+            n: run_one(n, a.horizon, a.terminal, a.duration, work, a.linearization)
+            for n in a.references
         },
         "osqp_call_path_python_step_us": call_path_ab(a.duration),
     }
     print(
-        f"generated C controller, N {a.horizon}, --terminal {a.terminal}, {res['machine']}, "
+        f"generated C controller, N {a.horizon}, --terminal {a.terminal}, --linearization "
+        f"{a.linearization}, {res['machine']}, "
         f"load {res['load_average'][0]:.1f}, {res['date']}"
     )
     print("p50 / p99 per step [us], wall clock | thread CPU time")

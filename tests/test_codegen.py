@@ -44,31 +44,36 @@ CASES = {
 }
 
 
-@pytest.fixture(
-    scope="module",
-    params=[(c, t) for c in CASES for t in ("lqr", "none")],
-    ids=lambda p: f"{p[0]}-{p[1]}",
+#: (case, terminal, linearization): both terminals around the reference on every case, RTI
+#: (``linearization="previous"``) with the default terminal on every case and with none once.
+BUILDS = (
+    [(c, t, "reference") for c in CASES for t in ("lqr", "none")]
+    + [(c, "lqr", "previous") for c in CASES]
+    + [("figure8", "none", "previous")]
 )
+
+
+@pytest.fixture(scope="module", params=BUILDS, ids=lambda p: "-".join(p).replace("-reference", ""))
 def built(request, tmp_path_factory):
-    case, term = request.param
+    case, term, lin = request.param
     make_ref, pose0 = CASES[case]
     ref = make_ref(tmp_path_factory)
     cfg = MPCConfig.from_terminal(term)
     # Terminal sets only for the twists of the run (built by generate); the test session's
     # terminal-set cache starts empty.
-    mpc = TrackingMPC(cfg, ref, prepare_terminal=False)
+    mpc = TrackingMPC(cfg, ref, prepare_terminal=False, linearization=lin)
     project = generate(
-        mpc, tmp_path_factory.mktemp(f"{case}_{term}"), prefix="tmpc", duration=DURATION
+        mpc, tmp_path_factory.mktemp(f"{case}_{term}_{lin}"), prefix="tmpc", duration=DURATION
     )
     build(project)
-    return case, term, cfg, ref, pose0, project
+    return case, term, lin, cfg, ref, pose0, project
 
 
 def test_generated_commands_equal_python_controller(built):
     """Whole closed-loop runs: same commands within 1e-6 (C follows the Python step's order of
     OSQP calls, so the runs agree to rounding), same fallbacks, same iterations."""
-    case, term, cfg, ref, pose0, project = built
-    ctl = TrackingMPC(cfg, ref, prepare_terminal=False)
+    case, term, lin, cfg, ref, pose0, project = built
+    ctl = TrackingMPC(cfg, ref, prepare_terminal=False, linearization=lin)
     py = simulate(ctl, pose0=pose0, duration=DURATION)
     gen = load(project, cfg, ref)
     c = simulate(gen, pose0=pose0, duration=DURATION)
@@ -83,9 +88,10 @@ def test_generated_commands_equal_python_controller(built):
     np.testing.assert_allclose(c2.command, py2.command, rtol=0, atol=1e-6)
 
 
-@pytest.mark.parametrize("built", [("circle", "lqr")], indirect=True, ids=["circle-lqr"])
+@pytest.mark.parametrize("built", [("circle", "lqr", "reference")], indirect=True,
+                         ids=["circle-lqr"])  # fmt: skip
 def test_generated_step_result_fields(built):
-    case, term, cfg, ref, pose0, project = built
+    case, term, lin, cfg, ref, pose0, project = built
     py, gen = TrackingMPC(cfg, ref, prepare_terminal=False), load(project, cfg, ref)
     a, b = py.step(pose0, 0.0), gen.step(pose0, 0.0)
     np.testing.assert_allclose(b.error, a.error, atol=1e-15)
@@ -102,12 +108,14 @@ def test_generated_step_result_fields(built):
     np.testing.assert_allclose(u, u_py, atol=1e-6)
 
 
-@pytest.fixture(scope="module")
-def sanitized(tmp_path_factory):
-    """The circle/lqr project's driver built with ASan + UBSan, and a plain one."""
+@pytest.fixture(scope="module", params=["reference", "previous"])
+def sanitized(request, tmp_path_factory):
+    """The circle/lqr project's driver built with ASan + UBSan, and a plain one (both
+    linearizations: RTI runs its cold start after every failed solve)."""
     ref = ConstantTwist(0.3, 0.3)
     cfg = MPCConfig.from_terminal("lqr")
-    project = generate(TrackingMPC(cfg, ref), tmp_path_factory.mktemp("san"), prefix="san")
+    mpc = TrackingMPC(cfg, ref, linearization=request.param)
+    project = generate(mpc, tmp_path_factory.mktemp("san"), prefix="san")
     flags = ("-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-g")
     exe = build(project, driver=True, extra_flags=flags, output=project.directory / "drv_san")
     plain = build(project, driver=True, output=project.directory / "drv_plain")
@@ -214,11 +222,12 @@ def test_generate_and_build_use_no_network_and_no_shell(small_mpc, tmp_path, mon
         assert not names & {"malloc", "calloc", "realloc", "free", "aligned_alloc"}
 
 
-@pytest.mark.parametrize("built", [("circle", "lqr")], indirect=True, ids=["circle-lqr"])
+@pytest.mark.parametrize("built", [("circle", "lqr", "reference")], indirect=True,
+                         ids=["circle-lqr"])  # fmt: skip
 def test_twist_outside_the_tables_gets_cost_only_ingredients(built):
     """A reference the tables were not generated for: the C controller says so, imposes no
     terminal rows, and still tracks within U."""
-    case, term, cfg, ref, pose0, project = built
+    case, term, lin, cfg, ref, pose0, project = built
     other = ConstantTwist(0.2, -0.4)
     gen = load(project, cfg, other)
     res = [gen.step((0.0, 0.0, 0.0), 0.0)]
@@ -258,15 +267,71 @@ def test_generated_makefile_builds_offline(small_mpc, tmp_path):
     [
         lambda: TrackingMPC(MPCConfig.from_terminal("paper"), ConstantTwist(0.3, 0.3)),
         lambda: TrackingMPC(
-            MPCConfig.from_terminal("none"), ConstantTwist(0.3, 0.3), linearization="previous"
+            MPCConfig.from_terminal("none"),
+            ConstantTwist(0.3, 0.3),
+            linearization="previous",
+            relinearization="zoh",
         ),
         lambda: TrackingMPC(
             MPCConfig.from_terminal("none", solver=SolverSettings(rescue="clarabel")),
             ConstantTwist(0.3, 0.3),
         ),
     ],
-    ids=["paper-region", "rti", "rescue"],
+    ids=["paper-region", "rti-zoh", "rescue"],
 )
 def test_unsupported_controller_options_refused(make, tmp_path):
     with pytest.raises(CodegenError, match="supported|supports|no C counterpart"):
         generate(make(), tmp_path, prefix="nope")
+
+
+def test_rti_is_generated_from_both_cli_commands(tmp_path, monkeypatch):
+    """``--linearization previous`` reaches the generator from ``codegen`` and from
+    ``simulate --controller generated``; the run equals the Python RTI controller's."""
+    import json
+
+    monkeypatch.setenv("QPMPC_CACHE_DIR", str(tmp_path / "cache"))
+    out = tmp_path / "c"
+    assert cli_main(["codegen", "--scenario", "circle", "--linearization", "previous",
+                     "--horizon", "8", "--out", str(out), "--prefix", "rti"]) == 0  # fmt: skip
+    manifest = json.loads((out / "qpmpc_codegen.json").read_text())
+    assert manifest["linearization"] == "previous" and manifest["horizon"] == 8
+    assert "#define RTI_LIN_PREVIOUS 1" in (out / "rti_data.h").read_text()
+    runs = {}
+    for ctl in ("generated", "mpc"):
+        path = tmp_path / f"{ctl}.json"
+        args = ["simulate", "--scenario", "circle", "--controller", ctl, "--duration", "3",
+                "--linearization", "previous", "--no-progress", "--json", str(path)]  # fmt: skip
+        assert cli_main(args) == 0
+        runs[ctl] = json.loads(path.read_text())
+    assert runs["generated"]["controller"] == "generated"
+    np.testing.assert_allclose(
+        runs["generated"]["command"], runs["mpc"]["command"], rtol=0, atol=1e-6
+    )
+
+
+def test_readme_c_example_compiles_against_a_generated_project(tmp_path):
+    """The README's C snippet (a robot program calling the generated step) compiles as written
+    against ``qpmpc codegen ... --prefix robot``'s header (warnings are errors)."""
+    import re
+    from pathlib import Path
+
+    from qpmpc.codegen.build import compiler
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    (block,) = re.findall(r"```c\n(.*?)```", readme, flags=re.S)
+    assert "--prefix robot" in readme
+    project = generate(
+        TrackingMPC(MPCConfig.from_terminal("none", horizon=5), ConstantTwist(0.3, 0.3)),
+        tmp_path / "robot_c", prefix="robot",
+    )  # fmt: skip
+    head = [ln for ln in block.splitlines() if ln.startswith("#include")]
+    body = [ln for ln in block.splitlines() if not ln.startswith("#include")]
+    src = "\n".join(
+        [*head, "int main(void) {", "double t = 0.0, pose[3] = {0.0, 0.0, 0.0};", *body,
+         "return 0;", "}", ""]
+    )  # fmt: skip
+    (tmp_path / "robot_main.c").write_text(src)
+    cmd = [compiler(), "-std=c99", "-Wall", "-Wextra", "-Werror", "-fsyntax-only",
+           "-I", str(project.directory), str(tmp_path / "robot_main.c")]  # fmt: skip
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-2000:]

@@ -190,6 +190,54 @@ def test_fixed_rate_loop_around_the_c_step_counts_every_outcome_and_never_dies(p
     assert np.all(np.isfinite(out.command))
 
 
+# ---------------------------------------------------------------- RTI in C under faults
+@pytest.fixture(scope="module", params=[1, 3], ids=["rti", "rti-sqp3"])
+def rti_project(request, tmp_path_factory):
+    """Circle, certified set, N = 8, ``linearization="previous"`` with 1 or 3 QPs per step."""
+    cfg = MPCConfig.from_terminal("lqr", horizon=8)
+    kw = dict(linearization="previous", sqp_iterations=request.param)
+    mpc = TrackingMPC(cfg, REF, prepare_terminal=False, **kw)
+    proj = generate(mpc, tmp_path_factory.mktemp("rti"), prefix="rti", duration=20.0)
+    build(proj)
+    return cfg, proj, kw
+
+
+def test_rti_in_c_follows_python_through_failures_gaps_and_jumps(rti_project):
+    """Lockstep with the Python RTI controller over every path of the RTI step: warm steps
+    around the shifted plan, failed solves (capped at one iteration) and the cold start with
+    SQP iterations after them, a skipped sample (bad pose: the plan is two samples old), a 2 m
+    teleport. Same commands, outcomes and OSQP iterations every step; every command in U."""
+    cfg, proj, kw = rti_project
+    py, gen = TrackingMPC(cfg, REF, prepare_terminal=False, **kw), load(proj, cfg, REF)
+    dt = cfg.dt
+    q = np.array(POSE0, dtype=float)
+    kinds = set()
+    for k in range(130):
+        cap = 1 if 20 <= k < 24 else 4000
+        py.set_max_iter(cap)
+        gen.set_max_iter(cap)
+        if k == 60:
+            q = q + np.array([2.0, 0.0, 0.0])
+        if k == 45:
+            for ctl in (py, gen):
+                with pytest.raises(InputError):
+                    ctl.step((np.nan, 0.0, 0.0), k * dt)
+            continue
+        a, b = py.step(q, k * dt), gen.step(q, k * dt)
+        _same_outcome(a, b)
+        assert b.iterations == a.iterations and b.status_val == a.status_val
+        assert _in_U(b.u, cfg)
+        if not a.fallback:
+            assert b.cost == pytest.approx(a.cost, rel=1e-6, abs=1e-9)
+        kinds.add(a.fallback_reason)
+        if k == 60:
+            jumped = np.hypot(*a.error[:2])
+        v, w = b.u
+        q = q + dt * np.array([v * np.cos(q[2]), v * np.sin(q[2]), w])
+    assert FallbackReason.SOLVER_STATUS in kinds and None in kinds
+    assert np.hypot(*a.error[:2]) < 0.5 * jumped  # recovering from the teleport
+
+
 # ---------------------------------------------------------------- soak of the C step
 _SOAK = Path(__file__).resolve().parents[1] / "bench" / "soak.py"
 SOAK_STEPS = 50_000

@@ -22,8 +22,9 @@ def add_parser(subparsers):
     p.add_argument("--w-max", type=float_arg("--w-max"))
     p.add_argument("--duration", type=float_arg("--duration"),
                    help="run length [s] whose sample-time twists the tables cover")  # fmt: skip
-    p.add_argument("--linearization", choices=("reference",), default="reference",
-                   help="only 'reference' is generated")  # fmt: skip
+    p.add_argument("--linearization", choices=("reference", "previous"), default="reference",
+                   help="where the MPC linearizes: the reference, or RTI around the shifted "
+                   "previous plan")  # fmt: skip
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--prefix", default="qpmpc", help="C identifier prefixed to every symbol")
     p.add_argument("--build", action="store_true", help="also compile (shared library, driver)")
@@ -63,7 +64,7 @@ def run(args) -> int:
     if args.duration is not None:
         duration = args.duration
     check_run_size(duration, cfg.dt, cfg.horizon)
-    mpc = TrackingMPC(cfg, reference)
+    mpc = TrackingMPC(cfg, reference, linearization=args.linearization)
     project = generate(mpc, args.out, prefix=args.prefix, duration=duration)
     print(f"generated {project.directory} (prefix {project.prefix}, digest {project.digest[:12]})")
     if args.build:

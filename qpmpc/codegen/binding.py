@@ -49,6 +49,7 @@ class CInfo(ctypes.Structure):
     _fields_ = [
         ("status_val", ctypes.c_int),
         ("iterations", ctypes.c_int),
+        ("qp_solves", ctypes.c_int),
         ("fallback", ctypes.c_int),
         ("fallback_reason", ctypes.c_int),
         ("fallback_source", ctypes.c_int),

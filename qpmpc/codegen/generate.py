@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..model.models import SERIES_BELOW
+from ..mpc.linearization import TWIST_REUSE_TOL
 from ..mpc.qp import TrackingQP
 from . import tables
 from .errors import CodegenError
@@ -106,10 +108,12 @@ def _check_controller(mpc) -> None:
 
     if not isinstance(mpc, TrackingMPC):
         raise CodegenError(f"need a TrackingMPC, got {type(mpc).__name__}")
-    if mpc.linearization != "reference" or mpc.sqp_iterations != 1:
+    st = mpc.settings
+    if st.relinearization != "exact" and (st.linearization == "previous" or st.sqp_iterations > 1):
         raise CodegenError(
-            "the generated controller supports linearization='reference' with one QP per step "
-            f"only (got {mpc.linearization!r}, sqp_iterations={mpc.sqp_iterations})"
+            "the generated controller supports relinearization='exact' only (the ZOH of the "
+            f"frozen linearization needs a matrix exponential), got "
+            f"{mpc.settings.relinearization!r}"
         )
     if getattr(mpc.config.solver, "rescue", None):
         raise CodegenError(
@@ -185,10 +189,6 @@ def _data_tables(mpc, qp: TrackingQP, duration: float | None) -> dict:
     twists = tables.twist_grid(mpc, duration)
     term = mpc.terminal
     mode = {"none": 0 if cfg.terminal_cost == "paper" else 1, "lqr": 2}[cfg.terminal_set]
-    try:
-        from ..mpc.linearization import TWIST_REUSE_TOL
-    except ImportError:  # pragma: no cover - older controller: always re-discretize
-        TWIST_REUSE_TOL = 0.0
     fl = tables.lqr_table(mpc.safe.lqr, tables.sample_time_twists(mpc, duration), "K")
     term_lqr = getattr(term, "_fallback", None) or getattr(term, "_lqr", None)
     if term_lqr is None:
@@ -217,6 +217,10 @@ def _data_tables(mpc, qp: TrackingQP, duration: float | None) -> dict:
         "ACCEPT_MAX_ITER": int(bool(s.accept_max_iter)),
         "WARM_START": int(bool(s.warm_start)),
         "TWIST_REUSE_TOL": _num(TWIST_REUSE_TOL) if TWIST_REUSE_TOL > 0 else "0.0",
+        "SERIES_BELOW": _num(SERIES_BELOW),
+        "LIN_PREVIOUS": int(mpc.settings.linearization == "previous"),
+        "SQP_ITERATIONS": int(mpc.settings.sqp_iterations),
+        "COLD_START_ITERATIONS": int(mpc.settings.cold_start_iterations),
         "TERM_MODE": mode,
         "TERM_COST_LQR": int(cfg.terminal_cost == "lqr"),
         "DARE_RES": _num(dare.resolution),
@@ -338,8 +342,9 @@ def generate(
     Parameters
     ----------
     mpc : TrackingMPC
-        A configured controller (``linearization="reference"``, terminal set ``"lqr"`` or
-        ``"none"``). Only its configuration, reference and terminal tables are used; its OSQP
+        A configured controller: either linearization (``"previous"``, RTI, and extra SQP
+        iterations with ``relinearization="exact"``), terminal set ``"lqr"`` or ``"none"``.
+        Only its configuration, settings, reference and terminal tables are used; its OSQP
         solver is set up afresh (same state as a new controller's).
     out : path
         Output directory (created; must be writable).
@@ -393,7 +398,9 @@ def generate(
         "prefix": prefix, "horizon": lay.N, "dt": cfg.dt, "n_var": lay.n, "n_con": lay.n_con,
         "nnz_A": int(lay.Ax0.size), "nnz_hess": int(lay.hess_x0.size),
         "terminal_rows": lay.m, "osqp_parameters": "matrices", "v_max": cfg.v_max,
-        "w_max": cfg.w_max, **tab_info,
+        "w_max": cfg.w_max, "linearization": mpc.settings.linearization,
+        "sqp_iterations": mpc.settings.sqp_iterations,
+        "cold_start_iterations": mpc.settings.cold_start_iterations, **tab_info,
     }  # fmt: skip
     digest = _digest(path)
     manifest["digest"] = digest
