@@ -152,6 +152,9 @@ class TrackingQP:
         )
         self.direct = OSQPDirect(self.solver) if direct else None
         self._dirty_A = self._dirty_hess = self._dirty_q = self._dirty_bounds = False
+        self._warm_x = np.empty(lay.n)
+        self._warm_y = np.empty(lay.n_con)
+        self._warm_pending = False
 
     # Dimensions and offsets of the layout (read-only views kept for callers).
     N = property(lambda self: self.layout.N)
@@ -241,18 +244,30 @@ class TrackingQP:
         self.qvec[lay.ix_u : lay.ix_s] = 0.0 if q_du is None else q_du.reshape(-1)
         self._dirty_q = True
 
+    def warm_start(self, x: np.ndarray, y: np.ndarray) -> None:
+        """Start the next :meth:`solve` from primal ``x (n,)`` and dual ``y (n_con,)`` (copied).
+
+        Handed to OSQP in :meth:`solve` *after* the data updates: OSQP scales a warm start with
+        its current data scaling and forms ``z = A x`` with its current ``A``, and a matrix
+        update rescales the data but not the iterates, so a warm start given before it starts
+        ADMM from a slightly wrong point (at the exact optimum: 25-30 iterations instead of 5).
+        """
+        self._warm_x[...] = x
+        self._warm_y[...] = y
+        self._warm_pending = True
+
     def warm_start_shifted(self, x: np.ndarray, y: np.ndarray) -> None:
-        """Warm start from a previous solution shifted one stage forward."""
-        xs, ys = x[self.layout.shift_x], y[self.layout.shift_y]
+        """:meth:`warm_start` from a previous solution ``x (n,)``, ``y (n_con,)`` shifted one
+        stage forward."""
+        xs, ys = self._warm_x, self._warm_y
+        np.take(x, self.layout.shift_x, out=xs)
+        np.take(y, self.layout.shift_y, out=ys)
         # Subnormals to zero: ADMM iterates decaying towards zero (slacks fixed at 0, inactive
         # multipliers) otherwise reach the subnormal range, where arithmetic is many times
         # slower. The generated C does the same.
         xs[np.abs(xs) < _TINY] = 0.0
         ys[np.abs(ys) < _TINY] = 0.0
-        if self.direct is not None:
-            self.direct.warm_start(xs, ys)
-        else:
-            self.solver.warm_start(x=xs, y=ys)
+        self._warm_pending = True
 
     def set_max_iter(self, max_iter: int) -> None:
         """OSQP's iteration cap (a positive int)."""
@@ -260,9 +275,12 @@ class TrackingQP:
 
     # ------------------------------------------------------------------ solve
     def solve(self) -> QPSolution:
-        """Push pending updates to OSQP and solve."""
+        """Push pending updates to OSQP, then the pending warm start, and solve."""
+        # Taken now: a warm start never outlives the solve it was meant for (even one that
+        # raises).
+        warm, self._warm_pending = self._warm_pending, False
         if self.direct is None:
-            return self._solve_wrapper()
+            return self._solve_wrapper(warm)
         d = self.direct
         if self._dirty_q or self._dirty_bounds:
             d.update_vectors(
@@ -275,9 +293,11 @@ class TrackingQP:
                 self.hess_x if self._dirty_hess else None, self.Ax if self._dirty_A else None
             )
         self._dirty_A = self._dirty_hess = self._dirty_bounds = self._dirty_q = False
+        if warm:
+            d.warm_start(self._warm_x, self._warm_y)
         return d.solve()
 
-    def _solve_wrapper(self) -> QPSolution:
+    def _solve_wrapper(self, warm: bool) -> QPSolution:
         kw = {}
         if self._dirty_bounds:
             kw["l"], kw["u"] = self.lower, self.upper
@@ -290,6 +310,8 @@ class TrackingQP:
         if kw:
             self.solver.update(**kw)
         self._dirty_A = self._dirty_hess = self._dirty_bounds = self._dirty_q = False
+        if warm:
+            self.solver.warm_start(x=self._warm_x, y=self._warm_y)
         res = self.solver.solve(raise_error=False)
         info = res.info
         return QPSolution(
