@@ -13,7 +13,7 @@ Measured per reference (N, terminal preset as given; default N 20, certified ter
   and solve of every step, timed in C.
 
     python bench/bench_codegen.py [--horizon 20] [--terminal lqr] [--duration 60] [--json F]
-        [--linearization reference|previous]
+        [--linearization reference|previous] [--osqp-parameters auto|matrices|vectors]
 """
 
 from __future__ import annotations
@@ -74,11 +74,13 @@ int main(int argc, char **argv) {
         if (flags & 8) { RD(x, @NV@); RD(y, @NC@); }
         t0 = clk(CLOCK_MONOTONIC);
         c0 = clk(CLOCK_THREAD_CPUTIME_ID);
-        if (flags & 8) osqp_warm_start(S, x, y); /* before the updates, as the controller */
         if (flags & 1) osqp_update_data_vec(S, q, l, u);
+#if OSQP_EMBEDDED_MODE != 1 /* "vectors": the solver holds the run's one model already */
         if (flags & 6) osqp_update_data_mat(S, (flags & 2) ? Px : OSQP_NULL, OSQP_NULL,
                                             (flags & 2) ? @NP@ : 0, (flags & 4) ? Ax : OSQP_NULL,
                                             OSQP_NULL, (flags & 4) ? @NA@ : 0);
+#endif
+        if (flags & 8) osqp_warm_start(S, x, y); /* after the updates, as the controller */
         osqp_solve(S);
         c_us[k] = clk(CLOCK_THREAD_CPUTIME_ID) - c0;
         t_us[k++] = clk(CLOCK_MONOTONIC) - t0;
@@ -169,12 +171,18 @@ def _both(wall, cpu) -> dict:
 
 
 def run_one(
-    name: str, horizon: int, terminal: str, duration: float, work: Path, lin: str = "reference"
+    name: str,
+    horizon: int,
+    terminal: str,
+    duration: float,
+    work: Path,
+    lin: str = "reference",
+    parameters: str = "auto",
 ) -> dict:
     ref, pose0 = REFERENCES[name]
     cfg = MPCConfig.from_terminal(terminal, horizon=horizon)
     mpc = TrackingMPC(cfg, ref, linearization=lin)
-    project = generate(mpc, work / name, prefix="bmpc", duration=duration)
+    project = generate(mpc, work / name, prefix="bmpc", duration=duration, parameters=parameters)
     build(project, driver=True)
     steps = int(round(duration / cfg.dt))
     # The QP sequence the Python controller sends to OSQP (a separate, untimed run).
@@ -212,6 +220,8 @@ def run_one(
     replay = dict(zip(out[::2], map(float, out[1::2]), strict=True))
     row = {
         "steps": steps,
+        "osqp_parameters": project.manifest["osqp_parameters"],
+        "library_bytes": project.library.stat().st_size,
         "python_step_us": _both(py["wall"], py["cpu"]),
         "binding_step_us": _both(g["wall"], g["cpu"]),
         "c_step_us": {
@@ -264,6 +274,7 @@ def main() -> None:
     ap.add_argument("--horizon", type=int, default=20)
     ap.add_argument("--terminal", default="lqr")
     ap.add_argument("--linearization", choices=("reference", "previous"), default="reference")
+    ap.add_argument("--osqp-parameters", choices=("auto", "matrices", "vectors"), default="auto")
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--references", nargs="+", default=list(REFERENCES))
     ap.add_argument("--json")
@@ -278,7 +289,9 @@ def main() -> None:
         "linearization": a.linearization,
         "flags": {"ours": list(CFLAGS), "osqp": list(OSQP_CFLAGS)},
         "references": {
-            n: run_one(n, a.horizon, a.terminal, a.duration, work, a.linearization)
+            n: run_one(
+                n, a.horizon, a.terminal, a.duration, work, a.linearization, a.osqp_parameters
+            )
             for n in a.references
         },
         "osqp_call_path_python_step_us": call_path_ab(a.duration),
@@ -290,7 +303,7 @@ def main() -> None:
     )
     print("p50 / p99 per step [us], wall clock | thread CPU time")
     for n, row in res["references"].items():
-        print(f"  {n}:")
+        print(f"  {n} (OSQP {row['osqp_parameters']}, library {row['library_bytes']} bytes):")
         for k in ("python_step_us", "binding_step_us", "c_step_us", "osqp_generated_us"):
             w, c = row[k]["wall"], row[k]["cpu"]
             wall = f"{w['p50']:8.1f} / {w['p99']:8.1f}"

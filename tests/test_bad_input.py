@@ -91,6 +91,8 @@ PLUGINS = {
             (["--dt", "Inf"], "--dt must be a finite number"),
             (["--duration", "NaN"], "--duration must be a finite number"),
             (["--horizon", "0"], "--horizon must be >= 1"),
+            (["--osqp-parameters", "vectors"], "'vectors' does not fit this controller: terminal"),
+            (["--osqp-parameters", "both"], "invalid choice: 'both'"),
         ],
     ),
     "bench": (

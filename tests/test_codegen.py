@@ -73,6 +73,9 @@ def test_generated_commands_equal_python_controller(built):
     """Whole closed-loop runs: same commands within 1e-6 (C follows the Python step's order of
     OSQP calls, so the runs agree to rounding), same fallbacks, same iterations."""
     case, term, lin, cfg, ref, pose0, project = built
+    # OSQP's "vectors" mode (fixed matrices) exactly where the matrices never change.
+    fixed = case == "circle" and term == "none" and lin == "reference"
+    assert project.manifest["osqp_parameters"] == ("vectors" if fixed else "matrices")
     ctl = TrackingMPC(cfg, ref, prepare_terminal=False, linearization=lin)
     py = simulate(ctl, pose0=pose0, duration=DURATION)
     gen = load(project, cfg, ref)
@@ -108,13 +111,19 @@ def test_generated_step_result_fields(built):
     np.testing.assert_allclose(u, u_py, atol=1e-6)
 
 
-@pytest.fixture(scope="module", params=["reference", "previous"])
+@pytest.fixture(
+    scope="module",
+    params=[("lqr", "reference"), ("lqr", "previous"), ("none", "reference")],
+    ids=["lqr", "lqr-rti", "none-vectors"],
+)
 def sanitized(request, tmp_path_factory):
-    """The circle/lqr project's driver built with ASan + UBSan, and a plain one (both
-    linearizations: RTI runs its cold start after every failed solve)."""
+    """The circle project's driver built with ASan + UBSan, and a plain one: certified set with
+    both linearizations (RTI runs its cold start after every failed solve), and no terminal
+    set (OSQP's "vectors" mode)."""
     ref = ConstantTwist(0.3, 0.3)
-    cfg = MPCConfig.from_terminal("lqr")
-    mpc = TrackingMPC(cfg, ref, linearization=request.param)
+    term, lin = request.param
+    cfg = MPCConfig.from_terminal(term)
+    mpc = TrackingMPC(cfg, ref, linearization=lin)
     project = generate(mpc, tmp_path_factory.mktemp("san"), prefix="san")
     flags = ("-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-g")
     exe = build(project, driver=True, extra_flags=flags, output=project.directory / "drv_san")
@@ -335,3 +344,54 @@ def test_readme_c_example_compiles_against_a_generated_project(tmp_path):
            "-I", str(project.directory), str(tmp_path / "robot_main.c")]  # fmt: skip
     res = subprocess.run(cmd, capture_output=True, text=True)
     assert res.returncode == 0, res.stderr[-2000:]
+
+
+@pytest.mark.parametrize("built", [("circle", "none", "reference")], indirect=True,
+                         ids=["circle-none"])  # fmt: skip
+def test_vectors_build_refuses_a_window_it_was_not_generated_for(built):
+    """The fixed-matrix ("vectors") controller on another twist: every step is refused with a
+    precise error (the binding) and a safe command in U (the C step's fallback), never a solve
+    of the wrong model; the fixed-rate loop counts it and goes on."""
+    from qpmpc import FixedRateLoop, InputError
+    from qpmpc.model.metrics import input_violation
+
+    case, term, lin, cfg, ref, pose0, project = built
+    other = ConstantTwist(0.2, -0.4)
+    gen = load(project, cfg, other)
+    with pytest.raises(InputError, match="not the one this controller was generated for"):
+        gen.step((0.0, 0.0, 0.0), 0.0)
+    res = FixedRateLoop(gen).run((0.0, 0.0, 0.0), steps=20)
+    assert res.events["bad_measurement"] == 20
+    assert input_violation(res.command, cfg.v_max, cfg.w_max) == 0.0
+    # On its own reference it solves again (the refused steps left its state alone).
+    again = load(project, cfg, ref)
+    assert not again.step(pose0, 0.0).fallback
+
+
+@pytest.mark.parametrize(
+    "make, why",
+    [
+        (lambda: TrackingMPC(MPCConfig.from_terminal("lqr"), ConstantTwist(0.3, 0.3)), "rows"),
+        (lambda: TrackingMPC(MPCConfig.from_terminal("none"), Lemniscate(30.0, 0.4)), "twist"),
+        (
+            lambda: TrackingMPC(
+                MPCConfig.from_terminal("none"), ConstantTwist(0.3, 0.3), linearization="previous"
+            ),
+            "every step",
+        ),
+        (
+            lambda: TrackingMPC(MPCConfig.from_terminal("lqr-cost"), ConstantTwist(0.3, 0.3)),
+            "terminal cost",
+        ),
+    ],
+    ids=["terminal-rows", "varying-twist", "rti", "dare-cost"],
+)
+def test_vectors_refused_where_the_matrices_change(make, why, tmp_path):
+    mpc = make()
+    with pytest.raises(CodegenError, match=f"'vectors' does not fit.*{why}"):
+        generate(mpc, tmp_path, prefix="vec", duration=5.0, parameters="vectors")
+    assert generate(mpc, tmp_path, prefix="vec", duration=5.0).manifest["osqp_parameters"] == (
+        "matrices"
+    )
+    with pytest.raises(CodegenError, match="parameters must be one of"):
+        generate(mpc, tmp_path, prefix="vec", parameters="both")

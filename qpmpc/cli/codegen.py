@@ -25,6 +25,9 @@ def add_parser(subparsers):
     p.add_argument("--linearization", choices=("reference", "previous"), default="reference",
                    help="where the MPC linearizes: the reference, or RTI around the shifted "
                    "previous plan")  # fmt: skip
+    p.add_argument("--osqp-parameters", choices=("auto", "matrices", "vectors"), default="auto",
+                   help="OSQP's embedded mode: 'vectors' (fixed matrices, no factorization code) "
+                   "fits a constant twist without terminal rows; auto picks")  # fmt: skip
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--prefix", default="qpmpc", help="C identifier prefixed to every symbol")
     p.add_argument("--build", action="store_true", help="also compile (shared library, driver)")
@@ -65,8 +68,13 @@ def run(args) -> int:
         duration = args.duration
     check_run_size(duration, cfg.dt, cfg.horizon)
     mpc = TrackingMPC(cfg, reference, linearization=args.linearization)
-    project = generate(mpc, args.out, prefix=args.prefix, duration=duration)
-    print(f"generated {project.directory} (prefix {project.prefix}, digest {project.digest[:12]})")
+    project = generate(
+        mpc, args.out, prefix=args.prefix, duration=duration, parameters=args.osqp_parameters
+    )
+    print(
+        f"generated {project.directory} (prefix {project.prefix}, OSQP "
+        f"{project.manifest['osqp_parameters']}, digest {project.digest[:12]})"
+    )
     if args.build:
         lib = build(project, driver=True)
         print(f"built {lib} and {project.driver}")

@@ -37,6 +37,7 @@ REASONS = {
     3: FallbackReason.INPUT_BOX,
     4: FallbackReason.BAD_INPUT,
     5: FallbackReason.BAD_INPUT,
+    6: FallbackReason.BAD_INPUT,
 }
 SOURCES = {1: FallbackSource.SHIFTED, 2: FallbackSource.LQR_LAW, 3: FallbackSource.FEEDFORWARD}
 TERMINAL = {0: "cost_only", 1: "certified_set", 2: "uncertified", 3: "outside_tables"}
@@ -180,6 +181,12 @@ class GeneratedController:
         info = self._info
         if info.fallback_reason == 5:
             raise InputError(f"reference is not finite at t={t:g} s")
+        if info.fallback_reason == 6:
+            raise InputError(
+                f"the reference's twist at t={t:g} s is not the one this controller was generated "
+                "for (OSQP 'vectors' build: fixed matrices; generate with "
+                "parameters='matrices' for a reference whose twist changes)"
+            )
         u = self._cmd.copy()
         status_val = info.status_val
         res = StepResult(

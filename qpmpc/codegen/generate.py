@@ -25,6 +25,7 @@ import numpy as np
 from ..model.models import SERIES_BELOW
 from ..mpc.linearization import TWIST_REUSE_TOL
 from ..mpc.qp import TrackingQP
+from . import parameters as osqp_parameters
 from . import tables
 from .errors import CodegenError
 
@@ -155,9 +156,15 @@ def _render(text: str, subs: dict[str, str]) -> str:
     return text
 
 
-def _data_files(mpc, qp: TrackingQP, prefix: str, duration: float | None) -> tuple[str, str, dict]:
-    """``(PREFIX_data.h, PREFIX_data.c, manifest part)``."""
+def _data_files(
+    mpc, qp: TrackingQP, prefix: str, duration: float | None, fixed=None
+) -> tuple[str, str, dict]:
+    """``(PREFIX_data.h, PREFIX_data.c, manifest part)``; ``fixed``: the model of a
+    ``"vectors"`` solver (:class:`~qpmpc.codegen.parameters.FixedModel`), else ``None``."""
     tab = _data_tables(mpc, qp, duration)
+    tab["defs"]["VECTORS"] = int(fixed is not None)
+    tab["held0"] = np.zeros((qp.N, 2)) if fixed is None else fixed.held
+    tab["Ax0"] = qp.Ax.copy()  # the layout's initial values, or the fixed model's
     mode, twists, fl, dare, cells = (tab[k] for k in ("mode", "twists", "fl", "dare", "cells"))
     header = _data_header(prefix, qp.layout, tab)
     source = _data_source(prefix, qp.layout, tab)
@@ -180,6 +187,7 @@ def _declarations(lay) -> list[tuple[str, str, int]]:
         ("double", "Ax0", lay.Ax0.size), ("double", "hess_x0", lay.hess_x0.size),
         ("double", "qvec0", lay.n), ("double", "lower0", lay.n_con),
         ("double", "upper0", lay.n_con), ("double", "R", 4), ("double", "pf_const", 6),
+        ("double", "held0", lay.N * 2),
     ]  # fmt: skip
 
 
@@ -278,7 +286,7 @@ def _data_source(prefix: str, lay, tab: dict) -> str:
          f'#include "{prefix}_data.h"', ""]  # fmt: skip
     arrays = {
         "idx_A": lay.idx_A, "idx_B": lay.idx_B, "idx_H": lay.idx_H, "idx_Pf": lay.idx_Pf,
-        "shift_x": lay.shift_x, "shift_y": lay.shift_y, "Ax0": lay.Ax0,
+        "shift_x": lay.shift_x, "shift_y": lay.shift_y, "Ax0": tab["Ax0"], "held0": tab["held0"],
         "hess_x0": lay.hess_x0, "qvec0": lay.qvec0, "lower0": lay.lower0,
         "upper0": lay.upper0, "R": R, "pf_const": tables.hess_entries(0.5 * np.eye(3)),
     }  # fmt: skip
@@ -331,11 +339,37 @@ def _digest(directory: Path) -> str:
     return hsh.hexdigest()
 
 
+def _osqp_solver(mpc, path: Path, prefix: str, mode: str, fixed) -> TrackingQP:
+    """A fresh solver of the controller's QP (with the fixed model of a ``"vectors"`` build),
+    exported by OSQP's code generation into ``path``."""
+    cfg = mpc.config
+    qp = TrackingQP(
+        cfg.horizon, cfg.dt, cfg.Q, cfg.P, n_terminal_rows=mpc.terminal.n_rows,
+        soft_terminal=cfg.terminal_soft, terminal_penalty=cfg.terminal_penalty,
+        settings=cfg.solver,
+    )  # fmt: skip
+    if fixed is not None:
+        # The one model of the run goes into the solver (and its factorization) before export.
+        qp.set_dynamics(fixed.A, fixed.B)
+        qp.solver.update(Ax=qp.Ax)
+    try:
+        qp.solver.codegen(
+            str(path), parameters=mode, prefix=f"{prefix}_osqp_", force_rewrite=True,
+            compile=False, extension_name=None,
+        )  # fmt: skip
+    except (AssertionError, OSError) as exc:
+        raise CodegenError(f"OSQP code generation failed: {exc}") from None
+    for stale in ("emosqp.c", "Makefile"):
+        (path / stale).unlink(missing_ok=True)
+    return qp
+
+
 def generate(
     mpc,
     out: str | os.PathLike,
     prefix: str = "qpmpc",
     duration: float | None = None,
+    parameters: str = "auto",
 ) -> GeneratedProject:
     """Write the C project of the controller ``mpc`` into ``out``.
 
@@ -354,6 +388,13 @@ def generate(
         Run length [s]: tabulate the twists met at the sample times and horizon ends of a run
         of that length from ``t = 0``; without it, the reference's twist samples (its span or
         one period). Twists outside the tables get cost-only terminal ingredients.
+    parameters : {"auto", "matrices", "vectors"}
+        OSQP's embedded mode (:mod:`qpmpc.codegen.parameters`): ``"vectors"`` (no matrix
+        updates, no factorization code) where the QP's matrices never change over the run
+        (constant twist, no terminal rows, linearized around the reference), else
+        ``"matrices"``; ``"auto"`` picks. A ``"vectors"`` controller refuses a reference window
+        whose held twists differ from those it was generated for (fallback, reason
+        ``MODEL_CHANGED``).
 
     Returns
     -------
@@ -361,24 +402,12 @@ def generate(
     """
     prefix = check_prefix(prefix)
     _check_controller(mpc)
+    mode, fixed = osqp_parameters.choose(mpc, duration, parameters)
     path = check_output_dir(out)
     cfg = mpc.config
-    qp = TrackingQP(
-        cfg.horizon, cfg.dt, cfg.Q, cfg.P, n_terminal_rows=mpc.terminal.n_rows,
-        soft_terminal=cfg.terminal_soft, terminal_penalty=cfg.terminal_penalty,
-        settings=cfg.solver,
-    )  # fmt: skip
+    qp = _osqp_solver(mpc, path, prefix, mode, fixed)
     lay = qp.layout
-    try:
-        qp.solver.codegen(
-            str(path), parameters="matrices", prefix=f"{prefix}_osqp_", force_rewrite=True,
-            compile=False, extension_name=None,
-        )  # fmt: skip
-    except (AssertionError, OSError) as exc:
-        raise CodegenError(f"OSQP code generation failed: {exc}") from None
-    for stale in ("emosqp.c", "Makefile"):
-        (path / stale).unlink(missing_ok=True)
-    data_h, data_c, tab_info = _data_files(mpc, qp, prefix, duration)
+    data_h, data_c, tab_info = _data_files(mpc, qp, prefix, duration, fixed)
     subs = {
         "prefix": prefix, "PREFIX": prefix.upper(), "N": str(lay.N), "NVAR": str(lay.n),
         "NCON": str(lay.n_con), "NNZA": str(lay.Ax0.size), "NNZP": str(lay.hess_x0.size),
@@ -397,7 +426,7 @@ def generate(
     manifest = {
         "prefix": prefix, "horizon": lay.N, "dt": cfg.dt, "n_var": lay.n, "n_con": lay.n_con,
         "nnz_A": int(lay.Ax0.size), "nnz_hess": int(lay.hess_x0.size),
-        "terminal_rows": lay.m, "osqp_parameters": "matrices", "v_max": cfg.v_max,
+        "terminal_rows": lay.m, "osqp_parameters": mode, "v_max": cfg.v_max,
         "w_max": cfg.w_max, "linearization": mpc.settings.linearization,
         "sqp_iterations": mpc.settings.sqp_iterations,
         "cold_start_iterations": mpc.settings.cold_start_iterations, **tab_info,
