@@ -190,6 +190,81 @@ def test_fixed_rate_loop_around_the_c_step_counts_every_outcome_and_never_dies(p
     assert np.all(np.isfinite(out.command))
 
 
+# ---------------------------------------------------------------- the binding's own checks
+def test_every_reported_field_of_the_c_step_equals_python_in_a_closed_loop(project):
+    """Status, iterations, slack, terminal flags, cost, error and plan of every step (the
+    certified set gets imposed in this run) are those of the Python step."""
+    py, gen, cfg = _pair(project)
+    q = np.array(POSE0, dtype=float)
+    imposed = 0
+    for k in range(60):
+        a, b = py.step(q, k * cfg.dt), gen.step(q, k * cfg.dt)
+        _same_outcome(a, b)
+        assert (b.status, b.status_val, b.solver_status) == (
+            a.status,
+            a.status_val,
+            a.solver_status,
+        )
+        assert b.iterations == a.iterations
+        assert b.terminal_certified is a.terminal_certified
+        assert b.terminal_imposed is a.terminal_imposed
+        assert b.terminal == ("certified_set" if a.terminal_certified else "uncertified")
+        assert b.slack_active is a.slack_active
+        assert b.slack_max == pytest.approx(a.slack_max, abs=1e-9)
+        assert b.cost == pytest.approx(a.cost, rel=1e-6, abs=1e-9)
+        np.testing.assert_allclose(b.error, a.error, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(b.predicted_inputs, a.predicted_inputs, rtol=0, atol=ATOL)
+        np.testing.assert_allclose(b.predicted_states, a.predicted_states, rtol=0, atol=ATOL)
+        imposed += a.terminal_imposed
+        v, w = b.u
+        q = q + cfg.dt * np.array([v * np.cos(q[2]), v * np.sin(q[2]), w])
+    assert imposed > 0
+
+
+@pytest.mark.parametrize("bad", [0, -3, 2.0, "abc", None, True])
+def test_set_max_iter_refuses_what_the_python_controller_refuses(project, bad):
+    py, gen, _ = _pair(project)
+    with pytest.raises(InputError) as e_py:
+        py.set_max_iter(bad)
+    with pytest.raises(InputError) as e_gen:
+        gen.set_max_iter(bad)
+    assert str(e_gen.value) == str(e_py.value)
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [np.zeros(2), np.zeros((1, 3)), np.zeros(4), np.array(["a", "b", "c"])],
+    ids=["short", "2-d", "long", "text"],
+)
+def test_a_malformed_array_pose_is_refused_as_in_python(project, bad):
+    py, gen, _ = _pair(project)
+    with pytest.raises(InputError) as e_py:
+        py.step(bad, 0.0)
+    with pytest.raises(InputError) as e_gen:
+        gen.step(bad, 0.0)
+    assert str(e_gen.value) == str(e_py.value)
+
+
+def test_fallback_command_without_a_pose_is_python_s(project):
+    py, gen, _ = _pair(project)
+    for t in (0.0, 1.3):
+        (u_py, s_py), (u_c, s_c) = py.fallback_command(t), gen.fallback_command(t)
+        assert s_c == s_py == FallbackSource.FEEDFORWARD
+        np.testing.assert_allclose(u_c, u_py, rtol=0, atol=1e-15)
+
+
+def test_a_library_that_is_missing_or_of_another_config_is_refused(project, tmp_path):
+    from qpmpc.codegen import CodegenError
+
+    cfg, proj = project
+    other = MPCConfig.from_terminal("lqr", horizon=cfg.horizon + 1)
+    with pytest.raises(CodegenError, match=r"does not match the config \(N 8 vs 9"):
+        load(proj, other, REF)
+    unbuilt = generate(TrackingMPC(cfg, REF, prepare_terminal=False), tmp_path, prefix="nb")
+    with pytest.raises(CodegenError, match="not built"):
+        load(unbuilt, cfg, REF)
+
+
 # ---------------------------------------------------------------- RTI in C under faults
 @pytest.fixture(scope="module", params=[1, 3], ids=["rti", "rti-sqp3"])
 def rti_project(request, tmp_path_factory):

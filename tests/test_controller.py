@@ -1,6 +1,7 @@
 """TrackingMPC and the law baselines: commands in U, gating and fallback, bad input."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from qpmpc import (
     PaperTerminalLaw,
     ReferenceDataError,
     SolverSettings,
+    SolverStatus,
     TrackingMPC,
     saturate,
 )
@@ -148,3 +150,102 @@ def test_paper_terminal_law_formula():
 def test_saturate_handles_nan_and_bounds():
     np.testing.assert_array_equal(saturate(np.array([np.nan, 5.0]), 0.5, 1.0), [0.0, 1.0])
     np.testing.assert_array_equal(saturate(np.array([-1.0, -5.0]), 0.5, 1.0), [0.0, -1.0])
+
+
+@pytest.mark.parametrize(
+    "bad,message",
+    [
+        (0, "max_iter must be an integer >= 1, got 0"),
+        (-3, "max_iter must be an integer >= 1, got -3"),
+        (2.0, "max_iter must be an integer, got 2.0"),
+        (True, "max_iter must be an integer, got True"),
+        ("10", "max_iter must be an integer, got '10'"),
+    ],
+)
+def test_set_max_iter_refuses_what_is_not_a_positive_integer(bad, message):
+    ctl = TrackingMPC(MPCConfig(), ConstantTwist(0.3, 0.3))
+    with pytest.raises(InputError, match="^" + re.escape(message) + "$"):
+        ctl.set_max_iter(bad)
+    assert not ctl.step((-0.2, 0.0, 0.0), 0.0).fallback  # the cap was left as it was
+
+
+def test_set_max_iter_caps_the_iterations_of_the_next_solves():
+    ctl = TrackingMPC(MPCConfig(), ConstantTwist(0.3, 0.3))
+    ctl.set_max_iter(np.int64(3))  # numpy integers are integers
+    res = ctl.step((-0.2, 0.1, 0.0), 0.0)  # a cold start needs ~35 iterations
+    assert res.iterations == 3 and res.fallback and res.solver_status == SolverStatus.MAX_ITER
+    ctl.set_max_iter(1)
+    assert ctl.step((-0.2, 0.1, 0.0), 0.1).iterations == 1
+
+
+def test_constructor_type_errors_name_the_argument():
+    from qpmpc.mpc.linearization import LinearizationSettings
+
+    ref = ConstantTwist(0.3, 0.3)
+    with pytest.raises(TypeError, match=r"^config must be an MPCConfig, got dict$"):
+        TrackingMPC({"horizon": 3}, ref)
+    with pytest.raises(TypeError, match=r"^reference must be a qpmpc Reference, got tuple$"):
+        TrackingMPC(MPCConfig(), (0.3, 0.3))
+    with pytest.raises(TypeError, match=r"^settings must be a LinearizationSettings, got dict$"):
+        TrackingMPC(MPCConfig(), ref, settings={"linearization": "previous"})
+    st = LinearizationSettings("previous", 2, "zoh", 3)
+    ctl = TrackingMPC(MPCConfig(), ref, settings=st)
+    assert ctl.settings is st and ctl.linearization == "previous"
+    assert (ctl.sqp_iterations, ctl.cold_start_iterations) == (2, 3)
+
+
+def test_the_qp_gets_the_configured_terminal_softness_and_penalty():
+    for soft, penalty in ((False, 1e3), (True, 250.0)):
+        cfg = MPCConfig(terminal_soft=soft, terminal_penalty=penalty)
+        qp = TrackingMPC(cfg, ConstantTwist(0.3, 0.3)).qp
+        assert qp.soft is soft and qp.ns == (qp.m if soft else 0)
+        if soft:
+            assert qp.penalty == penalty
+
+
+def test_accepted_step_reports_the_solve_slacks_and_terminal_of_its_qp():
+    """The fields of an accepted step against what the QP holds and what the provider gives
+    for the horizon-end twist (here ``v_r != w_r``)."""
+    from qpmpc.mpc.qp import OSQP_SOLVED
+
+    ref = ConstantTwist(0.3, 0.1)
+    cfg = MPCConfig()
+    ctl = TrackingMPC(cfg, ref)
+    for k in range(3):
+        r = ctl.step((-0.05, 0.02, 0.03), 0.1 * k)
+    assert not r.fallback
+    assert r.status_val == OSQP_SOLVED and r.solver_status == SolverStatus.SOLVED
+    x = ctl.plan.warm[0]
+    slack = ctl.qp.slacks(x)
+    assert r.slack_max == float(slack.max()) and r.slack_max >= 0.0
+    tol = 10 * (cfg.solver.eps_abs + cfg.solver.eps_rel)
+    assert r.slack_active is (r.slack_max > tol) is False
+    # The terminal cost in the QP is the provider's for the reference twist (0.3, 0.1).
+    term = ctl.terminal.ingredients(0.3, 0.1, ctl.plan.terminal_state)
+    other = ctl.terminal.ingredients(0.1, 0.1, ctl.plan.terminal_state)
+    lay = ctl.qp.layout
+    np.testing.assert_array_equal(ctl.qp.hess_x[lay.idx_Pf], lay.terminal_cost_data(term.P_f))
+    assert not np.array_equal(term.P_f, other.P_f)
+    assert r.terminal_certified is True and r.terminal_imposed is True
+    # No terminal rows: nothing imposed, no slack.
+    none = TrackingMPC(MPCConfig.from_terminal("none"), ref)
+    r = none.step((-0.05, 0.02, 0.03), 0.0)
+    assert (r.terminal_imposed, r.slack_max, r.slack_active) == (False, 0.0, False)
+
+
+def test_an_active_slack_is_reported():
+    import dataclasses
+
+    pytest.importorskip("clarabel")
+    # OSQP does not finish slack-active QPs (docs/terminal.md): the rescue solver does.
+    cfg = MPCConfig(solver=SolverSettings(rescue="clarabel"))
+    ctl = TrackingMPC(cfg, ConstantTwist(0.3, 0.3))
+    term = ctl.terminal.ingredients(0.3, 0.3)
+    H, h = np.zeros_like(term.H), np.ones_like(term.h)
+    H[0, 0], h[0] = 1.0, -1.0  # xe <= -1 m: out of reach within one horizon (2 s)
+    row = dataclasses.replace(term, H=H, h=h, imposed=True)
+    ctl.terminal.ingredients = lambda v, w, hint=None: row
+    r = ctl.step((-0.2, 0.0, 0.0), 0.0)
+    x = ctl.plan.warm[0]
+    assert not r.fallback and r.slack_max == float(ctl.qp.slacks(x).max()) > 1e-3
+    assert r.slack_active is True

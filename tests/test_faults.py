@@ -221,3 +221,137 @@ def test_plan_keeps_the_solution_and_follows_only_the_next_sample_with_a_warm_st
     np.testing.assert_array_equal(plan.input_at(1.1, dt), u[1])  # inputs outlive the warm start
     plan.clear()
     assert plan.t is None and np.all(np.isnan(plan.inputs)) and np.all(np.isnan(plan.states))
+
+
+@pytest.mark.parametrize("when", ["first step", "set imposed"])
+@pytest.mark.parametrize("kind", ["raise", "capped"])
+def test_a_rejected_step_reports_its_own_solve_error_and_terminal_state(kind, when):
+    """The fields of a rejected step: the solve's outcome (none when the solver raised), the
+    measured error of this step, the terminal ingredients of this step (as an identical
+    controller that solves normally reports them), and the fallback command of this sample."""
+    from qpmpc.model.models import tracking_error, unicycle_step
+    from qpmpc.mpc.qp import OSQP_MAX_ITER
+
+    ref = ConstantTwist(0.3, 0.1)  # v_r != w_r, and the reference moves between samples
+    cfg = MPCConfig()
+    # Closed loop from a start off the reference (the exact unicycle, deterministic).
+    poses, probe = [np.array([-0.05, 0.03, 0.04])], TrackingMPC(cfg, ref)
+    imposed = []
+    for k in range(40):
+        r = probe.step(poses[-1], 0.1 * k)
+        imposed.append(r.terminal_imposed)
+        poses.append(unicycle_step(poses[-1], r.u, cfg.dt))
+    at = 0 if when == "first step" else imposed.index(True)  # the first step with the rows
+    twin, ctl = TrackingMPC(cfg, ref), TrackingMPC(cfg, ref)
+    if kind == "raise":
+        ctl.qp.solve = FaultySolver(ctl.qp, {at: "raise"})
+    for k in range(at + 1):
+        t, pose = 0.1 * k, poses[k]
+        if kind == "capped" and k == at:
+            ctl.set_max_iter(1)
+        want, got = twin.step(pose, t), ctl.step(pose, t)
+        if k < at:
+            assert not got.fallback
+            np.testing.assert_array_equal(got.u, want.u)
+            prev = got
+    assert not want.fallback and got.fallback
+    if kind == "raise":
+        assert got.fallback_reason == FallbackReason.SOLVER_ERROR
+        assert (got.status, got.status_val, got.iterations) == ("solver error", 0, 0)
+        assert got.solver_status == SolverStatus.FAILED
+    else:
+        assert got.fallback_reason == FallbackReason.SOLVER_STATUS
+        assert got.status == "maximum iterations reached"
+        assert (got.status_val, got.iterations) == (OSQP_MAX_ITER, 1)
+        assert got.solver_status == SolverStatus.MAX_ITER
+    np.testing.assert_array_equal(got.error, want.error)
+    np.testing.assert_allclose(got.error, tracking_error(pose, ref.at([t])[0]), atol=1e-15)
+    assert got.terminal_certified is want.terminal_certified is True
+    assert got.terminal_imposed is want.terminal_imposed is (at > 0)
+    if at == 0:  # no plan: the LQR law on this sample's error (= a fresh controller's fallback)
+        u, src = TrackingMPC(cfg, ref).fallback_command(t, pose)
+        assert got.fallback_source == src == FallbackSource.LQR_LAW
+        np.testing.assert_array_equal(got.u, u)
+    else:
+        assert got.fallback_source == FallbackSource.SHIFTED
+        np.testing.assert_array_equal(got.u, prev.predicted_inputs[1])
+
+
+def _fake_status(ctl, status_val, primal_residual):
+    """``qp.solve`` returning the real solution with a given OSQP status and residual."""
+    real = ctl.qp.solve
+
+    def solve():
+        sol = real()
+        return dataclasses.replace(sol, status_val=status_val, primal_residual=primal_residual)
+
+    ctl.qp.solve = solve
+
+
+@pytest.mark.parametrize(
+    "status_val,residual_in_eps,accept_inaccurate,accept_max_iter,usable",
+    [
+        (2, 0.0, False, False, False),  # solved inaccurate: refused by default
+        (2, 0.0, True, False, True),  # ... accepted when asked
+        (2, 0.0, False, True, False),  # ... not by accept_max_iter
+        (7, 0.0, False, False, False),  # max_iter: refused by default
+        (7, 10.0, False, True, True),  # ... accepted with a residual <= 10 eps_abs (edge)
+        (7, 10.5, False, True, False),  # ... not above it
+        (7, 0.0, True, False, False),  # ... not by accept_inaccurate
+        (3, 0.0, True, True, False),  # any other status: never
+    ],
+)
+def test_the_gate_accepts_inaccurate_and_capped_solves_only_as_configured(
+    status_val, residual_in_eps, accept_inaccurate, accept_max_iter, usable
+):
+    from qpmpc import SolverSettings
+
+    s = SolverSettings(accept_inaccurate=accept_inaccurate, accept_max_iter=accept_max_iter)
+    ctl = TrackingMPC(MPCConfig(solver=s), REF)
+    _fake_status(ctl, status_val, residual_in_eps * s.eps_abs)
+    r = ctl.step(POSE0, 0.0)
+    assert r.fallback is (not usable)
+    assert r.status_val == status_val
+    if not usable:
+        assert r.fallback_reason == FallbackReason.SOLVER_STATUS
+
+
+def _counted(solve, calls):
+    sol = solve()
+    calls.append(sol.iterations)  # as returned (the step may add to the last one later)
+    return sol
+
+
+def test_sqp_iterations_solve_that_often_and_report_the_iterations_of_all():
+    calls = []
+    ctl = TrackingMPC(MPCConfig(), REF, sqp_iterations=2)
+    real = ctl.qp.solve
+    ctl.qp.solve = lambda: _counted(real, calls)
+    r = ctl.step(POSE0, 0.0)
+    assert not r.fallback and len(calls) == 2  # one QP solve per SQP iteration
+    assert r.iterations == sum(calls)
+    # With more iterations allowed, SQP stops once the iterate no longer moves (from a pose
+    # near the reference: well before 12 solves).
+    calls.clear()
+    ctl = TrackingMPC(MPCConfig(), REF, sqp_iterations=12)
+    real = ctl.qp.solve
+    ctl.qp.solve = lambda: _counted(real, calls)
+    r = ctl.step(POSE0, 0.0)
+    assert not r.fallback and 2 <= len(calls) < 12
+    assert r.iterations == sum(calls)
+
+
+def test_a_fault_inside_the_sqp_iterations_falls_back_with_its_reason():
+    ctl = TrackingMPC(MPCConfig(), REF, sqp_iterations=3)
+    ctl.qp.solve = FaultySolver(ctl.qp, {1: "nan"})  # the second QP of the first step
+    r = ctl.step(POSE0, 0.0)
+    assert r.fallback and r.fallback_reason == FallbackReason.NON_FINITE
+    assert r.fallback_source == FallbackSource.LQR_LAW and _in_U(r.u, MPCConfig())
+
+
+def test_a_rejected_step_without_terminal_rows_reports_none_imposed():
+    cfg = MPCConfig.from_terminal("none")
+    ctl = TrackingMPC(cfg, REF)
+    ctl.qp.solve = FaultySolver(ctl.qp, {0: "raise"})
+    r = ctl.step(POSE0, 0.0)
+    assert r.fallback and r.terminal_imposed is False and r.terminal_certified is False

@@ -1,6 +1,8 @@
 """Re-linearization (RTI / SQP) of the tracking problem: closed-form Jacobians of the exact
 sampled-data error map, the QP data built from them, and the SQP fixed point = NMPC optimum."""
 
+import re
+
 import numpy as np
 import pytest
 import scipy.integrate
@@ -336,19 +338,20 @@ def test_reported_cost_is_the_quadratic_model_of_J():
 
 
 @pytest.mark.parametrize(
-    "kw",
+    "kw,message",
     [
-        {"linearization": "around-reference"},
-        {"linearization": None},
-        {"sqp_iterations": 0},
-        {"sqp_iterations": 1.5},
-        {"sqp_iterations": True},
-        {"cold_start_iterations": 0},
-        {"relinearization": "rk4"},
+        ({"linearization": "around-reference"}, "linearization must be one of reference, previous"),
+        ({"linearization": None}, "linearization must be one of reference, previous, got None"),
+        ({"sqp_iterations": 0}, "sqp_iterations must be an integer >= 1, got 0"),
+        ({"sqp_iterations": 1.5}, "sqp_iterations must be an integer, got 1.5"),
+        ({"sqp_iterations": True}, "sqp_iterations must be an integer, got True"),
+        ({"cold_start_iterations": 0}, "cold_start_iterations must be an integer >= 1, got 0"),
+        ({"relinearization": "rk4"}, "relinearization must be one of exact, zoh, got 'rk4'"),
     ],
 )
-def test_bad_relinearization_options_raise_config_error(kw):
-    with pytest.raises(ConfigError):
+def test_bad_relinearization_options_raise_config_error(kw, message):
+    # The message names the option (the one the caller has to fix).
+    with pytest.raises(ConfigError, match="^" + re.escape(message)):
         TrackingMPC(MPCConfig(), ConstantTwist(0.3, 0.3), **kw)
 
 

@@ -76,3 +76,37 @@ def test_codegen_refuses_a_horizon_too_large(tmp_path, capsys):
         == 2
     )
     assert "--horizon" in capsys.readouterr().err
+
+
+def _capped_with_rescue(rescue_solve=None):
+    sc = get_scenario("circle")
+    ctl = TrackingMPC(MPCConfig(**sc.config, solver=SolverSettings(rescue="clarabel")),
+                      sc.reference())  # fmt: skip
+    ctl.set_max_iter(1)  # OSQP gives up (max_iter): the rescue is asked
+    if rescue_solve is not None:
+        ctl.rescue.solve = rescue_solve
+    return ctl, np.array(sc.pose0)
+
+
+def test_a_rescued_step_reports_osqps_iterations_and_outcome():
+    ctl, pose = _capped_with_rescue()
+    r = ctl.step(pose, 0.0)
+    assert not r.fallback and r.iterations == 1  # OSQP's count, not the rescue's
+    assert r.status == "solved (rescue: clarabel)"
+
+
+@pytest.mark.parametrize("fault", ["none", "raises", "unusable"])
+def test_a_failed_rescue_keeps_osqps_outcome_and_falls_back(fault):
+    def rescue_solve(qp):
+        if fault == "raises":
+            raise RuntimeError("rescue crashed")
+        if fault == "unusable":
+            sol = qp.solve()
+            sol.x = np.full_like(sol.x, np.nan)
+            return sol
+        return None
+
+    ctl, pose = _capped_with_rescue(rescue_solve)
+    r = ctl.step(pose, 0.0)
+    assert r.fallback and r.fallback_reason == "solver_status"  # OSQP's reason
+    assert r.status == "maximum iterations reached" and r.iterations == 1

@@ -190,3 +190,24 @@ def test_held_twists_project_both_bounds_and_the_plain_functions_fill_out():
         np.testing.assert_allclose(
             res[k], pose_of(np.linalg.solve(arc(v, w, DT), hom(motion[k]))), atol=1e-15
         )
+
+
+def test_reused_dynamics_still_get_the_residual_of_the_new_motion():
+    """Two windows whose held twists are the same after projection onto ``U`` (both drive
+    backwards: ``v`` clipped to 0) but whose motions differ: ``A, B`` are reused, the affine
+    term must be the new window's residual, not the previous one's."""
+    N = 4
+    lin = ReferenceLinearization(N, DT, np.diag([0.2, 0.2]))
+    stage = StageData(N, DT, 0.5, 1.0)
+    k = np.arange(N + 1.0)
+    models = []
+    for back in (0.01, 0.03):  # metres per sample, backwards along x
+        ref = np.column_stack([-back * k, 0 * k, 0 * k, 0.1 + 0 * k, 0 * k])
+        stage.update(ref)
+        np.testing.assert_array_equal(stage.held, 0.0)
+        mdl = lin.linearize(stage)
+        np.testing.assert_allclose(mdl.c, stage_residual(stage.motion, stage.held, DT),
+                                   rtol=0.0, atol=1e-15)  # fmt: skip
+        np.testing.assert_allclose(mdl.c[:, 0], -back, rtol=1e-12)  # the robot frame's xe
+        models.append((mdl.dynamics_changed, mdl.c.copy()))
+    assert models[0][0] and not models[1][0]  # second window: A, B reused

@@ -101,3 +101,117 @@ def test_a_loosened_construction_tolerance_is_caught(monkeypatch):
     assert cs is not None  # the construction is fooled
     rep = verify_polytope(cs.H, cs.h, cs.K, cs.P_f, 0.3, 0.3, samples=3000, horizon_s=0.1)
     assert not rep.certified and rep.one_step["left_set"] > 0, rep.one_step
+
+
+def test_rk4_map_wraps_the_heading_into_minus_pi_pi():
+    """The heading is linear in time (exact) and returned in ``(-pi, pi]``: ``-pi`` itself is
+    reported as ``+pi``, values past ``+-pi`` come back by one turn."""
+    th0 = np.array([np.pi, -np.pi, 3.1, -3.0, 0.5, np.pi - 0.01])
+    p = np.column_stack([np.zeros(6), np.zeros(6), th0])
+    u = np.column_stack([np.full(6, 0.3), np.array([0.3, 0.3, -0.5, 1.5, 0.3, 0.0])])
+    w_r = 0.3
+    got = error_flow(p, u, 0.3, w_r, 0.1)[:, 2]
+    raw = th0 + (w_r - u[:, 1]) * 0.1  # pi, -pi, 3.18, -3.12, 0.5, pi + 0.02
+    want = np.array([np.pi, np.pi, raw[2] - 2 * np.pi, raw[3], 0.5, raw[5] - 2 * np.pi])
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-15)
+    assert np.all((got > -np.pi) & (got <= np.pi))
+
+
+def test_rk4_map_takes_one_substep_when_dt_is_at_most_max_step():
+    """``ceil(dt / max_step)`` substeps: at ``dt = max_step`` exactly one classical RK4 step of
+    the error ODE, written out here."""
+    p, u = _random_states(20, seed=4)
+    v_r, w_r, h = 0.3, -0.4, 0.01
+    got = error_flow(p, u, v_r, w_r, h, max_step=h)
+    for i in range(20):
+        v, w = u[i]
+
+        def f(t, z, th0=p[i, 2], v=v, w=w):
+            th = th0 + (w_r - w) * t
+            return np.array([w * z[1] - v + v_r * np.cos(th), -w * z[0] + v_r * np.sin(th)])
+
+        z = p[i, :2]
+        k1 = f(0.0, z)
+        k2 = f(h / 2, z + h / 2 * k1)
+        k3 = f(h / 2, z + h / 2 * k2)
+        k4 = f(h, z + h * k3)
+        np.testing.assert_allclose(got[i, :2], z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), atol=1e-16)
+    # Two substeps differ (RK4's local error ~ h^5): the test above can tell them apart.
+    two = error_flow(p, u, v_r, w_r, h, max_step=h / 2)
+    assert np.abs(two - got).max() > 1e-15
+
+
+def test_membership_of_batches_with_its_relative_tolerance():
+    from qpmpc.terminal.verify_primitives import MEMBER_RTOL, contains
+
+    rng = np.random.default_rng(5)
+    H = rng.normal(size=(7, 3))
+    h = rng.uniform(0.5, 2.0, 7)
+    p = rng.uniform(-1.5, 1.5, (2, 40, 3))  # a batch of batches: shape (..., 3)
+    got = contains(p, H, h)
+    assert got.shape == (2, 40)
+    want = np.array([[all(H @ x <= h + MEMBER_RTOL * h.max()) for x in row] for row in p])
+    np.testing.assert_array_equal(got, want)
+    assert 0.1 < want.mean() < 0.9
+    # On the tolerance edge (relative to max|h|): 0.5 tol past a face is in, 2 tol is out.
+    Hb = np.vstack([np.eye(3), -np.eye(3)])
+    hb = np.array([1.0, 2.0, 4.0, 1.0, 2.0, 4.0])  # max|h| = 4: tol 4e-9
+    for frac, inside in ((0.5, True), (2.0, False)):
+        q = np.array([1.0 + frac * MEMBER_RTOL * 4.0, 0.0, 0.0])
+        assert bool(contains(q, Hb, hb)) is inside
+        assert bool(contains(-q, Hb, hb)) is inside
+    assert MEMBER_RTOL == 1e-9
+
+
+def _rotation(seed):
+    q, _ = np.linalg.qr(np.random.default_rng(seed).normal(size=(3, 3)))
+    return q
+
+
+def test_vertices_of_a_simplex_and_of_scaled_octahedra():
+    """A tetrahedron has exactly four vertices (the fewest allowed); an octahedron's six
+    vertices each solve four triples of rows, merged at any scale (1e-3 to 1e4)."""
+    simplex = np.array([[-1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0], [1.0, 1.0, 1.0]])
+    V = polytope_vertices(simplex, np.array([0.0, 0.0, 0.0, 1.0]))
+    key = lambda A: np.array(sorted(map(tuple, np.round(A, 7))))  # noqa: E731
+    np.testing.assert_allclose(key(V), key(np.vstack([np.zeros(3), np.eye(3)])), atol=1e-12)
+    R = _rotation(6)
+    signs = np.array(list(itertools.product([-1.0, 1.0], repeat=3)))
+    for scale in (1e-3, 1.0, 1e4):
+        H = signs @ R.T  # faces of the octahedron |R' p|_1 <= scale
+        V = polytope_vertices(H, np.full(8, scale))
+        want = scale * np.vstack([np.eye(3), -np.eye(3)]) @ R.T
+        assert len(V) == 6, (scale, len(V))
+        np.testing.assert_allclose(key(V / scale), key(want / scale), atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "H,h",
+    [
+        (np.eye(3), np.ones(3)),  # one vertex, unbounded
+        (np.vstack([np.eye(3), -np.eye(3)[:1]]), np.ones(4)),  # two vertices, a slab
+    ],
+)
+def test_vertices_of_an_unbounded_polytope_are_refused(H, h):
+    msg = r"^the polytope has fewer than four vertices \(degenerate or unbounded\)$"
+    with pytest.raises(ValueError, match=msg):
+        polytope_vertices(H, h)
+
+
+def test_sampling_of_a_box_beyond_the_unit_cube():
+    """The samplers use the bounding box of ``V`` itself (here [-3, 3]^3, h = 3): uniform
+    interior moments, boundary points on the boundary, every face hit equally."""
+    V = 3.0 * np.array(list(itertools.product([-1.0, 1.0], repeat=3)))
+    H = np.vstack([np.eye(3), -np.eye(3)])
+    h = np.full(6, 3.0)
+    rng = np.random.default_rng(7)
+    X = sample_interior_rejection(H, h, V, 20_000, rng)
+    assert len(X) == 20_000 and np.all(np.abs(X) <= 3)
+    # sd of the mean sqrt(3 / 20000) ~ 0.012, of the variance ~ 0.05: bounds ~4 sd.
+    np.testing.assert_allclose(X.mean(axis=0), 0.0, atol=0.05)
+    np.testing.assert_allclose(X.var(axis=0), 3.0, atol=0.2)
+    B = sample_boundary_radial(H, h, V, 6000, rng)
+    np.testing.assert_allclose(np.abs(B).max(axis=1), 3.0, rtol=1e-12)
+    idx = np.argmax(np.abs(B), axis=1)
+    face = idx * 2 + (B[np.arange(len(B)), idx] > 0)
+    np.testing.assert_allclose(np.bincount(face, minlength=6) / len(B), 1 / 6, atol=0.02)

@@ -22,6 +22,7 @@ import numpy as np
 from ..core.config import MPCConfig
 from ..core.errors import InputError
 from ..core.result import FallbackReason, FallbackSource, StepResult
+from ..core.validation import integer
 from ..model.measurement import finite_pose_or_none, reference_at, validate_pose, validate_time
 from ..model.references import Reference
 from ..mpc.qp import osqp_outcome, osqp_status_name
@@ -164,9 +165,8 @@ class GeneratedController:
 
     def set_max_iter(self, max_iter: int) -> None:
         """OSQP's iteration cap (an integer >= 1)."""
-        if isinstance(max_iter, bool) or int(max_iter) != max_iter or max_iter < 1:
-            raise InputError(f"max_iter must be an integer >= 1, got {max_iter!r}")
-        self._c_max_iter(self._work, int(max_iter))
+        n = integer("max_iter", max_iter, minimum=1, error=InputError)  # as TrackingMPC
+        self._c_max_iter(self._work, n)
 
     def step(self, pose, t: float) -> StepResult:
         """Command for ``pose (3,)`` = (x [m], y [m], theta [rad]) at ``t`` [s] (see

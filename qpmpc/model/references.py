@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import ReferenceDataError
+from ..core.validation import finite_array, finite_number
 from .models import arc_displacement, unicycle_step
 
 CSV_COLUMNS = ("t", "x", "y", "theta", "v", "omega")
@@ -127,6 +128,16 @@ class ConstantTwist(Reference):
         return np.zeros(1), np.array([[self.v, self.w]])
 
 
+def _number(name: str, value) -> float:
+    """``value`` as a float (not necessarily finite), or :class:`ReferenceDataError`."""
+    if isinstance(value, (bool, np.bool_)):
+        raise ReferenceDataError(f"{name} must be a number, got {value!r}")
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ReferenceDataError(f"{name} must be a number, got {value!r}") from None
+
+
 @dataclass(frozen=True)
 class Lemniscate(Reference):
     """Gerono lemniscate (figure-eight) ``x = a sin(phi)``, ``y = a sin(phi) cos(phi)``.
@@ -143,12 +154,16 @@ class Lemniscate(Reference):
     name: str = "lemniscate"
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.period) and self.period > 0):
-            raise ReferenceDataError(f"lemniscate period must be > 0 s, got {self.period!r}")
-        if not (math.isfinite(self.peak_speed) and self.peak_speed > 0):
-            raise ReferenceDataError(
-                f"lemniscate peak_speed must be > 0 m/s, got {self.peak_speed!r}"
-            )
+        for name, unit in (("period", "s"), ("peak_speed", "m/s")):
+            raw = getattr(self, name)
+            v = _number(f"lemniscate {name}", raw)
+            if not (math.isfinite(v) and v > 0):
+                raise ReferenceDataError(f"lemniscate {name} must be > 0 {unit}, got {raw!r}")
+            object.__setattr__(self, name, v)
+        center = finite_array("lemniscate center", self.center, (2,), error=ReferenceDataError)
+        object.__setattr__(self, "center", (float(center[0]), float(center[1])))
+        heading = finite_number("lemniscate heading", self.heading, error=ReferenceDataError)
+        object.__setattr__(self, "heading", heading)
 
     @property
     def amplitude(self) -> float:

@@ -57,11 +57,23 @@ CORE_MODULES: dict[str, list[str]] = {
         "test_references_speed_paths.py",
         "test_bad_input_csv.py",
         "test_stage.py",  # PiecewiseTwist
+        "test_bad_input_validation.py",  # the constructors' own checks
     ],
     "mpc.layout": ["test_qp_layout.py"],
-    "mpc.qp": ["test_qp.py", "test_qp_layout.py"],
-    "mpc.linearization": ["test_relinearize.py", "test_stage.py"],
-    "mpc.controller": ["test_controller.py", "test_step_fast_paths.py"],
+    "mpc.qp": ["test_qp.py", "test_qp_layout.py", "test_qp_warm_start.py"],
+    "mpc.linearization": [
+        "test_relinearize.py",
+        "test_stage.py",
+        # the fused A, B, c and the cost terms against the plain functions, bit for bit
+        "test_step_fast_paths.py::test_fused_linearization_is_bitwise_discretize_reference_plus_stage_residual",
+    ],
+    "mpc.controller": [
+        "test_controller.py",
+        "test_step_fast_paths.py",
+        "test_faults.py",  # the gate and the rejected step
+        "test_relinearize.py",  # the RTI ("previous") and SQP paths
+        "test_rescue.py",  # the rescue solver path
+    ],
     "mpc.fallback": [
         "test_faults.py",
         "test_controller.py::test_fallback_command_without_a_valid_pose_is_feedforward",
@@ -73,7 +85,13 @@ CORE_MODULES: dict[str, list[str]] = {
         "test_controller.py::test_fallback_command_without_a_valid_pose_is_feedforward",
         "test_controller.py::test_reset_forgets_plan",
     ],
-    "terminal.certify": ["test_terminal_sets.py"],
+    "terminal.certify": [
+        # the checks against hand-written ones; the construction that calls them (a fresh set
+        # per session: the test cache lives in a temporary directory)
+        "test_terminal_certify.py",
+        "test_terminal_lqr.py",
+        "test_terminal_verify.py::test_a_loosened_construction_tolerance_is_caught",
+    ],
     "terminal.verify_primitives": ["test_terminal_verify.py"],
     # one compiled project per run; the soak of the same file is left out (8 s per mutant)
     "codegen.binding": [
