@@ -94,9 +94,21 @@ def test_generated_commands_equal_python_controller(built):
 @pytest.mark.parametrize("built", [("circle", "lqr", "reference")], indirect=True,
                          ids=["circle-lqr"])  # fmt: skip
 def test_generated_step_result_fields(built):
+    import time
+
     case, term, lin, cfg, ref, pose0, project = built
     py, gen = TrackingMPC(cfg, ref, prepare_terminal=False), load(project, cfg, ref)
-    a, b = py.step(pose0, 0.0), gen.step(pose0, 0.0)
+    assert gen.project is project and gen.timing
+    a = py.step(pose0, 0.0)
+    t0 = time.perf_counter_ns()
+    b = gen.step(pose0, 0.0)
+    wall_us = (time.perf_counter_ns() - t0) * 1e-3
+    # The C stages are measured (timing on) and add up to the C total, which the whole call
+    # from Python (measured around it here too) contains.
+    tm = b.timings_us
+    c_stages = [tm[k] for k in ("reference", "linearize", "qp_update", "solve", "post")]
+    assert tm["solve"] > 0 and tm["c_total"] == pytest.approx(sum(c_stages), rel=1e-9)
+    assert 0 < tm["c_total"] < tm["total"] <= wall_us  # the call holds the C step and more
     np.testing.assert_allclose(b.error, a.error, atol=1e-15)
     np.testing.assert_allclose(b.predicted_states, a.predicted_states, atol=1e-6)
     np.testing.assert_allclose(b.predicted_inputs, a.predicted_inputs, atol=1e-6)
@@ -241,6 +253,7 @@ def test_twist_outside_the_tables_gets_cost_only_ingredients(built):
     gen = load(project, cfg, other)
     res = [gen.step((0.0, 0.0, 0.0), 0.0)]
     assert res[0].terminal == "outside_tables"
+    assert res[0].terminal_certified is False and res[0].terminal_imposed is False
     run = simulate(gen, pose0=(-0.1, 0.1, 0.1), duration=10.0)
     assert not run.fallback.any()
     assert np.all(run.command[:, 0] >= 0) and np.all(run.command[:, 0] <= cfg.v_max)

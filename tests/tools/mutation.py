@@ -100,6 +100,14 @@ CORE_MODULES: dict[str, list[str]] = {
         "test_codegen_faults.py::test_a_nan_in_the_reference_window_is_input_error_and_the_loop_goes_on",
         "test_codegen_faults.py::test_one_iteration_solver_falls_back_like_python",
         "test_codegen_faults.py::test_fixed_rate_loop_around_the_c_step_counts_every_outcome_and_never_dies",
+        "test_codegen_faults.py::test_every_reported_field_of_the_c_step_equals_python_in_a_closed_loop",
+        "test_codegen_faults.py::test_set_max_iter_refuses_what_the_python_controller_refuses",
+        "test_codegen_faults.py::test_a_malformed_array_pose_is_refused_as_in_python",
+        "test_codegen_faults.py::test_fallback_command_without_a_pose_is_python_s",
+        "test_codegen_faults.py::test_a_library_that_is_missing_or_of_another_config_is_refused",
+        "test_codegen.py::test_generated_step_result_fields",
+        "test_codegen.py::test_vectors_build_refuses_a_window_it_was_not_generated_for",
+        "test_codegen.py::test_twist_outside_the_tables_gets_cost_only_ingredients",
     ],
 }
 #: The flat names used before the subpackages, still accepted on the command line.
