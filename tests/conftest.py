@@ -1,6 +1,14 @@
-"""Shared fixtures: the three references the NMPC comparisons run on."""
+"""Shared fixtures: the three references the NMPC comparisons run on; one BLAS thread."""
 
-import numpy as np
+import os
+
+# One BLAS thread for the whole run, the subprocesses the tests start included: on 2 cores
+# threaded OpenBLAS makes the many tiny matrix exponentials and Riccati solves ~100x slower. It
+# must be set before numpy loads OpenBLAS (pytest imports this file before any test module; a
+# value already set is kept).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
 import pytest
 
 from qpmpc import ConstantTwist, Lemniscate, SampledReference
