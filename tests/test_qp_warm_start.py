@@ -2,13 +2,14 @@
 
 OSQP scales a warm start with its current data scaling and forms ``z = A x`` with its current
 ``A``; a matrix update rescales the data, not the iterates. Started at the exact optimum of the
-QP being solved, the solve must stay there: the check below fails (25-30 iterations, solution
+QP being solved, the solve must stay there: the check below fails (30 iterations, solution
 off by ~1e-6) when the warm start is handed to OSQP before the matrix update."""
 
 import numpy as np
 import pytest
 
 from qpmpc import MPCConfig
+from qpmpc.model.discretization import discretize_reference
 from qpmpc.mpc.qp import TrackingQP
 
 CFG = MPCConfig.from_terminal("none")
@@ -20,18 +21,10 @@ def _qp() -> TrackingQP:
 
 
 def _data(seed: int):
-    """Stage models near the unicycle's (the structure of design.md §3) and an initial error."""
+    """Stage models of the unicycle at random twists (the project's discretization) and an
+    initial error."""
     r = np.random.default_rng(seed)
-    A = np.tile(np.eye(3), (N, 1, 1))
-    A[:, 0, 1] = r.uniform(0.0, 0.1, N)
-    A[:, 1, 0] = -A[:, 0, 1]
-    A[:, 0, 2] = r.uniform(-0.1, 0.1, N)
-    A[:, 1, 2] = r.uniform(0.0, 0.1, N)
-    B = np.zeros((N, 3, 2))
-    B[:, 0, 0] = -CFG.dt
-    B[:, 0, 1] = r.uniform(-0.01, 0.01, N)
-    B[:, 1, 1] = r.uniform(-0.02, 0.02, N)
-    B[:, 2, 1] = -CFG.dt
+    A, B = discretize_reference(r.uniform(0.05, 0.45, N), r.uniform(-0.9, 0.9, N), CFG.dt)
     return A, B, r.uniform(-0.2, 0.2, 3)
 
 
@@ -60,7 +53,7 @@ def test_a_warm_start_at_the_optimum_survives_a_matrix_update(seed):
     qp.set_initial_error(p2)
     sol = qp.solve()
     # Measured: converged at OSQP's first termination check (5 iterations) and within 1e-11
-    # with the warm start after the update, against 25-30 iterations and 4e-7..5e-6 before it.
+    # with the warm start after the update, against 30 iterations and 6e-7..9e-7 before it.
     assert sol.status == "solved"
     assert sol.iterations == CFG.solver.check_termination
     np.testing.assert_allclose(sol.x, best.x, rtol=0, atol=1e-9)

@@ -161,10 +161,7 @@ def _data_files(
 ) -> tuple[str, str, dict]:
     """``(PREFIX_data.h, PREFIX_data.c, manifest part)``; ``fixed``: the model of a
     ``"vectors"`` solver (:class:`~qpmpc.codegen.parameters.FixedModel`), else ``None``."""
-    tab = _data_tables(mpc, qp, duration)
-    tab["defs"]["VECTORS"] = int(fixed is not None)
-    tab["held0"] = np.zeros((qp.N, 2)) if fixed is None else fixed.held
-    tab["Ax0"] = qp.Ax.copy()  # the layout's initial values, or the fixed model's
+    tab = _data_tables(mpc, qp, duration, fixed)
     mode, twists, fl, dare, cells = (tab[k] for k in ("mode", "twists", "fl", "dare", "cells"))
     header = _data_header(prefix, qp.layout, tab)
     source = _data_source(prefix, qp.layout, tab)
@@ -191,7 +188,7 @@ def _declarations(lay) -> list[tuple[str, str, int]]:
     ]  # fmt: skip
 
 
-def _data_tables(mpc, qp: TrackingQP, duration: float | None) -> dict:
+def _data_tables(mpc, qp: TrackingQP, duration: float | None, fixed=None) -> dict:
     """The numbers the data files hold: ``defs`` (macros), LQR/DARE twist tables, cells."""
     cfg, lay, s = mpc.config, qp.layout, mpc.config.solver
     twists = tables.twist_grid(mpc, duration)
@@ -233,6 +230,7 @@ def _data_tables(mpc, qp: TrackingQP, duration: float | None) -> dict:
         "TERM_COST_LQR": int(cfg.terminal_cost == "lqr"),
         "DARE_RES": _num(dare.resolution),
         "FLQR_RES": _num(fl.resolution),
+        "VECTORS": int(fixed is not None),
     }
     if cells is not None:
         prm = cells.params
@@ -244,7 +242,10 @@ def _data_tables(mpc, qp: TrackingQP, duration: float | None) -> dict:
             ACTIVATE_BELOW=_num(term.activate_below),
             DEACTIVATE_ABOVE=_num(term.deactivate_above),
         )
-    return dict(mode=mode, twists=twists, fl=fl, dare=dare, cells=cells, defs=defs, R=R, term=term)
+    held0 = np.zeros((qp.N, 2)) if fixed is None else fixed.held
+    # Ax0: the layout's initial values, or the fixed model's (set into qp before the export).
+    return dict(mode=mode, twists=twists, fl=fl, dare=dare, cells=cells, defs=defs, R=R, term=term,
+                held0=held0, Ax0=qp.Ax.copy())  # fmt: skip
 
 
 def _data_header(prefix: str, lay, tab: dict) -> str:

@@ -23,7 +23,8 @@ _C_KEYWORDS = frozenset(
 _C_IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 
 
-def _as_float(name: str, value, error: type[QpmpcError]) -> float:
+def number(name: str, value, error: type[QpmpcError] = ConfigError) -> float:
+    """``value`` as a ``float``, not necessarily finite (bools and non-numbers refused)."""
     if isinstance(value, (bool, np.bool_)):
         raise error(f"{name} must be a number, got {value!r}")
     try:
@@ -34,7 +35,7 @@ def _as_float(name: str, value, error: type[QpmpcError]) -> float:
 
 def finite_number(name: str, value, error: type[QpmpcError] = ConfigError) -> float:
     """``value`` as a finite ``float`` (bools and non-numbers refused)."""
-    v = _as_float(name, value, error)
+    v = number(name, value, error)
     if not math.isfinite(v):
         raise error(f"{name} must be a finite number, got {value!r}")
     return v
@@ -42,7 +43,7 @@ def finite_number(name: str, value, error: type[QpmpcError] = ConfigError) -> fl
 
 def positive(name: str, value, error: type[QpmpcError] = ConfigError) -> float:
     """``value`` as a finite ``float > 0``."""
-    v = _as_float(name, value, error)
+    v = number(name, value, error)
     if not math.isfinite(v) or v <= 0:
         raise error(f"{name} must be a finite number > 0, got {value!r}")
     return v
@@ -50,7 +51,7 @@ def positive(name: str, value, error: type[QpmpcError] = ConfigError) -> float:
 
 def non_negative(name: str, value, error: type[QpmpcError] = ConfigError) -> float:
     """``value`` as a finite ``float >= 0``."""
-    v = _as_float(name, value, error)
+    v = number(name, value, error)
     if not math.isfinite(v) or v < 0:
         raise error(f"{name} must be a finite number >= 0, got {value!r}")
     return v

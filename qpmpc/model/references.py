@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import ReferenceDataError
-from ..core.validation import finite_array, finite_number
+from ..core.validation import finite_array, finite_number, number
 from .models import arc_displacement, unicycle_step
 
 CSV_COLUMNS = ("t", "x", "y", "theta", "v", "omega")
@@ -128,16 +128,6 @@ class ConstantTwist(Reference):
         return np.zeros(1), np.array([[self.v, self.w]])
 
 
-def _number(name: str, value) -> float:
-    """``value`` as a float (not necessarily finite), or :class:`ReferenceDataError`."""
-    if isinstance(value, (bool, np.bool_)):
-        raise ReferenceDataError(f"{name} must be a number, got {value!r}")
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        raise ReferenceDataError(f"{name} must be a number, got {value!r}") from None
-
-
 @dataclass(frozen=True)
 class Lemniscate(Reference):
     """Gerono lemniscate (figure-eight) ``x = a sin(phi)``, ``y = a sin(phi) cos(phi)``.
@@ -156,7 +146,7 @@ class Lemniscate(Reference):
     def __post_init__(self) -> None:
         for name, unit in (("period", "s"), ("peak_speed", "m/s")):
             raw = getattr(self, name)
-            v = _number(f"lemniscate {name}", raw)
+            v = number(f"lemniscate {name}", raw, error=ReferenceDataError)
             if not (math.isfinite(v) and v > 0):
                 raise ReferenceDataError(f"lemniscate {name} must be > 0 {unit}, got {raw!r}")
             object.__setattr__(self, name, v)
