@@ -186,3 +186,26 @@ def test_cli_bad_dynamic_flags_exit_2(argv, msg, capsys):
     assert rc == 2
     err = capsys.readouterr().err.strip()
     assert msg in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("scenario", ["circle", "figure8"])
+def test_actual_velocity_stays_within_5_percent_of_U(scenario):
+    """From rest, exact nominal model, no disturbance: the inner loop keeps the actual (v, w) at
+    every inner step within 5 % of U (measured <= 2.4 %; before conditional integration the body
+    reached 0.57-0.60 m/s for 0.5 m/s commands)."""
+    s = get_scenario(scenario)
+    cfg = MPCConfig.from_terminal("lqr-cost", **s.config)
+    plant = build_plant("dynamic", {"dynamic": {"disturbance": "none", "model_error": (1, 1)}})
+    seen = []
+    step = plant.dynamics.rk4_step
+
+    def probe(z, tR, tL, t, h):  # the real integrator, with the state recorded after each step
+        step(z, tR, tL, t, h)
+        seen.append((z[3], z[4]))
+
+    plant.dynamics.rk4_step = probe
+    simulate(TrackingMPC(cfg, s.reference()), None, s.pose0, 8.0, plant=plant)
+    vw = np.array(seen)
+    assert vw.shape[0] == 8000
+    assert vw[:, 0].max() <= 1.05 * cfg.v_max and vw[:, 0].min() >= -0.05 * cfg.v_max
+    assert np.abs(vw[:, 1]).max() <= 1.05 * cfg.w_max

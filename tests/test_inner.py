@@ -165,3 +165,39 @@ def test_nominal_model_and_validation():
         make_inner("pid")
     with pytest.raises(ConfigError, match="mass_scale"):
         NominalModel.from_parameters(PARAMS, mass_scale=0.0)
+
+
+def test_integral_runs_only_inside_the_integration_band():
+    """Conditional integration: per channel, the error integral advances by ``h e`` only while
+    ``|e|`` is inside the band (and no wheel saturates)."""
+    nominal = NominalModel.from_parameters(PARAMS)
+    for law in (SlidingModeInner(nominal, band=(0.05, 0.1)),
+                ComputedTorquePD(nominal, band=(0.05, 0.1))):  # fmt: skip
+        law.reset()
+        h = 1e-3
+        law.torque(0.30, 0.10, 0.32, 0.15, 0.0, 0.0, h)  # e = (-0.02, -0.05): both inside
+        assert (law.int_v, law.int_w) == pytest.approx((-0.02 * h, -0.05 * h), abs=1e-15)
+        law.torque(0.30, 0.10, 0.40, 0.12, 0.0, 0.0, h)  # e = (-0.10, -0.02): v outside
+        assert (law.int_v, law.int_w) == pytest.approx((-0.02 * h, -0.07 * h), abs=1e-15)
+        law.torque(0.30, 0.10, 0.31, 0.30, 0.0, 0.0, h)  # e = (-0.01, -0.20): w outside
+        assert (law.int_v, law.int_w) == pytest.approx((-0.03 * h, -0.07 * h), abs=1e-15)
+    with pytest.raises(ConfigError, match="band"):
+        SlidingModeInner(nominal, band=(0.0, 0.1))
+
+
+@pytest.mark.parametrize("inner", ["smc", "pd"])
+def test_a_start_from_rest_does_not_overshoot_the_command(inner):
+    """From rest under a 0.5 m/s, 1 rad/s step (the bounds of U) the integral does not wind up:
+    the speed stays within 5 % of the command at every inner step (exact model, no disturbance;
+    measured max 0.5025 m/s, 1.0013 rad/s for SMC; without the band SMC reached 0.60 m/s)."""
+    p = RobotParameters()
+    dyn = DiffDriveDynamics(p, NoDisturbance())
+    law = make_inner(inner, p, 1.0, 1.0)
+
+    def step(t):
+        return (0.5, 1.0, 0.0, 0.0)
+
+    err, _ = run_inner(law, dyn, 6.0, command=step, sigma0=(0.0, 0.0))
+    assert err[:, 0].max() <= 0.05 * 0.5
+    assert err[:, 1].max() <= 0.05 * 1.0
+    assert np.hypot(*err[-500:].T).max() < 1e-3  # and it still converges (PD: 1.2e-4)

@@ -14,7 +14,11 @@ plant's geometry ``(b, r)`` assumed known. With ``e = sigma - sigma_c``:
   term.
 
 Torques are clipped to ``+-tau_max`` per wheel; the integral is frozen while a wheel saturates
-(clamping anti-windup). The laws run at the inner rate of
+(clamping anti-windup) and, per channel, while the velocity error is outside the integration
+band ``|e| <= band`` (conditional integration: a command step from rest winds no integral up, so
+the body speed does not overshoot the command to pay the integral back; the small steps of
+steady tracking stay inside the band and the integral rejects the slow lumped forces as
+before). The laws run at the inner rate of
 :class:`~qpmpc.plants.cascade.DynamicPlant`
 and take their step ``h`` [s] from it. Scalar code: one call per inner step.
 """
@@ -60,16 +64,25 @@ class NominalModel:
         object.__setattr__(self, "c", float(self.c))
 
 
+#: Default integration band ``(|e_v| [m/s], |e_w| [rad/s])`` of both laws: 10 % of the scenarios'
+#: bounds ``(0.5 m/s, 1 rad/s)``; the command steps of steady tracking (a few mm/s per hold) are
+#: far inside it.
+INTEGRATION_BAND = (0.05, 0.1)
+
+
 class _InnerBase:
     """Common part: nominal model, torque limit, integral state, wheel mapping."""
 
     name = "inner"
 
-    def __init__(self, nominal: NominalModel, tau_max: float = 1.5) -> None:
+    def __init__(self, nominal: NominalModel, tau_max: float = 1.5, band=INTEGRATION_BAND) -> None:
         if not isinstance(nominal, NominalModel):
             raise ConfigError(f"nominal must be a NominalModel, got {type(nominal).__name__}")
         self.nominal = nominal
         self.tau_max = _positive("tau_max", tau_max)
+        self.band = _pair("band", band)
+        if min(self.band) <= 0:
+            raise ConfigError(f"band must be two numbers > 0, got {band!r}")
         self._half_r = 0.5 * nominal.r
         self._inv_b = 1.0 / nominal.b
         self.reset()
@@ -80,8 +93,9 @@ class _InnerBase:
         self.int_w = 0.0
 
     def _wheels(self, fv: float, fw: float, ev: float, ew: float, h: float) -> tuple[float, float]:
-        """``tau = Bbar^-1 (fv, fw)`` clipped to ``+-tau_max``; the error integral advances by
-        ``h (ev, ew)`` only while no wheel saturates (clamping anti-windup)."""
+        """``tau = Bbar^-1 (fv, fw)`` clipped to ``+-tau_max``; each channel's error integral
+        advances by ``h e`` only while no wheel saturates (clamping anti-windup) and its error is
+        inside the integration band (conditional integration)."""
         tR = self._half_r * (fv + fw * self._inv_b)
         tL = self._half_r * (fv - fw * self._inv_b)
         lim = self.tau_max
@@ -93,8 +107,11 @@ class _InnerBase:
             tL = lim if tL > 0 else -lim
             sat = True
         if not sat:
-            self.int_v += h * ev
-            self.int_w += h * ew
+            bv, bw = self.band
+            if -bv <= ev <= bv:
+                self.int_v += h * ev
+            if -bw <= ew <= bw:
+                self.int_w += h * ew
         return tR, tL
 
     def torque(
@@ -129,6 +146,8 @@ class SlidingModeInner(_InnerBase):
         Boundary-layer width on ``s`` (same units as ``sigma``).
     tau_max : float
         Torque limit per wheel [N m].
+    band : (2,) float
+        Integration band ``(|e_v| [m/s], |e_w| [rad/s])``: the integral runs only inside it.
     """
 
     name = "smc"
@@ -141,6 +160,7 @@ class SlidingModeInner(_InnerBase):
         K_S=(6.0, 1.5),
         phi: float = 0.01,
         tau_max: float = 1.5,
+        band=INTEGRATION_BAND,
     ) -> None:
         self.lam = _pair("Lambda", Lambda)
         self.kd = _pair("K_D", K_D)
@@ -148,7 +168,7 @@ class SlidingModeInner(_InnerBase):
         if min(self.lam + self.kd + self.ks) < 0:
             raise ConfigError("Lambda, K_D and K_S must be >= 0")
         self.phi = _positive("phi", phi)
-        super().__init__(nominal, tau_max)
+        super().__init__(nominal, tau_max, band)
 
     def torque(self, v, w, vc, wc, dvc, dwc, h):
         nm = self.nominal
@@ -173,6 +193,7 @@ class SlidingModeInner(_InnerBase):
             "K_S": list(self.ks),
             "phi": self.phi,
             "tau_max": self.tau_max,
+            "band": list(self.band),
         }
 
 
@@ -182,12 +203,16 @@ class ComputedTorquePD(_InnerBase):
     ``Bbar tau = Mhat sigma_c' + Chat sigma - K_d e - K_p int(e)``; ``K_d`` [N s/m, N m s/rad],
     ``K_p`` [N/m, N m/rad]. Defaults (``None``): the linear part of :class:`SlidingModeInner`'s
     defaults on the same nominal model, ``K_d = Mhat Lambda + K_D``, ``K_p = K_D Lambda``.
-    ``nominal``: the :class:`NominalModel` of the law; ``tau_max``: wheel-torque limit [N m].
+    ``nominal``: the :class:`NominalModel` of the law; ``tau_max``: wheel-torque limit [N m];
+    ``band``: the integration band ``(|e_v| [m/s], |e_w| [rad/s])``.
     """
 
     name = "pd"
 
-    def __init__(self, nominal: NominalModel, K_d=None, K_p=None, tau_max: float = 1.5) -> None:
+    def __init__(
+        self, nominal: NominalModel, K_d=None, K_p=None, tau_max: float = 1.5,
+        band=INTEGRATION_BAND,
+    ) -> None:  # fmt: skip
         lam, kd = (2.0, 2.0), (20.0, 2.0)
         if K_d is None:
             K_d = (nominal.m_v * lam[0] + kd[0], nominal.m_w * lam[1] + kd[1])
@@ -197,7 +222,7 @@ class ComputedTorquePD(_InnerBase):
         self.kp = _pair("K_p", K_p)
         if min(self.kd + self.kp) < 0:
             raise ConfigError("K_d and K_p must be >= 0")
-        super().__init__(nominal, tau_max)
+        super().__init__(nominal, tau_max, band)
 
     def torque(self, v, w, vc, wc, dvc, dwc, h):
         nm = self.nominal
@@ -213,6 +238,7 @@ class ComputedTorquePD(_InnerBase):
             "K_d": list(self.kd),
             "K_p": list(self.kp),
             "tau_max": self.tau_max,
+            "band": list(self.band),
         }
 
 
@@ -241,6 +267,7 @@ def make_inner(
 
 __all__ = [
     "INNER_CONTROLLERS",
+    "INTEGRATION_BAND",
     "ComputedTorquePD",
     "NominalModel",
     "SlidingModeInner",
