@@ -45,3 +45,31 @@ def percentiles_us(samples_us: np.ndarray) -> dict:
         "p99": float(np.percentile(s, 99)),
         "max": float(s.max()),
     }
+
+
+def distance_to_path(points: np.ndarray, path: np.ndarray, chunk: int = 256) -> np.ndarray:
+    """Distance ``(K,)`` [m] from each of ``points (K, 2)`` to the polyline ``path (M, 2)``
+    (the nearest point of any of its segments; ``M >= 1``; a one-point path is a point)."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    path = np.asarray(path, dtype=float).reshape(-1, 2)
+    if path.shape[0] == 1:
+        return np.hypot(*(pts - path[0]).T)
+    a, seg = path[:-1], np.diff(path, axis=0)
+    len2 = np.einsum("ij,ij->i", seg, seg)
+    safe = np.where(len2 > 0, len2, 1.0)
+    out = np.empty(pts.shape[0])
+    for s in range(0, pts.shape[0], chunk):  # (chunk, M-1) at a time: bounded memory
+        p = pts[s : s + chunk, None, :] - a[None]
+        f = np.clip(np.einsum("kij,ij->ki", p, seg) / safe, 0.0, 1.0)
+        f[:, len2 == 0] = 0.0
+        d = p - f[..., None] * seg[None]
+        out[s : s + chunk] = np.sqrt(np.einsum("kij,kij->ki", d, d).min(axis=1))
+    return out
+
+
+def settled_rms(error: np.ndarray, t: np.ndarray, settle_s: float) -> float:
+    """rms of the position part of ``error (K+1, 3)`` at times ``t (K+1,)`` [s] after the first
+    ``settle_s`` s (NaN when nothing is left)."""
+    pos = np.hypot(error[:, 0], error[:, 1])
+    keep = t >= t[0] + settle_s - 1e-9
+    return float(np.sqrt(np.mean(pos[keep] ** 2))) if np.any(keep) else float("nan")
