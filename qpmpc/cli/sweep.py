@@ -44,13 +44,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def run(args) -> int:
     """Run or resume the campaign; print where the outputs are and a short summary."""
-    from ..run.sweep import import_distributed, run_campaign, summary_text
+    from ..run.sweep import check_campaign, import_distributed, run_campaign, summary_text
     from ..run.sweep_config import expand_runs, load_config
     from .common import CLIError
 
     if args.workers is not None and args.scheduler is not None:
         raise CLIError("--workers and --scheduler exclude each other")
     cfg = load_config(args.config)
+    check_campaign(cfg, args.out)  # every file it names, before anything runs
     if args.workers != 0:
         import_distributed()  # fail early with the install hint
     n = len(expand_runs(cfg))

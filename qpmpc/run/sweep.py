@@ -27,7 +27,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.errors import ConfigError, QpmpcError
+from ..core.errors import QpmpcError
+from .sweep_checks import (
+    check_campaign,
+    check_controllers,
+    check_output,
+    check_references,
+    code_revision,
+)
 from .sweep_config import AXES, CampaignConfig, expand_runs
 from .sweep_run import METRIC_KEYS, execute_run
 
@@ -55,33 +62,13 @@ class CampaignResult:
     wall_s: float
 
 
-def check_controllers(cfg: CampaignConfig) -> None:
-    """Every controller of the campaign is registered (or ``mpc-previous``)."""
-    from .factory import CONTROLLERS
-
-    known = [*CONTROLLERS, "mpc-previous"]
-    for name in cfg.axes.get("controller", []):
-        if name not in known:
-            raise ConfigError(f"axes.controller: unknown controller {name!r}; choose from "
-                              f"{', '.join(known)}")  # fmt: skip
-
-
 # ---------------------------------------------------------------------------------- resume log
 def _prepare_dir(cfg: CampaignConfig, out: Path) -> None:
-    out.mkdir(parents=True, exist_ok=True)
+    check_output(cfg, out)
     meta = out / "campaign.json"
-    doc = {"digest": cfg.digest(), "config": cfg.to_dict()}
-    if meta.exists():
-        try:
-            old = json.loads(meta.read_text())
-        except (OSError, json.JSONDecodeError):
-            old = {}
-        if old.get("digest") != doc["digest"]:
-            raise ConfigError(
-                f"{out} holds another campaign (its campaign.json differs); use a new --out"
-            )
-        return
-    meta.write_text(json.dumps(doc, indent=1, default=str))
+    if not meta.exists():
+        doc = {"digest": cfg.digest(), "config": cfg.to_dict()}
+        meta.write_text(json.dumps(doc, indent=1, default=str))
 
 
 def read_log(path: Path, n_runs: int) -> dict[int, dict]:
@@ -142,7 +129,8 @@ def _serial(specs, cfg, log, on_done, stop_after):
     for spec in specs:
         if stop_after is not None and n >= stop_after:
             break
-        rec = execute_run(spec, cfg.duration, cfg.success_bound, cfg.max_fallbacks)
+        rec = execute_run(spec, cfg.duration, cfg.success_bound, cfg.max_fallbacks,
+                          cfg.recalibrate)  # fmt: skip
         n += 1
         on_done(log.write(rec))
     return n
@@ -158,6 +146,7 @@ def _dask(specs, cfg, log, on_done, stop_after, client):
             cfg.duration,
             cfg.success_bound,
             cfg.max_fallbacks,
+            cfg.recalibrate,
             key=f"qpmpc-run-{digest}-{spec['run_id']}",
             pure=False,
         )
@@ -225,8 +214,7 @@ def run_campaign(
         Write the PNGs (needs matplotlib; skipped silently without it).
     """
     t_wall = time.perf_counter()
-    check_controllers(cfg)
-    out = Path(out_dir)
+    out = check_campaign(cfg, out_dir)
     _prepare_dir(cfg, out)
     specs = expand_runs(cfg)
     log_path = out / "runs.jsonl"
@@ -382,6 +370,7 @@ def summarize(cfg: CampaignConfig, rows: list[dict], records: list[dict]) -> dic
         "success_rate_by_axis": per_axis,
         "run_wall_s": _quantiles([rec["wall_s"] for rec in records]),
         "terminal_builds": int(sum(rec.get("terminal_builds", 0) for rec in records)),
+        "code": code_revision(),
     }
 
 
@@ -400,6 +389,11 @@ def summary_text(summary: dict) -> str:
 __all__ = [
     "SWEEP_INSTALL_HINT",
     "CampaignResult",
+    "check_controllers",
+    "check_campaign",
+    "check_output",
+    "check_references",
+    "code_revision",
     "columns",
     "heatmap_axes",
     "import_distributed",

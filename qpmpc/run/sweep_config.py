@@ -21,6 +21,13 @@ A campaign file (TOML or JSON, same keys) names the axes to vary and how to comb
     model_error = [0.7, 1.0, 1.3]             # scale of the inner law's mass and inertia
     disturbance = [0.0, 1.0]                  # scale of the plant's disturbance
     noise = [0.0, 0.01]                       # pose measurement noise std [m, m, rad]
+    friction = [1.0, 0.5]                     # the Husky's ground friction (bullet plants)
+    mass_scale = [1.0, 1.5]                   # the robot's masses and inertias (dynamic, bullet)
+    reference_point = ["base"]                # the Husky's: base or tracked
+
+A top-level ``recalibrate = true`` lets the Husky's drive recalibrate in the changed world
+(default false: it keeps its nominal calibration, so ``friction`` and ``mass_scale`` test
+robustness).
 
 In ``random`` mode an axis is either a list (one element drawn uniformly) or a table
 ``{low = .., high = ..}`` (a uniform number). Axes that are left out take their defaults
@@ -52,22 +59,31 @@ DEFAULTS: dict = {
     "model_error": 1.0,
     "disturbance": 1.0,
     "noise": 0.0,
+    "friction": 1.0,
+    "mass_scale": 1.0,
+    "reference_point": "base",
 }
 AXES = tuple(DEFAULTS)
-NUMERIC_AXES = ("start_distance", "start_heading", "model_error", "disturbance", "noise")
+NUMERIC_AXES = (
+    "start_distance", "start_heading", "model_error", "disturbance", "noise", "friction",
+    "mass_scale",
+)  # fmt: skip
+#: Numeric axes whose values must be > 0 (the others: >= 0, ``start_heading`` any).
+POSITIVE_AXES = ("friction", "mass_scale")
 PLANT_KINDS = ("kinematic", "dynamic", "bullet", "bullet-torque")
+REFERENCE_POINTS = ("base", "tracked")
 MODES = ("grid", "random")
 _TOP_KEYS = {
     "name", "mode", "seed", "samples", "duration", "success_bound", "max_fallbacks", "heatmap",
-    "axes",
+    "axes", "recalibrate",
 }  # fmt: skip
 
 
 @dataclass(frozen=True)
 class CampaignConfig:
     """A parsed campaign: ``name``, ``mode``, ``seed``, ``samples``, ``duration`` [s],
-    ``success_bound`` [m], ``max_fallbacks``, ``heatmap`` and ``axes`` (see the module
-    docstring for the meaning of each)."""
+    ``success_bound`` [m], ``max_fallbacks``, ``heatmap``, ``axes`` and ``recalibrate`` (see
+    the module docstring for the meaning of each)."""
 
     name: str = "campaign"
     mode: str = "grid"
@@ -78,10 +94,13 @@ class CampaignConfig:
     max_fallbacks: int = 5
     heatmap: tuple[str, str] | None = None
     axes: dict = field(default_factory=dict)
+    recalibrate: bool = False
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["heatmap"] = list(self.heatmap) if self.heatmap else None
+        if not self.recalibrate:  # the default: digests of files without the key stay as they were
+            del d["recalibrate"]
         return d
 
     def digest(self) -> str:
@@ -114,11 +133,18 @@ def _check_value(axis: str, v) -> object:
         if axis == "start_distance" and v is None:
             return None
         lo = None if axis == "start_heading" else 0.0
-        return _num(f"axes.{axis}", v, lo)
+        x = _num(f"axes.{axis}", v, lo)
+        if axis in POSITIVE_AXES and x <= 0:
+            raise ConfigError(f"axes.{axis} must be > 0, got {v!r}")
+        return x
     if not isinstance(v, str) or not v:
         raise ConfigError(f"axes.{axis} values must be non-empty strings, got {v!r}")
     if axis == "plant" and v not in PLANT_KINDS:
         raise ConfigError(f"axes.plant: unknown plant {v!r}; choose from {', '.join(PLANT_KINDS)}")
+    if axis == "reference_point" and v not in REFERENCE_POINTS:
+        raise ConfigError(
+            f"axes.reference_point must be one of {', '.join(REFERENCE_POINTS)}, got {v!r}"
+        )
     return v
 
 
@@ -169,6 +195,9 @@ def parse_config(doc: dict, base_dir: Path | None = None) -> CampaignConfig:
             raise ConfigError(f"heatmap must name two different axes of {', '.join(AXES)}")
         heat = (heat[0], heat[1])
     dur = doc.get("duration")
+    recal = doc.get("recalibrate", False)
+    if not isinstance(recal, bool):
+        raise ConfigError(f"recalibrate must be true or false, got {recal!r}")
     return CampaignConfig(
         name=str(doc.get("name", "campaign")),
         mode=mode,
@@ -179,6 +208,7 @@ def parse_config(doc: dict, base_dir: Path | None = None) -> CampaignConfig:
         max_fallbacks=_num("max_fallbacks", doc.get("max_fallbacks", 5), 0, integer=True),
         heatmap=heat,
         axes=axes,
+        recalibrate=recal,
     )
 
 
@@ -243,6 +273,8 @@ __all__ = [
     "DEFAULTS",
     "MODES",
     "PLANT_KINDS",
+    "POSITIVE_AXES",
+    "REFERENCE_POINTS",
     "CampaignConfig",
     "expand_runs",
     "load_config",

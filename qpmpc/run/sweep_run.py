@@ -12,8 +12,16 @@ How the axes act on each plant (``a``: the ``disturbance`` scale, ``s``: ``model
 * ``dynamic``: the paper's disturbance ``a (2 N, 0.5 N m) sin(0.1 t)``; the inner law's nominal
   mass and inertia are ``s`` times the true ones;
 * ``bullet`` (velocity actuation): the base feels ``a (9 N, 2.3 N m) sin(0.1 t)`` (the dynamic
-  plant's disturbance scaled by the mass ratio, 50 kg against 11 kg); ``s`` is ignored;
+  plant's disturbance scaled by the mass ratio, 50 kg against 11 kg); ``s`` is ignored (the
+  velocity drive has no model);
 * ``bullet-torque``: the same disturbance; the inner law's nominal model is ``s`` times the URDF's.
+
+``friction`` is the Husky's ground friction and ``mass_scale`` scales the true robot's masses and
+inertias (the Husky's links; the dynamic plant's platform and wheels), both *after* the
+calibration: the drive and the inner law keep their nominal calibration and model unless the
+campaign sets ``recalibrate``. The kinematic plant has neither; the dynamic plant no ground
+friction. ``reference_point`` is the point a Husky reference describes (``base``: the metrics
+are the base origin's, on its true pose).
 
 ``noise`` is the standard deviation of Gaussian noise added to every measured pose ``(x, y,
 theta)`` [m, m, rad] (seeded per run); the metrics are computed on the true poses.
@@ -32,7 +40,7 @@ from ..model.models import tracking_error
 from ..model.references import SampledReference
 from .factory import build_controller, build_plant
 from .scenarios import SCENARIOS, get_scenario
-from .simulation import compute_metrics, simulate
+from .simulation import compute_metrics, controller_reference, point_metrics, simulate
 
 #: Twist disturbance amplitude of the kinematic plant at ``disturbance = 1`` [m/s, rad/s].
 KINEMATIC_DISTURBANCE = (0.02, 0.05)
@@ -106,6 +114,16 @@ class NoisyPlant:
     def metrics(self, t, dt) -> dict:
         return self.plant.metrics(t, dt) if hasattr(self.plant, "metrics") else {}
 
+    def __getattr__(self, name):
+        # the two-point protocol of the Husky (start_pose, metrics_point, controller_reference,
+        # tracked_point_offset_m) passes through; any other missing attribute stays missing
+        if name in _PASS_THROUGH:
+            return getattr(self.plant, name)
+        raise AttributeError(name)
+
+
+_PASS_THROUGH = ("start_pose", "metrics_point", "controller_reference", "tracked_point_offset_m")
+
 
 def _reference(spec: dict):
     """``(reference, config kwargs, pose0, duration, t0)`` of the spec's reference."""
@@ -132,19 +150,39 @@ def _start(spec: dict, ref, pose0, t0: float) -> tuple[float, float, float]:
     return (float(x), float(y), float(th + spec["start_heading"]))
 
 
-def _plant(spec: dict):
+def _scaled_robot(scale: float):
+    """The dynamic plant's default robot with every mass and inertia scaled by ``scale``."""
+    from ..plants.dynamics import RobotParameters
+
+    p = RobotParameters()
+    return p.with_changes(m_r=p.m_r * scale, m_w=p.m_w * scale, I_rz=p.I_rz * scale,
+                          I_wz=p.I_wz * scale, I_wy=p.I_wy * scale)  # fmt: skip
+
+
+def _plant(spec: dict, recalibrate: bool = False):
     kind, a, s = spec["plant"], spec["disturbance"], spec["model_error"]
     if kind == "kinematic":
         return DisturbedKinematicPlant(a)
     if kind == "dynamic":
         dyn = {"disturbance": "sin" if a > 0 else "none", "amplitude": (2.0 * a, 0.5 * a)}
         dyn["model_error"] = (s, s)
+        if spec["mass_scale"] != 1.0:
+            # the true robot changes; the inner law's nominal model stays the default robot's
+            from ..plants.cascade import DynamicPlant
+            from ..plants.dynamics import RobotParameters, SinusoidalDisturbance
+            from ..plants.inner import make_inner
+
+            dist = SinusoidalDisturbance((2.0 * a, 0.5 * a))
+            inner = make_inner("smc", RobotParameters(), s, s)
+            return DynamicPlant(_scaled_robot(spec["mass_scale"]), dist, inner)
         return build_plant("dynamic", {"dynamic": dyn})
     if kind in ("bullet", "bullet-torque"):
         opts = {
             "actuation": "torque" if kind == "bullet-torque" else "velocity",
             "disturbance": (BULLET_DISTURBANCE[0] * a, BULLET_DISTURBANCE[1] * a),
-        }
+            "friction": spec["friction"], "mass_scale": spec["mass_scale"],
+            "recalibrate": bool(recalibrate), "reference_point": spec["reference_point"],
+        }  # fmt: skip
         if kind == "bullet-torque":
             opts["model_error"] = (s, s)
         return build_plant("bullet", {"bullet": opts})
@@ -152,6 +190,7 @@ def _plant(spec: dict):
 
 
 def _controller(spec: dict, cfg: MPCConfig, ref):
+    """The spec's controller on ``ref`` (the reference it must track)."""
     name = spec["controller"]
     if name == "mpc-previous":
         return build_controller("mpc", cfg, ref, {"mpc": {"linearization": "previous"}})
@@ -168,11 +207,24 @@ def _terminal_builds() -> int:
     return int(sum(getattr(c.stats, "builds", 0) for c in caches.values()))
 
 
-def execute_run(spec: dict, duration: float | None, success_bound: float, max_fallbacks: int):
+def _metrics_reference(res) -> np.ndarray:
+    """The reference samples the base error of ``res`` is against: the given positions with the
+    tracked reference's heading and twist (as :func:`~qpmpc.run.simulation.simulate` does)."""
+    ref = res.reference.copy()
+    if "tracked_reference" in res.extras:
+        ref[:, 2:] = res.extras["tracked_reference"][:, 2:]
+    return ref
+
+
+def execute_run(
+    spec: dict, duration: float | None, success_bound: float, max_fallbacks: int,
+    recalibrate: bool = False,
+):  # fmt: skip
     """Run one campaign ``spec`` (a dict of :func:`~qpmpc.run.sweep_config.expand_runs`) for
     ``duration`` s (None: the reference's own); return ``{"row": {...}, "wall_s": float,
     "terminal_builds": int}``. ``success`` = final position error below ``success_bound`` [m]
-    with at most ``max_fallbacks`` fallbacks.
+    with at most ``max_fallbacks`` fallbacks; ``recalibrate``: the Husky recalibrates in its
+    changed world.
 
     ``row`` holds the spec's axes, ``run_id``, ``seed``, the metrics of :data:`METRIC_KEYS` on
     the true poses, the plant's own metrics (e.g. ``max_slip``), ``success`` and ``error``
@@ -184,19 +236,22 @@ def execute_run(spec: dict, duration: float | None, success_bound: float, max_fa
     try:
         ref, cfg_kw, pose0, dur, t0 = _reference(spec)
         cfg = MPCConfig.from_terminal(spec["terminal"], **cfg_kw)
-        controller = _controller(spec, cfg, ref)
-        plant = NoisyPlant(_plant(spec), spec["noise"], spec["seed"])
+        plant = NoisyPlant(_plant(spec, recalibrate), spec["noise"], spec["seed"])
         start = _start(spec, ref, pose0, t0)
         try:
+            tracked = controller_reference(ref, plant, cfg, t0, duration or dur)
+            controller = _controller(spec, cfg, tracked)
             res = simulate(controller, ref, start, duration or dur, plant=plant, t0=t0)
         finally:
             close = getattr(plant.plant, "close", None)
             if close is not None:
                 close()
-        true = res.extras["true_pose"]
-        err = tracking_error(true, res.reference)
+        if res.extras["metrics_point"] == "base":  # the base pose is the truth already
+            err, mref = res.error, _metrics_reference(res)
+        else:
+            err, mref = tracking_error(res.extras["true_pose"], res.reference), res.reference
         m = compute_metrics(
-            err, res.command, res.reference, cfg, res.dt,
+            err, res.command, mref, cfg, res.dt,
             fallbacks=int(res.fallback.sum()), solver_failures=int(res.solver_failure.sum()),
         )  # fmt: skip
         pos = np.hypot(err[:, 0], err[:, 1])
@@ -204,6 +259,12 @@ def execute_run(spec: dict, duration: float | None, success_bound: float, max_fa
         m["rms_position_error_settled"] = float(np.sqrt(np.mean(pos[k:] ** 2)))
         for key in METRIC_KEYS:
             row[key] = m[key]
+        tp = np.append(res.t, res.t[-1] + res.dt)  # the point metrics on the true poses
+        base = res.extras.get("base_pose", res.extras["true_pose"])
+        m.update(point_metrics(err, base[:, :2], ref, tp, res.dt))
+        for key, val in m.items():
+            if key not in row:
+                row[key] = val
         for key, val in res.metrics.items():
             if key not in m and key not in row and isinstance(val, (int, float)):
                 row[key] = val
