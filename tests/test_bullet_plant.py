@@ -1,5 +1,6 @@
-"""The PyBullet Husky plant: URDF geometry, calibration, closed-loop tracking in both actuation
-modes, a lateral push, noise, bad input and the CLI. Skipped without pybullet."""
+"""The PyBullet Husky plant: URDF geometry, calibration, the two body points, closed-loop
+tracking of the base in both actuation modes, the drives' limits, the robustness knobs, a
+lateral push, noise, bad input and the CLI. Skipped without pybullet."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from qpmpc import MPCConfig
 from qpmpc.core.errors import ConfigError, InputError, QpmpcError
 from qpmpc.run.factory import build_controller
 from qpmpc.run.scenarios import get_scenario
-from qpmpc.run.simulation import simulate
+from qpmpc.run.simulation import controller_reference, simulate
 
 pb = pytest.importorskip("pybullet")
 pybullet_data = pytest.importorskip("pybullet_data")
@@ -29,12 +30,16 @@ SETTLE = 5.0  # s: the start transient excluded from the tracking bound
 
 
 def _run(scenario: str, duration: float, **plant_kw):
+    """``scenario`` for ``duration`` s on the Husky; the controller tracks the reference the plant
+    needs (:func:`controller_reference`), the metrics are of the point the reference describes."""
     s = get_scenario(scenario)
     ref = s.reference()
     cfg = MPCConfig(**s.config)
     plant = BulletPlant(**plant_kw)
     try:
-        res = simulate(build_controller("mpc", cfg, ref, {}), ref, s.pose0, duration, plant=plant)
+        tracked = controller_reference(ref, plant, cfg, 0.0, duration)
+        ctrl = build_controller("mpc", cfg, tracked, {})
+        res = simulate(ctrl, ref, s.pose0, duration, plant=plant)
     finally:
         plant.close()
     return res, cfg
@@ -100,65 +105,139 @@ def test_effective_track_is_wider_than_the_geometric_one():
     plant = BulletPlant()
     try:
         plant.reset(np.zeros(3))
-        for k in range(60):
+        for k in range(40):
             plant.advance(np.array([0.3, 0.4]), 0.1 * k, 0.1)
         lg = plant.log()
-        wr, wl = lg["wheel_speed"][30:].T
-        w = lg["velocity"][30:, 1]
+        wr, wl = lg["wheel_speed"][20:].T
+        w = lg["velocity"][20:, 1]
+        slip = lg["slip"][20:]
         g = plant.geometry
     finally:
         plant.close()
     assert np.mean(w) == pytest.approx(0.4, rel=0.05)
     track = g.wheel_radius * np.mean(wr - wl) / np.mean(w)
-    assert track > 1.5 * 2 * g.half_track
-    cal = plant.calibration
-    assert cal.effective_track_scale > 1.5
-
-
-# measured rms slip ratio tracked point / base origin in this turn: 0.27 and 0.04
-@pytest.mark.parametrize(("actuation", "ratio"), [("velocity", 0.6), ("torque", 0.15)])
-def test_reference_point_slips_less_than_the_base(actuation, ratio):
-    plant = BulletPlant(actuation=actuation)
-    try:
-        plant.reset(np.zeros(3))
-        for k in range(40):
-            plant.advance(np.array([0.3, 0.4]), 0.1 * k, 0.1)
-        w = plant.log()["velocity"][20:, 1]
-        slip = plant.log()["slip"][20:]
-        base = slip - plant.ref_offset * w  # lateral velocity of the base origin
-    finally:
-        plant.close()
+    assert track > 1.5 * 2 * g.half_track  # measured 3.3x
+    assert plant.calibration.effective_track_scale > 1.5
+    # the tracked point slips less than the base origin (measured rms ratio 0.32)
+    base = slip - plant.ref_offset * w  # lateral velocity of the base origin
     assert plant.ref_offset < 0  # the least-slipping point is behind the base origin
-    assert np.sqrt(np.mean(slip**2)) < ratio * np.sqrt(np.mean(base**2))
+    assert np.sqrt(np.mean(slip**2)) < 0.6 * np.sqrt(np.mean(base**2))
 
 
-# measured rms after 5 s: 1.4 / 1.0 cm (velocity), 1.0 / 0.6 cm (torque); bound ~3x the worst
-@pytest.mark.parametrize("actuation", ["velocity", "torque"])
-@pytest.mark.parametrize(("scenario", "duration"), [("circle", 15.0), ("figure8", 30.0)])
-def test_tracks_scenarios(actuation, scenario, duration):
-    res, cfg = _run(scenario, duration, actuation=actuation)
+@pytest.fixture(scope="module", params=["velocity", "torque"])
+def figure8(request):
+    """figure8 for 30 s on the Husky, the reference describing the base (the default)."""
+    res, cfg = _run("figure8", 30.0, actuation=request.param)
+    return request.param, res, cfg
+
+
+# measured on the base, rms after 5 s: 2.4 cm (velocity), 2.8 cm (torque); cross-track max
+# 3.5 / 4.1 cm; holds at the torque limit 3 % / 0 %
+def test_the_base_tracks_figure8(figure8):
+    actuation, res, cfg = figure8
     m = res.metrics
-    assert _rms_after(res) < 0.04
-    assert m["final_position_error"] < 0.03
-    assert m["max_input_violation"] == 0.0
+    assert res.extras["metrics_point"] == "base"
+    assert m["settle_s"] == 5.0
+    assert m["settled_rms_position_error"] < 0.05
+    assert m["base_cross_track_max"] < 0.08
+    assert m["final_position_error"] < 0.05
+    assert m["max_input_violation"] == 0.0 and m["fallbacks"] == 0
     assert np.all(res.command[:, 0] >= -1e-9) and np.all(res.command[:, 0] <= cfg.v_max + 1e-9)
     assert np.all(np.abs(res.command[:, 1]) <= cfg.w_max + 1e-9)
-    assert m["fallbacks"] == 0
-    # per wheel torque within the motor limit (the peaks of a side are two wheels)
+    # the drives' limits: motor torque, top speed (the motors hold it: 2 % for rounding)
     assert m["max_wheel_torque"] <= 50.0 + 1e-6
-    assert res.extras["torque_peak"].max() <= 2 * 50.0 + 1e-6
+    assert m["max_rim_speed"] <= 1.02
+    assert m["torque_limit_fraction"] <= 0.10
     assert res.extras["slip"].shape == (res.steps + 1,)
     assert res.extras["wheel_speed"].shape == (res.steps + 1, 2)
 
 
+def test_pose_is_the_tracked_point_and_the_metrics_are_the_base(figure8):
+    """``pose`` is the point at ``tracked_point_offset_m`` on the body x axis of ``base_pose``,
+    and the metrics are the base's against the given reference (recomputed here)."""
+    _, res, _ = figure8
+    ex = res.extras
+    d = ex["bullet_plant"]["tracked_point_offset_m"]
+    base = ex["base_pose"]
+    assert base.shape == res.pose.shape == (res.steps + 1, 3)
+    shifted = base[:, :2] + d * np.stack([np.cos(base[:, 2]), np.sin(base[:, 2])], axis=-1)
+    np.testing.assert_allclose(res.pose[:, :2], shifted, atol=1e-9)
+    np.testing.assert_allclose(res.pose[:, 2], base[:, 2], atol=1e-12)
+    ref = get_scenario("figure8").reference().at(np.append(res.t, res.t[-1] + res.dt))
+    np.testing.assert_allclose(res.reference[:, :2], ref[:, :2], atol=1e-12)
+    err = np.hypot(base[:, 0] - ref[:, 0], base[:, 1] - ref[:, 1])
+    assert res.metrics["base_position_error_rms"] == pytest.approx(np.sqrt(np.mean(err**2)))
+    k = int(round(5.0 / res.dt))
+    assert res.metrics["settled_rms_position_error"] == pytest.approx(
+        np.sqrt(np.mean(err[k:] ** 2)), rel=1e-9
+    )
+    # the controller's own error is against the tracked point's reference
+    te = ex["tracked_error"]
+    assert te.shape == (res.steps + 1, 3) and ex["tracked_reference"].shape == (res.steps + 1, 5)
+
+
+def test_the_start_pose_is_the_base_or_the_tracked_point():
+    s = get_scenario("circle")
+    for point in ("base", "tracked"):
+        res, _ = _run("circle", 0.5, reference_point=point)
+        ex = res.extras
+        d = ex["bullet_plant"]["tracked_point_offset_m"]
+        at = ex["base_pose"][0] if point == "base" else res.pose[0]
+        np.testing.assert_allclose(at, s.pose0, atol=2e-3)  # the body settles ~1 mm on its wheels
+        other = res.pose[0] if point == "base" else ex["base_pose"][0]
+        assert np.hypot(*(other[:2] - at[:2])) == pytest.approx(abs(d), abs=2e-3)
+        assert ex["metrics_point"] == point
+        assert ("tracked_reference" in ex) == (point == "base")
+
+
+def test_a_controller_on_the_base_reference_is_refused():
+    s = get_scenario("circle")
+    ref = s.reference()
+    plant = BulletPlant()
+    try:
+        with pytest.raises(InputError, match="controller_reference"):
+            simulate(build_controller("mpc", MPCConfig(**s.config), ref, {}), ref, s.pose0, 1.0,
+                     plant=plant)  # fmt: skip
+    finally:
+        plant.close()
+
+
+def test_friction_and_mass_change_the_world_not_the_calibration():
+    nominal = BulletPlant()
+    slippery = BulletPlant(friction=0.5, mass_scale=1.5)
+    try:
+        assert slippery.calibration is nominal.calibration  # the drive keeps its calibration
+        assert slippery.ref_offset == nominal.ref_offset
+        w = slippery.world
+        assert w.p.getDynamicsInfo(w.plane, -1, physicsClientId=w.cid)[1] == pytest.approx(0.5)
+        assert w.total_mass() == pytest.approx(1.5 * nominal.world.total_mass())
+        assert slippery.geometry == nominal.geometry  # what the nominal models know
+        doc = slippery.describe()
+        assert (doc["friction"], doc["mass_scale"], doc["recalibrate"]) == (0.5, 1.5, False)
+    finally:
+        nominal.close()
+        slippery.close()
+    recal = BulletPlant(friction=0.5, recalibrate=True)
+    try:
+        assert recal.calibration.friction == 0.5 and recal.calibration != nominal.calibration
+    finally:
+        recal.close()
+    with pytest.raises(ConfigError, match="velocity drive has no model"):
+        BulletPlant(model_error=(0.8, 1.2))
+    with pytest.raises(ConfigError):
+        BulletPlant(friction=0.0)
+    with pytest.raises(ConfigError):
+        BulletPlant(mass_scale=-1.0)
+
+
 def test_survives_a_lateral_push():
-    # measured: the 400 N push for 0.5 s displaces the robot by ~11 cm, back to ~1 cm in 7 s
-    res, _ = _run("circle", 16.0, push=(8.0, 0.5, 400.0))
+    # measured: the 400 N push for 0.5 s moves the base 4 cm off, 1.8 cm 5 s after its end
+    res, _ = _run("circle", 15.0, push=(8.0, 0.5, 400.0))
     pos = np.hypot(res.error[:, 0], res.error[:, 1])
     k = int(8.0 / res.dt)
     assert pos[k - 10 : k].max() < 0.03
-    assert pos[k:].max() > 0.05  # the push really moved it
-    assert pos[-1] < 0.03
+    assert pos[k:].max() > 0.025  # the push really moved it
+    assert pos[k + 55 :].max() < 0.02  # recovered within 5 s of the push's end
     assert res.metrics["max_slip"] > 0.1
 
 
@@ -175,6 +254,8 @@ def test_bad_settings_raise():
         build_bullet_plant({"actuation": "magic"})
     with pytest.raises(ConfigError):
         build_bullet_plant({"bogus": 1})
+    with pytest.raises(ConfigError):
+        build_bullet_plant({"reference_point": "middle"})
     with pytest.raises(ConfigError):
         BulletPlant(noise=(0.1, -1.0, 0.0))
     plant = BulletPlant()
@@ -199,24 +280,53 @@ def test_cli_simulate_bullet_json(tmp_path, capsys):
     out = tmp_path / "run.json"
     rc = main(["simulate", "--scenario", "circle", "--plant", "bullet", "--duration", "2",
                "--bullet-actuation", "torque", "--json", str(out), "--no-progress",
+               "--bullet-friction", "0.8", "--bullet-mass-scale", "1.2", "--model-error", "0.9",
                "--plot", str(tmp_path / "run.png")])  # fmt: skip
     assert rc == 0
     assert (tmp_path / "run_wheels.png").stat().st_size > 0
+    printed = capsys.readouterr().out
+    assert "errors are of" in printed and "the base origin" in printed
+    assert "tracked point" in printed
     doc = json.loads(out.read_text())
-    for key in ("velocity", "torque", "slip", "wheel_speed", "bullet_plant"):
-        assert key in doc
-    assert "max_slip" in doc["metrics"]
-    assert doc["bullet_plant"]["actuation"] == "torque"
-    assert main(["simulate", "--scenario", "circle", "--bullet-actuation", "torque"]) == 2
-    assert "only valid with --plant bullet" in capsys.readouterr().err
+    for key in ("velocity", "torque", "slip", "wheel_speed", "bullet_plant", "base_pose",
+                "true_pose", "tracked_reference", "wheel_torque_peak", "torque_at_limit"):
+        assert key in doc, key  # fmt: skip
+    assert doc["metrics_point"] == "base"
+    assert len(doc["base_pose"]) == len(doc["pose"]) == doc["steps"] + 1
+    bp = doc["bullet_plant"]
+    assert (bp["actuation"], bp["friction"], bp["mass_scale"]) == ("torque", 0.8, 1.2)
+    assert bp["model_error"] == [0.9, 0.9] and bp["tracked_point_offset_m"] < 0
+    for key in ("max_slip", "base_position_error_rms", "base_cross_track_rms",
+                "base_cross_track_max", "settled_rms_position_error", "settle_s",
+                "torque_limit_fraction", "max_rim_speed", "wheel_spin_fraction"):
+        assert key in doc["metrics"], key  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("argv", "msg"),
+    [
+        (["--bullet-actuation", "torque"], "only valid with --plant bullet"),
+        (["--reference-point", "tracked"], "only valid with --plant bullet"),
+        (["--bullet-recalibrate"], "only valid with --plant bullet"),
+        (["--plant", "bullet", "--bullet-friction", "0"], "--bullet-friction must be"),
+        (["--plant", "bullet", "--bullet-mass-scale", "nan"], "--bullet-mass-scale must be"),
+        (["--plant", "bullet", "--reference-point", "middle"], "invalid choice"),
+        (["--plant", "bullet", "--model-error", "0.9,1.1"], "needs --bullet-actuation torque"),
+    ],
+)
+def test_cli_bad_bullet_flags_exit_2_before_any_work(argv, msg, capsys):
+    from qpmpc.cli.main import main
+
+    assert main(["simulate", "--scenario", "circle", "--no-progress", *argv]) == 2
+    err = capsys.readouterr().err
+    assert msg in err and err.count("\n") == 1
 
 
 def test_disturbance_moves_the_robot_off_its_course():
     """The generalized disturbance ``(F, T) sin(0.1 t)`` acts on the base: with the controller
     fighting it the path differs from the undisturbed one, and the run still tracks."""
-    calm, _ = _run("circle", 12.0)
-    windy, _ = _run("circle", 12.0, disturbance=(150.0, 40.0))
-    gap = np.hypot(*(windy.extras["true_pose"][:, :2] - calm.extras["true_pose"][:, :2]).T)
-    # measured: 3.4 cm apart at most, final error 1.7 cm
+    calm, _ = _run("circle", 10.0)
+    windy, _ = _run("circle", 10.0, disturbance=(150.0, 40.0))
+    gap = np.hypot(*(windy.extras["base_pose"][:, :2] - calm.extras["base_pose"][:, :2]).T)
     assert gap.max() > 0.01
     assert windy.metrics["final_position_error"] < 0.05

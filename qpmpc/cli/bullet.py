@@ -8,6 +8,7 @@ import math
 
 from ..core.errors import ConfigError
 from ..plants.bullet import ACTUATIONS
+from ..plants.bullet_log import REFERENCE_POINTS
 from ..plants.inner import INNER_CONTROLLERS
 
 _FLAGS = (
@@ -18,7 +19,24 @@ _FLAGS = (
     "bullet_noise",
     "bullet_push",
     "bullet_seed",
+    "bullet_friction",
+    "bullet_mass_scale",
+    "bullet_recalibrate",
+    "reference_point",
 )
+
+
+def _positive(name: str):
+    def conv(s: str) -> float:
+        try:
+            v = float(s)
+        except ValueError:
+            v = math.nan
+        if not (math.isfinite(v) and v > 0):
+            raise argparse.ArgumentTypeError(f"{name} must be a finite number > 0, got {s!r}")
+        return v
+
+    return conv
 
 
 def _floats(name: str, n: int):
@@ -52,14 +70,36 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--bullet-push", type=_floats("--bullet-push", 3), metavar="T0,DUR,F",
                    help="lateral force F [N] on the body from T0 for DUR s")  # fmt: skip
     g.add_argument("--bullet-seed", type=int, metavar="N", help="noise seed (default 0)")
+    g.add_argument("--bullet-friction", type=_positive("--bullet-friction"), metavar="MU",
+                   help="ground friction of the world the robot drives in (default 1.0); the "
+                   "drive keeps its nominal calibration")  # fmt: skip
+    g.add_argument("--bullet-mass-scale", type=_positive("--bullet-mass-scale"), metavar="S",
+                   help="scale every link's mass and inertia (default 1); the drive keeps "
+                   "its nominal calibration")  # fmt: skip
+    g.add_argument("--bullet-recalibrate", action="store_true", default=None,
+                   help="calibrate the drive in the changed world instead")  # fmt: skip
+    g.add_argument("--reference-point", choices=REFERENCE_POINTS,
+                   help="the point the reference describes: base (the robot's centre, "
+                   "default) or tracked (the point the controller measures)")  # fmt: skip
 
 
 def bullet_options(args) -> dict:
-    """``options["bullet"]`` for :func:`build_bullet_plant` from the ``--bullet-*`` flags."""
+    """``options["bullet"]`` for :func:`build_bullet_plant` from the ``--bullet-*`` flags,
+    ``--reference-point`` and (torque actuation only) ``--model-error``."""
     given = {k: getattr(args, k, None) for k in _FLAGS}
     given = {k: v for k, v in given.items() if v is not None}
     if given and getattr(args, "plant", "bullet") != "bullet":
         flags = ", ".join("--" + k.replace("_", "-") for k in given)
         raise ConfigError(f"{flags}: only valid with --plant bullet")
     rename = {"bullet_rate": "physics_rate", "bullet_seed": "seed"}
-    return {rename.get(k, k.removeprefix("bullet_")): v for k, v in given.items()}
+    out = {rename.get(k, k.removeprefix("bullet_")): v for k, v in given.items()}
+    model_error = getattr(args, "model_error", None)
+    if model_error is not None and getattr(args, "plant", None) == "bullet":
+        if out.get("actuation", "velocity") != "torque":
+            raise ConfigError(
+                "--model-error with --plant bullet needs --bullet-actuation torque: it scales the "
+                "torque law's nominal mass and inertia; the velocity drive has no model (use "
+                "--bullet-mass-scale to change the robot)"
+            )
+        out["model_error"] = tuple(model_error)
+    return out

@@ -65,7 +65,8 @@ def add_dynamic_arguments(p: argparse.ArgumentParser) -> None:
         "--model-error",
         type=pair_arg("--model-error", positive=True),
         metavar="MASS,INERTIA",
-        help="scales of the inner law's nominal mass and inertia (default 0.8,1.2)",
+        help="scales of the inner law's nominal mass and inertia (default 0.8,1.2; also with "
+        "--plant bullet --bullet-actuation torque, default 1,1)",
     )
 
 
@@ -74,9 +75,13 @@ def dynamic_options(args) -> dict:
     flags."""
     given = {k: getattr(args, k, None) for k in _DYN_FLAGS}
     given = {k: v for k, v in given.items() if v is not None}
+    if getattr(args, "plant", None) == "bullet":  # --model-error also means something there
+        given.pop("model_error", None)
     if given and getattr(args, "plant", "dynamic") != "dynamic":
         flags = ", ".join("--" + k.replace("_", "-") for k in given)
-        raise CLIError(f"{flags}: only valid with --plant dynamic")
+        only = "--plant dynamic (--model-error also with --plant bullet)" if (
+            "model_error" in given) else "--plant dynamic"
+        raise CLIError(f"{flags}: only valid with {only}")
     out: dict = {}
     rename = {"disturbance_amplitude": "amplitude", "disturbance_seed": "seed"}
     for k, v in given.items():

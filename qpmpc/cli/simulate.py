@@ -142,8 +142,14 @@ def _config(args, cfg_kw: dict) -> MPCConfig:
     return MPCConfig(**cfg_kw)
 
 
-def _build(args, config: MPCConfig, reference, options: dict):
-    """The controller (terminal sets prepared with a progress bar) and the plant."""
+def _build(args, config: MPCConfig, reference, options: dict, t0: float, duration: float):
+    """The plant, then the controller on the reference it must track on that plant (the
+    Husky's tracked point for a reference of its base; terminal sets prepared with a progress
+    bar)."""
+    plant = build_plant(args.plant, options)
+    from ..run.simulation import controller_reference
+
+    reference = controller_reference(reference, plant, config, t0, duration)
     if args.controller == "mpc":
         options["mpc"]["prepare_terminal"] = False  # done below, with a progress bar
     controller = build_controller(args.controller, config, reference, options)
@@ -155,7 +161,7 @@ def _build(args, config: MPCConfig, reference, options: dict):
             reference.twist_samples(),
             progress=Progress("certified terminal sets", enabled=not args.no_progress),
         )
-    return controller, build_plant(args.plant, options)
+    return controller, plant
 
 
 def _write_outputs(args, result, config: MPCConfig, label: str) -> None:
@@ -193,11 +199,11 @@ def run(args) -> int:
     if args.plant == "dynamic":
         inner_rate = args.inner_rate or DEFAULT_INNER_RATE
     check_run_size(duration, config.dt, config.horizon, inner_rate)
-    controller, plant = _build(args, config, reference, options)
+    t_start = getattr(reference, "t_start", 0.0) if args.scenario is None else 0.0
+    controller, plant = _build(args, config, reference, options, t_start, duration)
     controller = recording(controller, animate_requested(args))
     from ..run.simulation import simulate
 
-    t_start = getattr(reference, "t_start", 0.0) if args.scenario is None else 0.0
     prog = Progress(f"{args.controller}", enabled=not args.no_progress)
     result = simulate(
         controller, reference, pose0, duration, plant=plant, t0=t_start, progress=prog

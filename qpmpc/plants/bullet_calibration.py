@@ -41,7 +41,8 @@ class BulletCalibration:
     ``speeds (S,)`` [m/s], ``yaw_cmd (Y,)`` [rad/s] (the differential-drive yaw rate of the
     wheel targets, geometric track), ``yaw_table (S, Y)`` [rad/s] measured steady yaw rate,
     ``speed_gain``: measured / commanded forward speed at ``w = 0``, ``ref_offset`` [m],
-    ``lag_v``, ``lag_w`` [s], ``physics_rate`` [Hz], ``tau_max`` [N m].
+    ``lag_v``, ``lag_w`` [s], ``physics_rate`` [Hz], ``tau_max`` [N m], and the world it was
+    measured in: ``friction`` (None: the plane's own) and ``mass_scale``.
     """
 
     speeds: tuple[float, ...]
@@ -53,6 +54,8 @@ class BulletCalibration:
     lag_w: float
     physics_rate: float
     tau_max: float
+    friction: float | None = None
+    mass_scale: float = 1.0
 
     @property
     def effective_track_scale(self) -> float:
@@ -122,10 +125,12 @@ def calibrate(
     tau_max: float = 50.0,
     friction: float | None = None,
     hold: float = 2.0,
+    mass_scale: float = 1.0,
 ) -> BulletCalibration:
     """Run the open-loop identification (about ``len(CAL_SPEEDS) * len(CAL_YAW) * hold`` s of
-    simulated time) and return the :class:`BulletCalibration`; cached per process."""
-    world = BulletWorld(urdf, physics_rate, friction)
+    simulated time) in a world with ground ``friction`` (None: the plane's own) and every mass
+    scaled by ``mass_scale``, and return the :class:`BulletCalibration`; cached per process."""
+    world = BulletWorld(urdf, physics_rate, friction, mass_scale)
     try:
         g = world.geometry
         r, b = g.wheel_radius, g.half_track
@@ -163,6 +168,8 @@ def calibrate(
         lag_w=float(lag_w),
         physics_rate=float(physics_rate),
         tau_max=float(tau_max),
+        friction=None if friction is None else float(friction),
+        mass_scale=float(mass_scale),
     )
 
 

@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ..core.errors import ConfigError, QpmpcError
+from ..core.validation import positive
 
 INSTALL_HINT = "the bullet plant needs pybullet: pip install 'qpmpc[bullet]'"
 _FD_LOCK = threading.Lock()
@@ -173,7 +174,12 @@ class BulletWorld:
     physics_rate : float
         Physics steps per second [Hz].
     friction : float or None
-        Lateral friction of the ground plane (None: the plane's own).
+        Lateral friction of the ground plane (None: the plane's own, 1.0 in ``plane.urdf``).
+    mass_scale : float
+        Every link's mass and inertia scaled by this factor (1: the URDF's).
+
+    :attr:`geometry` is read from the URDF as loaded, before any scaling (what a nominal model
+    knows); :meth:`perturb` changes friction and mass later (the robustness knobs).
     """
 
     def __init__(
@@ -181,6 +187,7 @@ class BulletWorld:
         urdf: str = "husky/husky.urdf",
         physics_rate: float = 240.0,
         friction: float | None = None,
+        mass_scale: float = 1.0,
     ) -> None:
         p, pd = import_pybullet()
         self.p = p
@@ -198,14 +205,55 @@ class BulletWorld:
             except p.error:
                 p.disconnect(cid)
                 raise ConfigError(f"cannot load the URDF {urdf!r}") from None
-        if friction is not None:
-            p.changeDynamics(self.plane, -1, lateralFriction=float(friction), physicsClientId=cid)
         self.urdf = urdf
         self.geometry = read_geometry(p, self.body, cid)
         g = self.geometry
         self.wheels = [j for pair in zip(g.left, g.right, strict=True) for j in pair]
         self._sign = [1.0 if j in g.left else -1.0 for j in self.wheels]  # +1 left
         self._rest_z: float | None = None
+        links = range(-1, p.getNumJoints(self.body, physicsClientId=cid))
+        self._nominal = {
+            j: p.getDynamicsInfo(self.body, j, physicsClientId=cid)[:3:2] for j in links
+        }  # link -> (mass, local inertia diagonal)
+        self._plane_friction = p.getDynamicsInfo(self.plane, -1, physicsClientId=cid)[1]
+        self._couple_sides()
+        self.friction, self.mass_scale = None, 1.0
+        self.perturb(friction, mass_scale)
+
+    def _couple_sides(self) -> None:
+        """Gear the wheels of each side together (ratio 1), as the Husky's drivetrain does: one
+        motor per side drives both its wheels (the URDF models four free joints)."""
+        p, cid, g = self.p, self.cid, self.geometry
+        for side in (g.left, g.right):
+            for j in side[1:]:
+                c = p.createConstraint(self.body, side[0], self.body, j, p.JOINT_GEAR, [0, 1, 0],
+                                       [0, 0, 0], [0, 0, 0], physicsClientId=cid)  # fmt: skip
+                p.changeConstraint(c, gearRatio=-1, maxForce=1e4, physicsClientId=cid)
+
+    def perturb(self, friction: float | None = None, mass_scale: float = 1.0) -> None:
+        """Set the ground's lateral friction (None: the plane's own) and scale every link's
+        mass and inertia by ``mass_scale`` against the URDF's (1: as loaded)."""
+        p, cid = self.p, self.cid
+        if friction is not None:
+            friction = positive("friction", friction)
+            p.changeDynamics(self.plane, -1, lateralFriction=friction, physicsClientId=cid)
+        elif self.friction is not None:
+            p.changeDynamics(self.plane, -1, lateralFriction=self._plane_friction,
+                             physicsClientId=cid)  # fmt: skip
+        s = positive("mass_scale", mass_scale)
+        if s != self.mass_scale:
+            for j, (m, inertia) in self._nominal.items():
+                p.changeDynamics(self.body, j, mass=m * s,
+                                 localInertiaDiagonal=[s * x for x in inertia],
+                                 physicsClientId=cid)  # fmt: skip
+        self.friction, self.mass_scale = friction, s
+        self._rest_z = None  # the suspension-free body rests at the same height; re-measured
+
+    def total_mass(self) -> float:
+        """Sum of every link's mass as simulated now [kg]."""
+        p, cid = self.p, self.cid
+        return float(sum(p.getDynamicsInfo(self.body, j, physicsClientId=cid)[0]
+                         for j in self._nominal))  # fmt: skip
 
     def place(self, x: float, y: float, yaw: float) -> None:
         """Put the robot at rest on the ground at ``(x, y)`` heading ``yaw`` [rad]."""

@@ -18,6 +18,20 @@ from ..model.models import unicycle_step
 
 #: Robot outline for the drawing: length, width [m].
 BODY_SIZE = (0.5, 0.35)
+#: The Husky's footprint (Clearpath: 990 x 670 mm), centred on its base origin.
+HUSKY_SIZE = (0.99, 0.67)
+
+
+def robot_points(result) -> dict:
+    """What to draw of the robot of ``result``: ``body (K+1, 3)`` the poses the body outline is
+    drawn at, ``size`` (length, width) [m], ``label`` of its path, and on a robot with a tracked
+    point apart from its centre (the Husky) ``tracked (K+1, 3)``: the pose the controller
+    measured, drawn as a marked point."""
+    base = result.extras.get("base_pose")
+    if base is None:
+        return {"body": result.pose, "size": BODY_SIZE, "label": "robot", "tracked": None}
+    return {"body": np.asarray(base), "size": HUSKY_SIZE, "label": "base origin (centre)",
+            "tracked": result.pose}  # fmt: skip
 
 
 def add_animate_argument(p: argparse.ArgumentParser) -> None:
@@ -128,30 +142,36 @@ def animate_run(
     plt, PillowWriter = _writer_modules()
     path = Path(path)
     pose, ref = result.pose, result.reference
+    draw_at = robot_points(result)
+    body_pose, tracked = draw_at["body"], draw_at["tracked"]
     K = result.steps
     frames = np.unique(np.linspace(0, K, min(max_frames, K + 1)).round().astype(int))
     fig, ax = plt.subplots(figsize=(6, 6), layout="constrained")
     ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1, label="reference")
     pad = 0.6
-    xs = np.concatenate([ref[:, 0], pose[:, 0]])
-    ys = np.concatenate([ref[:, 1], pose[:, 1]])
+    xs = np.concatenate([ref[:, 0], pose[:, 0], body_pose[:, 0]])
+    ys = np.concatenate([ref[:, 1], pose[:, 1], body_pose[:, 1]])
     ax.set_xlim(xs.min() - pad, xs.max() + pad)
     ax.set_ylim(ys.min() - pad, ys.max() + pad)
     ax.set_aspect("equal")
     ax.grid(alpha=0.3)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    (trail,) = ax.plot([], [], "C0", lw=1.5, label="robot")
-    (horizon,) = ax.plot([], [], "C1.-", lw=1, ms=3, label="predicted horizon")
+    (trail,) = ax.plot([], [], "C0", lw=1.5, label=draw_at["label"])
+    what = "predicted horizon" + (" (tracked point)" if tracked is not None else "")
+    (horizon,) = ax.plot([], [], "C1.-", lw=1, ms=3, label=what)
     (body,) = ax.plot([], [], "C0", lw=2)
+    (point,) = ax.plot([], [], "C3o", ms=4, label="tracked point" if tracked is not None else None)
     (target,) = ax.plot([], [], "ks", ms=5, label="reference now")
     ax.legend(loc="upper right", fontsize=8)
     label = ax.set_title(title)
 
     def draw(k: int):
-        trail.set_data(pose[: k + 1, 0], pose[: k + 1, 1])
-        o = body_outline(pose[k])
+        trail.set_data(body_pose[: k + 1, 0], body_pose[: k + 1, 1])
+        o = body_outline(body_pose[k], draw_at["size"])
         body.set_data(o[:, 0], o[:, 1])
+        if tracked is not None:
+            point.set_data([tracked[k, 0]], [tracked[k, 1]])
         target.set_data([ref[k, 0]], [ref[k, 1]])
         pred = predictions[k] if predictions is not None and k < len(predictions) else None
         if pred is not None:
@@ -161,7 +181,7 @@ def animate_run(
             horizon.set_data([], [])
         t = result.t[k] if k < K else result.t[-1] + result.dt
         label.set_text(f"{title}  t = {t:.1f} s".strip())
-        return trail, horizon, body, target, label
+        return trail, horizon, body, point, target, label
 
     draw(int(frames[-1]))
     fig.canvas.draw()
@@ -177,11 +197,13 @@ def animate_run(
 
 
 __all__ = [
+    "HUSKY_SIZE",
     "RecordingController",
     "add_animate_argument",
     "animate_requested",
     "animate_run",
     "body_outline",
     "recording",
+    "robot_points",
     "rollout",
 ]

@@ -34,6 +34,24 @@ def _pyplot():
     return plt
 
 
+def _robot_paths(ax, result) -> np.ndarray:
+    """The robot's path (on the Husky: the base origin, the tracked point the controller
+    measured, and the body outline at the end with the tracked point marked); returns the poses
+    of the drawn path."""
+    from .animate import body_outline, robot_points
+
+    draw = robot_points(result)
+    body = draw["body"]
+    ax.plot(body[:, 0], body[:, 1], "C0", lw=1.6, label=draw["label"])
+    if draw["tracked"] is not None:
+        tp = draw["tracked"]
+        ax.plot(tp[:, 0], tp[:, 1], "C3", lw=0.8, alpha=0.7, label="tracked point")
+        o = body_outline(body[-1], draw["size"])
+        ax.plot(o[:, 0], o[:, 1], "C0", lw=0.8, alpha=0.6)
+        ax.plot(tp[-1, 0], tp[-1, 1], "C3o", ms=4)
+    return body
+
+
 def plot_run(result, path: str | Path, title: str = "") -> Path:
     """Path vs reference, the three errors, and the commands against their bounds, as a PNG."""
     plt = _pyplot()
@@ -43,7 +61,7 @@ def plot_run(result, path: str | Path, title: str = "") -> Path:
     ax = fig.add_subplot(gs[:, 0])
     ref, pose = result.reference, result.pose
     ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1.2, label="reference")
-    ax.plot(pose[:, 0], pose[:, 1], "C0", lw=1.6, label="robot")
+    pose = _robot_paths(ax, result)
     finish_path_axes(ax, ref, pose)
     ax.set_title(title or "path")
 
@@ -53,7 +71,7 @@ def plot_run(result, path: str | Path, title: str = "") -> Path:
     ax1.plot(tp, result.error[:, 1], label="$y_e$ [m]")
     ax1.plot(tp, result.error[:, 2], label=r"$\theta_e$ [rad]")
     ax1.axhline(0, color="k", lw=0.5)
-    ax1.set_ylabel("tracking error")
+    ax1.set_ylabel(f"error of {result.extras.get('metrics_point', 'pose')}")
     ax1.legend(fontsize=8, ncol=3)
     ax1.grid(alpha=0.3)
 

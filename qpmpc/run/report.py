@@ -103,11 +103,39 @@ def terminal_warning(term: dict) -> str | None:
     )
 
 
+_POINT_NAMES = {
+    "pose": "the robot's pose",
+    "base": "the base origin (the robot's centre)",
+    "tracked": "the tracked point",
+}
+
+
+def _point_rows(result) -> list[tuple[str, str]]:
+    """Which point the figures are of, and the settled and base metrics."""
+    m, ex = result.metrics, result.extras
+    point = ex.get("metrics_point", "pose")
+    rows = [("errors are of", _POINT_NAMES.get(point, point))]
+    desc = ex.get("bullet_plant")
+    if desc is not None:
+        rows.append(("tracked point", f"{desc['tracked_point_offset_m']:+.3f} m along the body x "
+                     "axis from the base (the pose the controller measures)"))  # fmt: skip
+    if "settled_rms_position_error" in m:
+        rows.append((f"rms position error after {m['settle_s']:g} s",
+                     f"{m['settled_rms_position_error'] * 100:.3f} cm"))  # fmt: skip
+    if desc is not None and "base_cross_track_max" in m:
+        rows.append(("base rms error (whole run)", f"{m['base_position_error_rms'] * 100:.3f} cm"))
+        rows.append((f"base cross-track rms / max after {m['settle_s']:g} s",
+                     f"{m['base_cross_track_rms'] * 100:.3f} / "
+                     f"{m['base_cross_track_max'] * 100:.3f} cm"))  # fmt: skip
+    return rows
+
+
 def run_summary(result, label: str) -> str:
     m, tm = result.metrics, result.timing_us["step"]
     rows = [
         ("run", label),
         ("steps", f"{result.steps} x {result.dt:g} s"),
+        *_point_rows(result),
         ("closed-loop cost", f"{m['cost']:.6g}"),
         ("rms position error", f"{m['rms_position_error'] * 100:.3f} cm"),
         ("max position error", f"{m['max_position_error'] * 100:.3f} cm"),
@@ -120,7 +148,8 @@ def run_summary(result, label: str) -> str:
     ]
     if result.terminal:
         rows.append(("terminal", terminal_line(result.terminal)))
-    for key in ("max_velocity_tracking_error",):
+    for key in ("max_velocity_tracking_error", "torque_limit_fraction", "max_rim_speed",
+                "wheel_spin_fraction"):  # fmt: skip
         if key in m:
             rows.append((key.replace("_", " "), f"{m[key]:.3g}"))
     return summary_table(rows)

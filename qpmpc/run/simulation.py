@@ -12,7 +12,7 @@ from ..core.protocols import Controller, Plant, require
 from ..core.result import STAGES
 from ..core.validation import positive
 from ..model.measurement import validate_pose
-from ..model.metrics import input_violation, percentiles_us, stage_costs
+from ..model.metrics import distance_to_path, input_violation, percentiles_us, stage_costs
 from ..model.models import tracking_error
 from ..model.references import Reference
 from ..plants.kinematic import KinematicPlant
@@ -29,6 +29,14 @@ class SimulationResult:
     per-stage times ``(K,)`` [µs]; ``dt`` [s]; ``v_max``, ``w_max``: the bounds of ``U``;
     ``metrics`` and ``timing_us`` as in the JSON; ``extras``: the plant's arrays; ``terminal``:
     which terminal ingredients ran (:func:`terminal_summary`).
+
+    ``pose`` is what the controller measured; ``reference``, ``error`` and ``metrics`` are of
+    the point the reference describes (``extras["metrics_point"]``: ``"pose"`` when that is the
+    measured point, ``"base"`` or ``"tracked"`` on a plant with two, see :func:`metrics_pose`).
+    For the base, ``error`` and the cost take the heading and twist the robot needs to keep its
+    centre on the path (the tracked reference's), the positions the given ``reference``'s.
+    When the controller tracked another reference (the tracked point's, on the Husky),
+    ``extras`` also holds it: ``tracked_reference (K+1, 5)`` and ``tracked_error (K+1, 3)``.
     """
 
     t: np.ndarray
@@ -53,6 +61,84 @@ class SimulationResult:
     @property
     def steps(self) -> int:
         return int(self.t.size)
+
+
+#: Start transient left out of the settled metrics [s] (at most half the run).
+SETTLE_S = 5.0
+
+
+def settle_time(steps: int, dt: float) -> float:
+    """The settle time [s] of a run of ``steps`` samples of ``dt`` [s]: :data:`SETTLE_S`, or half
+    the run when it is shorter than twice that."""
+    return min(SETTLE_S, 0.5 * steps * dt)
+
+
+def point_metrics(
+    error: np.ndarray, base_xy: np.ndarray, reference, t: np.ndarray, dt: float
+) -> dict:
+    """The settled and base metrics of a run: ``error (K+1, 3)`` of the metrics point, the base
+    origin ``base_xy (K+1, 2)`` [m], the ``reference`` it was given and the pose times ``t
+    (K+1,)`` [s]. ``settled_rms_position_error``: rms of ``error`` after ``settle_s``;
+    ``base_position_error_rms``: of the base against ``reference`` over the run;
+    ``base_cross_track_rms`` / ``_max``: the base's distance to the reference's path (sampled
+    every 10 ms over the run) after ``settle_s``."""
+    K = t.size - 1
+    settle = settle_time(K, dt)
+    ref = reference.at(t)
+    base_err = np.hypot(base_xy[:, 0] - ref[:, 0], base_xy[:, 1] - ref[:, 1])
+    path = reference.at(np.arange(t[0], t[-1] + 1e-9, min(0.01, dt)))[:, :2]
+    keep = t >= t[0] + settle - 1e-9
+    ct = distance_to_path(base_xy[keep], path)
+    pos = np.hypot(error[keep, 0], error[keep, 1])
+    return {
+        "settle_s": settle,
+        "settled_rms_position_error": float(np.sqrt(np.mean(pos**2))),
+        "base_position_error_rms": float(np.sqrt(np.mean(base_err**2))),
+        "base_cross_track_rms": float(np.sqrt(np.mean(ct**2))),
+        "base_cross_track_max": float(ct.max()),
+    }
+
+
+def controller_reference(reference: Reference, plant, config, t0: float, duration: float):
+    """The reference a controller must be built on to make ``plant`` follow ``reference``
+    (from ``t0`` for ``duration`` s with ``config``'s bounds and horizon): the plant's
+    ``controller_reference(reference, t0, t1, v_max, w_max)`` if it has one (the Husky: the
+    tracked point's reference whose base follows ``reference``), else ``reference``."""
+    f = getattr(plant, "controller_reference", None)
+    if f is None:
+        return reference
+    t1 = t0 + duration + (config.horizon + 2) * config.dt
+    return f(reference, t0, t1, config.v_max, config.w_max)
+
+
+def metrics_pose(plant, pose: np.ndarray, extras: dict) -> tuple[np.ndarray, str]:
+    """``(poses (K+1, 3), name)`` of the point the run's reference describes: the base origin
+    (``extras["base_pose"]``) on a plant whose ``metrics_point`` is ``"base"``, else the measured
+    ``pose`` (``"tracked"`` on such a plant, ``"pose"`` on a plant with one point)."""
+    point = getattr(plant, "metrics_point", None)
+    if point == "base" and "base_pose" in extras:
+        return extras["base_pose"], "base"
+    return pose, point or "pose"
+
+
+def _check_reference(controller, reference, plant):
+    """The metrics reference of a run (``reference``, or the base reference the controller's
+    reference was built from); an :class:`InputError` when a plant whose reference is its base
+    would be driven by a controller built on the base reference itself."""
+    own = controller.reference
+    base = getattr(own, "base_reference", None)
+    if reference is None:
+        reference = base if base is not None else own
+    offset = getattr(plant, "tracked_point_offset_m", 0.0)
+    if getattr(plant, "metrics_point", None) == "base" and offset != 0.0:
+        if base is None or abs(getattr(own, "offset", 0.0) - offset) > 1e-12:
+            raise InputError(
+                f"the plant measures a point {offset:+.3f} m from its base and the reference "
+                "describes the base: build the controller on qpmpc.run.simulation."
+                "controller_reference(reference, plant, config, t0, duration) (or use "
+                "reference_point='tracked')"
+            )
+    return reference
 
 
 def compute_metrics(
@@ -121,16 +207,24 @@ def summarize_run(
     deadline_misses: int,
     step_us: np.ndarray,
     stage_us: dict,
+    heading_from: Reference | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict, dict]:
     """The end of a closed-loop run: reference ``(K+1, 5)`` and error ``(K+1, 3)`` at the pose
     times, the ``metrics`` (plus the plant's own, if it has ``metrics(t, dt)``) and the timing
-    percentiles of the step and of every stage that was measured."""
+    percentiles of the step and of every stage that was measured. ``heading_from``: a reference
+    whose heading and twist the error and the cost use instead of ``reference``'s (positions
+    stay ``reference``'s; the Husky's base: the heading and twist its tracked point needs to keep
+    the centre on the given path)."""
     ref = reference.at(np.append(t, t[-1] + dt))
-    error = tracking_error(pose, ref)
+    mref = ref
+    if heading_from is not None:
+        mref = ref.copy()
+        mref[:, 2:] = heading_from.at(np.append(t, t[-1] + dt))[:, 2:]
+    error = tracking_error(pose, mref)
     metrics = compute_metrics(
         error,
         command,
-        ref,
+        mref,
         cfg,
         dt,
         fallbacks=int(fallback.sum()),
@@ -158,26 +252,29 @@ def simulate(
 
     ``controller`` is a :class:`~qpmpc.core.protocols.Controller` (``config`` for ``dt``, bounds,
     weights; ``step(pose, t) -> StepResult``); the run starts at ``pose0 (3,)`` at time ``t0``
-    [s]; ``reference`` defaults to ``controller.reference``;
+    [s] (on a plant with ``start_pose()``, the pose its ``reset`` placed: the Husky's base);
+    ``reference`` (what the metrics measure against) defaults to ``controller.reference`` (or the
+    base reference it was built from by :func:`controller_reference`);
     ``plant`` defaults to the exact kinematic unicycle; a plant may add metrics through an
     optional ``metrics(t, dt) -> dict`` and arrays through ``log() -> dict`` (JSON extras).
     ``progress(k, K)`` is called every step.
     """
     require(controller, Controller, "controller")
     cfg = controller.config
-    reference = reference if reference is not None else controller.reference
     dt = cfg.dt
     dur = positive("duration [s]", duration, error=InputError)
     K = max(1, int(round(dur / dt)))
     q0 = validate_pose(pose0)
     plant = plant if plant is not None else KinematicPlant()
     require(plant, Plant, "plant")
+    reference = _check_reference(controller, reference, plant)
     plant.reset(q0, t0)
     controller.reset()
+    start = getattr(plant, "start_pose", None)
 
     t = t0 + dt * np.arange(K)
     pose = np.empty((K + 1, 3))
-    pose[0] = q0
+    pose[0] = start() if start is not None else q0  # the start the controller measures
     command = np.empty((K, 2))
     rec = {n: np.zeros(K, dtype=bool) for n in ("fallback", "failure", "slack", "cert", "imp")}
     iters = np.zeros(K, dtype=np.int64)
@@ -199,15 +296,26 @@ def simulate(
         pose[k + 1] = plant.advance(command[k], t[k], dt)
         if progress is not None:
             progress(k + 1, K)
+    extras = dict(plant.log())
+    mpose, point = metrics_pose(plant, pose, extras)
+    own = controller.reference
+    heading = own if point == "base" and getattr(own, "base_reference", None) is not None else None
     ref, error, metrics, timing = summarize_run(
-        reference, cfg, plant, t, dt, pose, command, rec["fallback"], rec["failure"], 0, step_us,
-        stage_us,
+        reference, cfg, plant, t, dt, mpose, command, rec["fallback"], rec["failure"], 0,
+        step_us, stage_us, heading_from=heading,
     )  # fmt: skip
+    tp = np.append(t, t[-1] + dt)
+    metrics.update(point_metrics(error, extras.get("base_pose", pose)[:, :2], reference, tp, dt))
+    extras["metrics_point"] = point
+    if controller.reference is not reference:
+        tracked = controller.reference.at(tp)
+        extras["tracked_reference"] = tracked
+        extras["tracked_error"] = tracking_error(pose, tracked)
     return SimulationResult(
         t=t, pose=pose, reference=ref, command=command, error=error, fallback=rec["fallback"],
         solver_failure=rec["failure"], iterations=iters, slack_active=rec["slack"],
         step_us=step_us, stage_us={s: a for s, a in stage_us.items() if np.any(np.isfinite(a))},
         dt=dt, v_max=cfg.v_max, w_max=cfg.w_max, metrics=metrics, timing_us=timing,
-        extras=plant.log(),
+        extras=extras,
         terminal=terminal_summary(controller, rec["cert"], rec["imp"], rec["slack"]),
     )  # fmt: skip
