@@ -288,17 +288,35 @@ def test_cli_simulate_bullet_json(tmp_path, capsys):
     assert "errors are of" in printed and "the base origin" in printed
     assert "tracked point" in printed
     doc = json.loads(out.read_text())
-    for key in ("velocity", "torque", "slip", "wheel_speed", "bullet_plant", "base_pose",
-                "true_pose", "tracked_reference", "wheel_torque_peak", "torque_at_limit"):
+    for key in (
+        "velocity",
+        "torque",
+        "slip",
+        "wheel_speed",
+        "bullet_plant",
+        "base_pose",
+        "true_pose",
+        "tracked_reference",
+        "wheel_torque_peak",
+        "torque_at_limit",
+    ):
         assert key in doc, key  # fmt: skip
     assert doc["metrics_point"] == "base"
     assert len(doc["base_pose"]) == len(doc["pose"]) == doc["steps"] + 1
     bp = doc["bullet_plant"]
     assert (bp["actuation"], bp["friction"], bp["mass_scale"]) == ("torque", 0.8, 1.2)
     assert bp["model_error"] == [0.9, 0.9] and bp["tracked_point_offset_m"] < 0
-    for key in ("max_slip", "base_position_error_rms", "base_cross_track_rms",
-                "base_cross_track_max", "settled_rms_position_error", "settle_s",
-                "torque_limit_fraction", "max_rim_speed", "wheel_spin_fraction"):
+    for key in (
+        "max_slip",
+        "base_position_error_rms",
+        "base_cross_track_rms",
+        "base_cross_track_max",
+        "settled_rms_position_error",
+        "settle_s",
+        "torque_limit_fraction",
+        "max_rim_speed",
+        "wheel_spin_fraction",
+    ):
         assert key in doc["metrics"], key  # fmt: skip
 
 

@@ -121,7 +121,8 @@ def test_distance_to_path_against_dense_sampling_and_a_circle():
     r = rng.uniform(0.2, 2.0, 50)
     a = rng.uniform(0, 2 * np.pi, 50)
     np.testing.assert_allclose(
-        distance_to_path(np.stack([r * np.cos(a), r * np.sin(a)], -1), circle), np.abs(r - 1),
+        distance_to_path(np.stack([r * np.cos(a), r * np.sin(a)], -1), circle),
+        np.abs(r - 1),
         atol=4e-7,
     )
     assert distance_to_path(np.array([[3.0, 4.0]]), np.array([[0.0, 0.0]]))[0] == 5.0

@@ -79,8 +79,11 @@ def dynamic_options(args) -> dict:
         given.pop("model_error", None)
     if given and getattr(args, "plant", "dynamic") != "dynamic":
         flags = ", ".join("--" + k.replace("_", "-") for k in given)
-        only = "--plant dynamic (--model-error also with --plant bullet)" if (
-            "model_error" in given) else "--plant dynamic"
+        only = (
+            "--plant dynamic (--model-error also with --plant bullet)"
+            if ("model_error" in given)
+            else "--plant dynamic"
+        )
         raise CLIError(f"{flags}: only valid with {only}")
     out: dict = {}
     rename = {"disturbance_amplitude": "amplitude", "disturbance_seed": "seed"}

@@ -159,9 +159,11 @@ class BulletPlant:
 
     @staticmethod
     def _check_choices(actuation: str, inner: str, reference_point: str) -> None:
-        for name, val, choices in (("actuation", actuation, ACTUATIONS),
-                                   ("inner", inner, INNER_CONTROLLERS),
-                                   ("reference_point", reference_point, REFERENCE_POINTS)):
+        for name, val, choices in (
+            ("actuation", actuation, ACTUATIONS),
+            ("inner", inner, INNER_CONTROLLERS),
+            ("reference_point", reference_point, REFERENCE_POINTS),
+        ):
             if val not in choices:
                 raise ConfigError(f"{name} must be one of {', '.join(choices)}, got {val!r}")
 
@@ -339,8 +341,12 @@ class BulletPlant:
             if external:
                 self._apply_external(t + i * h, state[2])
             self.world.p.stepSimulation(physicsClientId=self.world.cid)
-            hold.step(self._wheel_states(), self.world._sign, self.geometry,
-                      *side_ground_speeds(state[3], state[4], self.geometry.half_track))
+            hold.step(
+                self._wheel_states(),
+                self.world._sign,
+                self.geometry,
+                *side_ground_speeds(state[3], state[4], self.geometry.half_track),
+            )
         state = self._state()
         if not all(math.isfinite(c) for c in state):
             raise InputError(f"the robot state became non-finite at t={t + dt:g} s")

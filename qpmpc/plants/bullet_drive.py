@@ -102,21 +102,15 @@ class VelocityDrive:
         wt = self.ff_w + self.kp_w * ew + self.ki * self.iw
         raw = ((vt + self.b * wt) / self.r, (vt - self.b * wt) / self.r)
         top, dmax = self.w_top, self.dw_max
-        clipped = False
+        saturated = False
         for i in (0, 1):
             x = raw[i]
             if x > top or x < -top:
                 x = math.copysign(top, x)
-                clipped = True
-            prev = self.target[i]
-            if x > prev + dmax:
-                x = prev + dmax
-                clipped = True
-            elif x < prev - dmax:
-                x = prev - dmax
-                clipped = True
-            self.target[i] = x
-        if not clipped:  # anti-windup: no integration while a target is limited
+                saturated = True
+            prev = self.target[i]  # the ramp: a rate limit, short-lived (no windup guard)
+            self.target[i] = min(max(x, prev - dmax), prev + dmax)
+        if not saturated:  # anti-windup: no integration while a target is at the top speed
             self.iv += self.h * ev
             self.iw += self.h * ew
         return self.target[0], self.target[1]

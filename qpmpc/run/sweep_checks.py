@@ -100,7 +100,6 @@ def code_revision() -> dict:
     return info
 
 
-
 __all__ = [
     "check_campaign",
     "check_controllers",
