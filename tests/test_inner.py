@@ -167,20 +167,25 @@ def test_nominal_model_and_validation():
         NominalModel.from_parameters(PARAMS, mass_scale=0.0)
 
 
-def test_integral_runs_only_inside_the_integration_band():
-    """Conditional integration: per channel, the error integral advances by ``h e`` only while
-    ``|e|`` is inside the band (and no wheel saturates)."""
+def test_integral_runs_only_inside_the_integration_band_or_once_the_error_settles():
+    """Conditional integration: per channel, the error integral advances by ``h e`` while
+    ``|e|`` is inside the band, or outside it once ``|e|`` shrinks slower than ``band /
+    BAND_TIME`` per second (a settling error); a fast-shrinking large error is not integrated."""
     nominal = NominalModel.from_parameters(PARAMS)
+    h = 1e-3
     for law in (SlidingModeInner(nominal, band=(0.05, 0.1)),
                 ComputedTorquePD(nominal, band=(0.05, 0.1))):  # fmt: skip
         law.reset()
-        h = 1e-3
-        law.torque(0.30, 0.10, 0.32, 0.15, 0.0, 0.0, h)  # e = (-0.02, -0.05): both inside
-        assert (law.int_v, law.int_w) == pytest.approx((-0.02 * h, -0.05 * h), abs=1e-15)
-        law.torque(0.30, 0.10, 0.40, 0.12, 0.0, 0.0, h)  # e = (-0.10, -0.02): v outside
-        assert (law.int_v, law.int_w) == pytest.approx((-0.02 * h, -0.07 * h), abs=1e-15)
-        law.torque(0.30, 0.10, 0.31, 0.30, 0.0, 0.0, h)  # e = (-0.01, -0.20): w outside
-        assert (law.int_v, law.int_w) == pytest.approx((-0.03 * h, -0.07 * h), abs=1e-15)
+        law.torque(0.0, 0.0, 0.30, 0.50, 0.0, 0.0, h)  # e = (-0.3, -0.5): outside, first step
+        assert (law.int_v, law.int_w) == (0.0, 0.0)
+        law.torque(0.10, 0.10, 0.30, 0.50, 0.0, 0.0, h)  # shrinking by 0.1 per ms: frozen
+        assert (law.int_v, law.int_w) == (0.0, 0.0)
+        law.torque(0.10, 0.10, 0.30, 0.50, 0.0, 0.0, h)  # settled outside: integrated
+        assert (law.int_v, law.int_w) == pytest.approx((-0.2 * h, -0.4 * h), abs=1e-15)
+        law.torque(0.30, 0.10, 0.32, 0.15, 0.0, 0.0, h)  # e = (-0.02, -0.05): inside
+        assert (law.int_v, law.int_w) == pytest.approx((-0.22 * h, -0.45 * h), abs=1e-15)
+        law.torque(0.30, 0.10, 0.42, 0.15, 0.0, 0.0, h)  # v outside and growing: integrated
+        assert law.int_v == pytest.approx(-0.34 * h, abs=1e-15)
     with pytest.raises(ConfigError, match="band"):
         SlidingModeInner(nominal, band=(0.0, 0.1))
 

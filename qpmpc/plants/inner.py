@@ -15,16 +15,18 @@ plant's geometry ``(b, r)`` assumed known. With ``e = sigma - sigma_c``:
 
 Torques are clipped to ``+-tau_max`` per wheel; the integral is frozen while a wheel saturates
 (clamping anti-windup) and, per channel, while the velocity error is outside the integration
-band ``|e| <= band`` (conditional integration: a command step from rest winds no integral up, so
-the body speed does not overshoot the command to pay the integral back; the small steps of
-steady tracking stay inside the band and the integral rejects the slow lumped forces as
-before). The laws run at the inner rate of
+band ``|e| <= band`` *and shrinking fast* (faster than ``band / BAND_TIME`` per second:
+conditional integration). While the loop closes a large error by itself, after a command step
+from rest, no integral winds up, so the body speed does not overshoot the command to pay it
+back; an error that settles outside the band (a constant disturbance the linear part cannot
+hold) is still integrated away, and the small steps of steady tracking stay inside the band. The laws run at the inner rate of
 :class:`~qpmpc.plants.cascade.DynamicPlant`
 and take their step ``h`` [s] from it. Scalar code: one call per inner step.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from ..core.errors import ConfigError
@@ -68,6 +70,9 @@ class NominalModel:
 #: bounds ``(0.5 m/s, 1 rad/s)``; the command steps of steady tracking (a few mm/s per hold) are
 #: far inside it.
 INTEGRATION_BAND = (0.05, 0.1)
+#: An error outside the band is integrated once it shrinks slower than ``band / BAND_TIME``
+#: per second [s] (the reaching phase after a step is ~10x faster, a settling error slower).
+BAND_TIME = 0.5
 
 
 class _InnerBase:
@@ -88,14 +93,15 @@ class _InnerBase:
         self.reset()
 
     def reset(self) -> None:
-        """Zero the integral of the velocity error."""
+        """Zero the integral of the velocity error (and forget the last error)."""
         self.int_v = 0.0
         self.int_w = 0.0
+        self._last = (math.inf, math.inf)
 
     def _wheels(self, fv: float, fw: float, ev: float, ew: float, h: float) -> tuple[float, float]:
         """``tau = Bbar^-1 (fv, fw)`` clipped to ``+-tau_max``; each channel's error integral
         advances by ``h e`` only while no wheel saturates (clamping anti-windup) and its error is
-        inside the integration band (conditional integration)."""
+        inside the integration band or not shrinking fast (conditional integration)."""
         tR = self._half_r * (fv + fw * self._inv_b)
         tL = self._half_r * (fv - fw * self._inv_b)
         lim = self.tau_max
@@ -108,10 +114,13 @@ class _InnerBase:
             sat = True
         if not sat:
             bv, bw = self.band
-            if -bv <= ev <= bv:
+            lv, lw = self._last
+            k = h / BAND_TIME
+            if -bv <= ev <= bv or abs(ev) > lv - k * bv:
                 self.int_v += h * ev
-            if -bw <= ew <= bw:
+            if -bw <= ew <= bw or abs(ew) > lw - k * bw:
                 self.int_w += h * ew
+        self._last = (abs(ev), abs(ew))
         return tR, tL
 
     def torque(
@@ -267,6 +276,7 @@ def make_inner(
 
 __all__ = [
     "INNER_CONTROLLERS",
+    "BAND_TIME",
     "INTEGRATION_BAND",
     "ComputedTorquePD",
     "NominalModel",
