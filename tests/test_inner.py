@@ -167,25 +167,25 @@ def test_nominal_model_and_validation():
         NominalModel.from_parameters(PARAMS, mass_scale=0.0)
 
 
-def test_integral_runs_only_inside_the_integration_band_or_once_the_error_settles():
-    """Conditional integration: per channel, the error integral advances by ``h e`` while
-    ``|e|`` is inside the band, or outside it once ``|e|`` shrinks slower than ``band /
-    BAND_TIME`` per second (a settling error); a fast-shrinking large error is not integrated."""
+def test_the_integral_waits_for_the_band_after_the_start_and_after_a_large_command_step():
+    """Conditional integration, per channel: after ``reset`` (and after a command step larger
+    than the band) the error integral does not advance until the error first comes inside the
+    band; from then on it advances by ``h e`` whatever the error's size."""
     nominal = NominalModel.from_parameters(PARAMS)
     h = 1e-3
     for law in (SlidingModeInner(nominal, band=(0.05, 0.1)),
                 ComputedTorquePD(nominal, band=(0.05, 0.1))):  # fmt: skip
         law.reset()
-        law.torque(0.0, 0.0, 0.30, 0.50, 0.0, 0.0, h)  # e = (-0.3, -0.5): outside, first step
+        law.torque(0.0, 0.0, 0.30, 0.50, 0.0, 0.0, h)  # e = (-0.3, -0.5): not yet armed
         assert (law.int_v, law.int_w) == (0.0, 0.0)
-        law.torque(0.10, 0.10, 0.30, 0.50, 0.0, 0.0, h)  # shrinking by 0.1 per ms: frozen
-        assert (law.int_v, law.int_w) == (0.0, 0.0)
-        law.torque(0.10, 0.10, 0.30, 0.50, 0.0, 0.0, h)  # settled outside: integrated
-        assert (law.int_v, law.int_w) == pytest.approx((-0.2 * h, -0.4 * h), abs=1e-15)
-        law.torque(0.30, 0.10, 0.32, 0.15, 0.0, 0.0, h)  # e = (-0.02, -0.05): inside
+        law.torque(0.28, 0.45, 0.30, 0.50, 0.0, 0.0, h)  # e = (-0.02, -0.05): inside, armed
+        assert (law.int_v, law.int_w) == pytest.approx((-0.02 * h, -0.05 * h), abs=1e-15)
+        law.torque(0.10, 0.10, 0.30, 0.50, 0.0, 0.0, h)  # outside, but armed: integrated
         assert (law.int_v, law.int_w) == pytest.approx((-0.22 * h, -0.45 * h), abs=1e-15)
-        law.torque(0.30, 0.10, 0.42, 0.15, 0.0, 0.0, h)  # v outside and growing: integrated
-        assert law.int_v == pytest.approx(-0.34 * h, abs=1e-15)
+        law.torque(0.30, 0.50, 0.50, 0.50, 0.0, 0.0, h)  # v command step of 0.2: v disarmed
+        assert (law.int_v, law.int_w) == pytest.approx((-0.22 * h, -0.45 * h), abs=1e-15)
+        law.torque(0.48, 0.50, 0.50, 0.52, 0.0, 0.0, h)  # e_v inside again; w step 0.02 < band
+        assert (law.int_v, law.int_w) == pytest.approx((-0.24 * h, -0.47 * h), abs=1e-15)
     with pytest.raises(ConfigError, match="band"):
         SlidingModeInner(nominal, band=(0.0, 0.1))
 

@@ -14,14 +14,14 @@ plant's geometry ``(b, r)`` assumed known. With ``e = sigma - sigma_c``:
   term.
 
 Torques are clipped to ``+-tau_max`` per wheel; the integral is frozen while a wheel saturates
-(clamping anti-windup) and, per channel, while the velocity error is outside the integration
-band ``|e| <= band`` *and shrinking fast* (faster than ``band / BAND_TIME`` per second:
-conditional integration). While the loop closes a large error by itself, after a command step
-from rest, no integral winds up, so the body speed does not overshoot the command to pay it
-back; an error that settles outside the band (a constant disturbance the linear part cannot
-hold) is still integrated away, and the small steps of steady tracking stay inside the band. The laws run at the inner rate of
-:class:`~qpmpc.plants.cascade.DynamicPlant`
-and take their step ``h`` [s] from it. Scalar code: one call per inner step.
+(clamping anti-windup) and, per channel, from a command step larger than the integration band
+``band`` (or the start) until the velocity error first comes inside the band (conditional
+integration): while the loop closes a large step by itself, from rest for instance, no integral
+winds up, so the body speed does not overshoot the command to pay it back. Once armed, the
+integral works as usual (a disturbance the linear part cannot hold is integrated away however
+large the error); the command steps of steady tracking are far smaller than the band. The laws
+run at the inner rate of :class:`~qpmpc.plants.cascade.DynamicPlant` and take their step ``h``
+[s] from it. Scalar code: one call per inner step.
 """
 
 from __future__ import annotations
@@ -70,9 +70,6 @@ class NominalModel:
 #: bounds ``(0.5 m/s, 1 rad/s)``; the command steps of steady tracking (a few mm/s per hold) are
 #: far inside it.
 INTEGRATION_BAND = (0.05, 0.1)
-#: An error outside the band is integrated once it shrinks slower than ``band / BAND_TIME``
-#: per second [s] (the reaching phase after a step is ~10x faster, a settling error slower).
-BAND_TIME = 0.5
 
 
 class _InnerBase:
@@ -93,15 +90,17 @@ class _InnerBase:
         self.reset()
 
     def reset(self) -> None:
-        """Zero the integral of the velocity error (and forget the last error)."""
+        """Zero the integral of the velocity error; both channels wait for their error to come
+        inside the band before integrating."""
         self.int_v = 0.0
         self.int_w = 0.0
-        self._last = (math.inf, math.inf)
+        self._armed = [False, False]
+        self._cmd = (math.nan, math.nan)
 
     def _wheels(self, fv: float, fw: float, ev: float, ew: float, h: float) -> tuple[float, float]:
         """``tau = Bbar^-1 (fv, fw)`` clipped to ``+-tau_max``; each channel's error integral
-        advances by ``h e`` only while no wheel saturates (clamping anti-windup) and its error is
-        inside the integration band or not shrinking fast (conditional integration)."""
+        advances by ``h e`` only while no wheel saturates (clamping anti-windup) and the channel
+        is armed (conditional integration, see :meth:`_arm`)."""
         tR = self._half_r * (fv + fw * self._inv_b)
         tL = self._half_r * (fv - fw * self._inv_b)
         lim = self.tau_max
@@ -113,15 +112,27 @@ class _InnerBase:
             tL = lim if tL > 0 else -lim
             sat = True
         if not sat:
-            bv, bw = self.band
-            lv, lw = self._last
-            k = h / BAND_TIME
-            if -bv <= ev <= bv or abs(ev) > lv - k * bv:
+            if self._armed[0]:
                 self.int_v += h * ev
-            if -bw <= ew <= bw or abs(ew) > lw - k * bw:
+            if self._armed[1]:
                 self.int_w += h * ew
-        self._last = (abs(ev), abs(ew))
         return tR, tL
+
+    def _arm(self, vc: float, wc: float, ev: float, ew: float) -> None:
+        """Per channel: a command step larger than the band disarms the integral, an error
+        inside the band arms it (called by :meth:`torque` before the torques)."""
+        bv, bw = self.band
+        lv, lw = self._cmd
+        armed = self._armed
+        if not abs(vc - lv) <= bv:  # also the first call (NaN)
+            armed[0] = False
+        if not abs(wc - lw) <= bw:
+            armed[1] = False
+        if -bv <= ev <= bv:
+            armed[0] = True
+        if -bw <= ew <= bw:
+            armed[1] = True
+        self._cmd = (vc, wc)
 
     def torque(
         self, v: float, w: float, vc: float, wc: float, dvc: float, dwc: float, h: float
@@ -156,7 +167,8 @@ class SlidingModeInner(_InnerBase):
     tau_max : float
         Torque limit per wheel [N m].
     band : (2,) float
-        Integration band ``(|e_v| [m/s], |e_w| [rad/s])``: the integral runs only inside it.
+        Integration band ``(|e_v| [m/s], |e_w| [rad/s])``: after a larger command step (or the
+        start) the integral waits until the error comes inside it.
     """
 
     name = "smc"
@@ -182,6 +194,7 @@ class SlidingModeInner(_InnerBase):
     def torque(self, v, w, vc, wc, dvc, dwc, h):
         nm = self.nominal
         ev, ew = v - vc, w - wc
+        self._arm(vc, wc, ev, ew)
         lv, lw = self.lam
         sv = ev + lv * self.int_v
         sw = ew + lw * self.int_w
@@ -213,7 +226,8 @@ class ComputedTorquePD(_InnerBase):
     ``K_p`` [N/m, N m/rad]. Defaults (``None``): the linear part of :class:`SlidingModeInner`'s
     defaults on the same nominal model, ``K_d = Mhat Lambda + K_D``, ``K_p = K_D Lambda``.
     ``nominal``: the :class:`NominalModel` of the law; ``tau_max``: wheel-torque limit [N m];
-    ``band``: the integration band ``(|e_v| [m/s], |e_w| [rad/s])``.
+    ``band``: the integration band ``(|e_v| [m/s], |e_w| [rad/s])`` (as in
+    :class:`SlidingModeInner`).
     """
 
     name = "pd"
@@ -236,6 +250,7 @@ class ComputedTorquePD(_InnerBase):
     def torque(self, v, w, vc, wc, dvc, dwc, h):
         nm = self.nominal
         ev, ew = v - vc, w - wc
+        self._arm(vc, wc, ev, ew)
         cw = nm.c * w
         fv = nm.m_v * dvc - cw * w - self.kd[0] * ev - self.kp[0] * self.int_v
         fw = nm.m_w * dwc + cw * v - self.kd[1] * ew - self.kp[1] * self.int_w
@@ -276,7 +291,6 @@ def make_inner(
 
 __all__ = [
     "INNER_CONTROLLERS",
-    "BAND_TIME",
     "INTEGRATION_BAND",
     "ComputedTorquePD",
     "NominalModel",
