@@ -191,8 +191,8 @@ def test_cli_bad_dynamic_flags_exit_2(argv, msg, capsys):
 @pytest.mark.parametrize("scenario", ["circle", "figure8"])
 def test_actual_velocity_stays_within_5_percent_of_U(scenario):
     """From rest, exact nominal model, no disturbance: the inner loop keeps the actual (v, w) at
-    every inner step within 5 % of U (measured <= 2.4 %; before conditional integration the body
-    reached 0.57-0.60 m/s for 0.5 m/s commands)."""
+    every inner step within 5 % of U (measured <= 1.6 %; before the integral worked on the
+    deviation from the nominal response the body reached 0.57-0.60 m/s for 0.5 m/s commands)."""
     s = get_scenario(scenario)
     cfg = MPCConfig.from_terminal("lqr-cost", **s.config)
     plant = build_plant("dynamic", {"dynamic": {"disturbance": "none", "model_error": (1, 1)}})

@@ -97,8 +97,9 @@ def test_random_disturbance_bounded_error(scales):
 
 def test_perfect_model_follows_linear_theory():
     """With the exact model and no uncertainty, inside the boundary layer the closed loop is
-    linear: ``Mbar s' = -(K_D + K_S/phi) s`` and ``e' + Lambda e = s'``, so a small command step
-    ``Delta`` gives ``e(t) = Delta (k e^{-kt} - Lambda e^{-Lambda t}) / (k - Lambda)``."""
+    linear, and the integral, which integrates the error's deviation from the law's nominal
+    response, stays at zero: a small command step ``Delta`` gives ``e(t) = -Delta
+    e^{-(Lambda + k) t}``, ``k = (K_D + K_S/phi) / Mbar`` (no slow tail paying an integral back)."""
     p = RobotParameters(d=0.0, viscous=0.0, coulomb=0.0)
     dyn = DiffDriveDynamics(p, NoDisturbance())
     inner = SlidingModeInner(NominalModel.from_parameters(p, 1.0, 1.0, include_offset=True))
@@ -113,10 +114,29 @@ def test_perfect_model_follows_linear_theory():
     M = np.diag(p.mass_matrix())
     for i in range(2):
         k = (inner.kd[i] + inner.ks[i] / inner.phi) / M[i]
-        lam = inner.lam[i]
-        theory = -delta[i] * (k * np.exp(-k * t) - lam * np.exp(-lam * t)) / (k - lam)
+        theory = -delta[i] * np.exp(-(inner.lam[i] + k) * t)
         # Sampling at 10 kHz (ZOH torque, Euler integral) perturbs the solution by O(k h) ~ 2 %.
         np.testing.assert_allclose(err[:, i], theory, atol=0.03 * delta[i])
+    assert abs(inner.int_v) < 1e-3 * delta[0] * 0.3 and abs(inner.int_w) < 1e-3 * delta[1] * 0.3
+
+
+def test_the_integral_cancels_a_constant_disturbance_at_the_predicted_value():
+    """In steady state under a constant disturbance ``d`` (exact model, inside the boundary
+    layer) ``e = 0`` and ``0 = -(K_D + K_S/phi) s - d``, so the integral settles at ``z = s /
+    Lambda = -d / (Lambda (K_D + K_S/phi))`` (independent of how the transient went)."""
+    p = RobotParameters(d=0.0, viscous=0.0, coulomb=0.0)
+    d = np.array([0.3, 0.02])  # N, N m: small enough for the boundary layer
+    dyn = DiffDriveDynamics(p, ConstantDisturbance(tuple(d)))
+    inner = SlidingModeInner(NominalModel.from_parameters(p, 1.0, 1.0, include_offset=True))
+
+    def hold(t):
+        return (0.3, 0.2, 0.0, 0.0)
+
+    err, _ = run_inner(inner, dyn, 6.0, command=hold, sigma0=(0.3, 0.2))
+    assert np.hypot(*err[-100:].T).max() < 1e-6
+    for i, z in enumerate((inner.int_v, inner.int_w)):
+        gain = inner.kd[i] + inner.ks[i] / inner.phi
+        assert z == pytest.approx(-d[i] / (inner.lam[i] * gain), rel=1e-3)
 
 
 def test_pd_defaults_equal_the_linear_part_of_the_sliding_mode_law():
@@ -167,34 +187,11 @@ def test_nominal_model_and_validation():
         NominalModel.from_parameters(PARAMS, mass_scale=0.0)
 
 
-def test_the_integral_waits_for_the_band_after_the_start_and_after_a_large_command_step():
-    """Conditional integration, per channel: after ``reset`` (and after a command step larger
-    than the band) the error integral does not advance until the error first comes inside the
-    band; from then on it advances by ``h e`` whatever the error's size."""
-    nominal = NominalModel.from_parameters(PARAMS)
-    h = 1e-3
-    for law in (SlidingModeInner(nominal, band=(0.05, 0.1)),
-                ComputedTorquePD(nominal, band=(0.05, 0.1))):  # fmt: skip
-        law.reset()
-        law.torque(0.0, 0.0, 0.30, 0.50, 0.0, 0.0, h)  # e = (-0.3, -0.5): not yet armed
-        assert (law.int_v, law.int_w) == (0.0, 0.0)
-        law.torque(0.28, 0.45, 0.30, 0.50, 0.0, 0.0, h)  # e = (-0.02, -0.05): inside, armed
-        assert (law.int_v, law.int_w) == pytest.approx((-0.02 * h, -0.05 * h), abs=1e-15)
-        law.torque(0.10, 0.10, 0.30, 0.50, 0.0, 0.0, h)  # outside, but armed: integrated
-        assert (law.int_v, law.int_w) == pytest.approx((-0.22 * h, -0.45 * h), abs=1e-15)
-        law.torque(0.30, 0.50, 0.50, 0.50, 0.0, 0.0, h)  # v command step of 0.2: v disarmed
-        assert (law.int_v, law.int_w) == pytest.approx((-0.22 * h, -0.45 * h), abs=1e-15)
-        law.torque(0.48, 0.50, 0.50, 0.52, 0.0, 0.0, h)  # e_v inside again; w step 0.02 < band
-        assert (law.int_v, law.int_w) == pytest.approx((-0.24 * h, -0.47 * h), abs=1e-15)
-    with pytest.raises(ConfigError, match="band"):
-        SlidingModeInner(nominal, band=(0.0, 0.1))
-
-
 @pytest.mark.parametrize("inner", ["smc", "pd"])
 def test_a_start_from_rest_does_not_overshoot_the_command(inner):
     """From rest under a 0.5 m/s, 1 rad/s step (the bounds of U) the integral does not wind up:
     the speed stays within 5 % of the command at every inner step (exact model, no disturbance;
-    measured max 0.5025 m/s, 1.0013 rad/s for SMC; without the band SMC reached 0.60 m/s)."""
+    before the integral worked on the deviation from the nominal response SMC reached 0.60 m/s)."""
     p = RobotParameters()
     dyn = DiffDriveDynamics(p, NoDisturbance())
     law = make_inner(inner, p, 1.0, 1.0)

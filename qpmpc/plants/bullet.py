@@ -43,9 +43,6 @@ OFFSET_HOLD = 4.0
 _OFFSETS: dict = {}
 #: Torque-mode inner gains, scaled by the nominal inertia: ``Lambda`` [1/s] and ``K_D / Mhat``.
 _LAM, _KD = 10.0, 30.0
-#: Torque-mode integration band ``(m/s, rad/s)``: wider than the small robot's, since the Husky's
-#: stick-slip leaves velocity errors of this size that the integral must work on.
-_BAND = (0.5, 1.0)
 
 
 class BulletPlant:
@@ -217,11 +214,11 @@ class BulletPlant:
             ks = 0.05 * g.mass * 9.81
             self.inner = SlidingModeInner(nominal, Lambda=(_LAM, _LAM), K_D=(_KD * m_v, _KD * m_w),
                                           K_S=(ks, ks * g.half_track), phi=0.02,
-                                          tau_max=side_max, band=_BAND)  # fmt: skip
+                                          tau_max=side_max)  # fmt: skip
         else:
             self.inner = ComputedTorquePD(nominal, K_d=(m_v * (_LAM + _KD), m_w * (_LAM + _KD)),
                                           K_p=(_KD * _LAM * m_v, _KD * _LAM * m_w),
-                                          tau_max=side_max, band=_BAND)  # fmt: skip
+                                          tau_max=side_max)  # fmt: skip
         self.drive = TorqueDrive(self.inner, g.half_track, g.wheel_radius, self.limits)
 
     def _cached_offset(self, world_kw) -> float:

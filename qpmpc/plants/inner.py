@@ -14,19 +14,19 @@ plant's geometry ``(b, r)`` assumed known. With ``e = sigma - sigma_c``:
   term.
 
 Torques are clipped to ``+-tau_max`` per wheel; the integral is frozen while a wheel saturates
-(clamping anti-windup) and, per channel, from a command step larger than the integration band
-``band`` (or the start) until the velocity error first comes inside the band (conditional
-integration): while the loop closes a large step by itself, from rest for instance, no integral
-winds up, so the body speed does not overshoot the command to pay it back. Once armed, the
-integral works as usual (a disturbance the linear part cannot hold is integrated away however
-large the error); the command steps of steady tracking are far smaller than the band. The laws
-run at the inner rate of :class:`~qpmpc.plants.cascade.DynamicPlant` and take their step ``h``
+(clamping anti-windup) and it integrates the error's deviation from the *nominal response*
+``e_n``, the error the law itself would leave on its nominal model without an integral (after
+a command step ``Delta`` the error jumps by ``-Delta`` and decays; :meth:`_InnerBase._nominal`).
+With the model exact and no disturbance, a command step from rest winds no integral up, so the
+body speed does not overshoot the command to pay it back (before: 0.60 m/s for a 0.5 m/s step);
+what a disturbance or a model error adds to the error is integrated away as before, and in steady
+tracking ``e_n`` is ~0. The laws run at the inner rate of
+:class:`~qpmpc.plants.cascade.DynamicPlant` and take their step ``h``
 [s] from it. Scalar code: one call per inner step.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from ..core.errors import ConfigError
@@ -66,41 +66,50 @@ class NominalModel:
         object.__setattr__(self, "c", float(self.c))
 
 
-#: Default integration band ``(|e_v| [m/s], |e_w| [rad/s])`` of both laws: 10 % of the scenarios'
-#: bounds ``(0.5 m/s, 1 rad/s)``; the command steps of steady tracking (a few mm/s per hold) are
-#: far inside it.
-INTEGRATION_BAND = (0.05, 0.1)
-
-
 class _InnerBase:
-    """Common part: nominal model, torque limit, integral state, wheel mapping."""
+    """Common part: nominal model, torque limit, integral state, nominal response, wheel
+    mapping."""
 
     name = "inner"
 
-    def __init__(self, nominal: NominalModel, tau_max: float = 1.5, band=INTEGRATION_BAND) -> None:
+    def __init__(self, nominal: NominalModel, tau_max: float = 1.5) -> None:
         if not isinstance(nominal, NominalModel):
             raise ConfigError(f"nominal must be a NominalModel, got {type(nominal).__name__}")
         self.nominal = nominal
         self.tau_max = _positive("tau_max", tau_max)
-        self.band = _pair("band", band)
-        if min(self.band) <= 0:
-            raise ConfigError(f"band must be two numbers > 0, got {band!r}")
         self._half_r = 0.5 * nominal.r
         self._inv_b = 1.0 / nominal.b
         self.reset()
 
     def reset(self) -> None:
-        """Zero the integral of the velocity error; both channels wait for their error to come
-        inside the band before integrating."""
+        """Zero the integral; the nominal response restarts from the first error (a new run)."""
         self.int_v = 0.0
         self.int_w = 0.0
-        self._armed = [False, False]
-        self._cmd = (math.nan, math.nan)
+        self._en = [0.0, 0.0]
+        self._cmd = None
+
+    def _track(self, vc, wc, dvc, dwc, ev, ew, h) -> None:
+        """Before the torques: the nominal error jumps with the part of a command step that the
+        command derivative ``(dvc, dwc)`` did not announce (``e = sigma - sigma_c`` jumps by
+        minus it; a step of a held command is all unannounced); the first call starts it at
+        the error."""
+        en = self._en
+        if self._cmd is None:
+            en[0], en[1] = ev, ew
+        else:
+            en[0] -= vc - self._cmd[0] - h * dvc
+            en[1] -= wc - self._cmd[1] - h * dwc
+        self._cmd = (vc, wc)
+
+    def _nominal(self, i: int, e: float, h: float) -> float:
+        """The nominal error of channel ``i`` after ``h`` [s] from ``e`` (the law's own closed
+        loop on its nominal model, without the integral)."""
+        raise NotImplementedError
 
     def _wheels(self, fv: float, fw: float, ev: float, ew: float, h: float) -> tuple[float, float]:
-        """``tau = Bbar^-1 (fv, fw)`` clipped to ``+-tau_max``; each channel's error integral
-        advances by ``h e`` only while no wheel saturates (clamping anti-windup) and the channel
-        is armed (conditional integration, see :meth:`_arm`)."""
+        """``tau = Bbar^-1 (fv, fw)`` clipped to ``+-tau_max``; each channel's integral advances
+        by ``h (e - e_n)`` while no wheel saturates (clamping anti-windup; while one does, the
+        nominal response restarts from the error), then the nominal response advances."""
         tR = self._half_r * (fv + fw * self._inv_b)
         tL = self._half_r * (fv - fw * self._inv_b)
         lim = self.tau_max
@@ -111,28 +120,15 @@ class _InnerBase:
         if tL > lim or tL < -lim:
             tL = lim if tL > 0 else -lim
             sat = True
-        if not sat:
-            if self._armed[0]:
-                self.int_v += h * ev
-            if self._armed[1]:
-                self.int_w += h * ew
+        en = self._en
+        if sat:
+            en[0], en[1] = ev, ew
+        else:
+            self.int_v += h * (ev - en[0])
+            self.int_w += h * (ew - en[1])
+        en[0] = self._nominal(0, en[0], h)
+        en[1] = self._nominal(1, en[1], h)
         return tR, tL
-
-    def _arm(self, vc: float, wc: float, ev: float, ew: float) -> None:
-        """Per channel: a command step larger than the band disarms the integral, an error
-        inside the band arms it (called by :meth:`torque` before the torques)."""
-        bv, bw = self.band
-        lv, lw = self._cmd
-        armed = self._armed
-        if not abs(vc - lv) <= bv:  # also the first call (NaN)
-            armed[0] = False
-        if not abs(wc - lw) <= bw:
-            armed[1] = False
-        if -bv <= ev <= bv:
-            armed[0] = True
-        if -bw <= ew <= bw:
-            armed[1] = True
-        self._cmd = (vc, wc)
 
     def torque(
         self, v: float, w: float, vc: float, wc: float, dvc: float, dwc: float, h: float
@@ -166,9 +162,6 @@ class SlidingModeInner(_InnerBase):
         Boundary-layer width on ``s`` (same units as ``sigma``).
     tau_max : float
         Torque limit per wheel [N m].
-    band : (2,) float
-        Integration band ``(|e_v| [m/s], |e_w| [rad/s])``: after a larger command step (or the
-        start) the integral waits until the error comes inside it.
     """
 
     name = "smc"
@@ -181,7 +174,6 @@ class SlidingModeInner(_InnerBase):
         K_S=(6.0, 1.5),
         phi: float = 0.01,
         tau_max: float = 1.5,
-        band=INTEGRATION_BAND,
     ) -> None:
         self.lam = _pair("Lambda", Lambda)
         self.kd = _pair("K_D", K_D)
@@ -189,12 +181,21 @@ class SlidingModeInner(_InnerBase):
         if min(self.lam + self.kd + self.ks) < 0:
             raise ConfigError("Lambda, K_D and K_S must be >= 0")
         self.phi = _positive("phi", phi)
-        super().__init__(nominal, tau_max, band)
+        super().__init__(nominal, tau_max)
+
+    def _nominal(self, i, e, h):
+        # M e' = -M Lambda e - K_D e - K_S sat(e / phi), semi-implicit (stable for any h)
+        m = self.nominal.m_v if i == 0 else self.nominal.m_w
+        lam, kd, ks, phi = self.lam[i], self.kd[i], self.ks[i], self.phi
+        if -phi <= e <= phi:
+            return e / (1.0 + h * (lam + (kd + ks / phi) / m))
+        out = (e - h * (ks / m if e > 0 else -ks / m)) / (1.0 + h * (lam + kd / m))
+        return out if out * e > 0 or abs(out) <= phi else 0.0
 
     def torque(self, v, w, vc, wc, dvc, dwc, h):
         nm = self.nominal
         ev, ew = v - vc, w - wc
-        self._arm(vc, wc, ev, ew)
+        self._track(vc, wc, dvc, dwc, ev, ew, h)
         lv, lw = self.lam
         sv = ev + lv * self.int_v
         sw = ew + lw * self.int_w
@@ -215,7 +216,6 @@ class SlidingModeInner(_InnerBase):
             "K_S": list(self.ks),
             "phi": self.phi,
             "tau_max": self.tau_max,
-            "band": list(self.band),
         }
 
 
@@ -225,17 +225,12 @@ class ComputedTorquePD(_InnerBase):
     ``Bbar tau = Mhat sigma_c' + Chat sigma - K_d e - K_p int(e)``; ``K_d`` [N s/m, N m s/rad],
     ``K_p`` [N/m, N m/rad]. Defaults (``None``): the linear part of :class:`SlidingModeInner`'s
     defaults on the same nominal model, ``K_d = Mhat Lambda + K_D``, ``K_p = K_D Lambda``.
-    ``nominal``: the :class:`NominalModel` of the law; ``tau_max``: wheel-torque limit [N m];
-    ``band``: the integration band ``(|e_v| [m/s], |e_w| [rad/s])`` (as in
-    :class:`SlidingModeInner`).
+    ``nominal``: the :class:`NominalModel` of the law; ``tau_max``: wheel-torque limit [N m].
     """
 
     name = "pd"
 
-    def __init__(
-        self, nominal: NominalModel, K_d=None, K_p=None, tau_max: float = 1.5,
-        band=INTEGRATION_BAND,
-    ) -> None:  # fmt: skip
+    def __init__(self, nominal: NominalModel, K_d=None, K_p=None, tau_max: float = 1.5) -> None:
         lam, kd = (2.0, 2.0), (20.0, 2.0)
         if K_d is None:
             K_d = (nominal.m_v * lam[0] + kd[0], nominal.m_w * lam[1] + kd[1])
@@ -245,12 +240,17 @@ class ComputedTorquePD(_InnerBase):
         self.kp = _pair("K_p", K_p)
         if min(self.kd + self.kp) < 0:
             raise ConfigError("K_d and K_p must be >= 0")
-        super().__init__(nominal, tau_max, band)
+        super().__init__(nominal, tau_max)
+
+    def _nominal(self, i, e, h):
+        # M e' = -K_d e (implicit Euler)
+        m = self.nominal.m_v if i == 0 else self.nominal.m_w
+        return e / (1.0 + h * self.kd[i] / m)
 
     def torque(self, v, w, vc, wc, dvc, dwc, h):
         nm = self.nominal
         ev, ew = v - vc, w - wc
-        self._arm(vc, wc, ev, ew)
+        self._track(vc, wc, dvc, dwc, ev, ew, h)
         cw = nm.c * w
         fv = nm.m_v * dvc - cw * w - self.kd[0] * ev - self.kp[0] * self.int_v
         fw = nm.m_w * dwc + cw * v - self.kd[1] * ew - self.kp[1] * self.int_w
@@ -262,7 +262,6 @@ class ComputedTorquePD(_InnerBase):
             "K_d": list(self.kd),
             "K_p": list(self.kp),
             "tau_max": self.tau_max,
-            "band": list(self.band),
         }
 
 
@@ -291,7 +290,6 @@ def make_inner(
 
 __all__ = [
     "INNER_CONTROLLERS",
-    "INTEGRATION_BAND",
     "ComputedTorquePD",
     "NominalModel",
     "SlidingModeInner",
