@@ -3,8 +3,10 @@ CSV reference. Takes the controller flags of ``simulate``; bad arguments exit wi
 
 from __future__ import annotations
 
-from ..core.config import TERMINAL_PRESETS, MPCConfig
-from .common import CLIError, check_run_size, float_arg, int_arg
+import sys
+
+from ..core.config import TERMINAL_PRESETS, TERMINAL_TWISTS, MPCConfig
+from .common import CLIError, check_run_size, choice, float_arg, int_arg
 
 
 def add_parser(subparsers):
@@ -16,6 +18,10 @@ def add_parser(subparsers):
     src.add_argument("--scenario", help="scenario name (see `qpmpc scenarios`)")
     src.add_argument("--reference", metavar="FILE.csv", help="CSV with header t,x,y,theta,v,omega")
     p.add_argument("--terminal", default=None, help=f"one of: {', '.join(TERMINAL_PRESETS)}")
+    p.add_argument("--terminal-twists", default=None,
+                   help="where the tables have certified terminal sets: 'grid' (every twist "
+                   "of the input box, any path at run time; the default once the generator "
+                   "emits it) or 'reference' (the twists of this reference)")  # fmt: skip
     p.add_argument("--horizon", type=int_arg("--horizon"))
     p.add_argument("--dt", type=float_arg("--dt"))
     p.add_argument("--v-max", type=float_arg("--v-max"))
@@ -35,6 +41,25 @@ def add_parser(subparsers):
     return p
 
 
+def _terminal_twists(flag: str | None) -> str:
+    """``--terminal-twists``, validated; the default is ``grid`` when the C generator emits the
+    grid (``qpmpc.codegen.generate.TERMINAL_TWISTS``), else ``reference`` with a note."""
+    from ..codegen.generate import check_prefix
+
+    choice("--terminal-twists", flag, TERMINAL_TWISTS)
+    generator = sys.modules[check_prefix.__module__]
+    supported = getattr(generator, "TERMINAL_TWISTS", ("reference",))
+    if flag is None:
+        if "grid" in supported:
+            return "grid"
+        print("note: the C generator does not emit the terminal grid yet; "
+              "--terminal-twists reference", file=sys.stderr)  # fmt: skip
+        return "reference"
+    if flag not in supported:
+        raise CLIError(f"--terminal-twists {flag} is not supported by the C generator yet")
+    return flag
+
+
 def run(args) -> int:
     """Generate (and build) the project; print what was written."""
     from ..codegen import build, generate
@@ -46,6 +71,7 @@ def run(args) -> int:
     check_output_dir(args.out)
     if args.terminal is not None and args.terminal not in TERMINAL_PRESETS:
         raise CLIError(f"unknown terminal option {args.terminal!r}")
+    twists = _terminal_twists(args.terminal_twists)
     if args.scenario is not None:
         if args.scenario not in SCENARIOS:
             raise CLIError(f"unknown scenario {args.scenario!r}; known: {', '.join(SCENARIOS)}")
@@ -59,6 +85,7 @@ def run(args) -> int:
     for key in ("horizon", "dt", "v_max", "w_max"):
         if getattr(args, key) is not None:
             cfg_kw[key] = getattr(args, key)
+    cfg_kw["terminal_twists"] = twists
     cfg = (
         MPCConfig.from_terminal(args.terminal, **cfg_kw)
         if args.terminal is not None

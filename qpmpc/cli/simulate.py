@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import sys
 
-from ..core.config import TERMINAL_PRESETS, MPCConfig, SolverSettings
+from ..core.config import TERMINAL_PRESETS, TERMINAL_TWISTS, MPCConfig, SolverSettings
 from ..model.references import SampledReference
 from ..run.animate import add_animate_argument, animate_requested, recording
 from ..run.factory import CONTROLLERS, PLANTS, build_controller, build_plant
@@ -45,6 +45,13 @@ def add_parser(subparsers):
     p.add_argument("--controller", default="mpc", help=f"one of: {', '.join(CONTROLLERS)}")
     p.add_argument("--plant", default="kinematic", help=f"one of: {', '.join(PLANTS)}")
     p.add_argument("--terminal", default=None, help=f"one of: {', '.join(TERMINAL_PRESETS)}")
+    p.add_argument(
+        "--terminal-twists",
+        default=None,
+        help="where the certified terminal sets exist: 'reference' (the twists of this "
+        "reference, default) or 'grid' (every twist of the input box; built once per "
+        "configuration and cached)",
+    )
     p.add_argument(
         "--horizon", type=int_arg("--horizon"), help=f"prediction horizon N (<= {MAX_HORIZON})"
     )
@@ -104,6 +111,7 @@ def _check_flags(args) -> None:
     choice("--controller", args.controller, CONTROLLERS)
     choice("--plant", args.plant, PLANTS)
     choice("--terminal", args.terminal, TERMINAL_PRESETS)
+    choice("--terminal-twists", args.terminal_twists, TERMINAL_TWISTS)
     if args.scenario is not None and args.scenario not in SCENARIOS:
         raise CLIError(f"unknown scenario {args.scenario!r}; known: {', '.join(SCENARIOS)}")
     output_file("--json", args.json, (".json",))
@@ -137,6 +145,8 @@ def _config(args, cfg_kw: dict) -> MPCConfig:
             cfg_kw[key] = val
     if args.rescue is not None:
         cfg_kw["solver"] = SolverSettings(rescue=args.rescue)
+    if args.terminal_twists is not None:
+        cfg_kw["terminal_twists"] = args.terminal_twists
     if args.terminal is not None:
         return MPCConfig.from_terminal(args.terminal, **cfg_kw)
     return MPCConfig(**cfg_kw)

@@ -15,6 +15,8 @@ from .validation import integer, one_of, positive
 
 TERMINAL_COSTS = ("paper", "lqr")
 TERMINAL_SETS = ("none", "lqr", "paper")
+#: ``MPCConfig.terminal_twists``: where the certified sets exist (docs/terminal.md).
+TERMINAL_TWISTS = ("reference", "grid")
 #: CLI / preset names for ``--terminal``: (terminal_cost, terminal_set).
 TERMINAL_PRESETS = {
     "lqr": ("lqr", "lqr"),
@@ -161,6 +163,11 @@ class MPCConfig:
         ``w = w_r + k2 the``.
     solver : SolverSettings
         OSQP settings.
+    terminal_twists : {"reference", "grid"}
+        With ``terminal_set="lqr"``: ``"reference"`` (default) builds the certified sets for the
+        twist cells the reference visits; ``"grid"`` takes them from a grid of certified cells
+        over the whole input box (:mod:`qpmpc.terminal.grid`), built once per configuration and
+        kept on disk, so any path given at run time finds its set.
     """
 
     horizon: int = 20
@@ -176,6 +183,7 @@ class MPCConfig:
     k1: float = 2.0
     k2: float = 1.0
     solver: SolverSettings = field(default_factory=SolverSettings)
+    terminal_twists: str = "reference"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "horizon", integer("horizon", self.horizon, 1))
@@ -193,6 +201,7 @@ class MPCConfig:
         object.__setattr__(self, "P", P)
         one_of("terminal_cost", self.terminal_cost, TERMINAL_COSTS)
         one_of("terminal_set", self.terminal_set, TERMINAL_SETS)
+        one_of("terminal_twists", self.terminal_twists, TERMINAL_TWISTS)
         if not isinstance(self.terminal_soft, (bool, np.bool_)):
             raise ConfigError(f"terminal_soft must be True or False, got {self.terminal_soft!r}")
         object.__setattr__(self, "terminal_soft", bool(self.terminal_soft))

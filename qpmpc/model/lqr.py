@@ -109,3 +109,76 @@ class LQRCache:
             )
             self._cache[key] = sol
         return sol
+
+
+@dataclass(frozen=True)
+class GridLQR:
+    """Interpolated LQR ingredients at one twist: gain ``K (2, 3)``, DARE cost ``P_f (3, 3)``
+    (the fields :class:`LQRSolution` users read)."""
+
+    K: np.ndarray
+    P_f: np.ndarray
+    v_r: float
+    w_r: float
+
+
+class LQRGrid:
+    """:func:`lqr_for_twist` tabulated on a node grid and interpolated bilinearly.
+
+    Nodes: ``n_v`` speeds geometric from ``v_floor`` to ``v_max`` (a slower ``v_r`` uses
+    ``v_floor``, as :class:`LQRCache` does) times ``n_w`` turn rates ``w_j = v_floor sinh(y_j)``
+    with ``y`` uniform on ``[0, asinh(w_max / v_floor)]`` (dense near ``w = 0``, where slow
+    references need it); turn rates beyond ``w_max`` are clamped. The table covers ``w >= 0``:
+    with ``mirror`` the values at ``-w`` are ``S_u K S`` and ``S P_f S`` (``S = diag(1, -1,
+    -1)``, ``S_u = diag(1, -1)``; exact when ``S Q S = Q`` and ``S_u P S_u = P``); without, the
+    ``w`` nodes are mirrored into ``[-w_max, w_max]`` (``2 n_w - 1`` of them) and no symmetry is
+    used. Interpolation is in ``(ln v, asinh(w / v_floor))``; a convex combination of positive
+    definite ``P_f`` stays positive definite. ``K_nodes (n_v, n_w', 2, 3)``, ``P_nodes (n_v,
+    n_w', 3, 3)``; ``v_nodes``, ``w_nodes`` [m/s, rad/s].
+    """
+
+    def __init__(
+        self, dt: float, Q: np.ndarray, P: np.ndarray, v_max: float, w_max: float,
+        n_v: int = 12, n_w: int = 12, v_floor: float | None = None, mirror: bool = True,
+    ) -> None:  # fmt: skip
+        self.dt, self.Q, self.P = float(dt), np.asarray(Q, float), np.asarray(P, float)
+        self.v_max, self.w_max = float(v_max), float(w_max)
+        self.v_floor = 0.05 * self.v_max if v_floor is None else float(v_floor)
+        if not (0 < self.v_floor < self.v_max) or n_v < 2 or n_w < 2:
+            raise ConfigError("LQRGrid needs 0 < v_floor < v_max and at least 2 nodes per axis")
+        self.mirror = bool(mirror)
+        self.x_nodes = np.linspace(math.log(self.v_floor), math.log(self.v_max), n_v)
+        y_max = math.asinh(self.w_max / self.v_floor)
+        y = np.linspace(0.0, y_max, n_w)
+        self.y_nodes = y if self.mirror else np.concatenate([-y[:0:-1], y])
+        self.v_nodes = np.exp(self.x_nodes)
+        self.w_nodes = self.v_floor * np.sinh(self.y_nodes)
+        self.K_nodes = np.empty((n_v, len(self.y_nodes), 2, 3))
+        self.P_nodes = np.empty((n_v, len(self.y_nodes), 3, 3))
+        for a, v in enumerate(self.v_nodes):
+            for b, w in enumerate(self.w_nodes):
+                sol = lqr_for_twist(v, w, self.dt, self.Q, self.P)
+                self.K_nodes[a, b], self.P_nodes[a, b] = sol.K, sol.P_f
+
+    def _locate(self, x: float, nodes: np.ndarray) -> tuple[int, float]:
+        """Interval index and weight of ``x`` on uniform ``nodes`` (clamped to the ends)."""
+        step = nodes[1] - nodes[0]
+        t = (x - nodes[0]) / step
+        k = min(max(int(math.floor(t)), 0), len(nodes) - 2)
+        return k, min(max(t - k, 0.0), 1.0)
+
+    def get(self, v_r: float, w_r: float) -> GridLQR:
+        """``K``, ``P_f`` at the twist ``(v_r, w_r)`` [m/s, rad/s], bilinear in the nodes."""
+        v, w = float(v_r), float(w_r)
+        flip = self.mirror and w < 0.0
+        a, s = self._locate(math.log(min(max(v, self.v_floor), self.v_max)), self.x_nodes)
+        wc = min(max(abs(w) if self.mirror else w, -self.w_max), self.w_max)
+        b, t = self._locate(math.asinh(wc / self.v_floor), self.y_nodes)
+        wts = ((1 - s) * (1 - t), (1 - s) * t, s * (1 - t), s * t)
+        idx = ((a, b), (a, b + 1), (a + 1, b), (a + 1, b + 1))
+        K = sum(c * self.K_nodes[i] for c, i in zip(wts, idx, strict=True))
+        Pf = sum(c * self.P_nodes[i] for c, i in zip(wts, idx, strict=True))
+        if flip:
+            S, Su = np.diag([1.0, -1.0, -1.0]), np.diag([1.0, -1.0])
+            K, Pf = Su @ K @ S, S @ Pf @ S
+        return GridLQR(K=K, P_f=0.5 * (Pf + Pf.T), v_r=v, w_r=w)

@@ -350,6 +350,10 @@ def make_terminal_provider(config: MPCConfig) -> TerminalProvider:
     if config.terminal_set == "none":
         return TerminalProvider(config)
     if config.terminal_set == "lqr":
+        if config.terminal_twists == "grid":
+            from .grid_provider import GridTerminalProvider  # it builds on this module
+
+            return GridTerminalProvider(config)
         return CertifiedTerminalProvider(config)
     if config.terminal_set == "paper":
         return PaperRegionProvider(config)
