@@ -265,3 +265,40 @@ def test_terminal_twists_is_validated_and_picks_the_provider():
         MPCConfig(terminal_twists="everywhere")
     assert type(make_terminal_provider(MPCConfig())).__name__ == "CertifiedTerminalProvider"
     assert MPCConfig.from_dict(CFG.to_dict()).terminal_twists == "grid"
+
+
+@pytest.mark.parametrize(
+    "argv,match",
+    [
+        (["simulate", "--scenario", "circle", "--terminal-twists", "all"],
+         "--terminal-twists must be one of reference, grid"),
+        (["codegen", "--scenario", "circle", "--out", "OUT", "--terminal-twists", "x"],
+         "--terminal-twists must be one of reference, grid"),
+    ],
+)  # fmt: skip
+def test_terminal_twists_flag_is_validated_before_any_work(argv, match, capsys, tmp_path):
+    from qpmpc.cli.main import main
+
+    argv = [str(tmp_path / "out") if a == "OUT" else a for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("qpmpc: error:") and match in err and "\n" not in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_codegen_refuses_grid_until_the_generator_emits_it(capsys, tmp_path):
+    """``qpmpc codegen --terminal-twists grid`` says the C side does not emit the grid (the
+    generator's ``TERMINAL_TWISTS`` lists what it emits) instead of writing reference tables."""
+    import sys
+
+    from qpmpc.cli.main import main
+    from qpmpc.codegen import generate as _  # noqa: F401  (the module attribute is read)
+
+    gen = sys.modules["qpmpc.codegen.generate"]
+    if "grid" in getattr(gen, "TERMINAL_TWISTS", ("reference",)):
+        pytest.skip("the C generator emits the grid: covered by the codegen tests")
+    out = tmp_path / "out"
+    argv = ["codegen", "--scenario", "circle", "--out", str(out), "--terminal-twists", "grid"]
+    assert main(argv) == 2
+    assert "not supported by the C generator yet" in capsys.readouterr().err
+    assert not out.exists()

@@ -67,11 +67,11 @@ def run(args) -> int:
     from ..mpc.controller import TrackingMPC
     from ..run.scenarios import SCENARIOS, get_scenario
 
+    twists = _terminal_twists(args.terminal_twists)
     check_prefix(args.prefix)
     check_output_dir(args.out)
     if args.terminal is not None and args.terminal not in TERMINAL_PRESETS:
         raise CLIError(f"unknown terminal option {args.terminal!r}")
-    twists = _terminal_twists(args.terminal_twists)
     if args.scenario is not None:
         if args.scenario not in SCENARIOS:
             raise CLIError(f"unknown scenario {args.scenario!r}; known: {', '.join(SCENARIOS)}")
