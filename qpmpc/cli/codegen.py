@@ -43,18 +43,15 @@ def add_parser(subparsers):
 
 def _terminal_twists(flag: str | None) -> str:
     """``--terminal-twists``, validated; the default is ``grid`` when the C generator emits the
-    grid (``qpmpc.codegen.generate.TERMINAL_TWISTS``), else ``reference`` with a note."""
+    grid (``qpmpc.codegen.generate.TERMINAL_TWISTS``), else ``reference`` (a note on stderr says
+    so after a successful generation)."""
     from ..codegen.generate import check_prefix
 
     choice("--terminal-twists", flag, TERMINAL_TWISTS)
     generator = sys.modules[check_prefix.__module__]
     supported = getattr(generator, "TERMINAL_TWISTS", ("reference",))
     if flag is None:
-        if "grid" in supported:
-            return "grid"
-        print("note: the C generator does not emit the terminal grid yet; "
-              "--terminal-twists reference", file=sys.stderr)  # fmt: skip
-        return "reference"
+        return "grid" if "grid" in supported else "reference"
     if flag not in supported:
         raise CLIError(f"--terminal-twists {flag} is not supported by the C generator yet")
     return flag
@@ -98,6 +95,9 @@ def run(args) -> int:
     project = generate(
         mpc, args.out, prefix=args.prefix, duration=duration, parameters=args.osqp_parameters
     )
+    if args.terminal_twists is None and twists == "reference":
+        print("note: the C generator does not emit the terminal grid yet; "
+              "--terminal-twists reference", file=sys.stderr)  # fmt: skip
     print(
         f"generated {project.directory} (prefix {project.prefix}, OSQP "
         f"{project.manifest['osqp_parameters']}, digest {project.digest[:12]})"
