@@ -1,7 +1,7 @@
 """Code generation from a plain, non-editable install (issue 10).
 
-The C templates live in the top-level ``codegen/`` folder and reach the package through the
-``qpmpc/_codegen_data`` symlink and ``[tool.setuptools.package-data]``. Here the working tree
+The C templates live in the top-level ``codegen/`` folder, which ``[tool.setuptools.package-dir]``
+maps into the package as ``qpmpc._codegen_data`` (no symlink). Here the working tree
 (copied, so that no ``build/`` or ``*.egg-info`` is written into it and no stale build output
 ships) is built into a wheel offline (no build isolation, no index); the wheel must hold every
 file of ``codegen/`` as a real file with the same bytes. The wheel is then installed with
@@ -69,8 +69,8 @@ def _data_files() -> dict[str, bytes]:
 
 
 def _copy_tree(dest: Path) -> Path:
-    """Copy the working tree (uncommitted changes included) without VCS, venv or build output;
-    symlinks stay symlinks (``qpmpc/_codegen_data -> ../codegen`` resolves in the copy)."""
+    """Copy the working tree (uncommitted changes included) without VCS, venv or build output
+    (symlinks stay symlinks: a symlink that reached the wheel would show as one)."""
     import shutil
 
     def ignore(directory, names):
@@ -145,6 +145,9 @@ def test_codegen_works_from_a_plain_wheel_install(tmp_path):
             mode = infos[name].external_attr >> 16
             assert not stat.S_ISLNK(mode), f"{name} is a symlink in the wheel"
             assert zf.read(name) == data, f"{name} in the wheel differs from codegen/"
+        assert "qpmpc/py.typed" in infos, "the PEP 561 marker qpmpc/py.typed is not in the wheel"
+        licences = [n for n in infos if n.endswith(".dist-info/licenses/LICENSE")]
+        assert licences, "LICENSE is not in the wheel's metadata"
 
     target = tmp_path / "target"
     _pip("install", "--no-deps", "--no-index", "--target", str(target), str(wheel), cwd=tmp_path)
@@ -176,3 +179,34 @@ def test_codegen_works_from_a_plain_wheel_install(tmp_path):
     assert 0.0 <= v <= out["v_max"] and abs(w) <= out["w_max"], out["u"]
     assert out["status"] == "solved" and not out["fallback"], out
     np.testing.assert_allclose(out["u"], out["u_python"], rtol=0, atol=1e-6)
+
+
+def test_sdist_holds_the_c_side_and_builds_the_same_wheel(tmp_path):
+    """The sdist keeps the repository layout (``codegen/`` at the top, mapped by pyproject), and
+    a wheel built from the unpacked sdist holds the templates as package data."""
+    import tarfile
+
+    src = _copy_tree(tmp_path / "src")
+    code = "from setuptools import build_meta as b; import sys; print(b.build_sdist(sys.argv[1]))"
+    res = subprocess.run([sys.executable, "-c", code, str(tmp_path / "sdist")], cwd=src,
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    (sdist,) = (tmp_path / "sdist").glob("qpmpc-*.tar.gz")
+    with tarfile.open(sdist) as tf:
+        if hasattr(tarfile, "data_filter"):  # Python >= 3.10.12 / 3.11.4
+            tf.extractall(tmp_path / "unpacked", filter="data")
+        else:  # pragma: no cover
+            tf.extractall(tmp_path / "unpacked")
+    (root,) = (tmp_path / "unpacked").iterdir()
+    for f in (DATA / "templates").iterdir():
+        assert (root / "codegen" / "templates" / f.name).read_bytes() == f.read_bytes(), f.name
+    for name in ("LICENSE", "qpmpc/py.typed", "codegen/__init__.py"):
+        assert (root / name).is_file(), f"{name} not in the sdist"
+    dist = tmp_path / "dist"
+    _pip("wheel", ".", "--no-deps", "--no-build-isolation", "--no-index", "-w", str(dist),
+         cwd=root)  # fmt: skip
+    (wheel,) = dist.glob("qpmpc-*.whl")
+    with zipfile.ZipFile(wheel) as zf:
+        names = set(zf.namelist())
+    expected = {p for p in _data_files() if p.endswith(".in")}
+    assert expected <= names, sorted(expected - names)

@@ -62,18 +62,19 @@ class GeneratedProject:
 
 
 def template_dir() -> Path:
-    """The ``codegen/`` data folder: installed as ``qpmpc/_codegen_data``, or the repository's
-    top-level ``codegen/`` in a source checkout."""
+    """The C data folder (``templates/``): the repository's top-level ``codegen/``, which
+    setuptools maps into the package as ``qpmpc._codegen_data`` (editable install, wheel and
+    sdist alike; see ``[tool.setuptools.package-dir]``)."""
     try:
-        p = Path(str(resources.files("qpmpc").joinpath("_codegen_data")))
-        if (p / "templates").is_dir():
-            return p
-    except (ModuleNotFoundError, FileNotFoundError):  # pragma: no cover
-        pass
-    p = Path(__file__).resolve().parents[2] / "codegen"
-    if (p / "templates").is_dir():
-        return p
-    raise CodegenError("C templates not found (qpmpc/_codegen_data or codegen/): broken install")
+        p = Path(str(resources.files("qpmpc._codegen_data")))
+    except ModuleNotFoundError:  # e.g. an editable install made before the mapping: reinstall
+        raise CodegenError(
+            "qpmpc._codegen_data (the C templates) is not installed: reinstall qpmpc "
+            "(pip install -e . in a checkout)"
+        ) from None
+    if not (p / "templates").is_dir():
+        raise CodegenError(f"C templates not found in {p} (qpmpc._codegen_data): broken install")
+    return p
 
 
 def check_prefix(prefix: str) -> str:
