@@ -7,8 +7,6 @@ import argparse
 import math
 
 from ..core.errors import ConfigError
-from ..plants.bullet import ACTUATIONS
-from ..plants.inner import INNER_CONTROLLERS
 
 _FLAGS = (
     "bullet_actuation",
@@ -38,20 +36,42 @@ def _floats(name: str, n: int):
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Add the ``--bullet-*`` flags to ``simulate`` (valid only with ``--plant bullet``)."""
+    from ..plants.bullet import ACTUATIONS
+    from ..plants.inner import INNER_CONTROLLERS
+
     g = p.add_argument_group("bullet plant (only with --plant bullet; needs qpmpc[bullet])")
     g.add_argument("--bullet-actuation", choices=ACTUATIONS,
                    help="velocity (wheel-speed targets; default) or torque")  # fmt: skip
     g.add_argument("--bullet-rate", type=float, metavar="HZ",
                    help="physics rate (default 240; dt * rate must be an integer)")  # fmt: skip
-    g.add_argument("--bullet-inner", choices=INNER_CONTROLLERS,
-                   help="torque-mode inner law: smc (default) or pd")  # fmt: skip
+    g.add_argument(
+        "--bullet-inner",
+        choices=INNER_CONTROLLERS,
+        help="alias of --inner for --plant bullet: the torque-mode inner law, smc (default) or pd",
+    )
     g.add_argument("--bullet-tau-max", type=float, metavar="NM",
                    help="torque limit of each wheel motor (default 50 N m)")  # fmt: skip
     g.add_argument("--bullet-noise", type=_floats("--bullet-noise", 3), metavar="SX,SY,STH",
                    help="pose measurement noise std [m, m, rad] (default none)")  # fmt: skip
-    g.add_argument("--bullet-push", type=_floats("--bullet-push", 3), metavar="T0,DUR,F",
-                   help="lateral force F [N] on the body from T0 for DUR s")  # fmt: skip
+    g.add_argument(
+        "--bullet-push",
+        type=_floats("--bullet-push", 3),
+        metavar="T0,DUR,F",
+        help="lateral force F [N] on the body from T0 for DUR s (default: no push)",
+    )
     g.add_argument("--bullet-seed", type=int, metavar="N", help="noise seed (default 0)")
+
+
+def resolve_inner_alias(args) -> None:
+    """``--inner`` is the one flag for the inner velocity law of both the dynamic plant and the
+    Husky's torque mode; ``--bullet-inner`` is its alias for ``--plant bullet``. With ``--plant
+    bullet``, ``--inner`` is moved to ``bullet_inner``; both given with different laws is an
+    error. Anything else is left for the plant's own flag checks."""
+    inner, alias = getattr(args, "inner", None), getattr(args, "bullet_inner", None)
+    if inner is not None and alias is not None and inner != alias:
+        raise ConfigError(f"--inner {inner} and --bullet-inner {alias} disagree (one is enough)")
+    if getattr(args, "plant", None) == "bullet" and inner is not None:
+        args.bullet_inner, args.inner = inner, None
 
 
 def bullet_options(args) -> dict:

@@ -3,34 +3,78 @@ CSV reference. Takes the controller flags of ``simulate``; bad arguments exit wi
 
 from __future__ import annotations
 
-from ..core.config import TERMINAL_PRESETS, MPCConfig
 from .common import CLIError, check_run_size, float_arg, int_arg
+from .progress import Phase, prepare_terminal_sets
+
+COMMAND = "codegen"
+HELP = "generate the embedded-C controller (OSQP's solver + our step)"
 
 
 def add_parser(subparsers):
     """Register ``codegen``."""
+    from ..run.scenarios import SCENARIOS
+    from .flags import config_help, terminal_help
+
     p = subparsers.add_parser(
-        "codegen", help="generate the embedded-C controller (OSQP's solver + our step)"
+        COMMAND,
+        help=HELP,
+        description="Write a self-contained C99 project for the controller of a scenario or a "
+        "CSV reference: OSQP's generated solver, our step (PREFIX_step.c/.h), the constant "
+        "tables (models, certified terminal sets) and a build script; --build also compiles "
+        "the shared library and the test driver. See docs/codegen.md.",
     )
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--scenario", help="scenario name (see `qpmpc scenarios`)")
-    src.add_argument("--reference", metavar="FILE.csv", help="CSV with header t,x,y,theta,v,omega")
-    p.add_argument("--terminal", default=None, help=f"one of: {', '.join(TERMINAL_PRESETS)}")
-    p.add_argument("--horizon", type=int_arg("--horizon"))
-    p.add_argument("--dt", type=float_arg("--dt"))
-    p.add_argument("--v-max", type=float_arg("--v-max"))
-    p.add_argument("--w-max", type=float_arg("--w-max"))
-    p.add_argument("--duration", type=float_arg("--duration"),
-                   help="run length [s] whose sample-time twists the tables cover")  # fmt: skip
-    p.add_argument("--linearization", choices=("reference", "previous"), default="reference",
-                   help="where the MPC linearizes: the reference, or RTI around the shifted "
-                   "previous plan")  # fmt: skip
-    p.add_argument("--osqp-parameters", choices=("auto", "matrices", "vectors"), default="auto",
-                   help="OSQP's embedded mode: 'vectors' (fixed matrices, no factorization code) "
-                   "fits a constant twist without terminal rows; auto picks")  # fmt: skip
-    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
-    p.add_argument("--prefix", default="qpmpc", help="C identifier prefixed to every symbol")
-    p.add_argument("--build", action="store_true", help="also compile (shared library, driver)")
+    src.add_argument("--scenario", help=f"named scenario, one of: {', '.join(SCENARIOS)}")
+    src.add_argument(
+        "--reference", metavar="FILE.csv", help="CSV reference with header t,x,y,theta,v,omega"
+    )
+    p.add_argument("--terminal", default=None, help=terminal_help())
+    p.add_argument("--horizon", type=int_arg("--horizon"), help=config_help("--horizon"))
+    p.add_argument("--dt", type=float_arg("--dt"), help=config_help("--dt"))
+    p.add_argument("--v-max", type=float_arg("--v-max"), help=config_help("--v-max"))
+    p.add_argument("--w-max", type=float_arg("--w-max"), help=config_help("--w-max"))
+    p.add_argument(
+        "--duration",
+        type=float_arg("--duration"),
+        help="run length [s] whose sample-time twists the tables cover (default: the "
+        "scenario's duration, or the CSV's time span, at least 1 s)",
+    )
+    p.add_argument(
+        "--linearization",
+        choices=("reference", "previous"),
+        default="reference",
+        help="where the MPC linearizes: the reference, or RTI around the shifted previous plan "
+        "(default reference)",
+    )
+    p.add_argument(
+        "--osqp-parameters",
+        choices=("auto", "matrices", "vectors"),
+        default="auto",
+        help="OSQP's embedded mode: 'vectors' (fixed matrices, no factorization code) fits a "
+        "constant twist without terminal rows, 'matrices' updates them every step; auto picks "
+        "vectors where it fits (default auto)",
+    )
+    p.add_argument(
+        "--out",
+        required=True,
+        metavar="DIR",
+        help="output directory of the C project (created if needed; its files are replaced)",
+    )
+    p.add_argument(
+        "--prefix",
+        default="qpmpc",
+        help="C identifier prefixed to every symbol and file name (default qpmpc)",
+    )
+    p.add_argument(
+        "--build",
+        action="store_true",
+        help="also compile the shared library and the test driver (system cc, -O2)",
+    )
+    p.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="never show the progress bar of the terminal-set build",
+    )
     p.set_defaults(func=run)
     return p
 
@@ -39,6 +83,7 @@ def run(args) -> int:
     """Generate (and build) the project; print what was written."""
     from ..codegen import build, generate
     from ..codegen.generate import check_output_dir, check_prefix
+    from ..core.config import TERMINAL_PRESETS, MPCConfig
     from ..mpc.controller import TrackingMPC
     from ..run.scenarios import SCENARIOS, get_scenario
 
@@ -67,15 +112,18 @@ def run(args) -> int:
     if args.duration is not None:
         duration = args.duration
     check_run_size(duration, cfg.dt, cfg.horizon)
-    mpc = TrackingMPC(cfg, reference, linearization=args.linearization)
-    project = generate(
-        mpc, args.out, prefix=args.prefix, duration=duration, parameters=args.osqp_parameters
-    )
+    mpc = TrackingMPC(cfg, reference, linearization=args.linearization, prepare_terminal=False)
+    prepare_terminal_sets(mpc, reference, not args.no_progress)
+    with Phase("generating the C project", enabled=not args.no_progress):
+        project = generate(
+            mpc, args.out, prefix=args.prefix, duration=duration, parameters=args.osqp_parameters
+        )
     print(
         f"generated {project.directory} (prefix {project.prefix}, OSQP "
         f"{project.manifest['osqp_parameters']}, digest {project.digest[:12]})"
     )
     if args.build:
-        lib = build(project, driver=True)
+        with Phase("compiling (library and driver)", enabled=not args.no_progress):
+            lib = build(project, driver=True)
         print(f"built {lib} and {project.driver}")
     return 0

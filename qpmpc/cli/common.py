@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
-import time
 from pathlib import Path
 
 from ..core.errors import QpmpcError
 from ..core.io_utils import check_output_dir, check_output_file
+from .progress import Progress
 
 #: Largest number of control samples (``duration / dt``) one run may have: the run's arrays
 #: stay in the hundreds of MB and its time in minutes.
@@ -177,36 +176,6 @@ def require_matplotlib() -> None:
     from ..run.plotting import _pyplot
 
     _pyplot()
-
-
-class Progress:
-    """A progress bar on stderr that appears only once a run has lasted ``after`` seconds."""
-
-    def __init__(self, label: str, enabled: bool = True, after: float = 2.0) -> None:
-        self.label, self.enabled, self.after = label, enabled, after
-        self.t0 = time.monotonic()
-        self.shown = False
-        self._last = 0.0
-        self.tty = sys.stderr.isatty()
-
-    def __call__(self, k: int, total: int) -> None:
-        if not self.enabled:
-            return
-        now = time.monotonic()
-        if now - self.t0 < self.after or (
-            now - self._last < (0.1 if self.tty else 5.0) and k < total
-        ):
-            return
-        self._last = now
-        self.shown = True
-        frac = k / total
-        eta = (now - self.t0) * (1 - frac) / max(frac, 1e-9)
-        bar = "#" * int(30 * frac)
-        msg = f"{self.label} [{bar:<30}] {k}/{total} ({100 * frac:3.0f}%, eta {eta:4.1f} s)"
-        sys.stderr.write(("\r" + msg) if self.tty else (msg + "\n"))
-        if k >= total and self.tty:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
 
 
 __all__ = [

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 
-from ..plants.dynamics import DISTURBANCES
-from ..plants.inner import INNER_CONTROLLERS
 from .common import CLIError, float_arg, pair_arg
 
 _DYN_FLAGS = (
@@ -31,6 +29,9 @@ def _seed(s: str) -> int:
 
 def add_dynamic_arguments(p: argparse.ArgumentParser) -> None:
     """Add the dynamic-plant flags to ``simulate`` (used only with ``--plant dynamic``)."""
+    from ..plants.dynamics import DISTURBANCES
+    from ..plants.inner import INNER_CONTROLLERS
+
     g = p.add_argument_group("dynamic plant (only with --plant dynamic)")
     g.add_argument(
         "--disturbance",
@@ -53,7 +54,8 @@ def add_dynamic_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--inner",
         choices=INNER_CONTROLLERS,
-        help="inner velocity loop: smc (integral sliding mode, default) or pd",
+        help="inner velocity loop: smc (integral sliding mode, default) or pd; also the "
+        "torque-mode law of --plant bullet (there --bullet-inner is an alias)",
     )
     g.add_argument(
         "--inner-rate",
@@ -76,7 +78,8 @@ def dynamic_options(args) -> dict:
     given = {k: v for k, v in given.items() if v is not None}
     if given and getattr(args, "plant", "dynamic") != "dynamic":
         flags = ", ".join("--" + k.replace("_", "-") for k in given)
-        raise CLIError(f"{flags}: only valid with --plant dynamic")
+        also = " (--inner also with --plant bullet)" if "inner" in given else ""
+        raise CLIError(f"{flags}: only valid with --plant dynamic{also}")
     out: dict = {}
     rename = {"disturbance_amplitude": "amplitude", "disturbance_seed": "seed"}
     for k, v in given.items():

@@ -5,6 +5,10 @@ Each subcommand lives in its own module listed in :data:`COMMANDS` (built in) or
 a parser with ``set_defaults(func=run)``, where ``run(args) -> int``. A listed module that is not
 installed is skipped. Subcommand modules import their helpers from :mod:`qpmpc.cli.common`,
 never from this module, so imports run one way.
+
+Start-up: a module that also defines ``COMMAND`` (its name) and ``HELP`` (its one-line help)
+and imports nothing heavy at module level is registered by name only unless it is the command
+being run, so ``qpmpc --help`` loads no numpy, SciPy or OSQP (tests/test_cli_startup.py).
 """
 
 from __future__ import annotations
@@ -28,24 +32,36 @@ EXTRA_COMMANDS: list[str] = [
 ]
 
 
-def _register(sub, mod_name: str) -> None:
+def _register(sub, mod_name: str, command: str | None) -> None:
+    """Register ``mod_name``'s subcommand: in full when it is ``command`` (or ``command`` is
+    None), else by name and help only, when the module says both (``COMMAND``, ``HELP``)."""
     try:
         module = importlib.import_module(mod_name)
     except ModuleNotFoundError as exc:
         if exc.name == mod_name:  # a plug-in that is not there (yet): skip it
             return
         raise
-    module.add_parser(sub)
+    name, text = getattr(module, "COMMAND", None), getattr(module, "HELP", None)
+    if command is None or name is None or text is None or name == command:
+        module.add_parser(sub)
+    else:  # listed in `qpmpc --help`; its own parser is built only when it runs
+        sub.add_parser(name, help=text, add_help=False)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``qpmpc`` parser with every registered subcommand."""
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``qpmpc`` parser with every registered subcommand (``command``: build only that
+    subcommand's full parser, the others by name and help; ``None``: all in full)."""
     parser = Parser(prog="qpmpc", description="Linearized QP MPC for differential-drive tracking.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     sub.required = True
     for mod_name in COMMANDS + EXTRA_COMMANDS:
-        _register(sub, mod_name)
+        _register(sub, mod_name, command)
     return parser
+
+
+def _command_in(argv: list[str]) -> str:
+    """The subcommand word of ``argv`` (the first word that is not an option), or ``""``."""
+    return next((a for a in argv if not a.startswith("-")), "")
 
 
 def _fail(message: str) -> int:
@@ -57,7 +73,8 @@ def _fail(message: str) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``qpmpc`` console script; returns the exit code."""
     try:
-        parser = build_parser()
+        argv = sys.argv[1:] if argv is None else list(argv)
+        parser = build_parser(_command_in(argv))
         args = parser.parse_args(argv)
         return int(args.func(args) or 0)
     except (CLIError, QpmpcError) as exc:

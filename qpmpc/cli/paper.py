@@ -7,9 +7,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..core.config import TERMINAL_PRESETS
-from ..plants.inner import INNER_CONTROLLERS
-from ..run.report import run_summary, summary_table, write_json
 from .common import (
     CLIError,
     Progress,
@@ -22,16 +19,22 @@ from .common import (
     require_matplotlib,
 )
 from .dynamic import add_dynamic_arguments, dynamic_options
+from .progress import Phase, prepare_terminal_sets
 
+COMMAND = "paper"
+HELP = "the paper's two cases through the MPC + inner-loop cascade: Figures 2-3 and JSON"
 #: Files ``paper`` writes into ``--out``.
 OUTPUT_FILES = ("figure2_trajectories.png", "figure3_controls.png", "paper.json")
 
 
 def add_parser(subparsers) -> None:
     """Register ``qpmpc paper``."""
+    from ..core.config import TERMINAL_PRESETS
+    from ..plants.inner import INNER_CONTROLLERS
+
     p = subparsers.add_parser(
-        "paper",
-        help="the paper's two cases through the MPC + inner-loop cascade: Figures 2-3 and JSON",
+        COMMAND,
+        help=HELP,
         description="Run the paper's section-4 cases (v_r = 0.015 m/s, w_r = 0 and 0.04 rad/s, "
         "reference from (0, 0, pi/3), Q = 0.5 I, P = 0.2 I, k1 = 2, k2 = 1) through the cascade "
         "with the sin(0.1 t) disturbance; write figure2_trajectories.png, "
@@ -80,12 +83,13 @@ def add_parser(subparsers) -> None:
     p.add_argument(
         "--no-kinematic", action="store_true", help="skip the ideal-kinematic comparison runs"
     )
-    p.add_argument("--no-progress", action="store_true", help="never show the progress bar")
+    p.add_argument("--no-progress", action="store_true", help="never show progress on stderr")
     p.set_defaults(func=run)
 
 
 def _settings(args):
     """The validated :class:`~qpmpc.run.paper_figures.PaperSettings` of the flags."""
+    from ..core.config import TERMINAL_PRESETS
     from ..run.paper_figures import PAPER_CASES, PaperSettings
 
     choice("--terminal", args.terminal, TERMINAL_PRESETS)
@@ -119,9 +123,13 @@ def _settings(args):
 def _run_case(case: str, settings, progress: bool):
     """The cascade run of ``case`` (printed) and its kinematic comparison run (or ``None``)."""
     from ..run.paper_figures import PAPER_CASES, run_paper_case
+    from ..run.report import run_summary, summary_table
+
+    def prepare(controller, reference) -> None:
+        prepare_terminal_sets(controller, reference, progress)
 
     prog = Progress(f"paper {case}", enabled=progress)
-    res = run_paper_case(case, settings, "dynamic", progress=prog)
+    res = run_paper_case(case, settings, "dynamic", progress=prog, prepare=prepare)
     print(
         run_summary(
             res,
@@ -131,7 +139,8 @@ def _run_case(case: str, settings, progress: bool):
     )
     if not settings.kinematic:
         return res, None
-    kin = run_paper_case(case, settings, "kinematic")
+    kin_prog = Progress(f"paper {case}, ideal kinematic plant", enabled=progress)
+    kin = run_paper_case(case, settings, "kinematic", progress=kin_prog, prepare=prepare)
     km = kin.metrics
     row = (
         "ideal kinematic plant",
@@ -144,6 +153,7 @@ def _run_case(case: str, settings, progress: bool):
 def run(args) -> int:
     """Run both cases, print a summary, write the figures and the JSON."""
     from ..run.paper_figures import PAPER_CASES, paper_document, plot_figure2, plot_figure3
+    from ..run.report import write_json
 
     settings = _settings(args)
     results, kinematic = {}, {}
@@ -154,12 +164,21 @@ def run(args) -> int:
             kinematic[case] = kin
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    f2 = plot_figure2(results, kinematic, out / OUTPUT_FILES[0])
-    f3 = plot_figure3(results, out / OUTPUT_FILES[1])
+    with Phase("writing the figures", enabled=not args.no_progress):
+        f2 = plot_figure2(results, kinematic, out / OUTPUT_FILES[0])
+        f3 = plot_figure3(results, out / OUTPUT_FILES[1])
     js = write_json(paper_document(results, kinematic, settings), out / OUTPUT_FILES[2])
     for f in (f2, f3, js):
         print(f"  wrote {f}")
     return 0
 
 
-__all__ = ["OUTPUT_FILES", "add_dynamic_arguments", "add_parser", "dynamic_options", "run"]
+__all__ = [
+    "COMMAND",
+    "HELP",
+    "OUTPUT_FILES",
+    "add_dynamic_arguments",
+    "add_parser",
+    "dynamic_options",
+    "run",
+]

@@ -2,20 +2,23 @@
 
 from __future__ import annotations
 
-from ..run.scenarios import SCENARIOS
+COMMAND = "scenarios"
+HELP = "list the named scenarios"
 
 
 def add_parser(subparsers) -> None:
     """Register ``qpmpc scenarios``."""
-    p = subparsers.add_parser("scenarios", help="list the named scenarios")
+    p = subparsers.add_parser(COMMAND, help=HELP, description="List the named scenarios.")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     """Print the scenarios."""
+    from ..run.scenarios import SCENARIOS
+
     for s in SCENARIOS.values():
         print(f"{s.name}\t{s.description}")
     return 0
 
 
-__all__ = ["add_parser", "run"]
+__all__ = ["COMMAND", "HELP", "add_parser", "run"]

@@ -8,14 +8,8 @@ from __future__ import annotations
 
 import sys
 
-from ..core.config import TERMINAL_PRESETS, MPCConfig, SolverSettings
-from ..model.references import SampledReference
-from ..run.animate import add_animate_argument, animate_requested, recording
-from ..run.factory import CONTROLLERS, PLANTS, build_controller, build_plant
-from ..run.report import run_summary, run_to_dict, terminal_warning, write_json
-from ..run.scenarios import SCENARIOS, get_scenario
 from .bullet import add_arguments as add_bullet_arguments
-from .bullet import bullet_options
+from .bullet import bullet_options, resolve_inner_alias
 from .common import (
     MAX_HORIZON,
     MAX_STEPS,
@@ -30,40 +24,61 @@ from .common import (
     require_matplotlib,
 )
 from .dynamic import DEFAULT_INNER_RATE, add_dynamic_arguments, dynamic_options
+from .progress import Phase, prepare_terminal_sets
+
+COMMAND = "simulate"
+HELP = "closed-loop simulation: summary table, optional JSON and PNG"
 
 
 def add_parser(subparsers):
     """Register ``qpmpc simulate``."""
+    from ..run.animate import add_animate_argument
+    from ..run.factory import CONTROLLERS, PLANTS
+    from ..run.scenarios import SCENARIOS
+    from .flags import config_help, terminal_help
+
     p = subparsers.add_parser(
-        "simulate",
-        help="closed-loop simulation: summary table, optional JSON and PNG",
-        description="Run a controller in closed loop on a scenario or a CSV reference.",
+        COMMAND,
+        help=HELP,
+        description="Run a controller in closed loop on a scenario or a CSV reference. "
+        "Defaults not written below come from the scenario (see `qpmpc scenarios`) or, for a "
+        "CSV reference, from MPCConfig's defaults.",
     )
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--scenario", help=f"one of: {', '.join(SCENARIOS)}")
     src.add_argument("--reference", metavar="FILE.csv", help="CSV with header t,x,y,theta,v,omega")
-    p.add_argument("--controller", default="mpc", help=f"one of: {', '.join(CONTROLLERS)}")
-    p.add_argument("--plant", default="kinematic", help=f"one of: {', '.join(PLANTS)}")
-    p.add_argument("--terminal", default=None, help=f"one of: {', '.join(TERMINAL_PRESETS)}")
     p.add_argument(
-        "--horizon", type=int_arg("--horizon"), help=f"prediction horizon N (<= {MAX_HORIZON})"
+        "--controller", default="mpc", help=f"one of: {', '.join(CONTROLLERS)} (default mpc)"
     )
-    p.add_argument("--dt", type=float_arg("--dt"), help="sample time [s]")
+    p.add_argument(
+        "--plant", default="kinematic", help=f"one of: {', '.join(PLANTS)} (default kinematic)"
+    )
+    p.add_argument("--terminal", default=None, help=terminal_help())
+    p.add_argument(
+        "--horizon",
+        type=int_arg("--horizon"),
+        help=config_help("--horizon", f"<= {MAX_HORIZON}"),
+    )
+    p.add_argument("--dt", type=float_arg("--dt"), help=config_help("--dt"))
     p.add_argument(
         "--duration",
         type=float_arg("--duration"),
-        help=f"simulated time [s] (default: the scenario's or the CSV's; <= {MAX_STEPS} steps)",
+        help=f"simulated time [s] (default: the scenario's, or the CSV's time span, at least "
+        f"1 s; <= {MAX_STEPS} steps)",
     )
     p.add_argument(
-        "--initial-pose", type=pose_arg, metavar="X,Y,THETA", help="robot start [m, m, rad]"
+        "--initial-pose",
+        type=pose_arg,
+        metavar="X,Y,THETA",
+        help="robot start [m, m, rad] (default: the scenario's, or the CSV's first pose)",
     )
-    p.add_argument("--v-max", type=float_arg("--v-max"), help="speed bound [m/s]")
-    p.add_argument("--w-max", type=float_arg("--w-max"), help="turn-rate bound [rad/s]")
+    p.add_argument("--v-max", type=float_arg("--v-max"), help=config_help("--v-max"))
+    p.add_argument("--w-max", type=float_arg("--w-max"), help=config_help("--w-max"))
     p.add_argument(
         "--rescue",
         metavar="SOLVER",
         help="a qpsolvers solver (e.g. clarabel) that re-solves QPs OSQP cannot finish before "
-        "the controller falls back (needs qpmpc[rescue]; milliseconds per rescue)",
+        "the controller falls back (needs qpmpc[rescue]; milliseconds per rescue; default none)",
     )
     p.add_argument(
         "--linearization",
@@ -75,11 +90,18 @@ def add_parser(subparsers):
         choices=("casadi", "scipy"),
         help="NLP solver of --controller nmpc (default: casadi; scipy needs nothing extra)",
     )
-    p.add_argument("--json", metavar="OUT.json", help="write the run as JSON")
-    p.add_argument("--plot", metavar="OUT.png", help="write a figure of the run (matplotlib)")
-    p.add_argument("--no-progress", action="store_true", help="never show the progress bar")
-    p.add_argument("--no-terminal-cache", action="store_true",
-                   help="keep the certified terminal sets in memory only")  # fmt: skip
+    p.add_argument(
+        "--json", metavar="OUT.json", help="write the run as JSON (docs/cli.md; default: none)"
+    )
+    p.add_argument(
+        "--plot", metavar="OUT.png", help="write a figure of the run (matplotlib; default: none)"
+    )
+    p.add_argument("--no-progress", action="store_true", help="never show progress on stderr")
+    p.add_argument(
+        "--no-terminal-cache",
+        action="store_true",
+        help="keep the certified terminal sets in memory only (default: also on disk)",
+    )
     add_dynamic_arguments(p)
     add_bullet_arguments(p)
     add_animate_argument(p)
@@ -95,12 +117,18 @@ def builder_options(args) -> dict:
     nmpc: dict = {}
     if args.nmpc_backend is not None:
         nmpc["backend"] = args.nmpc_backend
+    resolve_inner_alias(args)
     dyn, bullet = dynamic_options(args), bullet_options(args)
     return {"mpc": mpc, "nmpc": nmpc, "dynamic": dyn, "bullet": bullet}
 
 
 def _check_flags(args) -> None:
     """Choices and output paths, before anything is read or run."""
+    from ..core.config import TERMINAL_PRESETS
+    from ..run.animate import animate_requested
+    from ..run.factory import CONTROLLERS, PLANTS
+    from ..run.scenarios import SCENARIOS
+
     choice("--controller", args.controller, CONTROLLERS)
     choice("--plant", args.plant, PLANTS)
     choice("--terminal", args.terminal, TERMINAL_PRESETS)
@@ -110,10 +138,14 @@ def _check_flags(args) -> None:
     output_file("--plot", args.plot, (".png",))
     if args.plot:
         require_matplotlib()
+    animate_requested(args)  # the --animate suffix and its packages, before the run
 
 
 def _source(args) -> tuple:
     """``(reference, config kwargs, pose0, duration [s], label)`` of the scenario or CSV."""
+    from ..model.references import SampledReference
+    from ..run.scenarios import get_scenario
+
     if args.scenario is not None:
         scen = get_scenario(args.scenario)
         return (
@@ -130,7 +162,10 @@ def _source(args) -> tuple:
     return reference, {}, pose0, duration, f"reference {args.reference}"
 
 
-def _config(args, cfg_kw: dict) -> MPCConfig:
+def _config(args, cfg_kw: dict):
+    """The validated :class:`~qpmpc.core.config.MPCConfig` of the scenario and the flags."""
+    from ..core.config import MPCConfig, SolverSettings
+
     for key in ("horizon", "dt", "v_max", "w_max"):
         val = getattr(args, key)
         if val is not None:
@@ -142,23 +177,24 @@ def _config(args, cfg_kw: dict) -> MPCConfig:
     return MPCConfig(**cfg_kw)
 
 
-def _build(args, config: MPCConfig, reference, options: dict):
+def _build(args, config, reference, options: dict):
     """The controller (terminal sets prepared with a progress bar) and the plant."""
+    from ..run.factory import build_controller, build_plant
+
     if args.controller == "mpc":
         options["mpc"]["prepare_terminal"] = False  # done below, with a progress bar
     controller = build_controller(args.controller, config, reference, options)
     terminal = getattr(controller, "terminal", None)
     if args.no_terminal_cache and hasattr(terminal, "use_store"):
         terminal.use_store(None)
-    if hasattr(terminal, "prepare"):
-        terminal.prepare(
-            reference.twist_samples(),
-            progress=Progress("certified terminal sets", enabled=not args.no_progress),
-        )
+    prepare_terminal_sets(controller, reference, not args.no_progress)
     return controller, build_plant(args.plant, options)
 
 
-def _write_outputs(args, result, config: MPCConfig, label: str) -> None:
+def _write_outputs(args, result, config, title: str) -> None:
+    from ..run.report import run_to_dict, write_json
+
+    quiet = args.no_progress
     if args.json:
         doc = run_to_dict(
             result,
@@ -172,15 +208,21 @@ def _write_outputs(args, result, config: MPCConfig, label: str) -> None:
     if args.plot:
         from ..run.plotting import plot_run
 
-        print(f"  wrote {plot_run(result, args.plot, title=label)}")
+        with Phase(f"writing {args.plot}", enabled=not quiet):
+            print(f"  wrote {plot_run(result, args.plot, title=title)}")
         if "wheel_speed" in result.extras:  # the Husky: wheel speeds, torques, slip
             from ..run.bullet_figures import plot_wheels
 
-            print(f"  wrote {plot_wheels(result, args.plot)}")
+            with Phase("writing the wheel figure", enabled=not quiet):
+                print(f"  wrote {plot_wheels(result, args.plot)}")
 
 
 def run(args) -> int:
     """Run the simulation, print the summary, write the outputs; 0 on success."""
+    from ..run.animate import animate_requested, recording
+    from ..run.report import run_summary, terminal_warning
+    from ..run.simulation import simulate
+
     _check_flags(args)
     options = builder_options(args)
     reference, cfg_kw, pose0, duration, label = _source(args)
@@ -195,21 +237,22 @@ def run(args) -> int:
     check_run_size(duration, config.dt, config.horizon, inner_rate)
     controller, plant = _build(args, config, reference, options)
     controller = recording(controller, animate_requested(args))
-    from ..run.simulation import simulate
 
     t_start = getattr(reference, "t_start", 0.0) if args.scenario is None else 0.0
     prog = Progress(f"{args.controller}", enabled=not args.no_progress)
     result = simulate(
         controller, reference, pose0, duration, plant=plant, t0=t_start, progress=prog
     )
+    title = f"{label}: controller {args.controller}, plant {args.plant}"
     print(run_summary(result, f"{label}, controller {args.controller}, plant {args.plant}"))
     warning = terminal_warning(result.terminal)
     if warning:
         print(warning, file=sys.stderr)
-    _write_outputs(args, result, config, label)
+    _write_outputs(args, result, config, title)
     if args.animate:
-        print(f"  wrote {controller.animate(result, args.animate)}")
+        frames = Progress(f"writing {args.animate} (frames)", enabled=not args.no_progress)
+        print(f"  wrote {controller.animate(result, args.animate, title=title, progress=frames)}")
     return 0
 
 
-__all__ = ["add_parser", "builder_options", "run"]
+__all__ = ["COMMAND", "HELP", "add_parser", "builder_options", "run"]

@@ -9,6 +9,12 @@ import argparse
 
 from .common import Progress
 
+COMMAND = "sweep"
+HELP = (
+    "robustness campaign over start, reference, plant, model error, disturbance, noise, "
+    "controller and terminal mode, on Dask"
+)
+
 
 def _workers(s: str) -> int:
     try:
@@ -23,9 +29,8 @@ def _workers(s: str) -> int:
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``qpmpc sweep``."""
     p = subparsers.add_parser(
-        "sweep",
-        help="robustness campaign over start, reference, plant, model error, disturbance, "
-        "noise, controller and terminal mode, on Dask",
+        COMMAND,
+        help=HELP,
         description="Run every run of a campaign file (TOML or JSON; see docs/sweep.md) as a "
         "Dask task; write results.csv, summary.json and the plots into --out. A campaign that "
         "was interrupted resumes from the runs already in --out.",
@@ -35,9 +40,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--workers", type=_workers, metavar="N",
                    help="LocalCluster workers (default: one per core; 0: serial)")  # fmt: skip
     p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")  # fmt: skip
+                   help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786 (default: a "
+                   "LocalCluster of --workers)")  # fmt: skip
     p.add_argument("--no-plots", action="store_true", help="write no PNG")
-    p.add_argument("--no-progress", action="store_true", help="never show the progress bar")
+    p.add_argument("--no-progress", action="store_true", help="never show progress on stderr")
     p.set_defaults(func=run)
     return p
 
@@ -71,4 +77,4 @@ def run(args) -> int:
     return 0
 
 
-__all__ = ["add_parser", "run"]
+__all__ = ["COMMAND", "HELP", "add_parser", "run"]

@@ -9,6 +9,7 @@ drawn where they are NaN, e.g. the law baselines) and for every plant.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +26,8 @@ def add_animate_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--animate",
         metavar="OUT.gif",
-        help="write a GIF of the run: robot, predicted horizon, reference (matplotlib + Pillow)",
+        help="write a GIF of the run: robot, predicted horizon, reference (matplotlib + "
+        "Pillow; default: none)",
     )
 
 
@@ -119,11 +121,13 @@ def animate_run(
     fps: int = 10,
     max_frames: int = 150,
     title: str = "",
+    progress: Callable[[int, int], None] | None = None,
 ) -> Path:
     """Write a GIF of ``result`` (a :class:`~qpmpc.run.simulation.SimulationResult`) to ``path``.
 
     ``predictions``: per step the predicted inputs ``(N, 2)`` or None; at most ``max_frames``
-    evenly spaced frames at ``fps`` frames per second; ``title`` heads every frame.
+    evenly spaced frames at ``fps`` frames per second; ``title`` heads every frame;
+    ``progress(i, n)`` is called after each of the ``n`` frames.
     """
     plt, PillowWriter = _writer_modules()
     path = Path(path)
@@ -169,9 +173,11 @@ def animate_run(
     path.parent.mkdir(parents=True, exist_ok=True)
     writer = PillowWriter(fps=fps)
     with writer.saving(fig, str(path), dpi=72):
-        for k in frames:
+        for i, k in enumerate(frames):
             draw(int(k))
             writer.grab_frame()
+            if progress is not None:
+                progress(i + 1, len(frames))
     plt.close(fig)
     return path
 

@@ -26,6 +26,7 @@ import numpy as np
 from ..core.config import MPCConfig
 from ..core.errors import ConfigError
 from ..core.io_utils import atomic_save
+from ..model.references import Reference
 from ..mpc.controller import TrackingMPC
 from ..plants.cascade import build_dynamic_plant
 from .plotting import _pyplot, finish_path_axes
@@ -79,15 +80,23 @@ def run_paper_case(
     settings: PaperSettings | None = None,
     plant: str = "dynamic",
     progress: Callable[[int, int], None] | None = None,
+    prepare: Callable[[TrackingMPC, Reference], None] | None = None,
 ) -> SimulationResult:
     """Closed-loop run of ``case`` (``"case1"`` or ``"case2"``) on the cascade (``plant =
-    "dynamic"``) or the ideal kinematic plant (``"kinematic"``)."""
+    "dynamic"``) or the ideal kinematic plant (``"kinematic"``).
+
+    ``progress(k, K)`` is called every step; ``prepare(controller, reference)``, if given,
+    prepares the terminal sets before the run (e.g. with a progress bar) instead of the
+    controller's constructor.
+    """
     if case not in PAPER_CASES:
         raise ConfigError(f"unknown paper case {case!r}; choose from {', '.join(PAPER_CASES)}")
     settings = settings or PaperSettings()
     scen = get_scenario(PAPER_CASES[case])
     ref = scen.reference()
-    ctrl = TrackingMPC(settings.config(case), ref)
+    ctrl = TrackingMPC(settings.config(case), ref, prepare_terminal=prepare is None)
+    if prepare is not None:
+        prepare(ctrl, ref)
     p = build_dynamic_plant(settings.plant_options()) if plant == "dynamic" else None
     return simulate(ctrl, ref, scen.pose0, settings.duration, plant=p, progress=progress)
 

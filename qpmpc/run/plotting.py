@@ -35,17 +35,28 @@ def _pyplot():
 
 
 def plot_run(result, path: str | Path, title: str = "") -> Path:
-    """Path vs reference, the three errors, and the commands against their bounds, as a PNG."""
+    """Path vs reference, the three errors, and the commands against their bounds, as a PNG.
+
+    ``title`` heads the figure (the CLI names the scenario, the controller and the plant); a
+    second line gives the run's length and its headline metrics.
+    """
     plt = _pyplot()
     path = Path(path)
     fig = plt.figure(figsize=(12, 7.5), layout="constrained")
+    m = result.metrics
+    facts = (
+        f"{result.steps} steps x {result.dt:g} s, closed-loop cost {m['cost']:.4g}, "
+        f"rms position error {100 * m['rms_position_error']:.2f} cm, final "
+        f"{100 * m['final_position_error']:.2f} cm, {m['fallbacks']} fallbacks"
+    )
+    fig.suptitle(f"{title}\n{facts}" if title else facts, fontsize=11)
     gs = fig.add_gridspec(3, 2, width_ratios=[1.1, 1])
     ax = fig.add_subplot(gs[:, 0])
     ref, pose = result.reference, result.pose
     ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1.2, label="reference")
     ax.plot(pose[:, 0], pose[:, 1], "C0", lw=1.6, label="robot")
     finish_path_axes(ax, ref, pose)
-    ax.set_title(title or "path")
+    ax.set_title("path in the plane")
 
     tp = np.append(result.t, result.t[-1] + result.dt)
     ax1 = fig.add_subplot(gs[0, 1])

@@ -103,13 +103,25 @@ def terminal_warning(term: dict) -> str | None:
     )
 
 
+def _settled_rows(m: dict) -> list[tuple[str, str]]:
+    """The settled rms row (the README's figure) when the run's metrics carry it:
+    ``settled_rms_position_error`` [m] after ``settle_s`` [s]."""
+    if m.get("settled_rms_position_error") is None:
+        return []
+    after = f" after {m['settle_s']:g} s" if m.get("settle_s") is not None else ""
+    return [
+        ("rms position error, settled", f"{m['settled_rms_position_error'] * 100:.3f} cm{after}")
+    ]
+
+
 def run_summary(result, label: str) -> str:
     m, tm = result.metrics, result.timing_us["step"]
     rows = [
         ("run", label),
         ("steps", f"{result.steps} x {result.dt:g} s"),
         ("closed-loop cost", f"{m['cost']:.6g}"),
-        ("rms position error", f"{m['rms_position_error'] * 100:.3f} cm"),
+        ("rms position error", f"{m['rms_position_error'] * 100:.3f} cm (whole run)"),
+        *_settled_rows(m),
         ("max position error", f"{m['max_position_error'] * 100:.3f} cm"),
         ("final position error", f"{m['final_position_error'] * 100:.3f} cm"),
         ("final heading error", f"{math.degrees(m['final_heading_error']):.3f} deg"),

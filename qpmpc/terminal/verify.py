@@ -138,13 +138,14 @@ def simulate_terminal_law(
     w_max: float,
     dt: float,
     horizon_s: float = 10.0,
+    progress: Callable[[int, int], None] | None = None,
 ) -> tuple[dict, dict]:
     """Run the law ``u_e = K p`` from every point of ``X (n, 3)`` for ``horizon_s`` s.
 
     Returns ``(one_step, within)``: counts of points that leave the set (``contains`` is False
     for the successor), whose command leaves ``U``, or that violate the decrease; ``one_step``
     after the first sample, ``within`` at any sample up to ``horizon_s`` while the state is
-    still in the set.
+    still in the set. ``progress(k, n_steps)``, if given, is called after each sample.
     """
     n_steps = max(1, int(round(horizon_s / dt)))
     p = np.array(X, dtype=float)
@@ -174,6 +175,8 @@ def simulate_terminal_law(
             }
         inside &= ~out
         p = pn
+        if progress is not None:
+            progress(k + 1, n_steps)
     within = {
         "left_set": int(left.sum()),
         "input_violations": int(bad_u.sum()),
@@ -213,14 +216,16 @@ def verify_polytope(
     horizon_s: float = 10.0,
     seed: int = 12345,
     mode: str = "polytope",
+    progress: Callable[[int, int], None] | None = None,
 ) -> TerminalVerification:
     """Check any polytope ``{H p <= h}`` (``h > 0``) with law ``K (2, 3)`` and cost ``P_f``.
 
     At the twist ``(v_r, w_r)`` [m/s, rad/s] with bounds ``v_max``, ``w_max``, sample time
     ``dt`` [s] and stage weights ``Q``, ``P`` (diagonals or matrices); trajectories are followed
     for ``horizon_s`` [s]. Points: ``samples`` uniform interior points, ``samples // 4`` uniform
-    boundary points and all vertices, drawn with ``seed``; ``mode`` labels the report. Used by
-    :func:`verify_terminal` and to show that plausible but uncertified sets fail.
+    boundary points and all vertices, drawn with ``seed``; ``mode`` labels the report;
+    ``progress(k, n)`` is called after each simulated sample. Used by :func:`verify_terminal`
+    and to show that plausible but uncertified sets fail.
     """
     t0 = time.perf_counter()
     cfg = _validated_config(v_r, w_r, v_max, w_max, dt, Q, P, 2.0, 1.0)
@@ -250,8 +255,9 @@ def verify_polytope(
     def inside(p: np.ndarray) -> np.ndarray:
         return contains(p, Ha, ha)
 
+    bounds = (cfg.v_max, cfg.w_max, cfg.dt, horizon_s)
     one, within = simulate_terminal_law(
-        X, inside, K, P_f, cfg.Q, cfg.P, v_r, w_r, cfg.v_max, cfg.w_max, cfg.dt, horizon_s
+        X, inside, K, P_f, cfg.Q, cfg.P, v_r, w_r, *bounds, progress=progress
     )
     return _report(
         mode,
@@ -327,6 +333,7 @@ def verify_terminal(
     k2: float = 1.0,
     horizon_s: float = 10.0,
     seed: int = 12345,
+    progress: Callable[[int, int], None] | None = None,
 ) -> TerminalVerification:
     """Verify the terminal ingredients the MPC would use for the twist ``(v_r, w_r)``.
 
@@ -338,7 +345,8 @@ def verify_terminal(
     checked first); ``H``/``h`` report the ``(+, +)`` piece, the counts are for all of Omega.
     Bounds ``v_max``, ``w_max``; sample time ``dt``; ``samples`` interior points (and a quarter
     as many on the boundary) drawn with ``seed``; stage weights ``Q``, ``P``; the paper's gains
-    ``k1``, ``k2``; trajectories followed for ``horizon_s``. Units: m/s, rad/s, s.
+    ``k1``, ``k2``; trajectories followed for ``horizon_s``; ``progress(k, n)`` is called after
+    each simulated sample. Units: m/s, rad/s, s.
     """
     if mode not in MODES:
         raise ConfigError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
@@ -358,7 +366,7 @@ def verify_terminal(
             )
         rep = verify_polytope(
             cs.H, cs.h, cs.K, cs.P_f, v_r, w_r, v_max, w_max, dt, n, cfg.Q, cfg.P, horizon_s,
-            seed, mode="lqr",
+            seed, mode="lqr", progress=progress,
         )  # fmt: skip
         c = cs.cell
         rep.cell = {
@@ -376,11 +384,17 @@ def verify_terminal(
             f" w in [{c.w_lo:.4g}, {c.w_hi:.4g}])"
         )
         return rep
-    return _verify_paper(cfg, float(v_r), float(w_r), n, horizon_s, seed)
+    return _verify_paper(cfg, float(v_r), float(w_r), n, horizon_s, seed, progress)
 
 
 def _verify_paper(
-    cfg: MPCConfig, v_r: float, w_r: float, n: int, horizon_s: float, seed: int
+    cfg: MPCConfig,
+    v_r: float,
+    w_r: float,
+    n: int,
+    horizon_s: float,
+    seed: int,
+    progress: Callable[[int, int], None] | None = None,
 ) -> TerminalVerification:
     t0 = time.perf_counter()
     check_paper_gains(cfg.Q, cfg.P, cfg.k1, cfg.k2)
@@ -410,8 +424,9 @@ def _verify_paper(
     def in_omega(p: np.ndarray) -> np.ndarray:
         return omega_contains(p, v_r, w_r, cfg.v_max, cfg.w_max, k1, k2)
 
+    bounds = (cfg.v_max, cfg.w_max, cfg.dt, horizon_s)
     one, within = simulate_terminal_law(
-        X, in_omega, K, P_f, cfg.Q, cfg.P, v_r, w_r, cfg.v_max, cfg.w_max, cfg.dt, horizon_s
+        X, in_omega, K, P_f, cfg.Q, cfg.P, v_r, w_r, *bounds, progress=progress
     )
     u, ue = terminal_law(X, K, v_r, w_r)
     xe, ye, th = X.T
