@@ -166,64 +166,90 @@ def plot_figure2(results: dict, kinematic: dict, path: str | Path) -> Path:
     for ax, (case, res) in zip(axes, results.items(), strict=True):
         ref, pose = res.reference, res.pose
         ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1.3, label="desired (reference)")
-        ax.plot(pose[:, 0], pose[:, 1], "C0", lw=1.6, label="robot (MPC + SMC cascade)")
+        ax.plot(pose[:, 0], pose[:, 1], "C0", lw=1.6, label="robot (MPC + inner-loop cascade)")
         if case in kinematic:
             kp = kinematic[case].pose
             ax.plot(kp[:, 0], kp[:, 1], "C1:", lw=1.2, label="robot (ideal kinematic plant)")
         finish_path_axes(ax, ref, pose)
         ax.set_title(_case_title(case))
-    fig.suptitle("Trajectory response in two cases (counterpart of the paper's Figure 2)")
+    fig.suptitle(
+        "Trajectory response in two cases, MPC + inner-loop cascade on the dynamic robot "
+        "(counterpart of the paper's Figure 2)"
+    )
     atomic_save(path, lambda tmp: fig.savefig(tmp, dpi=110))
     plt.close(fig)
     return path
 
 
+#: Length of the start-up panels of Figure 3 [s].
+START_WINDOW = 5.0
+
+
+def _figure3_rows(axes, res) -> None:
+    """Draw one case's four rows (``v``, ``w``, heading, wheel torques) into ``axes (4,)``."""
+    tp = np.append(res.t, res.t[-1] + res.dt)
+    vel = res.extras.get("velocity")
+    tau = res.extras.get("torque")
+    fb = np.asarray(res.fallback, dtype=bool)
+    for row, (i, name, lo, hi, unit) in enumerate(
+        [(0, "v", 0.0, res.v_max, "m/s"), (1, r"\omega", -res.w_max, res.w_max, "rad/s")]
+    ):
+        ax = axes[row]
+        ax.step(res.t, res.command[:, i], where="post", lw=1.2, label=f"${name}$ command (MPC)")
+        if vel is not None:
+            ax.plot(tp, np.asarray(vel)[:, i], "C2", lw=0.9, label=f"${name}$ actual")
+        ax.plot(tp, res.reference[:, 3 + i], "k--", lw=1, label=f"${name}_r$")
+        if fb.any():
+            ax.plot(res.t[fb], res.command[fb, i], "rx", ms=3, label="fallback command")
+        ax.axhline(lo, color="r", lw=0.8, ls=":")
+        ax.axhline(hi, color="r", lw=0.8, ls=":", label="bounds")
+        ax.set_ylabel(f"${name}$ [{unit}]")
+    axes[2].plot(tp, np.unwrap(res.pose[:, 2]), label=r"$\theta$ robot")
+    axes[2].plot(tp, np.unwrap(res.reference[:, 2]), "k--", lw=1, label=r"$\theta_r$")
+    axes[2].set_ylabel("heading [rad]")
+    if tau is not None:
+        tau = np.asarray(tau)
+        axes[3].step(res.t, tau[:, 0], where="post", lw=1, label=r"$\tau_R$ (mean per sample)")
+        axes[3].step(res.t, tau[:, 1], where="post", lw=1, label=r"$\tau_L$ (mean per sample)")
+    axes[3].set_ylabel("wheel torque [N m]")
+    axes[3].set_xlabel("t [s]")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+
+
 def plot_figure3(results: dict, path: str | Path) -> Path:
     """Figure 3 counterpart: commanded and actual ``v``, ``w``, the heading and the wheel torques
-    over time, one column per case."""
+    over time; per case a column for the whole run and a narrower one for its first
+    :data:`START_WINDOW` seconds (the start from rest, which the whole-run axis squashes)."""
     plt = _pyplot()
     path = Path(path)
     n = len(results)
     fig, axes = plt.subplots(
-        4, n, figsize=(6.5 * n, 10), sharex="col", layout="constrained", squeeze=False
+        4,
+        2 * n,
+        figsize=(9.5 * n, 10),
+        layout="constrained",
+        squeeze=False,
+        gridspec_kw={"width_ratios": [3, 1.3] * n},
     )
     for j, (case, res) in enumerate(results.items()):
-        tp = np.append(res.t, res.t[-1] + res.dt)
-        vel = res.extras.get("velocity")
-        tau = res.extras.get("torque")
-        for row, (i, name, lo, hi, unit) in enumerate(
-            [(0, "v", 0.0, res.v_max, "m/s"), (1, r"\omega", -res.w_max, res.w_max, "rad/s")]
-        ):
-            ax = axes[row, j]
-            ax.step(res.t, res.command[:, i], where="post", lw=1.2, label=f"${name}$ command (MPC)")
-            if vel is not None:
-                ax.plot(tp, np.asarray(vel)[:, i], "C2", lw=0.9, label=f"${name}$ actual")
-            ax.plot(tp, res.reference[:, 3 + i], "k--", lw=1, label=f"${name}_r$")
-            fb = np.asarray(res.fallback, dtype=bool)
-            if fb.any():
-                ax.plot(res.t[fb], res.command[fb, i], "rx", ms=3, label="fallback command")
-            ax.axhline(lo, color="r", lw=0.8, ls=":")
-            ax.axhline(hi, color="r", lw=0.8, ls=":", label="bounds")
-            ax.set_ylabel(f"${name}$ [{unit}]")
-            ax.grid(alpha=0.3)
-            ax.legend(fontsize=7, ncol=2)
-        ax = axes[2, j]
-        ax.plot(tp, np.unwrap(res.pose[:, 2]), label=r"$\theta$ robot")
-        ax.plot(tp, np.unwrap(res.reference[:, 2]), "k--", lw=1, label=r"$\theta_r$")
-        ax.set_ylabel(r"heading [rad]")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-        ax = axes[3, j]
-        if tau is not None:
-            tau = np.asarray(tau)
-            ax.step(res.t, tau[:, 0], where="post", lw=1, label=r"$\tau_R$ (mean per sample)")
-            ax.step(res.t, tau[:, 1], where="post", lw=1, label=r"$\tau_L$ (mean per sample)")
-        ax.set_ylabel("wheel torque [N m]")
-        ax.set_xlabel("t [s]")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-        axes[0, j].set_title(_case_title(case))
-    fig.suptitle("Control signals in two cases (counterpart of the paper's Figure 3)")
+        whole, start = axes[:, 2 * j], axes[:, 2 * j + 1]
+        _figure3_rows(whole, res)
+        _figure3_rows(start, res)
+        t0 = float(res.t[0]) if len(res.t) else 0.0
+        for a_whole, a_start in zip(whole, start, strict=True):
+            a_start.set_xlim(t0, t0 + START_WINDOW)
+            a_start.set_ylabel("")
+            a_whole.sharex(whole[0])
+            a_start.sharex(start[0])
+            if a_whole.get_legend_handles_labels()[0]:
+                a_whole.legend(fontsize=7, ncol=2)
+        whole[0].set_title(f"{_case_title(case)}: whole run")
+        start[0].set_title(f"first {START_WINDOW:g} s (start from rest)")
+    fig.suptitle(
+        "Control signals in two cases, MPC + inner-loop cascade on the dynamic robot "
+        "(counterpart of the paper's Figure 3)"
+    )
     atomic_save(path, lambda tmp: fig.savefig(tmp, dpi=110))
     plt.close(fig)
     return path
@@ -237,4 +263,5 @@ __all__ = [
     "plot_figure2",
     "plot_figure3",
     "run_paper_case",
+    "START_WINDOW",
 ]

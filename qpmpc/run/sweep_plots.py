@@ -9,6 +9,21 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import QpmpcError
+from .sweep_config import AXES
+
+#: Axis labels of the campaign figures, with units (see :mod:`qpmpc.run.sweep_run` for how each
+#: axis acts on each plant).
+AXIS_LABELS = {
+    "reference": "reference",
+    "plant": "plant",
+    "controller": "controller",
+    "terminal": "terminal ingredients",
+    "start_distance": "start offset to the left of the reference start [m]",
+    "start_heading": "start heading offset [rad]",
+    "model_error": "model error: nominal mass and inertia scale [x true]",
+    "disturbance": "disturbance scale [x the plant's nominal amplitude]",
+    "noise": "pose noise std [m for x, y; rad for theta]",
+}
 
 
 def _pyplot():
@@ -52,12 +67,26 @@ def success_grid(rows: list[dict], axes: tuple[str, str]):
     return xl, yl, rate, cnt
 
 
+def pooled_axes(rows: list[dict], axes: tuple[str, str]) -> list[tuple[str, int]]:
+    """The axes a heat-map cell pools over: every other axis that takes more than one value in
+    ``rows``, with its number of values."""
+    out = []
+    for a in AXES:
+        if a in axes:
+            continue
+        values = {repr(r.get(a)) for r in rows}
+        if len(values) > 1:
+            out.append((a, len(values)))
+    return out
+
+
 def plot_heatmap(rows: list[dict], axes: tuple[str, str], path: Path, cfg=None) -> Path:
     """Success rate of ``rows`` over ``axes`` (x, y), each cell annotated with its rate and run
-    count, written to ``path``; ``cfg`` (optional) gives the success bound for the title."""
+    count, written to ``path``; ``cfg`` (optional) gives the success rule for the title. The
+    axis labels carry units, and the subtitle says what each cell pools."""
     plt = _pyplot()
     xl, yl, rate, cnt = success_grid(rows, axes)
-    fig, ax = plt.subplots(figsize=(1.2 * len(xl) + 3, 0.8 * len(yl) + 2.5), layout="constrained")
+    fig, ax = plt.subplots(figsize=(1.2 * len(xl) + 4, 0.8 * len(yl) + 3), layout="constrained")
     im = ax.imshow(rate, origin="lower", cmap="RdYlGn", vmin=0, vmax=1, aspect="auto")
     for j in range(len(yl)):
         for i in range(len(xl)):
@@ -66,11 +95,21 @@ def plot_heatmap(rows: list[dict], axes: tuple[str, str], path: Path, cfg=None) 
                         ha="center", va="center", fontsize=8)  # fmt: skip
     ax.set_xticks(range(len(xl)), xl)
     ax.set_yticks(range(len(yl)), yl)
-    ax.set_xlabel(axes[0])
-    ax.set_ylabel(axes[1])
-    bound = f" (final error < {100 * cfg.success_bound:g} cm)" if cfg is not None else ""
-    ax.set_title(f"success rate{bound}")
-    fig.colorbar(im, ax=ax, label="success rate")
+    ax.set_xlabel(AXIS_LABELS.get(axes[0], axes[0]))
+    ax.set_ylabel(AXIS_LABELS.get(axes[1], axes[1]))
+    rule = ""
+    if cfg is not None:
+        rule = (
+            f": final position error < {100 * cfg.success_bound:g} cm and at most "
+            f"{cfg.max_fallbacks} fallbacks"
+        )
+    pooled = pooled_axes(rows, axes)
+    over = ", ".join(f"{a} ({n} values)" for a, n in pooled) or "nothing else (one run each)"
+    ax.set_title(
+        f"success rate{rule}\neach cell pools the runs at its two values over {over}",
+        fontsize=9,
+    )
+    fig.colorbar(im, ax=ax, label="success rate (fraction of the cell's runs)")
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
@@ -103,4 +142,4 @@ def plot_distributions(rows: list[dict], path: Path) -> Path:
     return path
 
 
-__all__ = ["plot_distributions", "plot_heatmap", "success_grid"]
+__all__ = ["AXIS_LABELS", "plot_distributions", "plot_heatmap", "pooled_axes", "success_grid"]
