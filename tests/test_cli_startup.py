@@ -29,10 +29,7 @@ def _loaded_after(code: str) -> dict:
 
 
 def test_top_level_help_loads_no_numerical_package():
-    code = (
-        "from qpmpc.cli import main\n"
-        "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
-    )
+    code = "from qpmpc.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
     got = _loaded_after(code)
     assert got["heavy"] == [], f"`qpmpc --help` imported {got['heavy']}"
     for command in ("simulate", "paper", "verify-terminal", "codegen", "sweep", "scenarios"):

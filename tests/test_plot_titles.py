@@ -57,9 +57,9 @@ def _rows():
         for ctrl in ("mpc", "lqr-law"):
             for d in (0.0, 6.0):
                 for noise in (0.0, 0.03):
-                    rows.append({"plant": plant, "controller": ctrl, "model_error": 1.0,
-                                 "disturbance": d, "noise": noise,
-                                 "success": d == 0.0 or ctrl == "mpc"})  # fmt: skip
+                    row = {"plant": plant, "controller": ctrl, "model_error": 1.0}
+                    row.update(disturbance=d, noise=noise, success=d == 0.0 or ctrl == "mpc")
+                    rows.append(row)
     return rows
 
 

@@ -100,7 +100,7 @@ def pose_arg(s: str) -> tuple[float, float, float]:
         raise argparse.ArgumentTypeError(
             f"--initial-pose must be three finite numbers X,Y,THETA, got {s!r}"
         )
-    return vals  # type: ignore[return-value]
+    return vals
 
 
 def pair_arg(name: str, positive: bool = False):

@@ -119,7 +119,8 @@ def prepare_terminal_sets(controller, reference, enabled: bool = True, after: fl
     Does nothing for a controller without a terminal provider that prepares sets.
     """
     terminal = getattr(controller, "terminal", None)
-    if not hasattr(terminal, "prepare"):
+    prepare = getattr(terminal, "prepare", None)
+    if prepare is None:
         return
     stats = getattr(terminal, "cell_stats", None)
     start = (getattr(stats, "builds", 0), getattr(stats, "disk_loaded", 0))
@@ -135,7 +136,7 @@ def prepare_terminal_sets(controller, reference, enabled: bool = True, after: fl
         after=after,
         detail=detail if stats is not None else None,
     )
-    terminal.prepare(reference.twist_samples(), progress=bar)
+    prepare(reference.twist_samples(), progress=bar)
 
 
 __all__ = ["Phase", "Progress", "prepare_terminal_sets"]

@@ -33,9 +33,7 @@ def _argument(action: argparse.Action) -> str:
 
 
 def _rows(parser: argparse.ArgumentParser, actions: list[argparse.Action]) -> list[str]:
-    exclusive = {
-        id(a): g for g in parser._mutually_exclusive_groups for a in g._group_actions
-    }
+    exclusive = {id(a): g for g in parser._mutually_exclusive_groups for a in g._group_actions}
     rows = []
     for a in actions:
         if a.help == argparse.SUPPRESS or isinstance(a, argparse._HelpAction):
@@ -78,7 +76,7 @@ def generate() -> str:
         "| subcommand | what it does |",
         "|---|---|",
     ]
-    out += [f"| [`{n}`](#qpmpc-{n}) | {_cell(helps.get(n, ''))} |" for n in sub.choices]
+    out += [f"| [`{n}`](#qpmpc-{n}) | {_cell(helps.get(n) or '')} |" for n in sub.choices]
     out.append("")
     for name, p in sub.choices.items():
         out += _command_section(name, p)

@@ -143,6 +143,8 @@ def _check_flags(args) -> None:
 
 def _source(args) -> tuple:
     """``(reference, config kwargs, pose0, duration [s], label)`` of the scenario or CSV."""
+    import numpy as np
+
     from ..model.references import SampledReference
     from ..run.scenarios import get_scenario
 
@@ -156,7 +158,7 @@ def _source(args) -> tuple:
             f"scenario {scen.name}",
         )
     reference = SampledReference.from_csv(args.reference)
-    first = reference.at([reference.t_start])[0]
+    first = reference.at(np.array([reference.t_start]))[0]
     pose0 = (first[0], first[1], first[2])
     duration = max(reference.t_end - reference.t_start, 1.0)
     return reference, {}, pose0, duration, f"reference {args.reference}"
@@ -184,9 +186,9 @@ def _build(args, config, reference, options: dict):
     if args.controller == "mpc":
         options["mpc"]["prepare_terminal"] = False  # done below, with a progress bar
     controller = build_controller(args.controller, config, reference, options)
-    terminal = getattr(controller, "terminal", None)
-    if args.no_terminal_cache and hasattr(terminal, "use_store"):
-        terminal.use_store(None)
+    use_store = getattr(getattr(controller, "terminal", None), "use_store", None)
+    if args.no_terminal_cache and use_store is not None:
+        use_store(None)
     prepare_terminal_sets(controller, reference, not args.no_progress)
     return controller, build_plant(args.plant, options)
 

@@ -168,7 +168,7 @@ def error_map_jacobians(
     dt: float,
     out: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     jacobians: bool = True,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """The exact sampled-data error map and its Jacobians, in closed form.
 
     The error is the reference pose seen from the robot, so after one sample it is
@@ -191,6 +191,9 @@ def error_map_jacobians(
     xe, ye, th = p[..., 0], p[..., 1], p[..., 2]
     v, w = u[..., 0], u[..., 1]
     batch = np.broadcast_shapes(p.shape[:-1], u.shape[:-1], motion.shape[:-1])
+    F: np.ndarray
+    A: np.ndarray | None
+    B: np.ndarray | None
     if out is None:
         F = np.empty(batch + (3,))
         A = np.zeros(batch + (3, 3)) if jacobians else None
@@ -210,7 +213,7 @@ def error_map_jacobians(
     F[..., 0] = cp * r0 + sp * r1
     F[..., 1] = -sp * r0 + cp * r1
     F[..., 2] = th + motion[..., 2] - phi
-    if A is None:  # the map only (error_map)
+    if A is None or B is None:  # the map only (error_map)
         return F, None, None
     A[..., 0, 0] = cp
     A[..., 0, 1] = sp

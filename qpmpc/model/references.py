@@ -213,6 +213,9 @@ class SampledReference(Reference):
     held; past the last one the robot-frame twist is held and the pose follows its exact arc.
     """
 
+    #: File line of each sample when read by :meth:`from_csv` (else ``None``).
+    _csv_lines: np.ndarray | None = None
+
     def __init__(
         self,
         t: np.ndarray,
@@ -322,13 +325,14 @@ class SampledReference(Reference):
         from .reference_csv import parse_reference_csv
 
         data, lines = parse_reference_csv(path)
-        ref = cls(*data.T, name=str(path), row_offset=2)
+        t, x, y, theta, v, omega = data.T
+        ref = cls(t, x, y, theta, v, omega, name=str(path), row_offset=2)
         ref._csv_lines = lines
         return ref
 
     def _row_number(self, i: int) -> int:
         """The CSV file line of sample ``i`` (``i + row_offset`` when not read from a file)."""
-        lines = getattr(self, "_csv_lines", None)
+        lines = self._csv_lines
         return int(lines[i]) if lines is not None else int(i + self._row_offset)
 
     def at(self, t: np.ndarray) -> np.ndarray:

@@ -6,10 +6,10 @@ import numpy as np
 
 # ``clip_into(x, lo, hi, out=x)``: the ufunc behind :func:`numpy.clip` (same results, without
 # its Python-level dispatch, which costs more than the clipping on horizon-sized arrays).
-try:  # NumPy >= 2
-    from numpy._core.umath import clip as clip_into
+try:  # NumPy >= 2 (the stubs do not declare the ufunc)
+    from numpy._core.umath import clip as clip_into  # type: ignore[attr-defined]
 except ImportError:  # pragma: no cover - NumPy 1.x
-    from numpy.core.umath import clip as clip_into  # noqa: F401
+    from numpy.core.umath import clip as clip_into  # type: ignore[no-redef]  # noqa: F401
 
 
 def saturate(u: np.ndarray, v_max: float, w_max: float) -> np.ndarray:

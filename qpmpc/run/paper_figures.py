@@ -127,11 +127,12 @@ def choices(settings: PaperSettings) -> dict:
 
 def paper_document(results: dict, kinematic: dict, settings: PaperSettings) -> dict:
     """The JSON document of ``qpmpc paper``."""
+    cases: dict[str, dict] = {}
     doc = {
         "paper": "Robust MPC kinematic tracking with terminal region (section 4, Figures 2-3)",
         "choices": choices(settings),
         "config": settings.config("case1").to_dict(),
-        "cases": {},
+        "cases": cases,
     }
     for case, res in results.items():
         scen = get_scenario(PAPER_CASES[case])
@@ -146,7 +147,7 @@ def paper_document(results: dict, kinematic: dict, settings: PaperSettings) -> d
         if case in kinematic:
             d["kinematic_metrics"] = kinematic[case].metrics
             d["kinematic_pose"] = kinematic[case].pose.tolist()
-        doc["cases"][case] = d
+        cases[case] = d
     return doc
 
 

@@ -281,11 +281,11 @@ def _cold_search(b: _CellBuilder) -> _Candidate | None:
             starts.append(first)
     if not starts:
         return None
-    best = None
-    for st in starts:
-        cand = _coordinate_search(b, st, _COLD_STEPS, b.evals + b.prm.search_evals // len(starts))
-        if best is None or cand.volume > best.volume:
-            best = cand
+    searched = (
+        _coordinate_search(b, st, _COLD_STEPS, b.evals + b.prm.search_evals // len(starts))
+        for st in starts
+    )
+    best = max(searched, key=lambda cand: cand.volume)  # the first of the largest
     return _nelder_mead(b, best, b.evals + b.prm.polish_evals)
 
 
@@ -341,6 +341,8 @@ def build_certified_set(
     except ConfigError:
         return None
     start = None
+    steps: tuple[float, ...] = ()
+    budget = 0
     if box0 is not None:
         start = b.evaluate(np.asarray(box0, float))
         steps, budget = _WARM_STEPS, prm.warm_search_evals

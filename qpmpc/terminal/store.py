@@ -22,6 +22,7 @@ import os
 import tempfile
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -171,7 +172,7 @@ class TerminalSetStore:
         """Write ``entry`` (a :class:`CertifiedSet`, :data:`SUBDIVIDED` or ``None``) atomically;
         ``False`` when the directory cannot be written."""
         path = self.path(config, cell_key)
-        arrays: dict[str, np.ndarray] = {"key": np.array(self.file_key(config, cell_key))}
+        arrays: dict[str, Any] = {"key": np.array(self.file_key(config, cell_key))}
         if isinstance(entry, CertifiedSet):
             arrays["kind"] = np.array("set")
             for name in ("H", "h", "K", "P_f", "vertices", "box", "extent"):

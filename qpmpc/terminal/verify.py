@@ -224,9 +224,8 @@ def verify_polytope(
     ``dt`` [s] and stage weights ``Q``, ``P`` (diagonals or matrices); trajectories are followed
     for ``horizon_s`` [s]. Points: ``samples`` uniform interior points, ``samples // 4`` uniform
     boundary points and all vertices, drawn with ``seed``; ``mode`` labels the report;
-    ``progress(k, n)`` is called after each simulated sample. Used by :func:`verify_terminal`
-    and to show that plausible but uncertified sets fail.
-    """
+    ``progress(k, n)`` follows the samples. Used by :func:`verify_terminal` and to show that
+    plausible but uncertified sets fail."""
     t0 = time.perf_counter()
     cfg = _validated_config(v_r, w_r, v_max, w_max, dt, Q, P, 2.0, 1.0)
     n = _count(samples)
@@ -255,10 +254,8 @@ def verify_polytope(
     def inside(p: np.ndarray) -> np.ndarray:
         return contains(p, Ha, ha)
 
-    bounds = (cfg.v_max, cfg.w_max, cfg.dt, horizon_s)
-    one, within = simulate_terminal_law(
-        X, inside, K, P_f, cfg.Q, cfg.P, v_r, w_r, *bounds, progress=progress
-    )
+    law = (K, P_f, cfg.Q, cfg.P, v_r, w_r, cfg.v_max, cfg.w_max, cfg.dt, horizon_s)
+    one, within = simulate_terminal_law(X, inside, *law, progress=progress)
     return _report(
         mode,
         v_r,
@@ -353,12 +350,13 @@ def verify_terminal(
     cfg = _validated_config(v_r, w_r, v_max, w_max, dt, Q, P, k1, k2)
     n = _count(samples)
     if mode == "lqr":
+        from .cell import CertifiedSet
         from .providers import CertifiedTerminalProvider
 
         prov = CertifiedTerminalProvider(cfg.replace(terminal_cost="lqr", terminal_set="lqr"))
         ing = prov.ingredients(v_r, w_r)
         cs = ing.source
-        if cs is None:
+        if not isinstance(cs, CertifiedSet):  # None: no set for this twist
             raise QpmpcError(
                 f"no certified terminal set for (v_r, w_r) = ({v_r:g}, {w_r:g}): the reference "
                 f"is slower than {prov.params.v_min:g} m/s, at the edge of U, or its twist cell "
