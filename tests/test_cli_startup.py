@@ -79,3 +79,16 @@ def test_the_command_that_runs_gets_its_full_parser_the_others_a_name(command):
     # bench has no COMMAND/HELP (its flags come with the checkout's suite): always in full.
     assert full == {command, "bench"}
     assert set(sub.choices) == set(build_parser()._actions[-1].choices)
+
+
+# verify-terminal is not here: its modes come from qpmpc.terminal, whose package imports SciPy.
+@pytest.mark.parametrize("command", ["simulate", "codegen", "paper", "sweep"])
+def test_subcommand_help_loads_no_solver(command):
+    """A subcommand's ``--help`` reads the registries' names only: numpy at most, no SciPy,
+    OSQP, CasADi or PyBullet."""
+    code = (
+        "from qpmpc.cli import main\n"
+        f"try:\n    main([{command!r}, '--help'])\nexcept SystemExit:\n    pass\n"
+    )
+    heavy = set(_loaded_after(code)["heavy"])
+    assert heavy <= {"numpy"}, f"`qpmpc {command} --help` imported {sorted(heavy)}"

@@ -7,41 +7,75 @@ A controller builder is ``f(config, reference, options) -> controller``; a plant
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
-from ..core.config import MPCConfig
 from ..core.errors import QpmpcError
-from ..model.references import Reference
-from ..mpc.baselines import LQRLaw, PaperTerminalLaw
-from ..mpc.controller import TrackingMPC
-from ..mpc.linearization import LinearizationSettings
-from ..mpc.nmpc import NonlinearMPC
-from ..plants.cascade import build_dynamic_plant
-from ..plants.kinematic import KinematicPlant
 
-ControllerBuilder = Callable[[MPCConfig, Reference, dict], object]
+if TYPE_CHECKING:
+    from ..core.config import MPCConfig
+    from ..model.references import Reference
+    from ..mpc.controller import TrackingMPC
+
+# The builders import what they build when they run, so that reading the registries' names
+# (e.g. for ``qpmpc simulate --help``) loads no solver.
+ControllerBuilder = Callable[["MPCConfig", "Reference", dict], object]
 PlantBuilder = Callable[[dict], object]
-
-CONTROLLERS: dict[str, ControllerBuilder] = {
-    # options["mpc"]: LinearizationSettings fields (validated there) and prepare_terminal.
-    "mpc": lambda cfg, ref, opts: _mpc(cfg, ref, dict(opts.get("mpc", {}))),
-    "terminal-law": lambda cfg, ref, opts: PaperTerminalLaw(cfg, ref),
-    "lqr-law": lambda cfg, ref, opts: LQRLaw(cfg, ref),
-    # options["nmpc"]: NonlinearMPC kwargs (backend, tol, ...); CasADi is imported lazily.
-    "nmpc": lambda cfg, ref, opts: NonlinearMPC(cfg, ref, **opts.get("nmpc", {})),
-    # The embedded-C controller: generated, built (cached) and loaded (qpmpc.codegen).
-    "generated": lambda cfg, ref, opts: _generated(cfg, ref, opts),
-}
 
 
 def _mpc(cfg: MPCConfig, ref: Reference, opts: dict) -> TrackingMPC:
+    from ..mpc.controller import TrackingMPC
+    from ..mpc.linearization import LinearizationSettings
+
     prepare = bool(opts.pop("prepare_terminal", True))
     return TrackingMPC(cfg, ref, prepare_terminal=prepare, settings=LinearizationSettings(**opts))
+
+
+def _terminal_law(cfg: MPCConfig, ref: Reference, opts: dict):
+    from ..mpc.baselines import PaperTerminalLaw
+
+    return PaperTerminalLaw(cfg, ref)
+
+
+def _lqr_law(cfg: MPCConfig, ref: Reference, opts: dict):
+    from ..mpc.baselines import LQRLaw
+
+    return LQRLaw(cfg, ref)
+
+
+def _nmpc(cfg: MPCConfig, ref: Reference, opts: dict):
+    from ..mpc.nmpc import NonlinearMPC
+
+    return NonlinearMPC(cfg, ref, **opts.get("nmpc", {}))
 
 
 def _generated(cfg: MPCConfig, ref: Reference, opts: dict):
     from ..codegen.cache import controller_for
 
     return controller_for(cfg, ref, opts)
+
+
+CONTROLLERS: dict[str, ControllerBuilder] = {
+    # options["mpc"]: LinearizationSettings fields (validated there) and prepare_terminal.
+    "mpc": lambda cfg, ref, opts: _mpc(cfg, ref, dict(opts.get("mpc", {}))),
+    "terminal-law": _terminal_law,
+    "lqr-law": _lqr_law,
+    # options["nmpc"]: NonlinearMPC kwargs (backend, tol, ...); CasADi is imported lazily.
+    "nmpc": _nmpc,
+    # The embedded-C controller: generated, built (cached) and loaded (qpmpc.codegen).
+    "generated": _generated,
+}
+
+
+def _kinematic(opts: dict):
+    from ..plants.kinematic import KinematicPlant
+
+    return KinematicPlant()
+
+
+def _dynamic(opts: dict):
+    from ..plants.cascade import build_dynamic_plant
+
+    return build_dynamic_plant(opts.get("dynamic", {}))
 
 
 def _bullet(opts: dict):
@@ -52,8 +86,8 @@ def _bullet(opts: dict):
 
 
 PLANTS: dict[str, PlantBuilder] = {
-    "kinematic": lambda opts: KinematicPlant(),
-    "dynamic": lambda opts: build_dynamic_plant(opts.get("dynamic", {})),
+    "kinematic": _kinematic,
+    "dynamic": _dynamic,
     "bullet": lambda opts: _bullet(opts.get("bullet", {})),
 }
 
