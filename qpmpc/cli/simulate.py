@@ -190,7 +190,9 @@ def _build(args, config, reference, options: dict):
     if args.no_terminal_cache and use_store is not None:
         use_store(None)
     prepare_terminal_sets(controller, reference, not args.no_progress)
-    return controller, build_plant(args.plant, options)
+    with Phase(f"building the {args.plant} plant", enabled=not args.no_progress):
+        plant = build_plant(args.plant, options)  # the Husky calibrates itself: seconds
+    return controller, plant
 
 
 def _write_outputs(args, result, config, title: str) -> None:
