@@ -143,8 +143,6 @@ def _check_flags(args) -> None:
 
 def _source(args) -> tuple:
     """``(reference, config kwargs, pose0, duration [s], label)`` of the scenario or CSV."""
-    import numpy as np
-
     from ..model.references import SampledReference
     from ..run.scenarios import get_scenario
 
@@ -158,7 +156,7 @@ def _source(args) -> tuple:
             f"scenario {scen.name}",
         )
     reference = SampledReference.from_csv(args.reference)
-    first = reference.at(np.array([reference.t_start]))[0]
+    first = reference.at([reference.t_start])[0]
     pose0 = (first[0], first[1], first[2])
     duration = max(reference.t_end - reference.t_start, 1.0)
     return reference, {}, pose0, duration, f"reference {args.reference}"

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 # |w dt| below this uses series expansions instead of the closed forms (which cancel badly).
 SERIES_BELOW = 1e-2
@@ -239,7 +240,7 @@ def error_map(p: np.ndarray, u: np.ndarray, motion: np.ndarray, dt: float) -> np
 
 
 def error_step(
-    p: np.ndarray, u: np.ndarray, v_r: np.ndarray, w_r: np.ndarray, dt: float
+    p: np.ndarray, u: np.ndarray, v_r: ArrayLike, w_r: ArrayLike, dt: float
 ) -> np.ndarray:
     """The exact error after ``dt`` s from ``p (..., 3)`` with ``u`` and the reference twist
     ``(v_r, w_r)`` held.

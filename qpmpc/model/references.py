@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..core.errors import ReferenceDataError
 from ..core.validation import finite_array, finite_number, number
@@ -28,7 +29,7 @@ class Reference(ABC):
     name: str = "reference"
 
     @abstractmethod
-    def at(self, t: np.ndarray) -> np.ndarray:
+    def at(self, t: ArrayLike) -> np.ndarray:
         """Reference samples at times ``t`` (shape ``(K,)``) as an array ``(K, 5)``."""
 
     def horizon(self, t_k: float, dt: float, N: int, out: np.ndarray | None = None) -> np.ndarray:
@@ -97,7 +98,7 @@ class ConstantTwist(Reference):
                 f"got v={self.v!r}, w={self.w!r}, start={self.start!r}"
             )
 
-    def at(self, t: np.ndarray) -> np.ndarray:
+    def at(self, t: ArrayLike) -> np.ndarray:
         t = np.asarray(t, dtype=float).reshape(-1)
         out = np.empty((t.size, 5))
         x0, y0, th0 = (float(x) for x in self.start)
@@ -160,7 +161,7 @@ class Lemniscate(Reference):
         """Half-width ``a`` [m]; speed ``a Om sqrt(cos^2 phi + cos^2 2phi)``, peak at phi = 0."""
         return self.peak_speed / (math.sqrt(2.0) * 2.0 * math.pi / self.period)
 
-    def at(self, t: np.ndarray) -> np.ndarray:
+    def at(self, t: ArrayLike) -> np.ndarray:
         # One vectorized pass over (phi, 2 phi); the closed forms below are the textbook ones
         # (x = a sin phi, y = a sin(2 phi)/2, tangent angle, speed, curvature times speed)
         # rearranged to need few temporaries.
@@ -335,7 +336,7 @@ class SampledReference(Reference):
         lines = self._csv_lines
         return int(lines[i]) if lines is not None else int(i + self._row_offset)
 
-    def at(self, t: np.ndarray) -> np.ndarray:
+    def at(self, t: ArrayLike) -> np.ndarray:
         # np.interp per column (one C pass each, on contiguous copies of the columns made once)
         # measured faster at horizon sizes than index arithmetic with a gather on the uniform
         # grid; past the end the arc of the held twist, as unicycle_step computes it.
@@ -406,7 +407,7 @@ class PiecewiseTwist(Reference):
     def t_end(self) -> float:
         return float(self.t_switch[-1])
 
-    def at(self, t: np.ndarray) -> np.ndarray:
+    def at(self, t: ArrayLike) -> np.ndarray:
         t = np.atleast_1d(np.asarray(t, dtype=float))
         k = np.clip(np.searchsorted(self.t_switch, t, side="right") - 1, 0, self.v.size - 1)
         tau = t - self.t_switch[k]
