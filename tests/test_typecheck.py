@@ -1,7 +1,7 @@
 """The type checker over qpmpc/ ([tool.mypy] in pyproject.toml), and the pre-commit hooks.
 
 Both skip with one line when their tool is not installed (both are in the ``test`` extra).
-mypy keeps its incremental cache in ``.mypy_cache`` (a cold run is ~15 s, a warm one ~3 s).
+mypy keeps its incremental cache in ``.mypy_cache`` (a cold run is ~9 s of CPU, a warm one ~2 s).
 """
 
 import importlib.util
