@@ -176,8 +176,11 @@ class LQRGrid:
         b, t = self._locate(math.asinh(wc / self.v_floor), self.y_nodes)
         wts = ((1 - s) * (1 - t), (1 - s) * t, s * (1 - t), s * t)
         idx = ((a, b), (a, b + 1), (a + 1, b), (a + 1, b + 1))
-        K = sum(c * self.K_nodes[i] for c, i in zip(wts, idx, strict=True))
-        Pf = sum(c * self.P_nodes[i] for c, i in zip(wts, idx, strict=True))
+        K = np.zeros_like(self.K_nodes[0, 0])
+        Pf = np.zeros_like(self.P_nodes[0, 0])
+        for c, i in zip(wts, idx, strict=True):
+            K += c * self.K_nodes[i]
+            Pf += c * self.P_nodes[i]
         if flip:
             S, Su = np.diag([1.0, -1.0, -1.0]), np.diag([1.0, -1.0])
             K, Pf = Su @ K @ S, S @ Pf @ S

@@ -87,25 +87,28 @@ class GridTerminalProvider(CertifiedTerminalProvider):
         self.grid_params = grid or GridParams()
         super().__init__(config, params or GRID_SET_PARAMS, activate_below, deactivate_above, store)
         self.fallback_lqr = shared_lqr_grid(config, self.grid_params)
-        self._fallback = self.fallback_lqr  # what the cost-only ingredients read
+        # What the cost-only ingredients read (LQRGrid has LQRCache's get()).
+        self._fallback = self.fallback_lqr  # type: ignore[assignment]
 
     def use_store(self, store: TerminalSetStore | None) -> None:
         """Take the grid of this configuration kept in ``store`` (``None``: memory only)."""
-        self.cache = shared_grid(self.config, self.params, self.grid_params, store)
+        self._grid = shared_grid(self.config, self.params, self.grid_params, store)
+        # The base class reads the lookup/certified_sets/stats interface the grid shares.
+        self.cache = self._grid  # type: ignore[assignment]
         self._last_twist = (np.nan, np.nan, None)
 
     @property
     def grid(self) -> TerminalGrid:
         """The :class:`TerminalGrid` the sets come from."""
-        return self.cache
+        return self._grid
 
     @property
     def max_set_rows(self) -> int:
         """Most rows of any set of the grid (the terminal rows a QP must carry for any path)."""
-        self.cache.build()
-        return max((len(cs.h) for cs in self.cache.certified_sets()), default=0)
+        self._grid.build()
+        return max((len(cs.h) for cs in self._grid.certified_sets()), default=0)
 
     def prepare(self, twists: np.ndarray | None = None, progress=None) -> None:
         """Build or load the whole grid (``twists`` are not needed: every twist is covered).
         ``progress(k, n)``, if given, is called after each cell."""
-        self.cache.build(progress=progress)
+        self._grid.build(progress=progress)

@@ -163,7 +163,10 @@ def grid_tables(grid: TerminalGrid, lqr: LQRGrid) -> GridTables:
     """The tables of a (built) ``grid`` and its LQR table ``lqr``."""
     grid.build()
     lay = grid.layout
-    coarse_first, rows, cells, sets = [], [], [], []
+    coarse_first: list[int] = []
+    rows: list = []
+    cells: list = []
+    sets: list = []
     for i in range(lay.n_coarse):
         coarse_first.append(len(rows))
         for row in lay.rows(i):
