@@ -1,8 +1,10 @@
 """``python -m bench [--quick] [--json FILE] ...``: the real-time loop benchmark suite.
 
-Writes ``bench/results/<name>.json``, ``<name>.md`` and PNG plots (``<name>_stages.png``,
-``<name>_horizon.png``, ``<name>_cost_time.png``); prints the summary and which targets hold.
-Flags: see ``python -m bench --help`` (defined in ``bench/options.py``).
+Writes ``<out>/<name>.json``, ``<name>.md`` and PNG plots (``<name>_stages.png``,
+``<name>_horizon.png``, ``<name>_cost_time.png``) into ``--out DIR`` (default
+``./bench-results``, git-ignored: a run never modifies tracked files; the committed figures of
+``bench/results/`` are rewritten only with ``--out bench/results``); prints the summary and which
+targets hold. Flags: see ``python -m bench --help`` (defined in ``bench/options.py``).
 """
 
 from __future__ import annotations
@@ -10,17 +12,19 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
 
-from bench.options import CASES, CONTROLLER_NAMES, add_arguments
+from bench.options import CASES, CONTROLLER_NAMES, DEFAULT_CASES, DEFAULT_OUT, add_arguments
 
 from . import case_controllers, case_horizon, case_loop, case_reference, case_startup
 from .machine import finish, machine_info
 from .summary import markdown
 from .targets import evaluate, lines
 
+#: The committed figures (read for ``codegen_driver``; written only when ``--out`` names it).
 RESULTS = Path(__file__).resolve().parent / "results"
 
 #: Sizes per mode; flags override them.
@@ -34,6 +38,8 @@ MODES = {
         qps=300,
         warm_repeats=1,
         ref_calls=2000,
+        instr_steps=100,
+        instr_warmup=20,
     ),
     "full": dict(
         steps=3000,
@@ -44,6 +50,8 @@ MODES = {
         qps=1000,
         warm_repeats=3,
         ref_calls=20000,
+        instr_steps=300,
+        instr_warmup=50,
     ),
 }
 
@@ -55,23 +63,26 @@ class BenchError(Exception):
 def _settings(args) -> dict:
     mode = "quick" if args.quick else "full"
     s = {**MODES[mode], "mode": mode}
-    for key in ("steps", "warmup", "nmpc_steps", "horizons", "qps"):
+    for key in ("steps", "warmup", "nmpc_steps", "horizons", "qps", "instr_steps", "instr_warmup"):
         val = getattr(args, key, None)
         if val is not None:
             s[key] = val
     if args.loop_ticks is not None:
         s["loop_ticks"] = dict.fromkeys(s["loop_ticks"], args.loop_ticks)
-    for key in ("steps", "nmpc_steps", "qps", "block"):
+    for key in ("steps", "nmpc_steps", "qps", "block", "instr_steps"):
         v = s.get(key, getattr(args, key, None))
         if v is not None and v < 1:
             raise BenchError(f"--{key.replace('_', '-')} must be >= 1, got {v}")
-    if s["warmup"] < 0:
-        raise BenchError(f"--warmup must be >= 0, got {s['warmup']}")
+    for key in ("warmup", "instr_warmup"):
+        if s[key] < 0:
+            raise BenchError(f"--{key.replace('_', '-')} must be >= 0, got {s[key]}")
     if not s["horizons"] or min(s["horizons"]) < 1:
         raise BenchError(f"--horizons must be integers >= 1, got {s['horizons']}")
     if args.loop_ticks is not None and args.loop_ticks < 10:
         raise BenchError(f"--loop-ticks must be >= 10, got {args.loop_ticks}")
-    s["cases"] = args.cases or list(CASES)
+    s["cases"] = args.cases or ([] if args.instructions else list(DEFAULT_CASES))
+    if args.instructions and "instructions" not in s["cases"]:
+        s["cases"].append("instructions")
     bad = [c for c in s["cases"] if c not in CASES]
     if bad:
         raise BenchError(f"unknown case(s) {', '.join(bad)}; choose from {', '.join(CASES)}")
@@ -81,10 +92,29 @@ def _settings(args) -> dict:
         raise BenchError(
             f"unknown controller(s) {', '.join(bad)}; choose from {', '.join(CONTROLLER_NAMES)}"
         )
-    s["name"] = args.name or mode
+    _instruction_settings(s, args)
+    s["name"] = args.name or (mode if s["cases"] != ["instructions"] else f"{mode}-instructions")
     if not s["name"].replace("-", "").replace("_", "").isalnum():
         raise BenchError(f"--name must be letters, digits, - or _, got {s['name']!r}")
     return s
+
+
+def _instruction_settings(s: dict, args) -> None:
+    from .case_instructions import SCENARIOS, TERMINALS
+
+    s["instr_scenarios"] = args.instr_scenarios or list(SCENARIOS)
+    s["instr_terminals"] = args.instr_terminals or list(TERMINALS)
+    s["instr_kinds"] = args.instr_kinds or ["c", "python"]
+    from qpmpc.run.scenarios import SCENARIOS as KNOWN
+
+    for key, known in (("instr_scenarios", KNOWN), ("instr_terminals", TERMINALS),
+                       ("instr_kinds", ("c", "python"))):  # fmt: skip
+        bad = [x for x in s[key] if x not in known]
+        if bad:
+            raise BenchError(
+                f"unknown --{key.replace('_', '-')} {', '.join(bad)}; choose from "
+                f"{', '.join(known)}"
+            )
 
 
 def _log(msg: str) -> None:
@@ -133,6 +163,15 @@ def run_cases(s: dict, args, doc: dict) -> dict:
     if "startup" in cases:
         _log("start-up")
         doc["startup"] = case_startup.run(args.scenario, 20, s["warm_repeats"], log=_log)
+    if "instructions" in cases:
+        from . import case_instructions
+
+        _log("instruction counts (callgrind)")
+        doc["instructions"] = case_instructions.run(
+            s["instr_steps"], s["instr_warmup"], s["instr_scenarios"], s["instr_terminals"],
+            log=_log, kinds=s["instr_kinds"],
+            work=Path(args.instr_work) if args.instr_work else None,
+        )
     return runs
 
 
@@ -202,6 +241,20 @@ def _plots(doc: dict, runs: dict, s: dict, out: Path) -> list[str]:
     return [str(f) for f in files]
 
 
+def _writable(out: Path, files: list[Path]) -> str | None:
+    """Why the results cannot be written (``None``: they can), proven by writing: the directory
+    is made and a temporary file written and removed, for ``out`` and each file's folder."""
+    for d in [out, *(f.parent for f in files)]:
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            probe = d / f".qpmpc-bench-probe-{os.getpid()}"
+            probe.write_text("")
+            probe.unlink()
+        except OSError as exc:
+            return f"cannot write results into {d}: {exc.strerror or exc}"
+    return None
+
+
 def run_suite(args, prog: str = "bench") -> int:
     """Run the suite for parsed ``args``; returns the exit code (2: bad options, one line on
     stderr prefixed with ``prog``)."""
@@ -210,11 +263,10 @@ def run_suite(args, prog: str = "bench") -> int:
     except BenchError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
-    out = Path(args.out) if args.out else RESULTS
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        print(f"{prog}: error: cannot create {out}: {exc.strerror}", file=sys.stderr)
+    out = Path(args.out if args.out else DEFAULT_OUT)
+    why = _writable(out, [Path(args.json)] if args.json else [])
+    if why is not None:
+        print(f"{prog}: error: {why}", file=sys.stderr)
         return 2
     t_start = time.perf_counter()
     doc = {

@@ -4,7 +4,12 @@
 set), ``mpc-previous`` (RTI), ``nmpc`` (CasADi/IPOPT, else SciPy; fewer steps), ``generated``
 (the C controller of ``mpc-default``'s settings, timed from Python through its binding) and
 ``generated-c`` (the same steps, timed inside C), ``plain-osqp`` (the baseline of
-:mod:`bench.plain_osqp`). Controllers that cannot be built here are reported as skipped.
+:mod:`bench.plain_osqp`: the QP of ``mpc``, same iterations), ``plain-osqp-precomputed`` (the same
+loop with the run's reference sampled before the loop), ``nmpc-plain`` (the CasADi+IPOPT baseline
+of :mod:`bench.plain_nmpc`, the problem of ``nmpc``). Every row has its p50 as a ratio to
+``plain-osqp``'s (``p50_over_plain_osqp``, same process, interleaved); ``plain-osqp`` and
+``nmpc-plain`` carry their agreement with ``mpc`` and ``nmpc`` (``agreement``). Controllers that
+cannot be built here are reported as skipped.
 """
 
 from __future__ import annotations
@@ -49,7 +54,9 @@ def codegen_available() -> str | None:
     return None
 
 
-def _factories(cfg_kw: dict, reference, names: list[str], log) -> tuple[dict, dict]:
+def _factories(
+    cfg_kw: dict, reference, names: list[str], log, run_steps: int = 0
+) -> tuple[dict, dict]:
     """Controller builders by name, and the reasons for the ones that are skipped."""
     cfg_none = MPCConfig.from_terminal("none", **cfg_kw)
     cfg_default = MPCConfig(**cfg_kw)
@@ -58,6 +65,9 @@ def _factories(cfg_kw: dict, reference, names: list[str], log) -> tuple[dict, di
         "mpc-default": lambda: TrackingMPC(cfg_default, reference),
         "mpc-previous": lambda: TrackingMPC(cfg_default, reference, linearization="previous"),
         "plain-osqp": lambda: PlainOSQPController(cfg_none, reference),
+        "plain-osqp-precomputed": lambda: PlainOSQPController(
+            cfg_none, reference, precomputed=run_steps + 1
+        ),
     }
     skipped = {}
     if "nmpc" in names:
@@ -65,6 +75,13 @@ def _factories(cfg_kw: dict, reference, names: list[str], log) -> tuple[dict, di
 
         backend = nmpc_backend()
         make["nmpc"] = lambda: NonlinearMPC(cfg_default, reference, backend=backend)
+    if "nmpc-plain" in names:
+        if importlib.util.find_spec("casadi") is None:
+            skipped["nmpc-plain"] = "CasADi is not installed (pip install 'qpmpc[nmpc]')"
+        else:
+            from .plain_nmpc import PlainCasadiNMPC
+
+            make["nmpc-plain"] = lambda: PlainCasadiNMPC(cfg_default, reference)
     if "generated" in names or "generated-c" in names:
         why = codegen_available()
         if why is None:
@@ -81,6 +98,40 @@ def _factories(cfg_kw: dict, reference, names: list[str], log) -> tuple[dict, di
             skipped["generated"] = skipped["generated-c"] = why
             log(f"  generated, generated-c skipped: {why}")
     return make, skipped
+
+
+def agreement(a, b) -> dict:
+    """How equal two closed loops are over the steps both ran: largest command difference, and
+    the fraction of steps with equal solver iterations."""
+    K = min(a.k, b.k)
+    du = np.abs(a.command[:K] - b.command[:K])
+    return {
+        "versus": b.name,
+        "steps": K,
+        "max_command_difference": float(du.max()) if K else None,
+        "iterations_equal_fraction": float(np.mean(a.iterations[:K] == b.iterations[:K]))
+        if K
+        else None,
+    }
+
+
+def _ratios_and_agreement(rows: dict, by_name: dict, warmup: int) -> None:
+    base = rows.get("plain-osqp", {}).get("p50_us")
+    base_cpu = rows.get("plain-osqp", {}).get("cpu_p50_us")
+    for row in rows.values():
+        p50, cpu = row.get("p50_us"), row.get("cpu_p50_us")
+        row["p50_over_plain_osqp"] = p50 / base if p50 and base else None
+        if cpu and base_cpu:
+            row["cpu_p50_over_plain_osqp"] = cpu / base_cpu
+    for mine, theirs in (("plain-osqp", "mpc"), ("plain-osqp-precomputed", "mpc"),
+                         ("nmpc-plain", "nmpc")):  # fmt: skip
+        if mine in by_name and theirs in by_name:
+            rows[mine]["agreement"] = agreement(by_name[mine], by_name[theirs])
+    if "nmpc" in rows and "nmpc-plain" in rows and rows["nmpc-plain"].get("p50_us"):
+        rows["nmpc"]["p50_over_nmpc_plain"] = rows["nmpc"]["p50_us"] / rows["nmpc-plain"]["p50_us"]
+        cpu, cpu_plain = rows["nmpc"].get("cpu_p50_us"), rows["nmpc-plain"].get("cpu_p50_us")
+        if cpu and cpu_plain:
+            rows["nmpc"]["cpu_p50_over_nmpc_plain"] = cpu / cpu_plain
 
 
 def run(
@@ -101,7 +152,7 @@ def run(
     """
     names = list(dict.fromkeys([*names, "plain-osqp"]))
     cfg_kw, reference, pose0 = scenario_setup(scenario, horizon)
-    make, skipped = _factories(cfg_kw, reference, names, log)
+    make, skipped = _factories(cfg_kw, reference, names, log, steps + warmup)
     runs = []
     for name in names:
         if name == "generated-c" or name in skipped:
@@ -109,7 +160,7 @@ def run(
         if name not in make:
             skipped[name] = "unknown controller"
             continue
-        n = nmpc_steps if name == "nmpc" else steps
+        n = nmpc_steps if name.startswith("nmpc") else steps
         r = Run(name, make[name], n + warmup, pose0)
         log(f"  building {name} ...")
         try:
@@ -129,6 +180,7 @@ def run(
     for r in runs:
         row = summary(r.step_us, warmup)
         row["steps_timed"] = row.pop("n")
+        row["cpu_p50_us"] = summary(r.cpu_us, warmup)["p50_us"]
         row["stages"] = {s: summary(a, warmup) for s, a in r.stage_us.items()}
         frac = 1.0 - r.osqp_us[warmup:] / r.step_us[warmup:]
         row["outside_osqp_fraction_p50"] = (
@@ -153,6 +205,7 @@ def run(
         c["cost_steps"] = cost_steps
         c["note"] = f"the generated controller's steps timed inside C (its {c_key!r} stage)"
         rows["generated-c"] = c
+    _ratios_and_agreement(rows, by_name, warmup)
     for name in CONTROLLERS:
         if name not in rows:
             rows[name] = {

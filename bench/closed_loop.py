@@ -20,6 +20,7 @@ from qpmpc.model.metrics import stage_costs
 from qpmpc.model.models import tracking_error, unicycle_step
 
 _ns = time.perf_counter_ns
+_cpu_ns = time.thread_time_ns
 
 
 def osqp_own_us(controller) -> float:
@@ -40,8 +41,10 @@ class Run:
     """One controller's closed loop: ``steps`` steps of ``dt`` from ``pose0`` at ``t = 0``.
 
     ``make`` builds the controller; after :func:`interleave` the arrays hold per-step wall time
-    ``step_us (K,)``, stage times ``stage_us`` (name -> ``(K,)``), OSQP's own time
-    ``osqp_us (K,)``, iterations, fallbacks, poses ``(K+1, 3)`` and commands ``(K, 2)``.
+    ``step_us (K,)``, the thread's CPU time ``cpu_us (K,)`` (robust to other processes on a
+    loaded machine; it includes the wall-time reads), stage times ``stage_us`` (name ->
+    ``(K,)``), OSQP's own time ``osqp_us (K,)``, iterations, fallbacks, poses ``(K+1, 3)`` and
+    commands ``(K, 2)``.
     """
 
     name: str
@@ -51,6 +54,7 @@ class Run:
     controller: object = None
     k: int = 0
     step_us: np.ndarray = field(default=None, repr=False)
+    cpu_us: np.ndarray = field(default=None, repr=False)
     osqp_us: np.ndarray = field(default=None, repr=False)
     iterations: np.ndarray = field(default=None, repr=False)
     fallback: np.ndarray = field(default=None, repr=False)
@@ -64,6 +68,7 @@ class Run:
         self.controller = self.make()
         K = self.steps
         self.step_us = np.full(K, np.nan)
+        self.cpu_us = np.full(K, np.nan)
         self.osqp_us = np.full(K, np.nan)
         self.iterations = np.zeros(K, dtype=np.int64)
         self.fallback = np.zeros(K, dtype=bool)
@@ -81,9 +86,11 @@ class Run:
         for _ in range(min(n, self.steps - self.k)):
             k = self.k
             q = self.pose[k]
+            c0 = _cpu_ns()
             t0 = _ns()
             res = ctl.step(q, k * dt)
             t1 = _ns()
+            self.cpu_us[k] = (_cpu_ns() - c0) * 1e-3
             self.step_us[k] = (t1 - t0) * 1e-3
             self.osqp_us[k] = osqp_own_us(ctl)
             self.iterations[k] = res.iterations

@@ -21,28 +21,44 @@ def _machine(m: dict) -> list[str]:
 
 def _controllers(doc: dict) -> list[str]:
     c, d = doc.get("controllers", {}), doc.get("controllers_details", {})
-    base = (c.get("plain-osqp") or {}).get("p50_us")
     out = [
         f"## Controllers ({d.get('scenario')}, N {d.get('horizon')}, {d.get('steps')} steps "
         f"after {d.get('warmup')} warm-up, interleaved in {d.get('block')}-step blocks; nmpc "
         f"({d.get('nmpc_backend')}) {d.get('nmpc_steps')} steps)",
         "",
-        "| controller | step p50 / p99 / max [µs] | plain OSQP p50 / this p50 | outside OSQP "
-        "(p50) | OSQP iters p50 | fallbacks | closed-loop cost |",
-        "|---|---|---|---|---|---|---|",
+        "| controller | step p50 / p99 / max [µs] | this p50 / plain-osqp p50 | thread CPU p50 "
+        "[µs] (/ plain-osqp) | outside OSQP (p50) | iters p50 | fallbacks | closed-loop cost |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for name, row in c.items():
         if row.get("p50_us") is None:
-            out.append(f"| {name} | skipped: {row.get('skipped', '?')} | | | | | |")
+            out.append(f"| {name} | skipped: {row.get('skipped', '?')} | | | | | | |")
             continue
-        r = ratio(base, row["p50_us"])
+        r = row.get("p50_over_plain_osqp")
+        cpu, rc = row.get("cpu_p50_us"), row.get("cpu_p50_over_plain_osqp")
         frac = row.get("outside_osqp_fraction_p50")
         cost = row.get("closed_loop_cost")
+        cpu_cell = "" if cpu is None else f"{cpu:.0f}" + ("" if rc is None else f" ({rc:.2f}x)")
         out.append(
-            f"| {name} | {fmt_us(row)} | {'' if r is None else f'{r:.2f}x'} | "
+            f"| {name} | {fmt_us(row)} | {'' if r is None else f'{r:.2f}x'} | {cpu_cell} | "
             f"{'' if frac is None else f'{100 * frac:.0f} %'} | "
             f"{row.get('iterations_p50', '')} | {row.get('fallbacks', '')} | "
             f"{'' if cost is None else f'{cost:.4f}'} |"
+        )
+    agree = [(n, r["agreement"]) for n, r in c.items() if r.get("agreement")]
+    if agree:
+        out += [""]
+        for n, a in agree:
+            out.append(
+                f"- {n} vs {a['versus']} over {a['steps']} steps: largest command difference "
+                f"{a['max_command_difference']:.1e}, equal iterations on "
+                f"{100 * a['iterations_equal_fraction']:.0f} % of the steps"
+            )
+    nm = c.get("nmpc") or {}
+    if nm.get("p50_over_nmpc_plain") is not None:
+        out.append(
+            f"- nmpc / nmpc-plain p50: {nm['p50_over_nmpc_plain']:.2f}x (thread CPU "
+            f"{nm.get('cpu_p50_over_nmpc_plain', float('nan')):.2f}x)"
         )
     out += ["", "Per stage (p50 / p99 / max [µs]):", ""]
     out.append("| controller | " + " | ".join(STAGES) + " |")
@@ -156,12 +172,63 @@ def _startup(doc: dict) -> list[str]:
     return out
 
 
+_SHORT = {
+    "osqp_scaling": "scaling",
+    "osqp_factorization": "factor",
+    "osqp_solves": "solves",
+    "osqp_termination": "termination",
+    "osqp_other": "OSQP other",
+    "ours": "ours (C)",
+    "interpreter": "interpreter",
+    "numpy": "numpy",
+    "casadi_ipopt": "casadi/ipopt",
+    "libm": "libm",
+    "other": "other",
+}
+
+
+def _instructions(doc: dict) -> list[str]:
+    d = doc.get("instructions")
+    if not d:
+        return []
+    if "skipped" in d:
+        return ["## Instructions per step (callgrind)", "", f"Skipped: {d['skipped']}"]
+    groups = d["groups"]
+    out = [
+        f"## Instructions per step (callgrind; mean over steps {d['warmup']}.."
+        f"{d['warmup'] + d['steps'] - 1} of the closed loop; k = 1000 instructions)",
+        "",
+        "| case | step | total [k] | " + " | ".join(_SHORT.get(g, g) for g in groups)
+        + " | iters/step | wall p50 [µs] |",
+        "|---|---|---|" + "---|" * len(groups) + "---|---|",
+    ]
+    for case in d["cases"]:
+        label = f"{case['scenario']}, terminal {case['terminal']}"
+        for key in ("c_step", "python_step", "plain_osqp"):
+            r = case.get(key)
+            if r is None:
+                continue
+            if "instructions_per_step" not in r:
+                out.append(f"| {label} | {key} | {r.get('error') or r.get('skipped')} |")
+                continue
+            sp = r["split_per_step"]
+            cells = " | ".join(f"{sp[g] / 1e3:.0f}" if sp[g] else "" for g in groups)
+            wall = r.get("wall_p50_us")
+            out.append(
+                f"| {label} | {key} | {r['instructions_per_step'] / 1e3:.0f} | {cells} | "
+                f"{r['iterations_per_step']:.1f} | {'' if wall is None else f'{wall:.0f}'} |"
+            )
+    if d.get("python_skipped"):
+        out += ["", f"Python step: {d['python_skipped']}"]
+    return out
+
+
 def markdown(doc: dict) -> str:
     """The whole summary."""
     parts = [f"# qpmpc benchmark `{doc.get('name')}` ({doc.get('mode')} mode)", ""]
     parts += _machine(doc.get("machine", {})) + [""]
     parts += ["## Targets", "", *(f"- {x.strip()}" for x in lines(doc.get("targets", []))), ""]
-    for sec in (_controllers, _reference, _horizon, _loop, _backends, _startup):
+    for sec in (_controllers, _reference, _horizon, _loop, _backends, _startup, _instructions):
         body = sec(doc)
         if body:
             parts += body + [""]

@@ -16,10 +16,18 @@ def _horizon_p50(doc: dict, N: int) -> float | None:
     return None
 
 
+def _c_instructions(doc: dict, scenario: str, terminal: str = "default") -> float | None:
+    for case in (doc.get("instructions") or {}).get("cases", []):
+        if case["scenario"] == scenario and case["terminal"] == terminal:
+            return (case.get("c_step") or {}).get("instructions_per_step")
+    return None
+
+
 def evaluate(doc: dict) -> list[dict]:
     """``[{"target", "value", "limit", "holds"}]``; ``holds`` is ``None`` when not measured."""
     c = doc.get("controllers", {})
     nmpc_backend = doc.get("controllers_details", {}).get("nmpc_backend")
+    ipopt = nmpc_backend == "casadi"
     out = []
 
     def add(target: str, value: float | None, limit: float, higher_is_better: bool) -> None:
@@ -27,20 +35,37 @@ def evaluate(doc: dict) -> list[dict]:
         out.append({"target": target, "value": value, "limit": limit, "holds": holds})
 
     add(
-        "mpc (none) vs plain OSQP, p50 speedup >= 1.25x",
-        ratio(_p50(doc, "plain-osqp"), _p50(doc, "mpc")),
-        1.25,
-        True,
+        "mpc (none) p50 <= 1.0x the plain OSQP loop's",
+        ratio(_p50(doc, "mpc"), _p50(doc, "plain-osqp")),
+        1.0,
+        False,
     )
     add(
-        "mpc-default not slower than plain OSQP (p50 speedup >= 1x)",
-        ratio(_p50(doc, "plain-osqp"), _p50(doc, "mpc-default")),
+        "mpc-default p50 <= 1.15x the plain OSQP loop's",
+        ratio(_p50(doc, "mpc-default"), _p50(doc, "plain-osqp")),
+        1.15,
+        False,
+    )
+    add(
+        "project NMPC p50 <= 1.0x the plain CasADi+IPOPT NMPC's",
+        ratio(_p50(doc, "nmpc"), _p50(doc, "nmpc-plain")) if ipopt else None,
         1.0,
-        True,
+        False,
+    )
+    add(
+        "generated C step, figure8, default terminal: <= 900 k instructions per step",
+        _c_instructions(doc, "figure8"),
+        900e3,
+        False,
+    )
+    add(
+        "generated C step, circle, default terminal: <= 400 k instructions per step",
+        _c_instructions(doc, "circle"),
+        400e3,
+        False,
     )
     frac = (c.get("mpc-default") or {}).get("outside_osqp_fraction_p50")
     add("mpc-default: time outside OSQP's update+solve <= 35 % of the step", frac, 0.35, False)
-    ipopt = nmpc_backend == "casadi"
     add(
         "mpc-default >= 10x faster than the IPOPT NMPC",
         ratio(_p50(doc, "nmpc"), _p50(doc, "mpc-default")) if ipopt else None,

@@ -2,8 +2,11 @@
 
 No timing is asserted: the suite's figures are measurements. What is checked: the JSON contract
 (keys and shapes other tools read), that the plots are real PNG images, the ``qpmpc bench``
-entry point, and that the baseline solves the QP it says it solves (its model against
-``scipy.linalg.expm``, its optimum against an independent solver).
+entry point (results outside the tracked tree, the suite loaded without touching ``sys.path``,
+one line and exit 2 from an install without the checkout), and that the baseline solves the QP
+it says it solves (its model against ``scipy.linalg.expm`` and an exact simulation, its optimum
+against an independent solver) and that this is the QP of ``mpc`` (same commands and
+iterations in closed loop).
 """
 
 from __future__ import annotations
@@ -23,8 +26,9 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from bench.plain_osqp import PlainOSQPController, robot_frame_error, zoh  # noqa: E402
-from qpmpc import ConstantTwist, Lemniscate, MPCConfig  # noqa: E402
+from qpmpc import ConstantTwist, Lemniscate, MPCConfig, TrackingMPC, get_scenario  # noqa: E402
 from qpmpc.cli.main import main as qpmpc_main  # noqa: E402
+from qpmpc.model.models import unicycle_step  # noqa: E402
 
 CONTRACT_CONTROLLERS = {
     "mpc",
@@ -34,6 +38,8 @@ CONTRACT_CONTROLLERS = {
     "plain-osqp",
     "generated",
     "generated-c",
+    "plain-osqp-precomputed",
+    "nmpc-plain",
 }
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -48,7 +54,7 @@ def tiny_run(tmp_path_factory) -> tuple[dict, Path, subprocess.CompletedProcess]
         "--cases",
         "reference,controllers,horizon",
         "--controllers",
-        "mpc",
+        "mpc,plain-osqp-precomputed",
         "--scenario",
         "circle",
         "--steps",
@@ -78,10 +84,17 @@ def test_json_contract_keys(tiny_run):
     assert set(doc["controllers"]) == CONTRACT_CONTROLLERS
     for name, row in doc["controllers"].items():
         assert {"p50_us", "p99_us", "max_us"} <= set(row), name
-    for name in ("mpc", "plain-osqp"):  # measured: numbers, ordered, over the asked steps
+    for name in ("mpc", "plain-osqp", "plain-osqp-precomputed"):  # measured, over the asked steps
         row = doc["controllers"][name]
         assert 0 < row["p50_us"] <= row["p99_us"] <= row["max_us"]
         assert row["steps_timed"] == 300
+        assert row["cpu_p50_us"] > 0
+        assert row["p50_over_plain_osqp"] == pytest.approx(
+            row["p50_us"] / doc["controllers"]["plain-osqp"]["p50_us"]
+        )
+    agree = doc["controllers"]["plain-osqp"]["agreement"]  # the same QP as mpc: same loop
+    assert agree["versus"] == "mpc" and agree["steps"] == 320
+    assert agree["max_command_difference"] < 1e-9 and agree["iterations_equal_fraction"] == 1.0
     assert doc["controllers"]["nmpc"]["p50_us"] is None  # not selected: present, empty
     assert [r["horizon"] for r in doc["horizon_scaling"]] == [10, 20]
     for r in doc["horizon_scaling"]:
@@ -128,6 +141,71 @@ def test_qpmpc_bench_without_checkout_says_how(monkeypatch, capsys):
     assert err.count("\n") == 0 and "python -m bench" in err
 
 
+def test_qpmpc_bench_loads_the_suite_without_touching_sys_path(monkeypatch):
+    import qpmpc.cli.bench as cli_bench
+
+    monkeypatch.delitem(sys.modules, "bench", raising=False)
+    monkeypatch.delitem(sys.modules, "bench.options", raising=False)
+    before = list(sys.path)
+    monkeypatch.setattr(sys, "path", [p for p in before if Path(p or ".").resolve() != ROOT])
+    path = list(sys.path)
+    mod = cli_bench.load_suite(ROOT, "options")
+    assert Path(mod.__file__).resolve() == ROOT / "bench" / "options.py"
+    assert sys.path == path
+
+
+def test_an_installed_package_without_the_checkout_says_what_it_needs(tmp_path):
+    """qpmpc copied alone (as a wheel installs it) into an unrelated directory that has a
+    foreign ``bench/``: ``qpmpc bench`` runs nothing of it and says what it needs."""
+    import shutil
+
+    site = tmp_path / "site"
+    shutil.copytree(ROOT / "qpmpc", site / "qpmpc", symlinks=True,
+                    ignore=shutil.ignore_patterns("__pycache__"))  # fmt: skip
+    work = tmp_path / "work"
+    (work / "bench").mkdir(parents=True)
+    (work / "bench" / "__init__.py").write_text("")
+    (work / "bench" / "__main__.py").write_text("raise SystemExit('foreign suite ran')\n")
+    (work / "bench" / "options.py").write_text("raise SystemExit('foreign suite ran')\n")
+    code = "import sys; from qpmpc.cli.main import main; sys.exit(main(sys.argv[1:]))"
+    env = {**__import__("os").environ, "PYTHONPATH": str(site)}
+    proc = subprocess.run([sys.executable, "-c", code, "bench", "--quick"], cwd=work, env=env,
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert proc.returncode == 2, proc.stderr
+    err = proc.stderr.strip()
+    assert err.count("\n") == 0 and "source checkout" in err and "foreign" not in err
+
+
+def _git_state() -> str | None:
+    try:
+        out = subprocess.run(["git", "status", "--porcelain", "--untracked-files=all"],
+                             cwd=ROOT, capture_output=True, text=True, timeout=60)  # fmt: skip
+    except OSError:
+        return None
+    return out.stdout if out.returncode == 0 else None
+
+
+def test_qpmpc_bench_writes_outside_the_tracked_tree(tmp_path):
+    """Default ``--out``: ``./bench-results`` of the working directory (git-ignored in the
+    checkout); nothing of the checkout changes, whatever the working directory."""
+    before = _git_state()
+    if before is None:
+        pytest.skip("not a git checkout (or no git): cannot compare the tracked tree")
+    mtimes = {p: p.stat().st_mtime_ns for p in (ROOT / "bench" / "results").glob("quick.*")}
+    code = "import sys; from qpmpc.cli.main import main; sys.exit(main(sys.argv[1:]))"
+    for cwd in (tmp_path, ROOT):
+        proc = subprocess.run(
+            [sys.executable, "-c", code, "bench", "--cases", "reference", "--name", "quick",
+             "--no-plots"], cwd=cwd, capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert json.loads((cwd / "bench-results" / "quick.json").read_text())["reference_window"]
+    shutil_rm = __import__("shutil").rmtree
+    shutil_rm(ROOT / "bench-results")
+    assert _git_state() == before
+    assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes
+
+
 def test_baseline_zoh_matches_expm():
     v = np.array([0.3, 0.0, 0.45, 0.2, 0.1])
     w = np.array([0.3, 0.0, -1.0, 1e-9, 5e-5])
@@ -143,11 +221,37 @@ def test_baseline_zoh_matches_expm():
         np.testing.assert_allclose(B[k], E[:3, 3:], atol=1e-13)
 
 
+def _held_and_model(reference, t, N, dt, v_max, w_max):
+    """The stated model, independently: held twists from the SE(2) logarithm of the reference's
+    relative poses (``scipy.linalg.logm``), ``A_k, B_k`` by ``expm`` and ``c_k`` by simulating
+    the robot with the held twist from zero error (the exact unicycle and the reference poses)."""
+    ref = reference.horizon(t, dt, N)
+
+    def hom(q):
+        c, s = np.cos(q[2]), np.sin(q[2])
+        return np.array([[c, -s, q[0]], [s, c, q[1]], [0.0, 0.0, 1.0]])
+
+    held, As, Bs, cs = [], [], [], []
+    for k in range(N):
+        L = np.real(scipy.linalg.logm(np.linalg.solve(hom(ref[k]), hom(ref[k + 1])))) / dt
+        v, w = np.clip(L[0, 2], 0.0, v_max), np.clip(L[1, 0], -w_max, w_max)
+        held.append((v, w))
+        Ac = np.array([[0.0, w, 0.0], [-w, 0.0, v], [0.0, 0.0, 0.0]])
+        M = np.zeros((5, 5))
+        M[:3, :3], M[:3, 3:] = Ac * dt, np.array([[-1, 0], [0, 0], [0, -1.0]]) * dt
+        E = scipy.linalg.expm(M)
+        As.append(E[:3, :3])
+        Bs.append(E[:3, 3:])
+        q1 = unicycle_step(ref[k, :3], np.array([v, w]), dt)  # robot on the reference at t_k
+        cs.append(robot_frame_error(q1, ref[k + 1]))
+    return ref, np.array(held), As, Bs, cs
+
+
 @pytest.mark.parametrize("reference", [ConstantTwist(0.3, 0.3), Lemniscate(30.0, 0.4)])
 def test_baseline_solves_its_stated_qp(reference):
     """Its optimum matches Clarabel on its own QP data, and that QP is the stated one: the plan
-    follows the expm-discretized model from the measured error, and the objective is the stated
-    cost of that plan."""
+    follows the expm model at the logm held twists plus the simulated residual from the measured
+    error, and the objective is the stated cost of that plan."""
     import qpsolvers
 
     cfg = MPCConfig.from_terminal("none", horizon=12)
@@ -171,22 +275,45 @@ def test_baseline_solves_its_stated_qp(reference):
         solver="clarabel",
     )
     x_osqp = np.array(ctl.solver._solver.solution.x)
-    # OSQP at eps 1e-4 against an interior point: the inputs agree to its resolution.
+    # OSQP at eps 1e-5 against an interior point: the inputs agree to its resolution.
     np.testing.assert_allclose(x_osqp[nx : nx + 2], z[nx : nx + 2], atol=2e-3)
-    # The stated model, independently: expm per stage on the mean end twists.
-    ref = reference.horizon(t, dt, N)
-    twist = 0.5 * (ref[:-1, 3:5] + ref[1:, 3:5])
+    ref, held, As, Bs, cs = _held_and_model(reference, t, N, dt, cfg.v_max, cfg.w_max)
     p = z[:nx].reshape(N + 1, 3)
     du = z[nx:].reshape(N, 2)
     np.testing.assert_allclose(p[0], robot_frame_error(pose, ref[0]), atol=1e-9)
     for k in range(N):
-        Ac = np.array([[0, twist[k, 1], 0], [-twist[k, 1], 0, twist[k, 0]], [0, 0, 0.0]])
-        M = np.zeros((5, 5))
-        M[:3, :3], M[:3, 3:] = Ac * dt, np.array([[-1, 0], [0, 0], [0, -1.0]]) * dt
-        E = scipy.linalg.expm(M)
-        np.testing.assert_allclose(p[k + 1], E[:3, :3] @ p[k] + E[:3, 3:] @ du[k], atol=1e-8)
+        np.testing.assert_allclose(p[k + 1], As[k] @ p[k] + Bs[k] @ du[k] + cs[k], atol=1e-8)
+    # The box is U exactly: u = held + du.
+    assert np.all(held + du >= [0.0 - 1e-7, -cfg.w_max - 1e-7])
+    assert np.all(held + du <= [cfg.v_max + 1e-7, cfg.w_max + 1e-7])
     Q, R = np.asarray(cfg.Q), np.asarray(cfg.P)
-    cost = sum(dt * (p[k] @ Q @ p[k] + du[k] @ R @ du[k]) for k in range(N)) + 0.5 * p[N] @ p[N]
-    assert 0.5 * z @ Pf @ z == pytest.approx(cost, rel=1e-9)
+    d = ref[:-1, 3:5] - held  # the twist sampled at the stage start, minus the held one
+    cost = sum(dt * (p[k] @ Q @ p[k] + (du[k] - d[k]) @ R @ (du[k] - d[k])) for k in range(N))
+    cost += 0.5 * p[N] @ p[N]
+    const = dt * sum(d[k] @ R @ d[k] for k in range(N))
+    assert 0.5 * z @ Pf @ z + q @ z + const == pytest.approx(cost, rel=1e-9)
     # The command is the first planned input, inside U.
     assert 0.0 <= res.u[0] <= cfg.v_max and abs(res.u[1]) <= cfg.w_max
+
+
+@pytest.mark.parametrize("scenario", ["figure8", "circle"])
+@pytest.mark.parametrize("precomputed", [0, 200])
+def test_baseline_is_the_qp_of_mpc_with_terminal_none(scenario, precomputed):
+    """Same QP, same settings, same warm start: in closed loop the plain loop's commands equal
+    those of ``TrackingMPC`` (``--terminal none``) to rounding, with the same iterations."""
+    sc = get_scenario(scenario)
+    cfg = MPCConfig.from_terminal("none", **sc.config)
+    ref = sc.reference()
+    loops = {}
+    plain = PlainOSQPController(cfg, ref, precomputed=precomputed)
+    for name, ctl in (("mpc", TrackingMPC(cfg, ref)), ("plain", plain)):
+        q, u, it = np.array(sc.pose0, float), [], []
+        for k in range(150):
+            r = ctl.step(q, k * cfg.dt)
+            u.append(r.u)
+            it.append(r.iterations)
+            q = unicycle_step(q, r.u, cfg.dt)
+        loops[name] = (np.array(u), np.array(it))
+    # ADMM from bitwise-close data: the differences stay at rounding level (measured 1e-14).
+    assert np.abs(loops["plain"][0] - loops["mpc"][0]).max() < 1e-9
+    assert np.array_equal(loops["plain"][1], loops["mpc"][1])

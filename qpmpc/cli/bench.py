@@ -1,26 +1,55 @@
-"""``qpmpc bench``: run the checkout's benchmark suite (``bench/``, same as ``python -m bench``).
+"""``qpmpc bench``: run the benchmark suite of the source checkout (``bench/``, the same as
+``python -m bench``).
 
-The suite lives in the source tree, not in the installed package; this subcommand finds it next
-to the package (an editable install or a run from the checkout) or in the working directory.
-The suite's flags live with the suite (``bench/options.py``), so the package never imports
-the checkout except to run it.
+The suite lives in the repository, not in the installed package (it compares against solvers
+and baselines that are not qpmpc's business to ship). This subcommand runs it when the qpmpc
+being run is the checkout's own (an editable install, or a run from the checkout): the suite is
+loaded from ``<checkout>/bench`` by file location, so nothing is put on ``sys.path`` and no
+other directory's ``bench`` can be picked up. From any other install it says in one line what it
+needs (exit code 2). The suite's flags live with the suite (``bench/options.py``).
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
+import importlib.util
 import sys
 from pathlib import Path
 
+#: What to do when the suite is not there (one line).
+NEEDS = (
+    "`qpmpc bench` runs the benchmark suite of a source checkout (bench/ is not part of the "
+    "installed package): clone the repository, `pip install -e '.[bench]'` there, then "
+    "`qpmpc bench --quick` (or `python -m bench --quick` in the clone)"
+)
+
 
 def find_suite() -> Path | None:
-    """The checkout root holding ``bench/__main__.py``: next to the package, else the cwd."""
-    here = Path(__file__).resolve().parents[2]  # qpmpc/cli/bench.py -> the checkout
-    for root in (here, Path.cwd()):
-        if (root / "bench" / "__main__.py").is_file():
-            return root
+    """The checkout holding this very package and ``bench/__main__.py``, else ``None``."""
+    root = Path(__file__).resolve().parents[2]  # qpmpc/cli/bench.py -> the checkout
+    pkg = root / "qpmpc" / "__init__.py"
+    if (root / "bench" / "__main__.py").is_file() and (root / "pyproject.toml").is_file():
+        try:
+            if pkg.samefile(Path(__file__).resolve().parents[1] / "__init__.py"):
+                return root
+        except OSError:
+            return None
     return None
+
+
+def load_suite(root: Path, module: str = "__main__"):
+    """``bench.<module>`` of the checkout ``root``, loaded by file location (``bench`` is
+    registered in ``sys.modules`` as that checkout's package; ``sys.path`` is left alone)."""
+    pkg = sys.modules.get("bench")
+    where = str(root / "bench")
+    if pkg is None or [str(Path(p)) for p in getattr(pkg, "__path__", [])] != [where]:
+        spec = importlib.util.spec_from_file_location(
+            "bench", root / "bench" / "__init__.py", submodule_search_locations=[where]
+        )
+        pkg = importlib.util.module_from_spec(spec)
+        sys.modules["bench"] = pkg
+        spec.loader.exec_module(pkg)
+    return importlib.import_module(f"bench.{module}")
 
 
 def add_parser(subparsers) -> None:
@@ -28,34 +57,24 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
         "bench",
         help="run the benchmark suite of the checkout (bench/)",
-        description="The real-time loop benchmark suite (same as `python -m bench`).",
+        description="The real-time loop benchmark suite (same as `python -m bench`); results "
+        "go to --out DIR (default ./bench-results, never the tracked bench/results/ unless "
+        "named).",
     )
     root = find_suite()
     if root is not None:  # the flags come with the suite
-        _options(root).add_arguments(p)
-    else:  # no suite: take any arguments, and run() says how to get it
+        load_suite(root, "options").add_arguments(p)
+    else:  # no suite: take any arguments, and run() says what it needs
         p.prefix_chars = "\0"
         p.add_argument("rest", nargs="*", help=argparse.SUPPRESS)
     p.set_defaults(func=run)
-
-
-def _options(root: Path):
-    if str(root) not in sys.path:
-        sys.path.insert(0, str(root))
-    return importlib.import_module("bench.options")
 
 
 def run(args) -> int:
     """Run the suite; exit code 2 with one line when there is no checkout to run."""
     root = find_suite()
     if root is None:
-        print(
-            "qpmpc: error: the benchmark suite is not installed with the package; run it from "
-            "a source checkout: `python -m bench --quick` in the repository root",
-            file=sys.stderr,
-        )
+        print(f"qpmpc: error: {NEEDS}", file=sys.stderr)
         return 2
-    if str(root) not in sys.path:
-        sys.path.insert(0, str(root))
-    suite = importlib.import_module("bench.__main__")
+    suite = load_suite(root)
     return int(suite.run_suite(args, prog="qpmpc"))

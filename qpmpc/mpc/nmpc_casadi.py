@@ -97,6 +97,11 @@ class CasadiBackend:
             # Keep the bounds of U exact (IPOPT relaxes them by 1e-8 by default), so that the
             # reported optimum is the optimum of the stated problem.
             "ipopt.bound_relax_factor": 0.0,
+            # MUMPS without its MC64 permutation/scaling and its own scaling: on this small,
+            # well-scaled KKT system they cost 17 % of the solve's instructions (callgrind,
+            # figure8, certified set) and change the solutions by ~1e-16 only.
+            "ipopt.mumps_permuting_scaling": 0,
+            "ipopt.mumps_scaling": 0,
         }
         base.update(options)
         warm = dict(base)
