@@ -317,3 +317,28 @@ def test_baseline_is_the_qp_of_mpc_with_terminal_none(scenario, precomputed):
     # ADMM from bitwise-close data: the differences stay at rounding level (measured 1e-14).
     assert np.abs(loops["plain"][0] - loops["mpc"][0]).max() < 1e-9
     assert np.array_equal(loops["plain"][1], loops["mpc"][1])
+
+
+@pytest.mark.parametrize("scenario,terminal", [("circle", "default"), ("figure8", "none")])
+def test_plain_nmpc_solves_the_problem_of_the_project_nmpc(scenario, terminal):
+    """The CasADi baseline (own model, stage data and shift) and ``NonlinearMPC`` on the same
+    closed loop: same commands to IPOPT's resolution (tol 1e-8; measured 4e-8 on figure8), with
+    the certified terminal set (circle: one twist cell, a cheap set) and without."""
+    pytest.importorskip("casadi")
+    from bench.plain_nmpc import PlainCasadiNMPC
+    from qpmpc import NonlinearMPC
+
+    sc = get_scenario(scenario)
+    kw = dict(sc.config)
+    cfg = MPCConfig(**kw) if terminal == "default" else MPCConfig.from_terminal(terminal, **kw)
+    ref = sc.reference()
+    loops = {}
+    for name, ctl in (("project", NonlinearMPC(cfg, ref)), ("plain", PlainCasadiNMPC(cfg, ref))):
+        q, u = np.array(sc.pose0, float), []
+        for k in range(30):
+            r = ctl.step(q, k * cfg.dt)
+            assert not r.fallback, (name, k)
+            u.append(r.u)
+            q = unicycle_step(q, r.u, cfg.dt)
+        loops[name] = np.array(u)
+    assert np.abs(loops["plain"] - loops["project"]).max() < 1e-6
