@@ -138,7 +138,7 @@ class PlainOSQPController:
         N, dt = config.horizon, config.dt
         self.N, self.dt = N, dt
         Q, R = np.asarray(config.Q, float), np.asarray(config.P, float)
-        self.R = R
+        self._qR = (-2.0 * dt) * R  # q_du = d (-2 dt P) for symmetric P
         nx, nu = 3 * (N + 1), 2 * N
         self.nx, self.nu = nx, nu
         hess = sp.block_diag(
@@ -257,7 +257,7 @@ class PlainOSQPController:
         np.subtract(self._u_lo, held, out=box_lo)
         np.subtract(self._u_hi, held, out=box_hi)
         d = ref[:-1, 3:5] - held
-        np.matmul(d, (-2.0 * dt) * self.R, out=self.q[nx:].reshape(N, 2))
+        np.matmul(d, self._qR, out=self.q[nx:].reshape(N, 2))
         ext = self._ext
         # Vectors first: a matrix update re-equilibrates with the data OSQP holds then, and the
         # scaling then depends on the current q (the controller's order; the other order gives
@@ -285,7 +285,7 @@ class PlainOSQPController:
             status_val=int(info.status_val),
             iterations=int(info.iter),
             error=p0,
-            cost=float(info.obj_val) + dt * float(np.einsum("ni,ij,nj->", d, self.R, d)),
+            cost=float(info.obj_val) - 0.5 * float(np.einsum("ni,ij,nj->", d, self._qR, d)),
             fallback=not ok,
         )
         out.timings_us = {"total": (_ns() - t0) * 1e-3}
