@@ -131,6 +131,35 @@ def test_bad_options_one_line_exit_2(tmp_path):
     assert proc.stderr.strip().count("\n") == 0 and "unknown case" in proc.stderr
 
 
+@pytest.mark.parametrize(
+    "flags,match",
+    [
+        (["--instructions", "--instr-scenarios", "nope"], "unknown --instr-scenarios"),
+        (["--instructions", "--instr-terminals", "lqr"], "unknown --instr-terminals"),
+        (["--instructions", "--instr-kinds", "fortran"], "unknown --instr-kinds"),
+        (["--instructions", "--instr-steps", "0"], "--instr-steps must be >= 1"),
+        (["--instructions", "--instr-warmup", "-1"], "--instr-warmup must be >= 0"),
+    ],
+)
+def test_bad_instruction_options_one_line_exit_2(tmp_path, capsys, flags, match):
+    from bench.__main__ import main as bench_main
+
+    assert bench_main([*flags, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.strip().count("\n") == 0 and match in err
+    assert not list(tmp_path.glob("*.json"))  # nothing ran
+
+
+def test_instruction_case_without_valgrind_says_so_in_one_line(monkeypatch):
+    from bench import callgrind, case_instructions
+
+    monkeypatch.setattr(callgrind, "callgrind", lambda: None)
+    lines = []
+    doc = case_instructions.run(10, 2, log=lines.append)
+    assert set(doc) == {"skipped"} and "valgrind is not installed" in doc["skipped"]
+    assert len(lines) == 1 and "\n" not in lines[0]
+
+
 def test_qpmpc_bench_without_checkout_says_how(monkeypatch, capsys):
     import qpmpc.cli.bench as cli_bench
 
@@ -193,16 +222,27 @@ def test_qpmpc_bench_writes_outside_the_tracked_tree(tmp_path):
         pytest.skip("not a git checkout (or no git): cannot compare the tracked tree")
     mtimes = {p: p.stat().st_mtime_ns for p in (ROOT / "bench" / "results").glob("quick.*")}
     code = "import sys; from qpmpc.cli.main import main; sys.exit(main(sys.argv[1:]))"
-    for cwd in (tmp_path, ROOT):
-        proc = subprocess.run(
-            [sys.executable, "-c", code, "bench", "--cases", "reference", "--name", "quick",
-             "--no-plots"], cwd=cwd, capture_output=True, text=True, timeout=300,
-        )  # fmt: skip
-        assert proc.returncode == 0, proc.stderr[-2000:]
-        assert json.loads((cwd / "bench-results" / "quick.json").read_text())["reference_window"]
-    shutil_rm = __import__("shutil").rmtree
-    shutil_rm(ROOT / "bench-results")
-    assert _git_state() == before
+    mine = ROOT / "bench-results"  # a developer's own results there are kept as they were
+    had_dir = mine.is_dir()
+    saved = {p: p.read_bytes() for p in mine.glob("quick.*")} if had_dir else {}
+    try:
+        for cwd in (tmp_path, ROOT):
+            proc = subprocess.run(
+                [sys.executable, "-c", code, "bench", "--quick", "--cases", "reference",
+                 "--no-plots"], cwd=cwd, capture_output=True, text=True, timeout=300,
+            )  # fmt: skip
+            assert proc.returncode == 0, proc.stderr[-2000:]
+            doc = json.loads((cwd / "bench-results" / "quick.json").read_text())
+            assert doc["reference_window"]
+        assert _git_state() == before
+    finally:
+        if had_dir:
+            for p in mine.glob("quick.*"):
+                p.unlink()
+            for p, data in saved.items():
+                p.write_bytes(data)
+        else:
+            __import__("shutil").rmtree(mine, ignore_errors=True)
     assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes
 
 
