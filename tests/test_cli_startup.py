@@ -76,8 +76,7 @@ def test_the_command_that_runs_gets_its_full_parser_the_others_a_name(command):
     parser = build_parser(command)
     sub = next(a for a in parser._actions if a.dest == "command")
     full = {n for n, p in sub.choices.items() if any(a.option_strings for a in p._actions)}
-    # bench has no COMMAND/HELP (its flags come with the checkout's suite): always in full.
-    assert full == {command, "bench"}
+    assert full == {command}
     assert set(sub.choices) == set(build_parser()._actions[-1].choices)
 
 
