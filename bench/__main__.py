@@ -168,8 +168,12 @@ def run_cases(s: dict, args, doc: dict) -> dict:
 
         _log("instruction counts (callgrind)")
         doc["instructions"] = case_instructions.run(
-            s["instr_steps"], s["instr_warmup"], s["instr_scenarios"], s["instr_terminals"],
-            log=_log, kinds=s["instr_kinds"],
+            s["instr_steps"],
+            s["instr_warmup"],
+            s["instr_scenarios"],
+            s["instr_terminals"],
+            log=_log,
+            kinds=s["instr_kinds"],
             work=Path(args.instr_work) if args.instr_work else None,
         )
     return runs

@@ -66,9 +66,7 @@ def _config(scenario: str, terminal: str):
 
 def _per_step(a: dict | None, b: dict, steps: int) -> dict:
     """Mean per step of the difference ``b - a`` of two splits (``a`` ``None``: ``b`` alone)."""
-    groups = {
-        g: (b["groups"][g] - (a["groups"][g] if a else 0)) / steps for g in b["groups"]
-    }
+    groups = {g: (b["groups"][g] - (a["groups"][g] if a else 0)) / steps for g in b["groups"]}
     total = (b["total"] - (a["total"] if a else 0)) / steps
     return {"instructions_per_step": total, "split_per_step": groups}
 

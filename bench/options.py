@@ -67,9 +67,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--instr-steps", type=int, help="counted steps per instruction case")
     p.add_argument("--instr-warmup", type=int, help="steps before counting")
-    p.add_argument(
-        "--instr-scenarios", type=_csv(str), help="scenarios of the instruction case"
-    )
+    p.add_argument("--instr-scenarios", type=_csv(str), help="scenarios of the instruction case")
     p.add_argument(
         "--instr-terminals", type=_csv(str), help="terminals of the instruction case (default,none)"
     )

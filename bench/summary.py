@@ -198,7 +198,8 @@ def _instructions(doc: dict) -> list[str]:
         f"## Instructions per step (callgrind; mean over steps {d['warmup']}.."
         f"{d['warmup'] + d['steps'] - 1} of the closed loop; k = 1000 instructions)",
         "",
-        "| case | step | total [k] | " + " | ".join(_SHORT.get(g, g) for g in groups)
+        "| case | step | total [k] | "
+        + " | ".join(_SHORT.get(g, g) for g in groups)
         + " | iters/step | wall p50 [µs] |",
         "|---|---|---|" + "---|" * len(groups) + "---|---|",
     ]

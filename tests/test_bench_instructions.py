@@ -72,8 +72,14 @@ def test_c_step_split_sums_and_is_deterministic(suite):
     assert 5e3 < c["instructions_per_step"] / c["iterations_per_step"] < 5e5
     d = suite[2] / "c-circle-default"  # the -g driver the case built, run twice more
     runs = [
-        ci._driver_split(d / f"{ci.PREFIX}_driver_g", d / "ref.bin", STEPS, CIRCLE_START,
-                         d / f"again{i}", str(d / "src"))  # fmt: skip
+        ci._driver_split(
+            d / f"{ci.PREFIX}_driver_g",
+            d / "ref.bin",
+            STEPS,
+            CIRCLE_START,
+            d / f"again{i}",
+            str(d / "src"),
+        )  # fmt: skip
         for i in range(2)
     ]
     assert runs[0]["total"] == runs[1]["total"] > 0  # exact counts
