@@ -45,8 +45,21 @@ class TrackedPointReference(SampledReference):
     Extra attributes: ``base_reference`` (the given one), ``offset`` [m] (body x of the
     tracked point, < 0), ``tau (M,)`` [s] (reference clock per sample, = ``t`` where no
     slowing was needed), ``base (M, 2)`` the centre implied by each sample, ``limits``
-    ``(v_lim, w_lim)``.
+    ``(v_lim, w_lim)`` [m/s, rad/s].
     """
+
+    def __init__(
+        self, t: np.ndarray, samples: np.ndarray, tau: np.ndarray, base_reference: Reference,
+        offset: float, limits: tuple[float, float], name: str,
+    ) -> None:  # fmt: skip
+        """``samples (M, 5)``: ``(x, y, theta, v, w)`` at ``t (M,)`` [s]; the rest as above."""
+        x, y, th, v, w = (np.ascontiguousarray(samples[:, j]) for j in range(5))
+        super().__init__(t, x, y, th, v, w, name=name)
+        self.base_reference = base_reference
+        self.offset = float(offset)
+        self.tau = np.asarray(tau, dtype=float)
+        self.limits = limits
+        self.base = self.base_at(t)
 
     def base_at(self, t) -> np.ndarray:
         """Centre ``(K, 2)`` implied by this reference at times ``t (K,)``: ``P - offset h``."""
@@ -174,11 +187,7 @@ def tracked_point_reference(
         k4 = rhs(t[k] + h, [z[i] + h * k3[i] for i in range(4)])[0]
         z = [z[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) for i in range(4)]
     name = f"{getattr(base, 'name', 'reference')} (tracked point {d:+.3f} m)"
-    ref = TrackedPointReference(t, *out[:, :5].T, name=name)
-    ref.base_reference, ref.offset, ref.tau = base, d, out[:, 5].copy()
-    ref.limits = (v_lim, w_lim)
-    ref.base = ref.base_at(t)
-    return ref
+    return TrackedPointReference(t, out[:, :5], out[:, 5].copy(), base, d, (v_lim, w_lim), name)
 
 
 __all__ = ["MIN_OFFSET", "STEP", "TrackedPointReference", "tracked_point_reference"]

@@ -119,15 +119,23 @@ def _point_rows(result) -> list[tuple[str, str]]:
     if desc is not None:
         rows.append(("tracked point", f"{desc['tracked_point_offset_m']:+.3f} m along the body x "
                      "axis from the base (the pose the controller measures)"))  # fmt: skip
-    if "settled_rms_position_error" in m:
-        rows.append((f"rms position error after {m['settle_s']:g} s",
-                     f"{m['settled_rms_position_error'] * 100:.3f} cm"))  # fmt: skip
     if desc is not None and "base_cross_track_max" in m:
         rows.append(("base rms error (whole run)", f"{m['base_position_error_rms'] * 100:.3f} cm"))
         rows.append((f"base cross-track rms / max after {m['settle_s']:g} s",
                      f"{m['base_cross_track_rms'] * 100:.3f} / "
                      f"{m['base_cross_track_max'] * 100:.3f} cm"))  # fmt: skip
     return rows
+
+
+def _settled_rows(m: dict) -> list[tuple[str, str]]:
+    """The settled rms row (the README's figure) when the run's metrics carry it:
+    ``settled_rms_position_error`` [m] after ``settle_s`` [s]."""
+    if m.get("settled_rms_position_error") is None:
+        return []
+    after = f" after {m['settle_s']:g} s" if m.get("settle_s") is not None else ""
+    return [
+        ("rms position error, settled", f"{m['settled_rms_position_error'] * 100:.3f} cm{after}")
+    ]
 
 
 def run_summary(result, label: str) -> str:
@@ -137,7 +145,8 @@ def run_summary(result, label: str) -> str:
         ("steps", f"{result.steps} x {result.dt:g} s"),
         *_point_rows(result),
         ("closed-loop cost", f"{m['cost']:.6g}"),
-        ("rms position error", f"{m['rms_position_error'] * 100:.3f} cm"),
+        ("rms position error", f"{m['rms_position_error'] * 100:.3f} cm (whole run)"),
+        *_settled_rows(m),
         ("max position error", f"{m['max_position_error'] * 100:.3f} cm"),
         ("final position error", f"{m['final_position_error'] * 100:.3f} cm"),
         ("final heading error", f"{math.degrees(m['final_heading_error']):.3f} deg"),
