@@ -103,6 +103,30 @@ def terminal_warning(term: dict) -> str | None:
     )
 
 
+_POINT_NAMES = {
+    "pose": "the robot's pose",
+    "base": "the base origin (the robot's centre)",
+    "tracked": "the tracked point",
+}
+
+
+def _point_rows(result) -> list[tuple[str, str]]:
+    """Which point the figures are of, and the settled and base metrics."""
+    m, ex = result.metrics, result.extras
+    point = ex.get("metrics_point", "pose")
+    rows = [("errors are of", _POINT_NAMES.get(point, point))]
+    desc = ex.get("bullet_plant")
+    if desc is not None:
+        rows.append(("tracked point", f"{desc['tracked_point_offset_m']:+.3f} m along the body x "
+                     "axis from the base (the pose the controller measures)"))  # fmt: skip
+    if desc is not None and "base_cross_track_max" in m:
+        rows.append(("base rms error (whole run)", f"{m['base_position_error_rms'] * 100:.3f} cm"))
+        rows.append((f"base cross-track rms / max after {m['settle_s']:g} s",
+                     f"{m['base_cross_track_rms'] * 100:.3f} / "
+                     f"{m['base_cross_track_max'] * 100:.3f} cm"))  # fmt: skip
+    return rows
+
+
 def _settled_rows(m: dict) -> list[tuple[str, str]]:
     """The settled rms row (the README's figure) when the run's metrics carry it:
     ``settled_rms_position_error`` [m] after ``settle_s`` [s]."""
@@ -119,6 +143,7 @@ def run_summary(result, label: str) -> str:
     rows = [
         ("run", label),
         ("steps", f"{result.steps} x {result.dt:g} s"),
+        *_point_rows(result),
         ("closed-loop cost", f"{m['cost']:.6g}"),
         ("rms position error", f"{m['rms_position_error'] * 100:.3f} cm (whole run)"),
         *_settled_rows(m),
@@ -132,7 +157,8 @@ def run_summary(result, label: str) -> str:
     ]
     if result.terminal:
         rows.append(("terminal", terminal_line(result.terminal)))
-    for key in ("max_velocity_tracking_error",):
+    for key in ("max_velocity_tracking_error", "torque_limit_fraction", "max_rim_speed",
+                "wheel_spin_fraction"):  # fmt: skip
         if key in m:
             rows.append((key.replace("_", " "), f"{m[key]:.3g}"))
     return summary_table(rows)
