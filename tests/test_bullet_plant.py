@@ -220,3 +220,25 @@ def test_disturbance_moves_the_robot_off_its_course():
     # measured: 3.4 cm apart at most, final error 1.7 cm
     assert gap.max() > 0.01
     assert windy.metrics["final_position_error"] < 0.05
+
+
+@pytest.mark.parametrize("actuation", ["velocity", "torque"])
+def test_reset_forgets_the_inner_loop_integral(actuation):
+    """After ``reset`` the plant is the fresh one: a run that wound up the velocity-mode PI
+    integral (or the torque law's sliding-surface integral) and is then reset drives exactly as
+    a new plant does (measured: identical poses; a carried-over integral moves it ~3 cm in 1 s)."""
+
+    def drive(plant, u, steps):
+        plant.reset(np.zeros(3))
+        return np.array([plant.advance(np.array(u), 0.1 * k, 0.1) for k in range(steps)])
+
+    used = BulletPlant(actuation=actuation)
+    fresh = BulletPlant(actuation=actuation, calibration=used.calibration,
+                        ref_offset=used.ref_offset)  # fmt: skip
+    try:
+        drive(used, (0.4, -0.8), 20)  # winds the integral up
+        again, new = drive(used, (0.2, 0.3), 10), drive(fresh, (0.2, 0.3), 10)
+    finally:
+        used.close()
+        fresh.close()
+    np.testing.assert_allclose(again, new, rtol=0, atol=1e-6)

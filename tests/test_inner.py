@@ -165,3 +165,32 @@ def test_nominal_model_and_validation():
         make_inner("pid")
     with pytest.raises(ConfigError, match="mass_scale"):
         NominalModel.from_parameters(PARAMS, mass_scale=0.0)
+
+
+@pytest.mark.parametrize(
+    ("q_v", "q_w"),
+    [(3.0, -2.5), (-4.0, 0.5), (0.4, 6.0), (-0.7, -0.3), (1.5, 1.0 - 1e-9)],
+)
+def test_sliding_mode_torque_is_the_formula_inside_and_outside_the_boundary_layer(q_v, q_w):
+    """``Bbar tau = Mhat (sigma_c' - Lambda e) + Chat sigma - K_D s - K_S sat(s / phi)`` with
+    ``s = e + Lambda int(e)``, computed here from the module docstring's formula and mapped
+    through the plant's own ``Bbar``, at surfaces ``s = q phi`` on both sides of the layer
+    (``|q| > 1``: the switching term is ``K_S sign(s)``), with a COM offset (``Chat != 0``)."""
+    nominal = NominalModel.from_parameters(PARAMS, 0.8, 1.2, include_offset=True)
+    assert nominal.c != 0.0
+    law = SlidingModeInner(nominal, Lambda=(2.0, 3.0), K_D=(20.0, 2.0), K_S=(6.0, 1.5),
+                           phi=0.02, tau_max=1e3)  # fmt: skip
+    v, w, vc, wc, dvc, dwc, h = 0.31, -0.42, 0.28, -0.40, 0.12, -0.3, 1e-3
+    e = np.array([v - vc, w - wc])
+    lam, kd, ks = np.array(law.lam), np.array(law.kd), np.array(law.ks)
+    s = np.array([q_v, q_w]) * law.phi
+    law.reset()
+    law.int_v, law.int_w = (s - e) / lam  # the integral that puts the surface at s
+    tau = np.array(law.torque(v, w, vc, wc, dvc, dwc, h))
+    M_hat = np.diag([nominal.m_v, nominal.m_w])
+    C_hat_sigma = np.array([-nominal.c * w * w, nominal.c * w * v])
+    f = M_hat @ (np.array([dvc, dwc]) - lam * e) + C_hat_sigma - kd * s
+    f -= ks * np.clip(s / law.phi, -1.0, 1.0)
+    np.testing.assert_allclose(PARAMS.input_matrix() @ tau, f, rtol=1e-12, atol=1e-12)
+    # unsaturated: the integral advanced by h e
+    np.testing.assert_allclose([law.int_v, law.int_w], (s - e) / lam + h * e, rtol=0, atol=1e-15)

@@ -1,24 +1,32 @@
-"""The README's promises: its Python examples run and CI runs its test command verbatim."""
+"""The README's promises: its Python examples print what it says they print (``tests/
+doc_output.py``) and CI runs its test command verbatim."""
 
 import re
 from pathlib import Path
 
+import pytest
+from doc_output import check_output, examples, run_example
+
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
-PY_BLOCKS = re.findall(r"```python\n(.*?)```", README, flags=re.S)
+EXAMPLES = examples(README)
 
 
-def test_api_example_runs(capsys):
-    exec(compile(PY_BLOCKS[0], "README.md", "exec"), {})
-    assert "solved" in capsys.readouterr().out
+def test_the_readme_has_its_api_example_with_its_output():
+    assert EXAMPLES, "no ```python block in README.md"
+    assert "TrackingMPC" in EXAMPLES[0][1] and EXAMPLES[0][2] is not None
 
 
-def test_every_readme_python_block_runs():
-    """The API example above is the README's only Python block; the others live in docs/ and
-    run in tests/test_docs.py. Any block added here runs too."""
-    assert PY_BLOCKS
-    for i, block in enumerate(PY_BLOCKS[1:], start=1):
-        exec(compile(block, f"README.md block {i}", "exec"), {})
+@pytest.mark.parametrize(
+    ("line", "code", "expected"), EXAMPLES, ids=[f"line {e[0]}" for e in EXAMPLES]
+)
+def test_every_readme_python_block_prints_its_documented_output(line, code, expected):
+    """Every block runs; one that prints is followed by the ```output block it must print."""
+    out = run_example(code, f"README.md line {line}")
+    if "print(" in code:
+        assert expected is not None, f"README.md line {line}: a block that prints needs ```output"
+    if expected is not None:
+        check_output(out, expected)
 
 
 def test_ci_runs_the_readme_test_command():

@@ -100,16 +100,53 @@ def test_bad_campaigns_raise(doc, match):
         parse_config(doc)
 
 
+def _metrics_by_hand(res, cfg) -> dict:
+    """The row's metrics of a run recomputed here from its poses, commands and reference (one
+    sample at a time, plain floats; shares no code with ``compute_metrics``)."""
+    Q, P = np.asarray(cfg.Q, float), np.asarray(cfg.P, float)
+    pos, cost, viol, last = [], 0.0, 0.0, None
+    for k in range(res.steps + 1):
+        x, y, th = res.pose[k]
+        xr, yr, thr, vr, wr = res.reference[k]
+        dx, dy = xr - x, yr - y
+        e = np.array([math.cos(th) * dx + math.sin(th) * dy, -math.sin(th) * dx + math.cos(th) * dy,
+                      math.atan2(math.sin(thr - th), math.cos(thr - th))])  # fmt: skip
+        pos.append(math.hypot(e[0], e[1]))
+        last = e
+        if k < res.steps:
+            v, w = res.command[k]
+            ue = np.array([vr * math.cos(e[2]) - v, wr - w])
+            cost += res.dt * (e @ Q @ e + ue @ P @ ue)
+            viol = max(viol, -v, v - cfg.v_max, abs(w) - cfg.w_max)
+    settled = pos[int(round(min(5.0, 0.5 * res.steps * res.dt) / res.dt)) :]
+    return {
+        "cost": cost,
+        "rms_position_error": math.sqrt(sum(p * p for p in pos) / len(pos)),
+        "rms_position_error_settled": math.sqrt(sum(p * p for p in settled) / len(settled)),
+        "max_position_error": max(pos),
+        "final_position_error": pos[-1],
+        "final_heading_error": abs(last[2]),
+        "max_input_violation": viol,
+        "fallbacks": int(np.count_nonzero(res.fallback)),
+    }
+
+
 def test_a_run_row_matches_a_direct_simulation():
-    spec = expand_runs(parse_config({"duration": 5.0, "axes": {"disturbance": [0.0]}}))[0]
-    row = execute_run(spec, 5.0, 0.05, 5)["row"]
+    """The row of a run equals the metrics recomputed by hand from a direct simulation of the
+    same scenario (not through ``compute_metrics``, which both would share)."""
+    spec = expand_runs(parse_config({"duration": 8.0, "axes": {"disturbance": [0.0]}}))[0]
+    row = execute_run(spec, 8.0, 0.05, 5)["row"]
     s = get_scenario("circle")
     cfg = MPCConfig.from_terminal("lqr", **s.config)
     ref = s.reference()
-    res = simulate(build_controller("mpc", cfg, ref, {}), ref, s.pose0, 5.0)
-    for key in ("cost", "rms_position_error", "final_position_error", "fallbacks"):
-        assert row[key] == pytest.approx(res.metrics[key], rel=1e-12, abs=1e-15)
-    assert row["success"] == (res.metrics["final_position_error"] < 0.05)
+    res = simulate(build_controller("mpc", cfg, ref, {}), ref, s.pose0, 8.0)
+    want = _metrics_by_hand(res, cfg)
+    for key, value in want.items():
+        # rounding of a 80-step sum in another order: 1e-12 relative
+        assert row[key] == pytest.approx(value, rel=1e-12, abs=1e-15), key
+    assert want["final_position_error"] < want["max_position_error"]  # it converged
+    assert row["success"] == (want["final_position_error"] < 0.05)
+    assert row["error"] == ""
 
 
 @needs_dask
@@ -229,3 +266,53 @@ def test_csv_reference_and_start_offset(tmp_path):
     assert th == pytest.approx(0.7)
     row = execute_run(spec, 3.0, 0.05, 5)["row"]
     assert row["error"] == "" and row["max_position_error"] >= 0.29
+
+
+def _quick(**axes):
+    """A cheap campaign: kinematic plant, 1 s runs."""
+    axes = {"reference": ["circle"], "plant": ["kinematic"], **axes}
+    return parse_config({"name": "quick", "seed": 5, "duration": 1.0, "axes": axes})
+
+
+def test_rows_are_in_run_order_whatever_order_the_log_holds(tmp_path):
+    """Workers finish in any order: a resumed campaign whose runs.jsonl holds its finished runs
+    shuffled writes the same table as an uninterrupted one, rows by run id."""
+    import random
+
+    cfg = _quick(noise=[0.0, 0.01, 0.02], start_distance=[0.0, 0.1])  # 6 runs
+    full = run_campaign(cfg, tmp_path / "full", workers=0, plots=False)
+    part = tmp_path / "part"
+    run_campaign(cfg, part, workers=0, plots=False, stop_after=1)  # the campaign's files
+    lines = (tmp_path / "full" / "runs.jsonl").read_text().splitlines()
+    kept = [lines[i] for i in (4, 1, 5, 2)]  # runs 0 and 3 not finished, the others shuffled
+    random.Random(0).shuffle(kept)
+    (part / "runs.jsonl").write_text("\n".join(kept) + "\n")
+    resumed = run_campaign(cfg, part, workers=0, plots=False)
+    assert resumed.executed == 2
+    assert [r["run_id"] for r in resumed.rows] == list(range(6))
+    assert _table(resumed.paths["results"]) == _table(full.paths["results"])
+    assert resumed.summary["overall"] == full.summary["overall"]
+
+
+def test_terminal_builds_count_the_sets_built(tmp_path, monkeypatch):
+    """``terminal_builds`` is the number of certified-set cells the runs built: every build is
+    one file in an empty store, a later run with the same twist shares the set (0), a fresh
+    process with the store full builds none, and with the store off it builds them again."""
+    import qpmpc.terminal.cache as tc
+
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("QPMPC_CACHE_DIR", str(cache))
+    monkeypatch.delenv("QPMPC_TERMINAL_CACHE", raising=False)
+    monkeypatch.setattr(tc, "_SHARED", {})  # a fresh process
+    cfg = _quick(noise=[0.0, 0.01])
+    first = run_campaign(cfg, tmp_path / "a", workers=0, plots=False)
+    files = list(cache.rglob("*.npz"))
+    assert len(files) >= 1 and first.summary["terminal_builds"] == len(files)
+    per_run = [json.loads(ln)["terminal_builds"] for ln in (tmp_path / "a" / "runs.jsonl").open()]
+    assert per_run == [len(files), 0]
+    monkeypatch.setattr(tc, "_SHARED", {})
+    assert run_campaign(cfg, tmp_path / "b", workers=0, plots=False).summary["terminal_builds"] == 0
+    monkeypatch.setenv("QPMPC_TERMINAL_CACHE", "off")
+    monkeypatch.setattr(tc, "_SHARED", {})
+    off = run_campaign(cfg, tmp_path / "c", workers=0, plots=False)
+    assert off.summary["terminal_builds"] == len(files)

@@ -212,3 +212,89 @@ def test_controller_second_start_builds_nothing(monkeypatch, tmp_path):
     assert first.cell_stats.builds >= 1 and second.cell_stats.builds == 0
     assert second.cell_stats.disk_loaded == first.cell_stats.builds
     assert second.cells == first.cells
+
+
+# ---------------------------------------------------------------------------------- keys
+def _variants():
+    """``(field, kwargs)`` of configurations that differ from the base in one field each: the
+    sample time, every entry class of the weights, the bounds and every ``SetParams`` field."""
+    base = {"dt": DT, "Q": Q, "P": P, "v_max": VMAX, "w_max": WMAX, "params": FAST}
+    Q2, P2, Qo = Q.copy(), P.copy(), Q.copy()
+    Q2[2, 2] = 0.6
+    P2[1, 1] = 0.3
+    Qo[0, 1] = Qo[1, 0] = 0.01  # an off-diagonal entry
+    yield "dt", {**base, "dt": 0.05}
+    yield "Q", {**base, "Q": Q2}
+    yield "Q off-diagonal", {**base, "Q": Qo}
+    yield "P", {**base, "P": P2}
+    yield "v_max", {**base, "v_max": 0.6}
+    yield "w_max", {**base, "w_max": 1.2}
+    for f in dataclasses.fields(SetParams):
+        old = getattr(FAST, f.name)
+        if isinstance(old, str):
+            new = "always" if old != "always" else "never"
+        else:
+            new = old + 1 if isinstance(old, int) else old * 1.5
+        yield f.name, {**base, "params": dataclasses.replace(FAST, **{f.name: new})}
+
+
+def test_the_store_key_covers_every_field_that_changes_a_set(tmp_path):
+    """A set certified for one configuration must never be read for another: every field of the
+    configuration (dt first) changes the key and the directory; equal values give the same key
+    whatever their types."""
+    store = TerminalSetStore(tmp_path)
+    key = TerminalSetStore.config_key(DT, Q, P, VMAX, WMAX, FAST)
+    same = TerminalSetStore.config_key(
+        0.1, np.diag([0.5, 0.5, 0.5]).tolist(), [[0.2, 0], [0, 0.2]], 0.5, 1, FAST
+    )
+    assert same == key
+    seen = {store.path(key, (0, 1, 2)).parent}
+    for name, kw in _variants():
+        other = TerminalSetStore.config_key(**kw)
+        assert other != key, name
+        seen.add(store.path(other, (0, 1, 2)).parent)
+    assert len(seen) == 1 + len(list(_variants()))  # every configuration in its own directory
+
+
+def test_a_set_stored_at_one_dt_is_not_loaded_at_another(cold, tmp_path):
+    root, _ = cold
+    root = _copy(root, tmp_path)
+    other = CertifiedSetCache(0.05, Q, P, VMAX, WMAX, params=FAST, store=TerminalSetStore(root))
+    cs = other.lookup(*TWISTS[0])
+    assert other.stats.disk_loaded == 0 and other.stats.builds >= 1
+    assert other.stats.disk_rejected == {}  # not even found: another directory
+    same = _cache(TerminalSetStore(root))  # the stored dt still loads
+    same.lookup(*TWISTS[0])
+    assert same.stats.disk_loaded == 1 and same.stats.builds == 0
+    assert cs is not None and cs.tau == max(0.05, FAST.tau_min)
+
+
+def test_the_shared_cache_is_shared_only_by_identical_configurations(monkeypatch, tmp_path):
+    """The process-wide cache of one configuration is never handed to another (a set
+    certified at dt 0.1 is not certified at dt 0.05): each returned cache holds exactly the
+    configuration asked for; the same configuration (any array types) gets the same object."""
+    import qpmpc.terminal.cache as tc
+
+    monkeypatch.setattr(tc, "_SHARED", {})
+    base = {"dt": DT, "Q": Q, "P": P, "v_max": VMAX, "w_max": WMAX, "params": FAST}
+    first = tc.shared_cache(**base)
+    again = tc.shared_cache(0.1, Q.tolist(), P.tolist(), 0.5, 1, FAST)
+    assert again is first
+    caches = {id(first)}
+    for name, kw in _variants():
+        c = tc.shared_cache(**kw)
+        assert c is not first, name
+        assert c._config == TerminalSetStore.config_key(**kw), name
+        assert (c.dt, c.v_max, c.w_max, c.params) == (kw["dt"], kw["v_max"], kw["w_max"],
+                                                      kw["params"]), name  # fmt: skip
+        np.testing.assert_array_equal(c.Q, kw["Q"], err_msg=name)
+        np.testing.assert_array_equal(c.P, kw["P"], err_msg=name)
+        caches.add(id(c))
+    # another store (or none) is another cache too: the counters of a run name their store
+    a, b = TerminalSetStore(tmp_path / "a"), TerminalSetStore(tmp_path / "b")
+    with_a = tc.shared_cache(**base, store=a)
+    assert with_a is not first and with_a.store is a
+    assert tc.shared_cache(**base, store=TerminalSetStore(tmp_path / "a")) is with_a
+    assert tc.shared_cache(**base, store=b) is not with_a
+    assert tc.shared_cache(**base, store=TerminalSetStore(tmp_path / "a", "0.0-old")) is not with_a
+    assert len(caches) == 1 + len(list(_variants()))

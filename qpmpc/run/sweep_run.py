@@ -30,6 +30,7 @@ from ..core.config import MPCConfig
 from ..core.errors import QpmpcError
 from ..model.models import tracking_error
 from ..model.references import SampledReference
+from ..terminal.cache import shared_builds
 from .factory import build_controller, build_plant
 from .scenarios import SCENARIOS, get_scenario
 from .simulation import compute_metrics, simulate
@@ -160,12 +161,7 @@ def _controller(spec: dict, cfg: MPCConfig, ref):
 
 def _terminal_builds() -> int:
     """Certified terminal sets built so far in this process (all shared caches)."""
-    try:
-        from .. import terminal_cache
-    except ImportError:  # pragma: no cover - older layouts
-        return 0
-    caches = getattr(terminal_cache, "_SHARED", {})
-    return int(sum(getattr(c.stats, "builds", 0) for c in caches.values()))
+    return shared_builds()
 
 
 def execute_run(spec: dict, duration: float | None, success_bound: float, max_fallbacks: int):

@@ -20,7 +20,7 @@ from .cell import CertifiedSet, SetParams, TwistCell
 from .search import build_certified_set
 from .store import SUBDIVIDED, TerminalSetStore
 
-__all__ = ["CacheStats", "CertifiedSetCache", "shared_cache"]
+__all__ = ["CacheStats", "CertifiedSetCache", "shared_builds", "shared_cache"]
 
 
 @dataclass
@@ -206,3 +206,9 @@ def shared_cache(
     if c is None:
         c = _SHARED[key] = CertifiedSetCache(dt, Q, P, v_max, w_max, prm, store)
     return c
+
+
+def shared_builds() -> int:
+    """Cells built (certified or not) in this process by every cache of :func:`shared_cache`
+    (cells loaded from the on-disk store are not builds)."""
+    return sum(c.stats.builds for c in _SHARED.values())

@@ -93,6 +93,23 @@ CORE_MODULES: dict[str, list[str]] = {
         "test_terminal_verify.py::test_a_loosened_construction_tolerance_is_caught",
     ],
     "terminal.verify_primitives": ["test_terminal_verify.py"],
+    # the store's file format and keys; the cache's keying, stats and sharing; the search is
+    # exercised by every test that builds a set (the independent verifier checks the result)
+    "terminal.store": ["test_terminal_cache.py"],
+    "terminal.cache": ["test_terminal_cache.py", "test_terminal_lqr.py"],
+    "terminal.search": [
+        "test_terminal_search.py",
+        "test_terminal_lqr.py",
+        "test_terminal_small_dt.py",
+        "test_terminal_cache.py",
+    ],
+    "run.loop": ["test_loop.py", "test_faults.py"],
+    "run.loop_clocks": ["test_loop.py"],
+    "model.reference_csv": [
+        "test_bad_input_csv.py",
+        "test_references.py",
+        "test_properties.py::test_csv_parser_parses_or_raises_reference_data_error",
+    ],
     # one compiled project per run; the soak of the same file is left out (8 s per mutant)
     "codegen.binding": [
         "test_codegen_faults.py::test_a_bad_pose_is_input_error_as_in_python_and_the_c_step_goes_on",
