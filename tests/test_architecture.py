@@ -122,3 +122,74 @@ def test_modules_and_functions_stay_small():
                     long_functions.append(f"{mod}.{node.name} ({n})")
     assert not long_modules, long_modules
     assert not long_functions, long_functions
+
+
+_IMPORT_ERRORS = {"ImportError", "ModuleNotFoundError", "Exception", "BaseException"}
+
+
+def _catches_import_errors(handler: ast.ExceptHandler) -> bool:
+    if handler.type is None:  # bare except
+        return True
+    types = handler.type.elts if isinstance(handler.type, ast.Tuple) else [handler.type]
+    return any(ast.unparse(t).rpartition(".")[2] in _IMPORT_ERRORS for t in types)
+
+
+def _own_imports(node: ast.AST) -> list[str]:
+    """Imports of project modules anywhere under ``node``: relative ones, ``qpmpc...``, and
+    ``importlib.import_module`` / ``__import__`` of a relative or ``qpmpc`` name."""
+    out = []
+    for n in ast.walk(node):
+        if isinstance(n, ast.ImportFrom) and (n.level or (n.module or "").startswith("qpmpc")):
+            out.append(ast.unparse(n))
+        elif isinstance(n, ast.Import) and any(a.name.startswith("qpmpc") for a in n.names):
+            out.append(ast.unparse(n))
+        elif isinstance(n, ast.Call) and ast.unparse(n.func) in (
+            "importlib.import_module", "import_module", "__import__",
+        ):  # fmt: skip
+            arg = n.args[0] if n.args else None
+            if isinstance(arg, ast.Constant) and str(arg.value).startswith(("qpmpc", ".")):
+                out.append(ast.unparse(n))
+    return out
+
+
+def import_fallbacks(source: str) -> list[str]:
+    """``line: import`` of every project import inside a ``try`` whose handler swallows an
+    import error (``ImportError``, ``ModuleNotFoundError``, ``Exception``, bare): a renamed or
+    broken module of our own must fail loudly, not fall back (the dead ``..terminal_cache``
+    import made every campaign report 0 terminal builds)."""
+    out = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Try) and any(_catches_import_errors(h) for h in node.handlers):
+            for stmt in node.body:
+                out += [f"{stmt.lineno}: {imp}" for imp in _own_imports(stmt)]
+    return out
+
+
+def test_no_import_error_fallback_around_our_own_modules():
+    bad = {
+        str(path.relative_to(ROOT.parent)): found
+        for path in ROOT.rglob("*.py")
+        if (found := import_fallbacks(path.read_text()))
+    }
+    assert not bad, f"project imports guarded by an import-error fallback: {bad}"
+
+
+def test_the_import_fallback_check_finds_the_old_bug_and_spares_optional_packages():
+    old_bug = (
+        "def _terminal_builds():\n    try:\n        from .. import terminal_cache\n"
+        "    except ImportError:  # pragma: no cover\n        return 0\n"
+    )
+    assert import_fallbacks(old_bug) == ["3: from .. import terminal_cache"]
+    for src in (
+        "try:\n    import qpmpc.run.sweep as s\nexcept (OSError, ModuleNotFoundError):\n    s = 0",
+        "try:\n    x = importlib.import_module('qpmpc.x')\nexcept Exception:\n    pass\n",
+        "try:\n    from qpmpc.cli import main\nexcept:\n    main = None\n",
+    ):
+        assert len(import_fallbacks(src)) == 1, src
+    for src in (
+        "try:\n    import distributed\nexcept ImportError:\n    distributed = None\n",
+        "try:\n    from numpy._core.umath import clip\nexcept ImportError:\n    clip = None\n",
+        "try:\n    from .sweep_plots import plot\nexcept QpmpcError:\n    plot = None\n",
+        "try:\n    import casadi\nexcept ImportError:\n    from ..core import E\n    raise E",
+    ):
+        assert import_fallbacks(src) == [], src

@@ -355,3 +355,52 @@ def test_a_rejected_step_without_terminal_rows_reports_none_imposed():
     ctl.qp.solve = FaultySolver(ctl.qp, {0: "raise"})
     r = ctl.step(POSE0, 0.0)
     assert r.fallback and r.terminal_imposed is False and r.terminal_certified is False
+
+
+class _ShiftedInputs:
+    """``qp.solve`` returning the real solution with every planned input moved so that the
+    command becomes ``target``: the inputs are shifted by ``target - plan`` (``plan``: the
+    inputs an identical controller applies at the same pose), whatever the QP's variables are
+    relative to."""
+
+    def __init__(self, qp, plan, target) -> None:
+        self.qp, self.solve = qp, qp.solve
+        self.shift = np.asarray(target, float) - plan
+
+    def __call__(self):
+        sol = self.solve()
+        x = sol.x.copy()
+        self.qp.inputs(x)[...] += self.shift
+        return dataclasses.replace(sol, x=x)
+
+
+@pytest.mark.parametrize(
+    ("v", "w", "inside"),
+    [
+        (0.40 - 0.02, 0.9 - 0.02, True),  # near the corner (v_max, w_max)
+        (0.02, -0.9 + 0.02, True),  # near (0, -w_max)
+        (0.2, 0.88, True),  # w above v_max: inside U all the same
+        (0.40 + 0.02, 0.0, False),
+        (-0.02, 0.0, False),
+        (0.2, 0.9 + 0.02, False),
+        (0.2, -0.9 - 0.02, False),
+    ],
+)
+def test_the_gate_box_is_the_configured_input_bounds(v, w, inside):
+    """The gate accepts a plan inside ``U = [0, v_max] x [-w_max, w_max]`` of ``MPCConfig`` and
+    refuses one outside it by more than the solver's tolerance (here by 0.02, ten times the
+    gate's ``100 (eps_abs + eps_rel)``), with bounds ``v_max != w_max`` so that one bound used
+    for the other is seen."""
+    cfg = MPCConfig(v_max=0.4, w_max=0.9)
+    plan = TrackingMPC(cfg, REF).step(POSE0, 0.0).predicted_inputs
+    ctl = TrackingMPC(cfg, REF)
+    ctl.qp.solve = _ShiftedInputs(ctl.qp, plan, (v, w))
+    r = ctl.step(POSE0, 0.0)
+    if inside:  # (the reference plan is projected onto U: entries move by OSQP's tolerance)
+        assert not r.fallback
+        np.testing.assert_allclose(r.u, (v, w), atol=1e-6)
+        np.testing.assert_allclose(r.predicted_inputs, np.tile((v, w), (cfg.horizon, 1)),
+                                   atol=1e-6)  # fmt: skip
+    else:
+        assert r.fallback and r.fallback_reason == FallbackReason.INPUT_BOX
+        assert _in_U(r.u, cfg)

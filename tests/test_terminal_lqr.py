@@ -194,3 +194,26 @@ def test_prepare_reference_builds_ahead_of_the_run():
     for k in range(10):
         ctl.step((-0.05, 0.02, 0.1 * k), 0.1 * k)
     assert ctl.terminal.cache.stats.builds == builds
+
+
+def test_activation_thresholds_of_the_documented_defaults():
+    """The rows are imposed once the hint lies in 0.5 X (the default ``activate_below``) and
+    dropped beyond 2 X (``deactivate_above``): at 0.8 X not yet, at 0.4 X yes, at 1.5 X kept
+    (hysteresis), beyond 2 X dropped. The gauge of each hint is computed here from the set's
+    rows (``max_i H_i p / h_i``), so the test does not rest on the provider's own gauge."""
+    prov = CertifiedTerminalProvider(MPCConfig())
+    cs = prov.ingredients(0.3, 0.3, None).source
+    # a direction of the set and its boundary point: gauge(c * edge) = c
+    d = np.array([1.0, -0.5, 0.3])
+    edge = d / np.max(cs.H @ d / cs.h)
+
+    def imposed(c):
+        p = c * edge
+        assert np.max(cs.H @ p / cs.h) == pytest.approx(c, rel=1e-12)
+        return prov.ingredients(0.3, 0.3, p).imposed
+
+    assert [imposed(c) for c in (0.8, 0.55, 0.45)] == [False, False, True]
+    assert prov.activations == 1
+    assert [imposed(c) for c in (0.8, 1.5, 1.95, 2.05)] == [True, True, True, False]
+    assert [imposed(c) for c in (1.5, 0.8, 0.4)] == [False, False, True]
+    assert prov.activations == 2
