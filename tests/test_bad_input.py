@@ -7,6 +7,8 @@ are written atomically.
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from qpmpc.cli.main import build_parser, main
@@ -218,3 +220,42 @@ def test_every_subcommand_refuses_an_unknown_flag(command, capsys, tmp_path):
 
 def test_expected_subcommands_are_registered():
     assert {"scenarios", "simulate", "verify-terminal", "paper"} <= set(_subcommands())
+
+
+_PROC = "/proc/qpmpc-no-such-dir"
+UNWRITABLE = [
+    (["simulate", "--scenario", "circle", "--json", f"{_PROC}/run.json"], "--json"),
+    (["simulate", "--scenario", "circle", "--plot", "/proc/run.png"], "--plot"),
+    (["verify-terminal", "--v-r", "0.3", "--w-r", "0.3", "--json", "/proc/r.json"], "--json"),
+    (["paper", "--no-progress", "--out", _PROC], "--out"),
+    (["codegen", "--scenario", "circle", "--out", _PROC], _PROC),
+    (["sweep", "--config", "{config}", "--workers", "0", "--no-progress", "--out", _PROC], "--out"),
+]
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs /proc (Linux)")
+@pytest.mark.parametrize(("argv", "match"), UNWRITABLE, ids=[f"{a[0]}-{i}" for i, (a, _) in
+                                                             enumerate(UNWRITABLE)])  # fmt: skip
+def test_an_output_that_cannot_be_written_fails_before_any_work(argv, match, capsys, tmp_path):
+    """Permission bits say yes to root under /proc; the check proves the directory takes a
+    file, so the refusal comes before any run (nothing printed on stdout)."""
+    if argv[0] not in _subcommands():
+        pytest.skip(f"subcommand {argv[0]} is not registered")
+    config = tmp_path / "c.json"
+    config.write_text('{"duration": 1.0, "axes": {"plant": ["kinematic"]}}')
+    _check_fails_cleanly([a.format(config=config) for a in argv], match, capsys, tmp_path)
+    assert capsys.readouterr().out == ""
+
+
+def test_prove_writable_leaves_nothing_behind(tmp_path):
+    from qpmpc.cli.common import CLIError, output_dir, output_file, prove_writable
+
+    before = _snapshot(tmp_path)
+    prove_writable("--out", tmp_path / "new" / "deeper")
+    output_dir("--out", tmp_path / "a" / "b")
+    output_file("--json", str(tmp_path / "c" / "run.json"), (".json",))
+    prove_writable("--out", tmp_path)  # an existing directory: its probe file removed
+    assert _snapshot(tmp_path) == before
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(CLIError, match="--out: cannot create or write into"):
+        prove_writable("--out", tmp_path / "file" / "sub")

@@ -67,7 +67,7 @@ def test_refused_files_name_the_file_line(tmp_path, data, match):
 
 
 def test_input_bound_error_names_the_file_line_despite_blank_lines(tmp_path):
-    text = "\n".join([HEADER, "", GOOD_ROWS[0], "", "", "1,0,0,0,0.9,0"]) + "\n"
+    text = "\n".join([HEADER, "", GOOD_ROWS[0], "", "", "1,0.5,0,0,0.9,0"]) + "\n"
     ref = SampledReference.from_csv(_write(tmp_path, text))
     with pytest.raises(ReferenceDataError, match="row 6: reference twist"):
         ref.check_input_bounds(0.5, 1.0)
@@ -84,7 +84,7 @@ def test_a_directory_is_not_readable(tmp_path):
         (b"\xff\xfe" + "t,x\n".encode("utf-16-le"), "not a text CSV file"),
         (f"{HEADER}\n0,0,0,0,0.1,0\n0,1,0,0,0.1,0\n", "row 3: t repeats"),
         (f"{HEADER}\n0,0,0,0,0.1,0\n\n1,0,0,0,-INF,0\n", "row 4: v='-INF' is not finite"),
-        (f"{HEADER}\n0,0,0,0,0.1,0\n1e9,0,0,0,0.1,0\n", "control steps"),
+        (f"{HEADER}\n0,0,0,0,0.1,0\n1e9,1e8,0,0,0.1,0\n", "control steps"),
     ],
 )
 def test_simulate_reference_refuses_and_keeps_outputs(tmp_path, data, match, capsys):
@@ -95,3 +95,98 @@ def test_simulate_reference_refuses_and_keeps_outputs(tmp_path, data, match, cap
     err = capsys.readouterr().err.strip()
     assert err.startswith("qpmpc: error:") and "\n" not in err and match in err, err
     assert out.read_text() == "previous"
+
+
+# ------------------------------------------------------------------ poses against v, omega
+def _profile(h: float = 0.1, duration: float = 6.0):
+    """A smooth profile written as the project writes CSVs (``from_twists``): ``(t, data)``."""
+    t = np.arange(0.0, duration + h / 2, h)
+    ref = SampledReference.from_twists(
+        t, 0.25 + 0.1 * np.sin(0.8 * t), 0.6 * np.sin(0.5 * t), (0.3, -0.2, 0.4)
+    )
+    return t, np.column_stack([t, ref.at(t)])
+
+
+def _csv(tmp_path, data: np.ndarray, name: str = "ref.csv", blank_after: int | None = None):
+    rows = [",".join(f"{x:.12g}" for x in r) for r in data]
+    if blank_after is not None:  # a blank line, so that file lines and rows differ
+        rows.insert(blank_after, "")
+    return _write(tmp_path, "\n".join([HEADER, *rows]) + "\n", name)
+
+
+def test_consistent_references_give_no_warning(tmp_path, recwarn):
+    from qpmpc import Lemniscate
+
+    _, data = _profile()
+    SampledReference.from_csv(_csv(tmp_path, data), strict=True)
+    for h in (0.1, 1.0):  # an analytic figure-eight, even sampled once a second
+        t = np.arange(0.0, 30.0 + 1e-9, h)
+        SampledReference.from_csv(_csv(tmp_path, np.column_stack([t, Lemniscate(30.0, 0.4).at(t)]),
+                                       f"fig8_{h}.csv"), strict=True)  # fmt: skip
+    # written with 3 decimals (rounding moves the ends by up to ~1.5 mm / 1 mrad)
+    text = "\n".join([HEADER, *(",".join(f"{x:.3f}" for x in r) for r in data)])
+    SampledReference.from_csv(_write(tmp_path, text, "coarse.csv"), strict=True)
+    assert not [w for w in recwarn if "does not follow" in str(w.message)]
+
+
+def _contradictions(data):
+    """Common mistakes, each from row index 20 on: ``{name: data}``."""
+    out = {}
+    for name, col, f in (("omega negated", 5, -1.0), ("omega in deg/s", 5, 180 / np.pi),
+                         ("v in cm/s", 4, 100.0), ("v zero", 4, 0.0)):  # fmt: skip
+        d = data.copy()
+        d[20:, col] *= f
+        out[name] = d
+    d = data.copy()
+    d[20:, 1] += 0.05  # the path jumps 5 cm sideways between rows 19 and 20
+    out["a jump"] = d
+    return out
+
+
+@pytest.mark.parametrize("mistake", list(_contradictions(_profile()[1])))
+def test_poses_that_contradict_the_twists_warn_naming_the_first_bad_row(tmp_path, mistake):
+    from qpmpc.core.errors import ReferenceDataWarning
+
+    data = _contradictions(_profile()[1])[mistake]
+    # the first bad interval is rows 19 -> 20 (a twist entering it is the mean of its two rows);
+    # data row 20 is on file line 20 + 2 (header) + 1 (the blank line after row 9)
+    line = 23
+    path = _csv(tmp_path, data, blank_after=10)
+    with pytest.warns(ReferenceDataWarning, match=rf"row {line}: the pose does not follow"):
+        SampledReference.from_csv(path)
+    with pytest.raises(ReferenceDataError, match=rf"row {line}: .*from row {line - 1} ends"):
+        SampledReference.from_csv(path, strict=True)
+
+
+def test_the_tolerance_is_two_mm_plus_a_tenth_of_the_step(tmp_path):
+    """At rest a pose may creep by 2 mm + 10 % of its own step (up to 2.22 mm); on a straight
+    step of 1 m driven at 1 m/s for 1 s the written end may lie from 0.898 m to 1.113 m (the
+    step being the larger of the driven and the written one)."""
+    from qpmpc.core.errors import ReferenceDataWarning
+
+    def rows(x, v):
+        return np.array([[0, 0, 0, 0, v, 0], [1, x, 0, 0, v, 0]], float)
+
+    for ok in (rows(2.2e-3, 0.0), rows(1.113, 1.0), rows(0.899, 1.0)):
+        SampledReference.from_csv(_csv(tmp_path, ok), strict=True)
+    for bad in (rows(2.25e-3, 0.0), rows(1.114, 1.0), rows(0.897, 1.0)):
+        with pytest.warns(ReferenceDataWarning, match="row 3: .* from row 2 ends"):
+            SampledReference.from_csv(_csv(tmp_path, bad))
+
+
+def test_simulate_warns_in_one_line_and_strict_refuses_before_any_work(tmp_path, capsys):
+    data = _contradictions(_profile()[1])["omega negated"]
+    path = _csv(tmp_path, data)
+    out = tmp_path / "run.json"
+    base = ["simulate", "--reference", str(path), "--no-progress", "--duration", "1"]
+    assert main([*base, "--json", str(out)]) == 0
+    cap = capsys.readouterr()
+    warn = [ln for ln in cap.err.splitlines() if ln.startswith("qpmpc: warning:")]
+    assert len(warn) == 1 and "row 22: the pose does not follow the v, omega columns" in warn[0]
+    assert out.is_file()
+    out.unlink()
+    assert main([*base, "--json", str(out), "--strict"]) == 2
+    cap = capsys.readouterr()
+    err = cap.err.strip()
+    assert err.startswith("qpmpc: error:") and "\n" not in err and "row 22:" in err
+    assert cap.out == "" and not out.exists()

@@ -78,6 +78,7 @@ def _write(tmp_path, text, name="ref.csv"):
     return p
 
 
+@pytest.mark.filterwarnings("ignore:.*does not follow the v, omega columns")  # hand-made poses
 def test_csv_roundtrip(tmp_path):
     p = _write(tmp_path, "t,x,y,theta,v,omega\n0,0,0,0,0.1,0\n1,0.1,0,0,0.1,0.2\n")
     ref = SampledReference.from_csv(p)
@@ -122,7 +123,7 @@ def test_csv_missing_file(tmp_path):
 
 
 def test_reference_leaving_U_is_rejected_with_row(tmp_path):
-    p = _write(tmp_path, "t,x,y,theta,v,omega\n0,0,0,0,0.1,0\n1,0,0,0,0.9,0\n")
+    p = _write(tmp_path, "t,x,y,theta,v,omega\n0,0,0,0,0.1,0\n1,0.5,0,0,0.9,0\n")
     with pytest.raises(ReferenceDataError, match="row 3"):
         SampledReference.from_csv(p).check_input_bounds(0.5, 1.0)
     with pytest.raises(ReferenceDataError, match="leaves the input set U"):

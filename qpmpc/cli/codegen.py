@@ -4,7 +4,14 @@ CSV reference. Takes the controller flags of ``simulate``; bad arguments exit wi
 from __future__ import annotations
 
 from ..core.config import TERMINAL_PRESETS, MPCConfig
-from .common import CLIError, check_run_size, float_arg, int_arg
+from .common import (
+    CLIError,
+    add_strict_argument,
+    check_run_size,
+    float_arg,
+    int_arg,
+    read_reference,
+)
 
 
 def add_parser(subparsers):
@@ -15,6 +22,7 @@ def add_parser(subparsers):
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--scenario", help="scenario name (see `qpmpc scenarios`)")
     src.add_argument("--reference", metavar="FILE.csv", help="CSV with header t,x,y,theta,v,omega")
+    add_strict_argument(p)
     p.add_argument("--terminal", default=None, help=f"one of: {', '.join(TERMINAL_PRESETS)}")
     p.add_argument("--horizon", type=int_arg("--horizon"))
     p.add_argument("--dt", type=float_arg("--dt"))
@@ -52,9 +60,7 @@ def run(args) -> int:
         scen = get_scenario(args.scenario)
         reference, cfg_kw, duration = scen.reference(), dict(scen.config), scen.duration
     else:
-        from ..model.references import SampledReference
-
-        reference = SampledReference.from_csv(args.reference)
+        reference = read_reference(args.reference, args.strict)
         cfg_kw, duration = {}, max(reference.t_end - reference.t_start, 1.0)
     for key in ("horizon", "dt", "v_max", "w_max"):
         if getattr(args, key) is not None:

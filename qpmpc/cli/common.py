@@ -9,8 +9,11 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
+import tempfile
 import time
+import warnings
 from pathlib import Path
 
 from ..core.errors import QpmpcError
@@ -134,15 +137,76 @@ def choice(name: str, value: str | None, choices) -> None:
         raise CLIError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
 
 
+def prove_writable(flag: str, directory: str | Path) -> None:
+    """Prove, before any work, that files can be written into ``directory``: create it (and its
+    missing parents), write and remove a temporary file in it, then remove the directories this
+    made (nothing is left behind). Permission bits are not trusted (``os.access`` says yes to
+    root under ``/proc`` or on a read-only mount). :class:`CLIError` naming ``flag`` if not."""
+    path = Path(directory)
+    made = []
+    probe = path
+    while not probe.exists() and probe.parent != probe:
+        made.append(probe)
+        probe = probe.parent
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path, prefix=".qpmpc-write-test-")
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as exc:
+        raise CLIError(
+            f"{flag}: cannot create or write into {str(path)!r}: {exc.strerror or exc}"
+        ) from None
+    finally:
+        for d in made:  # deepest first
+            try:
+                d.rmdir()
+            except OSError:
+                break
+
+
 def output_file(flag: str, path: str | None, suffixes: tuple[str, ...]) -> None:
-    """Check an output file flag (``--json``, ``--plot``) before any work starts."""
+    """Check an output file flag (``--json``, ``--plot``) before any work starts: its suffix,
+    that it is not a directory, and (:func:`prove_writable`) that its directory takes files."""
     if path is not None:
-        check_output_file(path, suffixes, what=flag, error=CLIError)
+        p = check_output_file(path, suffixes, what=flag, error=CLIError)
+        prove_writable(flag, p.parent)
 
 
 def output_dir(flag: str, path: str | Path) -> Path:
-    """Check an output directory flag (``--out``) before any work starts; nothing is created."""
-    return check_output_dir(path, what=flag, error=CLIError)
+    """Check an output directory flag (``--out``) before any work starts (:func:`prove_writable`;
+    nothing is left behind)."""
+    p = check_output_dir(path, what=flag, error=CLIError)
+    prove_writable(flag, p)
+    return p
+
+
+def add_strict_argument(parser) -> None:
+    """``--strict``: refuse a reference CSV whose poses do not follow its twist columns."""
+    parser.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse a --reference CSV whose poses do not follow its v, omega columns "
+        "(default: a one-line warning)",
+    )
+
+
+def read_reference(path: str, strict: bool = False):
+    """``SampledReference.from_csv(path, strict)``; its
+    :class:`~qpmpc.core.errors.ReferenceDataWarning` is printed as one line ``qpmpc: warning:
+    ...`` on stderr (other warnings pass through)."""
+    from ..core.errors import ReferenceDataWarning
+    from ..model.references import SampledReference
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ReferenceDataWarning)
+        reference = SampledReference.from_csv(path, strict=strict)
+    for w in caught:
+        if issubclass(w.category, ReferenceDataWarning):
+            print(f"qpmpc: warning: {' '.join(str(w.message).split())}", file=sys.stderr)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return reference
 
 
 def check_run_size(duration: float, dt: float, horizon: int = 1, inner_rate: float | None = None):
@@ -211,6 +275,7 @@ class Progress:
 
 __all__ = [
     "CLIError",
+    "add_strict_argument",
     "MAX_HORIZON",
     "MAX_INNER_STEPS",
     "MAX_STAGE_STEPS",
@@ -226,5 +291,7 @@ __all__ = [
     "output_file",
     "pair_arg",
     "pose_arg",
+    "prove_writable",
+    "read_reference",
     "require_matplotlib",
 ]

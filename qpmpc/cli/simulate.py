@@ -9,7 +9,6 @@ from __future__ import annotations
 import sys
 
 from ..core.config import TERMINAL_PRESETS, MPCConfig, SolverSettings
-from ..model.references import SampledReference
 from ..run.animate import add_animate_argument, animate_requested, recording
 from ..run.factory import CONTROLLERS, PLANTS, build_controller, build_plant
 from ..run.report import run_summary, run_to_dict, terminal_warning, write_json
@@ -21,12 +20,14 @@ from .common import (
     MAX_STEPS,
     CLIError,
     Progress,
+    add_strict_argument,
     check_run_size,
     choice,
     float_arg,
     int_arg,
     output_file,
     pose_arg,
+    read_reference,
     require_matplotlib,
 )
 from .dynamic import DEFAULT_INNER_RATE, add_dynamic_arguments, dynamic_options
@@ -42,6 +43,7 @@ def add_parser(subparsers):
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--scenario", help=f"one of: {', '.join(SCENARIOS)}")
     src.add_argument("--reference", metavar="FILE.csv", help="CSV with header t,x,y,theta,v,omega")
+    add_strict_argument(p)
     p.add_argument("--controller", default="mpc", help=f"one of: {', '.join(CONTROLLERS)}")
     p.add_argument("--plant", default="kinematic", help=f"one of: {', '.join(PLANTS)}")
     p.add_argument("--terminal", default=None, help=f"one of: {', '.join(TERMINAL_PRESETS)}")
@@ -123,7 +125,7 @@ def _source(args) -> tuple:
             scen.duration,
             f"scenario {scen.name}",
         )
-    reference = SampledReference.from_csv(args.reference)
+    reference = read_reference(args.reference, args.strict)
     first = reference.at([reference.t_start])[0]
     pose0 = (first[0], first[1], first[2])
     duration = max(reference.t_end - reference.t_start, 1.0)

@@ -46,10 +46,11 @@ def run(args) -> int:
     """Run or resume the campaign; print where the outputs are and a short summary."""
     from ..run.sweep import import_distributed, run_campaign, summary_text
     from ..run.sweep_config import expand_runs, load_config
-    from .common import CLIError
+    from .common import CLIError, output_dir
 
     if args.workers is not None and args.scheduler is not None:
         raise CLIError("--workers and --scheduler exclude each other")
+    output_dir("--out", args.out)
     cfg = load_config(args.config)
     if args.workers != 0:
         import_distributed()  # fail early with the install hint

@@ -19,4 +19,9 @@ class InputError(QpmpcError):
     """A run-time argument (pose, time) is malformed."""
 
 
-__all__ = ["QpmpcError", "ConfigError", "ReferenceDataError", "InputError"]
+class ReferenceDataWarning(UserWarning):
+    """A reference that parses but contradicts itself (poses that do not follow its ``v``,
+    ``omega`` columns); an error (:class:`ReferenceDataError`) when asked to be strict."""
+
+
+__all__ = ["QpmpcError", "ConfigError", "ReferenceDataError", "InputError", "ReferenceDataWarning"]

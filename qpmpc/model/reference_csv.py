@@ -4,6 +4,14 @@ Accepted: UTF-8 with or without a byte-order mark, any column order, extra colum
 blank lines anywhere. Refused with :class:`~qpmpc.core.errors.ReferenceDataError`: unreadable,
 binary or non-UTF-8 files, a missing column, short rows, cells that are not numbers or not finite
 (``inf``/``nan`` in any spelling), and times that do not strictly increase.
+
+Poses that do not follow the ``v``, ``omega`` columns get a
+:class:`~qpmpc.core.errors.ReferenceDataWarning` naming the first bad row (an error with
+``strict``): each interval is driven as the unicycle drives it, the exact arc of a constant
+twist, here the mean of the interval's two rows (the rule
+:meth:`~qpmpc.model.references.SampledReference.from_twists` writes files with, so its CSVs agree
+to rounding), from the row's pose; the end must lie within :data:`POSE_ATOL` + :data:`POSE_RTOL`
+times the interval's motion of the next row's pose, in position [m] and heading [rad].
 """
 
 from __future__ import annotations
@@ -11,15 +19,27 @@ from __future__ import annotations
 import csv
 import io
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from ..core.errors import ReferenceDataError
+from ..core.errors import ReferenceDataError, ReferenceDataWarning
+from .models import arc_displacement, wrap_angle
 
 CSV_COLUMNS = ("t", "x", "y", "theta", "v", "omega")
 #: Largest reference file read [bytes].
 MAX_CSV_BYTES = 256 * 1024 * 1024
+#: Pose-twist agreement per interval: absolute part [m, rad], covering poses and twists written
+#: with 3 decimals (rounding moves an interval's end by up to ~1.5 mm / 1 mrad).
+POSE_ATOL = 2e-3
+#: Relative part, of the interval's motion (the larger of the driven and the written step, in
+#: position and in heading): the mean-twist arc is second-order accurate, so a smooth reference
+#: sampled finely agrees far better (a figure-eight of period 30 s, 0.4 m/s, sampled every
+#: 1 s: 4 % of the step in position, 6 % in heading; every 0.1 s: 0.04 %, 0.07 %), while a
+#: contradiction is of the order of the step itself (omega negated: 200 %; v = 0: 100 %; omega
+#: in deg/s, v in cm/s, t in ms: 50-1000x).
+POSE_RTOL = 0.1
 
 
 def _read_text(path: Path) -> str:
@@ -82,8 +102,47 @@ def _check_times(path: Path, t: np.ndarray, lines: np.ndarray) -> None:
         )
 
 
-def parse_reference_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """Read a reference CSV.
+def twist_pose_mismatch(data: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per interval of ``data (K, 6)`` (columns of :data:`CSV_COLUMNS`): ``(bad (K-1,) bool,
+    position gap [m], heading gap [rad])`` between the next row's pose and the end of the exact
+    arc of the interval's mean twist from the row's pose (module docstring)."""
+    t, x, y, th, v, w = data.T
+    h = np.diff(t)
+    d = arc_displacement(0.5 * (v[:-1] + v[1:]) * h, 0.5 * (w[:-1] + w[1:]) * h, 1.0)
+    c, s = np.cos(th[:-1]), np.sin(th[:-1])
+    dx, dy = np.diff(x), np.diff(y)
+    gap_p = np.hypot(x[:-1] + c * d[:, 0] - s * d[:, 1] - x[1:],
+                     y[:-1] + s * d[:, 0] + c * d[:, 1] - y[1:])  # fmt: skip
+    turn = wrap_angle(np.diff(th))
+    gap_th = np.abs(wrap_angle(d[:, 2] - turn))
+    step = np.maximum(np.hypot(d[:, 0], d[:, 1]), np.hypot(dx, dy))
+    spin = np.maximum(np.abs(d[:, 2]), np.abs(turn))
+    bad = (gap_p > POSE_ATOL + POSE_RTOL * step) | (gap_th > POSE_ATOL + POSE_RTOL * spin)
+    return bad, gap_p, gap_th
+
+
+def _check_twists(path: Path, data: np.ndarray, lines: np.ndarray, strict: bool) -> None:
+    bad, gap_p, gap_th = twist_pose_mismatch(data)
+    if not bad.any():
+        return
+    i = int(np.flatnonzero(bad)[0])
+    more = int(bad.sum()) - 1
+    msg = (
+        f"{path}: row {lines[i + 1]}: the pose does not follow the v, omega columns: the arc of "
+        f"the mean twist from row {lines[i]} ends {gap_p[i]:.3g} m and {gap_th[i]:.3g} rad away "
+        f"(tolerance {POSE_ATOL:g} + {POSE_RTOL:g} x the step; check the units: t [s], v "
+        f"[m/s], omega [rad/s])" + (f"; {more} more rows disagree" if more else "")
+    )
+    if strict:
+        raise ReferenceDataError(msg)
+    warnings.warn(msg, ReferenceDataWarning, stacklevel=3)
+
+
+def parse_reference_csv(
+    path: str | Path, strict: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Read a reference CSV; poses that do not follow the ``v``, ``omega`` columns warn
+    (:class:`~qpmpc.core.errors.ReferenceDataWarning`), or raise with ``strict``.
 
     Returns
     -------
@@ -118,7 +177,11 @@ def parse_reference_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         for j, col in enumerate(idx):
             data[r, j] = _cell(path, line, CSV_COLUMNS[j], row[col])
     _check_times(path, data[:, 0], lines)
+    _check_twists(path, data, lines, strict)
     return data, lines
 
 
-__all__ = ["CSV_COLUMNS", "MAX_CSV_BYTES", "parse_reference_csv"]
+__all__ = [
+    "CSV_COLUMNS", "MAX_CSV_BYTES", "POSE_ATOL", "POSE_RTOL", "parse_reference_csv",
+    "twist_pose_mismatch",
+]  # fmt: skip

@@ -315,13 +315,14 @@ class SampledReference(Reference):
         )
 
     @classmethod
-    def from_csv(cls, path: str | Path) -> SampledReference:
+    def from_csv(cls, path: str | Path, strict: bool = False) -> SampledReference:
         """Read a CSV with header ``t,x,y,theta,v,omega`` (extra columns ignored; UTF-8 with or
         without a byte-order mark; blank lines skipped; ``t`` strictly increasing). Errors name
-        the file line (see :mod:`qpmpc.model.reference_csv`)."""
+        the file line (see :mod:`qpmpc.model.reference_csv`); poses that do not follow the
+        ``v``, ``omega`` columns warn (``ReferenceDataWarning``), or raise with ``strict``."""
         from .reference_csv import parse_reference_csv
 
-        data, lines = parse_reference_csv(path)
+        data, lines = parse_reference_csv(path, strict=strict)
         ref = cls(*data.T, name=str(path), row_offset=2)
         ref._csv_lines = lines
         return ref
