@@ -190,3 +190,56 @@ def test_simulate_warns_in_one_line_and_strict_refuses_before_any_work(tmp_path,
     err = cap.err.strip()
     assert err.startswith("qpmpc: error:") and "\n" not in err and "row 22:" in err
     assert cap.out == "" and not out.exists()
+
+
+# ------------------------------------------------------------------ every message in full
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ("", "{p}: empty file; expected header t,x,y,theta,v,omega"),
+        ("t,x,y,v\n0,0,0,0\n", "{p}: missing column(s) theta, omega; header must contain "
+         "t,x,y,theta,v,omega (got t,x,y,v)"),
+        (f"{HEADER}\n", "{p}: no data rows after the header"),
+        (f"{HEADER}\n0,0,0\n", "{p}: row 2: 3 fields, expected 6"),
+        (f"{HEADER}\n0,0,0,0,0.1,0\n\n1,0,zz,0,0.1,0\n", "{p}: row 4: y='zz' is not a number"),
+        (f"{HEADER}\n0,0,0,0,0.1,0\n1,0,0,0,nan,0\n", "{p}: row 3: v='nan' is not finite"),
+        (f"{HEADER}\n0,0,0,0,0,0\n1,0,0,0,0,0\n\n1,0,0,0,0,0\n",
+         "{p}: row 5: t repeats (1.0 -> 1.0, row 3); t must be increasing"),
+        (f"{HEADER}\n0,0,0,0,0,0\n2,0,0,0,0,0\n1.5,0,0,0,0,0\n",
+         "{p}: row 4: t decreases (2.0 -> 1.5, row 3); t must be increasing"),
+        (b"t,x\n0,1\n\xff\n", "{p}: not a text CSV file (not UTF-8: byte 8 on line 3)"),
+        (b"t,x\n\x00", "{p}: not a text CSV file (binary data, NUL bytes)"),
+        (f"{HEADER}\n" + "1" * 140_000 + ",0,0,0,0,0\n",
+         "{p}: row 2: malformed CSV: field larger than field limit (131072)"),
+    ],
+)  # fmt: skip
+def test_every_refusal_names_the_file_and_line_in_full(tmp_path, data, message):
+    path = _write(tmp_path, data)
+    with pytest.raises(ReferenceDataError) as exc:
+        SampledReference.from_csv(path)
+    assert str(exc.value) == message.format(p=path)
+
+
+def test_an_unreadable_path_says_why_in_words(tmp_path):
+    with pytest.raises(ReferenceDataError) as exc:
+        SampledReference.from_csv(tmp_path)
+    assert str(exc.value) == f"{tmp_path}: cannot read reference CSV: Is a directory"
+
+
+def test_files_beyond_the_first_read_and_the_size_limit(tmp_path, monkeypatch):
+    """The file is read in a bounded first chunk (64 KiB) and then up to the limit: a file
+    longer than the chunk is read whole, to its last byte; one byte over the limit is refused."""
+    import qpmpc.model.reference_csv as rc
+
+    rows = [f"{k},{0.1 * k:.1f},0,0,0.1,0" for k in range(5000)]  # ~130 KB
+    text = HEADER + "\n" + "\n".join(rows)  # no final newline: the last byte is a digit
+    assert len(text) > 1 << 16
+    path = _write(tmp_path, text)
+    ref = SampledReference.from_csv(path)
+    assert ref.t_end == 4999.0 and ref.at([4999.0])[0, 0] == pytest.approx(499.9)
+    monkeypatch.setattr(rc, "MAX_CSV_BYTES", len(text))
+    assert SampledReference.from_csv(path).t_end == 4999.0  # exactly at the limit
+    monkeypatch.setattr(rc, "MAX_CSV_BYTES", len(text) - 1)
+    with pytest.raises(ReferenceDataError) as exc:
+        SampledReference.from_csv(path)
+    assert str(exc.value) == f"{path}: a reference CSV may hold at most {len(text) - 1} bytes"

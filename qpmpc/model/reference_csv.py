@@ -97,7 +97,8 @@ def _check_times(path: Path, t: np.ndarray, lines: np.ndarray) -> None:
         i = bad[0] + 1
         how = "repeats" if t[i] == t[i - 1] else "decreases"
         raise ReferenceDataError(
-            f"{path}: row {lines[i]}: t {how} ({t[i - 1]!r} -> {t[i]!r}, row {lines[i - 1]}); "
+            f"{path}: row {lines[i]}: t {how} ({float(t[i - 1])!r} -> {float(t[i])!r}, row "
+            f"{lines[i - 1]}); "
             f"t must be increasing"
         )
 

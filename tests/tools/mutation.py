@@ -104,7 +104,7 @@ CORE_MODULES: dict[str, list[str]] = {
         "test_terminal_cache.py",
     ],
     "run.loop": ["test_loop.py", "test_faults.py"],
-    "run.loop_clocks": ["test_loop.py"],
+    "run.loop_clocks": ["test_loop_clocks.py", "test_loop.py"],
     "model.reference_csv": [
         "test_bad_input_csv.py",
         "test_references.py",
