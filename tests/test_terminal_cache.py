@@ -15,7 +15,7 @@ import pytest
 from qpmpc import ConstantTwist, MPCConfig, TrackingMPC
 from qpmpc.cli.main import main
 from qpmpc.terminal.cache import CertifiedSetCache
-from qpmpc.terminal.cell import CertifiedSet, SetParams
+from qpmpc.terminal.cell import CertifiedSet, SetParams, TwistCell
 from qpmpc.terminal.providers import CertifiedTerminalProvider
 from qpmpc.terminal.store import TerminalSetStore, default_cache_root
 
@@ -64,6 +64,14 @@ def _file(root: Path, twist) -> Path:
     c = _cache(store)
     key = c._key(*twist, 0)
     return store.path(c._config, key)
+
+
+def _status(root: Path, twist) -> tuple[str, object]:
+    """What the store says of the file of ``twist``'s level-0 cell (``store.load``)."""
+    store = TerminalSetStore(root)
+    c = _cache(store)
+    key = c._key(*twist, 0)
+    return store.load(c._config, key, c.cell(key), FAST.max_rows)
 
 
 def test_warm_start_loads_identical_sets_without_building(cold):
@@ -298,3 +306,130 @@ def test_the_shared_cache_is_shared_only_by_identical_configurations(monkeypatch
     assert tc.shared_cache(**base, store=b) is not with_a
     assert tc.shared_cache(**base, store=TerminalSetStore(tmp_path / "a", "0.0-old")) is not with_a
     assert len(caches) == 1 + len(list(_variants()))
+
+
+# ---------------------------------------------------------------------------------- the file
+def test_file_layout_and_keys_are_the_documented_ones(tmp_path):
+    """``root/terminal-sets/<sha256(config)[:24]>/L<l>_I<i>_J<j>.npz``; the stored key is the
+    canonical JSON of the configuration, the cell, the package and the format versions."""
+    import hashlib
+    import json
+
+    from qpmpc.core.version import __version__
+    from qpmpc.terminal.store import FORMAT_VERSION
+
+    store = TerminalSetStore(tmp_path)
+    assert store.version == __version__ and repr(store) == f"TerminalSetStore({str(tmp_path)!r})"
+    config = TerminalSetStore.config_key(DT, Q, P, VMAX, WMAX, FAST)
+    doc = json.loads(config)
+    assert doc["dt"] == "0.1" and doc["v_max"] == "0.5" and doc["w_max"] == "1.0"
+    assert doc["Q"] == [repr(float(x)) for x in Q.ravel()] and len(doc["P"]) == 4
+    assert doc["params"] == {k: repr(v) for k, v in dataclasses.asdict(FAST).items()}
+    assert config == json.dumps(doc, sort_keys=True, separators=(",", ":"))
+    digest = hashlib.sha256(config.encode()).hexdigest()[:24]
+    assert store.path(config, (2, -3, 4)) == tmp_path / "terminal-sets" / digest / "L2_I-3_J4.npz"
+    key = json.loads(store.file_key(config, (2, -3, 4)))
+    assert key == {"config": config, "cell": [2, -3, 4], "version": __version__,
+                   "format": FORMAT_VERSION}  # fmt: skip
+    assert TerminalSetStore(tmp_path, version="9.9").file_key(config, (0, 0, 0)) != store.file_key(
+        config, (0, 0, 0)
+    )
+
+
+def test_subdivided_and_uncertified_entries_round_trip(tmp_path):
+    from qpmpc.terminal.store import SUBDIVIDED
+
+    store = TerminalSetStore(tmp_path)
+    config = TerminalSetStore.config_key(DT, Q, P, VMAX, WMAX, FAST)
+    cell = TwistCell(0.3, 0.33, 0.2, 0.26)
+    assert store.load(config, (0, 1, 1), cell, 64) == ("missing", None)
+    assert store.save(config, (0, 1, 1), SUBDIVIDED) and store.save(config, (4, 1, 1), None)
+    assert store.load(config, (0, 1, 1), cell, 64) == ("hit", SUBDIVIDED)
+    assert store.load(config, (4, 1, 1), cell, 64) == ("hit", None)
+    path = store.path(config, (0, 1, 1))
+    with np.load(path) as z:
+        assert str(z["kind"]) == "subdivided" and set(z.files) == {"key", "kind"}
+    np.savez(path, key=np.load(path)["key"], kind=np.array("pyramid"))
+    assert store.load(config, (0, 1, 1), cell, 64) == ("rejected:invalid", None)
+    assert list(path.parent.glob("*.tmp")) == []
+
+
+def test_a_failed_write_leaves_no_temporary_file(tmp_path):
+    store = TerminalSetStore(tmp_path)
+    config = TerminalSetStore.config_key(DT, Q, P, VMAX, WMAX, FAST)
+    target = store.path(config, (0, 0, 0))
+    target.mkdir(parents=True)  # os.replace onto a directory fails
+    assert store.save(config, (0, 0, 0), None) is False
+    assert [p.name for p in target.parent.iterdir()] == [target.name]
+
+
+def test_keys_that_cannot_be_read_or_come_from_another_format(cold, tmp_path, monkeypatch):
+    import qpmpc.terminal.store as ts
+
+    root, _ = cold
+    root = _copy(root, tmp_path)
+    f = _file(root, TWISTS[0])
+    with np.load(f) as z:
+        good = {k: z[k] for k in z.files}
+    np.savez(f, **dict(good, key=np.array("{not json")))
+    cache = _cache(TerminalSetStore(root))
+    cache.lookup(*TWISTS[0])
+    assert cache.stats.disk_rejected == {"corrupt": 1}
+    monkeypatch.setattr(ts, "FORMAT_VERSION", ts.FORMAT_VERSION + 1)  # files of the old format
+    cache = _cache(TerminalSetStore(root))
+    cache.lookup(*TWISTS[1])
+    assert cache.stats.disk_rejected == {"version": 1}
+
+
+@pytest.mark.parametrize(
+    "damage",
+    ["h not positive", "rows not unit", "vertex outside", "too many rows", "too few rows",
+     "vertices 2-D of 2", "too few vertices", "scalars", "missing field", "text field", "box"],
+)  # fmt: skip
+def test_every_validation_of_a_stored_set_rejects_its_damage(cold, tmp_path, damage):
+    root, sets = cold
+    root = _copy(root, tmp_path)
+    f = _file(root, TWISTS[0])
+    with np.load(f) as z:
+        good = {k: z[k] for k in z.files}
+    bad = dict(good)
+    H, h, V = good["H"], good["h"], good["vertices"]
+    if damage == "h not positive":
+        bad["h"] = np.where(np.arange(len(h)) == 0, 0.0, h)
+    elif damage == "rows not unit":
+        bad["H"], bad["h"] = H * (1 + 1e-6), h * (1 + 1e-6)  # same set, rows not normalized
+    elif damage == "vertex outside":
+        bad["vertices"] = np.vstack([V, 1.01 * V[:1] / np.max(H @ V[0] / h)])
+    elif damage == "too many rows":
+        reps = FAST.max_rows // len(h) + 1
+        bad["H"], bad["h"] = np.vstack([H] * reps), np.concatenate([h] * reps)
+    elif damage == "too few rows":
+        bad["H"], bad["h"] = H[:3], h[:3]
+    elif damage == "vertices 2-D of 2":
+        bad["vertices"] = V[:, :2]
+    elif damage == "too few vertices":
+        bad["vertices"] = V[:3]
+    elif damage == "scalars":
+        bad["scalars"] = good["scalars"][:-1]
+    elif damage == "missing field":
+        del bad["P_f"]
+    elif damage == "text field":
+        bad["K"] = np.array(["a", "b"])
+    elif damage == "box":
+        bad["box"] = good["box"][:2]
+    np.savez(f, **bad)
+    assert _status(root, TWISTS[0]) == ("rejected:invalid", None)  # (read alone: no rebuild)
+    np.savez(f, **good)
+    status, cs = _status(root, TWISTS[0])
+    assert status == "hit"
+    _same(cs, sets[TWISTS[0]])
+
+
+def test_every_spelling_of_off(monkeypatch, tmp_path):
+    monkeypatch.setenv("QPMPC_CACHE_DIR", str(tmp_path))
+    for off in ("off", "0", "false", "no", "none", "disabled", " Off ", "FALSE"):
+        monkeypatch.setenv("QPMPC_TERMINAL_CACHE", off)
+        assert TerminalSetStore.from_env() is None, off
+    for on in ("on", "1", "yes", ""):
+        monkeypatch.setenv("QPMPC_TERMINAL_CACHE", on)
+        assert TerminalSetStore.from_env().root == tmp_path, on
