@@ -433,3 +433,109 @@ def test_every_spelling_of_off(monkeypatch, tmp_path):
     for on in ("on", "1", "yes", ""):
         monkeypatch.setenv("QPMPC_TERMINAL_CACHE", on)
         assert TerminalSetStore.from_env().root == tmp_path, on
+
+
+# ---------------------------------------------------------------------------------- the cache
+def test_cells_tile_the_twist_plane_level_by_level():
+    """The cell of a twist contains it; each level halves its parent in ``ln v`` and in ``w``;
+    level-0 cells are ``[e^(i D), e^((i+1) D)] x [j dw, (j+1) dw]``, ``dw = w_step_rel v_lo``."""
+    c = _cache(None)
+    D, rel = FAST.v_log_step, FAST.w_step_rel
+    rng = np.random.default_rng(5)
+    for v, w in zip(rng.uniform(0.01, 0.49, 60), rng.uniform(-0.99, 0.99, 60), strict=True):
+        parent = None
+        for level in range(FAST.max_level + 1):
+            key = c._key(v, w, level)
+            cell = c.cell(key)
+            assert cell.contains(v, w), (v, w, level)
+            assert np.log(cell.v_hi / cell.v_lo) == pytest.approx(D / 2**level, rel=1e-9)
+            if level == 0:
+                i, j = key[1], key[2]
+                assert (cell.v_lo, cell.v_hi) == pytest.approx((np.exp(i * D), np.exp((i + 1) * D)))
+                dw = rel * np.exp(i * D)
+                assert (cell.w_lo, cell.w_hi) == pytest.approx((j * dw, (j + 1) * dw))
+            else:
+                assert cell.w_hi - cell.w_lo == pytest.approx(0.5 * (parent.w_hi - parent.w_lo))
+                assert parent.v_lo - 1e-12 <= cell.v_lo and cell.v_hi <= parent.v_hi + 1e-12
+                assert parent.w_lo - 1e-12 <= cell.w_lo and cell.w_hi <= parent.w_hi + 1e-12
+            parent = cell
+
+
+def test_no_set_outside_the_speeds_and_turns_the_cache_covers():
+    c = _cache(None)
+    for v, w in ((0.5 * FAST.v_min, 0.0), (VMAX, 0.0), (0.6, 0.0), (0.3, WMAX), (0.3, -WMAX),
+                 (0.3, 1.5)):  # fmt: skip
+        assert c.lookup(v, w) is None, (v, w)
+    assert c.stats.lookups == 6 and c.stats.builds == 0 and c.cells() == {}
+
+
+class _Failing:
+    """``build_certified_set`` that fails (returns None) below level ``certify_from`` (by the
+    cell's width) and builds for real otherwise; records every call's ``box0``."""
+
+    def __init__(self, real, certify_from: int) -> None:
+        self.real, self.certify_from, self.calls = real, certify_from, []
+
+    def __call__(self, cell, *args, box0=None):
+        level = round(np.log2(FAST.v_log_step / np.log(cell.v_hi / cell.v_lo)))
+        self.calls.append((level, None if box0 is None else np.array(box0)))
+        if level < self.certify_from:
+            return None
+        return self.real(cell, *args, box0=box0)
+
+
+def test_a_cell_that_fails_is_split_and_the_halves_are_stored(monkeypatch, tmp_path):
+    import qpmpc.terminal.cache as tc
+    from qpmpc.terminal.store import SUBDIVIDED
+
+    fake = _Failing(tc.build_certified_set, certify_from=2)
+    monkeypatch.setattr(tc, "build_certified_set", fake)
+    store = TerminalSetStore(tmp_path)
+    c = _cache(store)
+    cs = c.lookup(*TWISTS[0])
+    assert isinstance(cs, CertifiedSet) and cs.cell.contains(*TWISTS[0])
+    assert [lv for lv, _ in fake.calls] == [0, 1, 2]
+    assert c.stats.builds == 3 and c.stats.levels == {0: 1, 1: 1, 2: 1}
+    assert c.stats.uncertified == 0 and c.stats.disk_saved == 3
+    assert c.cells() == {c._key(*TWISTS[0], 2): cs} and c.certified_sets() == [cs]
+    assert c.lookup(*TWISTS[0]) is cs and c.stats.builds == 3  # memory
+    k0 = c._key(*TWISTS[0], 0)
+    assert store.load(c._config, k0, c.cell(k0), FAST.max_rows) == ("hit", SUBDIVIDED)
+    again = _cache(TerminalSetStore(tmp_path))  # another process: all three from disk
+    _same(again.lookup(*TWISTS[0]), cs)
+    assert again.stats.builds == 0 and again.stats.disk_loaded == 3
+    assert again.stats.levels == {0: 1, 1: 1, 2: 1}
+
+
+def test_a_cell_that_fails_at_every_level_is_uncertified(monkeypatch):
+    import qpmpc.terminal.cache as tc
+
+    fake = _Failing(tc.build_certified_set, certify_from=FAST.max_level + 1)
+    monkeypatch.setattr(tc, "build_certified_set", fake)
+    c = _cache(None)
+    assert c.lookup(*TWISTS[0]) is None
+    assert [lv for lv, _ in fake.calls] == list(range(FAST.max_level + 1))
+    assert c.stats.uncertified == 1 and c.stats.builds == FAST.max_level + 1
+    assert c.lookup(*TWISTS[0]) is None and c.stats.builds == FAST.max_level + 1  # remembered
+    assert c.certified_sets() == []
+
+
+def test_a_cell_starts_from_the_nearest_certified_neighbour_box(monkeypatch):
+    import qpmpc.terminal.cache as tc
+
+    fake = _Failing(tc.build_certified_set, certify_from=0)
+    monkeypatch.setattr(tc, "build_certified_set", fake)
+    c = _cache(None)
+    (l0, i0, j0) = c._key(0.3, 0.3, 0)
+    first = c.lookup(*c.cell((0, i0, j0)).center)
+    far = c.lookup(*c.cell((0, i0 + 2, j0 + 2)).center)  # two cells away on both axes
+    assert fake.calls[0][1] is None
+    np.testing.assert_array_equal(fake.calls[1][1], first.box)  # within the 5 x 5 neighbourhood
+    near = c.lookup(*c.cell((0, i0 + 3, j0 + 2)).center)  # next to `far` only
+    np.testing.assert_array_equal(fake.calls[2][1], far.box)
+    c.lookup(*c.cell((0, i0 + 1, j0 + 1)).center)  # first and far at the same distance: first
+    np.testing.assert_array_equal(fake.calls[3][1], first.box)
+    c.lookup(*c.cell((0, i0 - 6, j0)).center)  # nothing within two cells
+    assert fake.calls[4][1] is None
+    assert near is not None and c.stats.builds == 5
+    assert c.stats.build_time_s >= c.stats.max_build_time_s > 0
