@@ -305,3 +305,126 @@ def test_wall_clock_short_run():
     assert res.clock == "wall" and "jitter" in res.timing_us
     assert loop.iteration_budget.per_iter_us > 0  # calibrated
     assert np.all(res.max_iter >= 1)
+
+
+class TimedController(ScriptedController):
+    """Scripted timings: ``total``/``solve`` [us] and iterations per call; counts resets and
+    caps; ``status`` / ``fallback`` per call index for the outcome classes."""
+
+    iteration_cap = True
+
+    def __init__(self, cfg, ref, timings, script=None):
+        super().__init__(cfg, ref)
+        self.timings, self.script = list(timings), script or {}
+        self.calls, self.resets, self.caps = 0, 0, []
+
+    def reset(self):
+        super().reset()
+        self.resets += 1
+
+    def set_max_iter(self, n):
+        self.caps.append(n)
+
+    def step(self, pose, t):
+        i, self.calls = self.calls, self.calls + 1
+        total, solve, iters = self.timings[min(i, len(self.timings) - 1)]
+        kw = self.script.get(i, {})
+        return StepResult(u=np.array([0.2, 0.1]), status="solved", iterations=iters,
+                          timings_us={"total": total, "solve": solve}, **kw)  # fmt: skip
+
+
+def test_calibrate_keeps_the_largest_figures_after_a_discarded_warm_up():
+    cfg = MPCConfig(**SCEN.config)
+    timings = [(9e6, 9e6, 1), (300.0, 100.0, 10), (500.0, 150.0, 30), (250.0, 200.0, 8),
+               (260.0, 0.0, 0), (280.0, 90.0, 9), (300.0, 120.0, 40)]  # fmt: skip
+    ctrl = TimedController(cfg, SCEN.reference(), timings)
+    loop = FixedRateLoop(ctrl, clock=WallClock(), budget=0.01)
+    over, per = loop.calibrate(SCEN.pose0, repeats=5)
+    assert ctrl.calls == 6 and ctrl.resets == 7  # warm-up + 5, reset before each and after
+    assert ctrl.caps == [cfg.solver.max_iter]  # calibrated at the configured cap
+    # overhead = total - solve (+ the safe command, measured: tiny), largest of the 5
+    assert 350.0 <= over < 350.0 + 1e3
+    assert per == pytest.approx(25.0)  # 200 / 8: the largest per-iteration figure
+    assert (loop.iteration_budget.overhead_us, loop.iteration_budget.per_iter_us) == (over, per)
+    zero = TimedController(cfg, SCEN.reference(), [(100.0, 0.0, 0)])
+    loop = FixedRateLoop(zero, clock=WallClock(), budget=0.01)
+    before = loop.iteration_budget.per_iter_us
+    assert loop.calibrate(SCEN.pose0, repeats=2)[1] == before  # no iteration: keeps its figure
+
+
+class LateClock(SimulatedClock):
+    """A simulated clock whose ticks start ``late_us`` late on chosen ticks."""
+
+    def __init__(self, late: dict, **kw):
+        super().__init__(**kw)
+        self.late = late
+
+    def wait(self, k):
+        return self.late.get(k, 0.0)
+
+
+def test_a_tick_that_starts_late_misses_its_deadline_but_keeps_its_fresh_command():
+    cfg = MPCConfig(**SCEN.config)
+    ctrl = TimedController(cfg, SCEN.reference(), [(50.0, 20.0, 5)])
+    clock = LateClock({2: 9900.0, 4: 100.0}, overhead_us=150.0, per_iter_us=5.0)
+    res = FixedRateLoop(ctrl, clock=clock, budget=0.01).run(SCEN.pose0, steps=6)
+    # tick 2: 9.9 ms late + 175 us of compute > 10 ms budget; tick 4: 100 us late, in budget
+    assert res.outcome_names() == ["ok"] * 6 and res.events["late_start"] == 1
+    assert res.metrics["deadline_misses"] == 1
+    np.testing.assert_allclose(res.command[2], [0.2, 0.1])  # fresh, not the safe one
+    np.testing.assert_array_equal(res.jitter_us, [0, 0, 9900, 0, 100, 0])
+    np.testing.assert_array_equal(res.compute_us, np.full(6, 175.0))
+    assert res.budget_us == 1e4 and res.period == cfg.dt and res.clock == "simulated"
+
+
+def test_classification_of_capped_and_failed_solves():
+    """MAX_ITER under a cap below the configured one is an iteration limit; the same status at
+    the configured cap, or any other failing status, is a solver failure; another gate reason is
+    unusable. The controller's fallback source is the tick's source."""
+    cfg = MPCConfig(**SCEN.config)
+    S, R = SolverStatus, FallbackReason
+    fb = {"fallback": True, "fallback_source": FallbackSource.SHIFTED}
+    script = {
+        0: {**fb, "solver_status": S.MAX_ITER, "fallback_reason": R.SOLVER_STATUS},
+        1: {**fb, "solver_status": S.FAILED, "fallback_reason": R.SOLVER_ERROR},
+        2: {**fb, "solver_status": S.SOLVED, "fallback_reason": R.INPUT_BOX},
+        3: {"fallback": True, "fallback_reason": R.NON_FINITE},  # no source given
+    }
+    capped = TimedController(cfg, SCEN.reference(), [(50.0, 20.0, 5)], script)
+    clock = SimulatedClock(overhead_us=100.0, per_iter_us=10.0)
+    res = FixedRateLoop(capped, clock=clock, budget=300e-6, margin=1.0).run(SCEN.pose0, steps=4)
+    assert res.outcome_names() == ["iteration_limit", "solver_failure", "unusable", "unusable"]
+    assert res.source == ["shifted", "shifted", "shifted", "feedforward"]
+    assert np.all(res.max_iter == 20) and capped.caps == [20]  # set once, not per tick
+    assert res.metrics["solver_failures"] == 4
+    full = TimedController(cfg, SCEN.reference(), [(50.0, 20.0, 5)], script)
+    big = FixedRateLoop(full, clock=clock, budget=1.0).run(SCEN.pose0, steps=1)
+    assert big.outcome_names() == ["solver_failure"]  # MAX_ITER at the configured cap
+
+
+def test_defaults_and_bad_settings_of_the_loop():
+    loop = FixedRateLoop(_mpc())
+    assert loop.period == loop.controller.config.dt and loop.budget == 0.5 * loop.period
+    assert isinstance(loop.clock, SimulatedClock) and not loop.adapt
+    assert loop.iteration_budget.margin == 0.8
+    assert FixedRateLoop(_mpc(), clock="wall").adapt
+    assert not FixedRateLoop(_mpc(), clock="wall", adapt=False).adapt
+    for kw, match in (({"measurement": 3}, "measurement must be a callable"),
+                      ({"margin": 0.0}, "margin"), ({"budget": -1.0}, "budget"),
+                      ({"clock": object()}, "clock must be")):  # fmt: skip
+        with pytest.raises(ConfigError, match=match):
+            FixedRateLoop(_mpc(), **kw)
+    with pytest.raises(ConfigError, match="duration"):
+        FixedRateLoop(_mpc()).run(SCEN.pose0, duration=0.0)
+    assert FixedRateLoop(_mpc()).run(SCEN.pose0, duration=0.04).outcome.shape == (1,)
+
+
+def test_adaptation_follows_the_modelled_timings():
+    """With ``adapt`` on a simulated clock the budget folds in each step's measured timings (the
+    controller's own), so the cap moves from the clock's figures toward them."""
+    cfg = MPCConfig(**SCEN.config)
+    ctrl = TimedController(cfg, SCEN.reference(), [(1000.0, 900.0, 30)])
+    loop = FixedRateLoop(ctrl, clock=SimulatedClock(100.0, 5.0), budget=0.01, adapt=True)
+    before = loop.iteration_budget.per_iter_us
+    loop.run(SCEN.pose0, steps=5)
+    assert loop.iteration_budget.per_iter_us > before
