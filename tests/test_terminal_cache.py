@@ -539,3 +539,20 @@ def test_a_cell_starts_from_the_nearest_certified_neighbour_box(monkeypatch):
     assert fake.calls[4][1] is None
     assert near is not None and c.stats.builds == 5
     assert c.stats.build_time_s >= c.stats.max_build_time_s > 0
+
+
+def test_missing_fields_and_pickled_arrays_are_never_trusted(cold, tmp_path):
+    """A file without its key is corrupt, one without its kind invalid, and an object array (a
+    pickle) is never unpickled: the file is corrupt even when its values are right."""
+    root, _ = cold
+    root = _copy(root, tmp_path)
+    f = _file(root, TWISTS[0])
+    with np.load(f) as z:
+        good = {k: z[k] for k in z.files}
+    for damage, reason in (("key", "corrupt"), ("kind", "invalid")):
+        np.savez(f, **{k: v for k, v in good.items() if k != damage})
+        assert _status(root, TWISTS[0]) == (f"rejected:{reason}", None), damage
+    obj = np.empty(len(good["vertices"]), dtype=object)
+    obj[:] = list(good["vertices"])
+    np.savez(f, **dict(good, vertices=obj))
+    assert _status(root, TWISTS[0]) == ("rejected:corrupt", None)
