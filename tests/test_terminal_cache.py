@@ -556,3 +556,66 @@ def test_missing_fields_and_pickled_arrays_are_never_trusted(cold, tmp_path):
     obj[:] = list(good["vertices"])
     np.savez(f, **dict(good, vertices=obj))
     assert _status(root, TWISTS[0]) == ("rejected:corrupt", None)
+
+
+def test_the_stored_key_is_canonical_json(tmp_path):
+    """Files are shared by processes and builds: the key inside is the canonical JSON (sorted
+    keys, no spaces), byte for byte."""
+    import json
+
+    store = TerminalSetStore(tmp_path)
+    config = TerminalSetStore.config_key(DT, Q, P, VMAX, WMAX, FAST)
+    key = store.file_key(config, (1, 2, 3))
+    assert key == json.dumps(json.loads(key), sort_keys=True, separators=(",", ":"))
+    assert ", " not in key and ": " not in key
+
+
+def test_writes_are_moved_into_place_from_the_same_directory(tmp_path, monkeypatch):
+    import qpmpc.terminal.store as ts
+
+    moves = []
+    real = ts.os.replace
+    monkeypatch.setattr(ts.os, "replace", lambda a, b: (moves.append((a, b)), real(a, b)))
+    store = TerminalSetStore(tmp_path)
+    config = TerminalSetStore.config_key(DT, Q, P, VMAX, WMAX, FAST)
+    assert store.save(config, (0, 1, 2), None)
+    ((src, dst),) = moves
+    assert Path(dst) == store.path(config, (0, 1, 2)) and Path(src).parent == Path(dst).parent
+
+
+def _tetrahedron(scale: float):
+    """Unit rows, offsets and the four vertices of a regular tetrahedron around the origin."""
+    H = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], float) / np.sqrt(3)
+    h = np.full(4, scale)
+    V = np.array([np.linalg.solve(np.delete(H, i, 0), np.delete(h, i)) for i in range(4)])
+    return H, h, V
+
+
+def test_the_edges_of_a_valid_stored_set(cold, tmp_path):
+    """Four rows and four vertices (a simplex) are a valid set; ``max_rows`` rows are allowed,
+    one more is not; a zero offset is refused even when every vertex satisfies it."""
+    root, _ = cold
+    root = _copy(root, tmp_path)
+    f = _file(root, TWISTS[0])
+    with np.load(f) as z:
+        good = {k: z[k] for k in z.files}
+    H, h, V = _tetrahedron(0.01)
+    np.savez(f, **dict(good, H=H, h=h, vertices=V))
+    status, cs = _status(root, TWISTS[0])
+    assert status == "hit" and len(cs.h) == 4 and len(cs.vertices) == 4
+    np.savez(f, **good)
+    store, c = TerminalSetStore(root), _cache(None)
+    key = c._key(*TWISTS[0], 0)
+    m = len(good["h"])
+    assert store.load(c._config, key, c.cell(key), m)[0] == "hit"
+    assert store.load(c._config, key, c.cell(key), m - 1)[0] == "rejected:invalid"
+    h0 = h.copy()
+    h0[0] = 0.0
+    np.savez(f, **dict(good, H=H, h=h0, vertices=np.zeros((4, 3))))
+    assert _status(root, TWISTS[0])[0] == "rejected:invalid"
+    H2 = good["H"][:, :2].copy()  # unit rows of two columns
+    H2[np.linalg.norm(H2, axis=1) == 0] = (1.0, 0.0)
+    H2 /= np.linalg.norm(H2, axis=1)[:, None]
+    for bad in (dict(good, H=H2), dict(good, K=np.full((2, 3), "x"))):
+        np.savez(f, **bad)
+        assert _status(root, TWISTS[0])[0] == "rejected:invalid"

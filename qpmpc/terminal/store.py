@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 import tempfile
 from dataclasses import asdict
@@ -56,10 +55,11 @@ def _package_version() -> str:
 
 class RejectedFile(Exception):
     """A cache file that must not be used; ``reason`` is one of ``corrupt``, ``key``,
-    ``version``, ``invalid``."""
+    ``version``, ``invalid`` (the only part of a rejection anyone sees: it is counted in
+    :class:`~qpmpc.terminal.cache.CacheStats`)."""
 
-    def __init__(self, reason: str, detail: str = "") -> None:
-        super().__init__(f"{reason}: {detail}" if detail else reason)
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
         self.reason = reason
 
 
@@ -144,14 +144,14 @@ class TerminalSetStore:
         try:
             with np.load(path, allow_pickle=False) as z:
                 data = {name: z[name] for name in z.files}
-        except Exception as exc:  # any unreadable file (truncated zip, garbage, ...)
-            raise RejectedFile("corrupt", type(exc).__name__) from None
+        except Exception:  # any unreadable file (truncated zip, garbage, ...)
+            raise RejectedFile("corrupt") from None
         stored = str(data.get("key", np.array(""))[()])
         if stored != key:
             try:
                 doc = json.loads(stored)
             except ValueError:
-                raise RejectedFile("corrupt", "unreadable key") from None
+                raise RejectedFile("corrupt") from None  # unreadable key
             want = json.loads(key)
             same = isinstance(doc, dict) and all(
                 doc.get(k) == want[k] for k in ("version", "format")
@@ -163,7 +163,7 @@ class TerminalSetStore:
         if kind == "uncertified":
             return None
         if kind != "set":
-            raise RejectedFile("invalid", f"kind {kind!r}")
+            raise RejectedFile("invalid")  # unknown kind
         return _certified_set(data, cell, max_rows)
 
     # ------------------------------------------------------------------ save
@@ -205,28 +205,28 @@ def _certified_set(data: dict, cell: TwistCell, max_rows: int) -> CertifiedSet:
     try:
         arr = {n: np.asarray(data[n], dtype=float) for n in (*shapes, "H", "h", "vertices")}
     except (KeyError, ValueError, TypeError):
-        raise RejectedFile("invalid", "missing or non-numeric field") from None
+        raise RejectedFile("invalid") from None  # a missing or non-numeric field
     for name, shape in shapes.items():
         if arr[name].shape != shape:
-            raise RejectedFile("invalid", f"{name} has shape {arr[name].shape}")
+            raise RejectedFile("invalid")  # a field of another shape
     H, h, V = arr["H"], arr["h"], arr["vertices"]
     m = len(h)
     if H.shape != (m, 3) or h.shape != (m,) or not 4 <= m <= max_rows:
-        raise RejectedFile("invalid", "H, h shapes")
+        raise RejectedFile("invalid")  # H, h shapes or row count
     if V.ndim != 2 or V.shape[1] != 3 or len(V) < 4:
-        raise RejectedFile("invalid", "vertices shape")
+        raise RejectedFile("invalid")  # vertices shape
     if not all(np.all(np.isfinite(a)) for a in arr.values()):
-        raise RejectedFile("invalid", "non-finite numbers")
+        raise RejectedFile("invalid")  # non-finite numbers
     if np.any(h <= 0) or np.abs(np.linalg.norm(H, axis=1) - 1).max() > 1e-9:
-        raise RejectedFile("invalid", "rows not unit or origin outside")
+        raise RejectedFile("invalid")  # rows not unit, or the origin outside
     if np.any(V @ H.T > h * (1 + 1e-6) + 1e-12):
-        raise RejectedFile("invalid", "vertices outside the set")
+        raise RejectedFile("invalid")  # vertices outside the set
     if not np.array_equal(arr["cell"], [cell.v_lo, cell.v_hi, cell.w_lo, cell.w_hi]):
-        raise RejectedFile("invalid", "cell bounds")
+        raise RejectedFile("invalid")  # another cell
     sc = dict(zip(_SCALARS, arr["scalars"].tolist(), strict=True))
     return CertifiedSet(
         H=H, h=h, K=arr["K"], P_f=arr["P_f"], vertices=V, cell=cell, scale=sc["scale"],
         box=arr["box"], lam=sc["lam"], rho=sc["rho"], volume=sc["volume"], extent=arr["extent"],
         build_time_s=0.0, checked=int(sc["checked"]),
-        tau=sc["tau"] if math.isfinite(sc["tau"]) else math.nan,
+        tau=sc["tau"],
     )  # fmt: skip
