@@ -75,7 +75,11 @@ def resolve(dotted: str) -> str | None:
         except ModuleNotFoundError as exc:
             if exc.name is not None and (exc.name == name or name.startswith(exc.name + ".")):
                 continue  # this prefix is not a module of ours; try a shorter one
-            raise  # a module of ours that needs a missing third-party package
+            # a module of ours that needs a missing optional package: its file must exist, its
+            # attributes cannot be checked here
+            rel = Path(*name.split("."))
+            ok = (ROOT / rel).with_suffix(".py").is_file() or (ROOT / rel / "__init__.py").is_file()
+            return None if ok else f"no module {name!r}"
         break
     else:
         return f"no module {parts[0]!r}"
