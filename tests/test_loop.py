@@ -428,3 +428,200 @@ def test_adaptation_follows_the_modelled_timings():
     before = loop.iteration_budget.per_iter_us
     loop.run(SCEN.pose0, steps=5)
     assert loop.iteration_budget.per_iter_us > before
+
+
+class StepLog(Recorder):
+    """A :class:`Recorder` that also keeps every step's result and the times it was asked."""
+
+    def __init__(self, inner):
+        super().__init__(inner)
+        self.results, self.times = [], []
+
+    def step(self, pose, t):
+        res = self.inner.step(pose, t)
+        self.results.append(res)
+        self.times.append(t)
+        return res
+
+
+def test_every_record_of_the_loop_result_is_the_run_s():
+    """The result's arrays against what the controller reported and an independent replay: the
+    poses are the unicycle driven by the applied commands, the reference and error are the
+    reference at the pose times and ``tracking_error``, the terminal summary counts the steps'
+    flags; stage times are non-negative and within the run's wall time (not an absolute bound:
+    the run's own elapsed time)."""
+    from qpmpc.model.metrics import percentiles_us
+    from qpmpc.model.models import tracking_error, unicycle_step
+
+    ctrl = StepLog(TrackingMPC(MPCConfig(**SCEN.config), SCEN.reference()))  # default terminal
+    clock = SimulatedClock(150.0, 5.0, extra_us={3: 1e6})
+    calls = []
+    t_wall = time.perf_counter()
+    res = FixedRateLoop(ctrl, clock=clock, budget=0.01).run(
+        SCEN.pose0, steps=80, t0=2.0, progress=lambda k, n: calls.append((k, n))
+    )
+    wall_us = (time.perf_counter() - t_wall) * 1e6
+    K, T = 80, ctrl.config.dt  # the set is imposed after ~30 steps (measured: 53 of 80)
+    assert calls == [(k + 1, K) for k in range(K)]
+    np.testing.assert_allclose(res.t, 2.0 + T * np.arange(K), rtol=0, atol=1e-12)
+    assert ctrl.times == list(res.t) and (res.dt, res.period) == (T, T)
+    assert (res.v_max, res.w_max) == (ctrl.config.v_max, ctrl.config.w_max)
+    # poses: the unicycle driven by the applied commands from pose0
+    q = [np.asarray(SCEN.pose0, float)]
+    for u in res.command:
+        q.append(unicycle_step(q[-1], u, T))
+    np.testing.assert_allclose(res.pose, q, rtol=0, atol=1e-12)
+    ref = ctrl.reference.at(2.0 + T * np.arange(K + 1))
+    np.testing.assert_array_equal(res.reference, ref)
+    np.testing.assert_allclose(res.error, tracking_error(res.pose, ref), rtol=0, atol=1e-15)
+    # what each step reported
+    rs = ctrl.results
+    np.testing.assert_array_equal(res.iterations, [r.iterations for r in rs])
+    assert res.iterations.dtype.kind == "i" and len(set(res.iterations)) > 1
+    np.testing.assert_array_equal(res.slack_active, [r.slack_active for r in rs])
+    np.testing.assert_array_equal(res.step_us, [r.timings_us["total"] for r in rs])
+    for arr in (res.slack_active, res.fallback, res.solver_failure):
+        assert arr.dtype == bool
+    assert res.outcome_names()[3] == "late" and res.fallback[3] and not res.solver_failure[3]
+    np.testing.assert_array_equal(res.fallback, res.outcome != 0)
+    term = res.terminal
+    assert term["steps"] == K
+    assert term["steps_certified"] == sum(r.terminal_certified for r in rs)
+    assert term["steps_imposed"] == sum(r.terminal_imposed for r in rs) > 0
+    assert term["steps_slack_active"] == sum(r.slack_active for r in rs)
+    # timings: the stages the controller measured, the safe command and the plant
+    assert {"safe", "plant", "solve"} <= set(res.stage_us)
+    for name, arr in res.stage_us.items():
+        assert np.all(np.isfinite(arr)) and np.all(arr >= 0) and np.all(arr <= wall_us), name
+    np.testing.assert_array_equal(res.stage_us["solve"], [r.timings_us["solve"] for r in rs])
+    assert res.timing_us["compute"] == percentiles_us(res.compute_us)
+    assert res.timing_us["jitter"] == percentiles_us(res.jitter_us)
+    np.testing.assert_array_equal(res.compute_us[:3], 150.0 + 5.0 * res.iterations[:3])
+    assert res.metrics["overruns"] == 1 == res.events["overruns"]  # the 1 s tick
+    ex = res.extras
+    assert ex["loop_events"] == res.events and ex["outcome"] == res.outcome_names()
+    for key, arr in (("jitter_us", res.jitter_us), ("compute_us", res.compute_us),
+                     ("max_iter", res.max_iter)):  # fmt: skip
+        np.testing.assert_array_equal(ex[key], arr)
+    assert ex["fallback_source"] == res.source and res.source[3] == "shifted"
+
+
+def test_the_measurement_hook_sees_each_tick_and_a_copy_of_the_pose():
+    seen = []
+
+    def hook(k, t, pose):
+        seen.append((k, t))
+        pose[:] = np.nan  # corrupts what the controller sees, not the true pose
+        return pose
+
+    res = FixedRateLoop(_mpc(), measurement=hook).run(SCEN.pose0, steps=3, t0=1.0)
+    assert seen == [(k, float(t)) for k, t in enumerate(1.0 + 0.1 * np.arange(3))]
+    assert np.all(np.isfinite(res.pose)) and res.events["bad_measurement"] == 3
+
+
+def test_a_bad_measurement_tick_is_charged_its_modelled_time_and_an_exact_period_is_no_overrun():
+    bad = FixedRateLoop(_mpc(), clock=SimulatedClock(150.0, 5.0, extra_us={0: 5e3}),
+                        measurement=lambda k, t, p: p * np.nan if k == 0 else p)  # fmt: skip
+    res = bad.run(SCEN.pose0, steps=2)
+    assert res.outcome_names()[0] == "bad_measurement" and res.compute_us[0] == 5150.0
+    edge = SimulatedClock(0.0, 1.0, extra_us={1: 1e5})  # tick 1: no solve, 0.1 s = the period
+    loop = FixedRateLoop(_mpc(), clock=edge, budget=0.2,
+                         measurement=lambda k, t, p: p * np.nan if k == 1 else p)  # fmt: skip
+    res = loop.run(SCEN.pose0, steps=3)
+    assert res.compute_us[1] == 1e5 == 1e6 * loop.period and res.events["overruns"] == 0
+
+
+class Calibrated(ScriptedController):
+    """Returns the scripted ``(timings_us, iterations)`` in turn (the last one repeated) and
+    records the time and pose of every step and safe command."""
+
+    iteration_cap = True
+
+    def __init__(self, cfg, ref, script):
+        super().__init__(cfg, ref)
+        self.script, self.steps, self.safe = script, [], []
+
+    def fallback_command(self, t, pose=None):
+        self.safe.append((t, None if pose is None else tuple(pose)))
+        return super().fallback_command(t, pose)
+
+    def step(self, pose, t):
+        tm, it = self.script[min(len(self.steps), len(self.script) - 1)]
+        self.steps.append(t)
+        return StepResult(u=np.array([0.2, 0.1]), status="solved", iterations=it, timings_us=tm)
+
+
+def _calibrate(script, **kw):
+    ctrl = Calibrated(MPCConfig(**SCEN.config), SCEN.reference(), script)
+    loop = FixedRateLoop(ctrl, clock=WallClock(), budget=0.01)
+    return ctrl, loop, loop.calibrate(SCEN.pose0, **kw)
+
+
+def test_calibration_details():
+    warm = ({"total": 9e6, "solve": 9e6}, 1)
+    # defaults: five measured steps after the warm-up, at t0 = 0, the safe command with the pose
+    ctrl, _, _ = _calibrate([warm, ({"total": 10.0, "solve": 5.0}, 5)])
+    assert ctrl.steps == [0.0] * 6
+    assert ctrl.safe == [(0.0, tuple(float(x) for x in SCEN.pose0))] * 6
+    assert len(_calibrate([warm], repeats=1)[0].steps) == 2
+    assert len(_calibrate([warm], repeats=0)[0].steps) == 2  # at least one measured step
+    # a solve longer than the step leaves no overhead (the estimate starts at 0, not above)
+    _, _, (over, per) = _calibrate([warm, ({"total": 0.0, "solve": 1e4}, 4)])
+    assert over == 0.0 and per == 2500.0
+    # no "solve" timing: the whole step is overhead; no "total": none
+    _, _, (over, _) = _calibrate([warm, ({"total": 300.0}, 3)])
+    assert 300.0 <= over < 300.0 + 1e3
+    _, _, (over, _) = _calibrate([warm, ({"solve": 50.0}, 3)])
+    assert over < 1e3
+    # one iteration counts; a per-iteration cost below 1 us is kept
+    _, _, (_, per) = _calibrate([warm, ({"total": 60.0, "solve": 0.5}, 1)])
+    assert per == 0.5
+
+
+def test_budget_that_fits_one_iteration_sets_the_cap_once():
+    cfg = MPCConfig(**SCEN.config)
+    ctrl = TimedController(cfg, SCEN.reference(), [(50.0, 20.0, 1)])
+    clock = SimulatedClock(overhead_us=100.0, per_iter_us=10.0)
+    FixedRateLoop(ctrl, clock=clock, budget=50e-6).run(SCEN.pose0, steps=4)
+    assert ctrl.caps == [1]
+
+
+def test_saturation_and_late_starts_are_counted_one_by_one():
+    cfg = MPCConfig(**SCEN.config)
+    ctrl = ScriptedController(cfg, SCEN.reference())
+    u = {0: (9.0, 0.0), 1: (0.1, 0.0), 2: (0.1, -9.0), 3: (0.1, 0.0)}  # v only, w only
+
+    def step(pose, t):
+        k = int(round(t / cfg.dt))
+        return StepResult(u=np.array(u[k]), status="solved", iterations=5,
+                          timings_us={"total": 50.0, "solve": 20.0})  # fmt: skip
+
+    ctrl.step = step
+    clock = LateClock({1: 9950.0, 3: 9950.0})
+    res = FixedRateLoop(ctrl, clock=clock, budget=0.01).run(SCEN.pose0, steps=4)
+    assert res.events["saturated"] == 2 and res.events["late_start"] == 2
+    np.testing.assert_allclose(res.command[[0, 2]], [[cfg.v_max, 0.0], [0.1, -cfg.w_max]])
+
+
+def test_run_defaults_and_which_runs_calibrate(monkeypatch):
+    cfg = MPCConfig(**SCEN.config)
+    ctrl = TimedController(cfg, SCEN.reference(), [(50.0, 20.0, 5)])
+    assert FixedRateLoop(ctrl).run().outcome.shape == (100,)  # 10 s at dt = 0.1 s from (0, 0, 0)
+    for kw in ({"adapt": True}, {}):  # simulated clock: never calibrated
+        ctrl.resets = 0
+        FixedRateLoop(ctrl, **kw).run(SCEN.pose0, steps=2)
+        assert ctrl.resets == 1, kw
+    for bad, match in (({"duration": -1.0}, "^duration"), ({"steps": 0}, "^steps")):
+        with pytest.raises(ConfigError, match=match):
+            FixedRateLoop(ctrl).run(SCEN.pose0, **bad)
+    seen = []
+
+    class Plant(type(FixedRateLoop(ctrl).plant)):
+        def reset(self, pose0, t0=0.0):
+            seen.append(t0)
+            super().reset(pose0, t0)
+
+    wall = FixedRateLoop(ctrl, plant=Plant(), clock=WallClock(spin_us=0.0), period=0.01)
+    ctrl.calls, ctrl.resets = 0, 0
+    wall.run(SCEN.pose0, steps=2, t0=3.0)
+    assert seen == [3.0] and ctrl.resets == 8 and ctrl.calls == 6 + 2  # calibrated first

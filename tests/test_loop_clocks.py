@@ -70,6 +70,9 @@ def test_wall_clock_is_late_without_sleeping_and_reanchors_after_a_whole_period(
     late = c._tick_ns
     assert c.wait(3) >= 0 and clock_time.sleeps  # tick 3 is one period after the late tick 2
     assert c._tick_ns - late == pytest.approx(100_000_000, abs=2 * clock_time.tick)
+    clock_time.now += 5 * 100_000_000  # far behind again: a second re-anchoring
+    c.wait(4)
+    assert c.resyncs == 2
     c.start(0.1)
     assert c.resyncs == 0  # a new run counts its own
     c.start(2.0)
