@@ -243,3 +243,40 @@ def test_files_beyond_the_first_read_and_the_size_limit(tmp_path, monkeypatch):
     with pytest.raises(ReferenceDataError) as exc:
         SampledReference.from_csv(path)
     assert str(exc.value) == f"{path}: a reference CSV may hold at most {len(text) - 1} bytes"
+
+
+def test_the_warning_names_the_caller_and_counts_the_other_rows(tmp_path):
+    """The warning points at the code that read the file (not into qpmpc); it says how many more
+    intervals disagree; ``parse_reference_csv`` warns by default too."""
+    from qpmpc.core.errors import ReferenceDataWarning
+    from qpmpc.model.reference_csv import parse_reference_csv
+
+    data = _contradictions(_profile()[1])["v in cm/s"]  # every interval from 19 to 59 is off
+    path = _csv(tmp_path, data)
+    with pytest.warns(ReferenceDataWarning) as rec:
+        SampledReference.from_csv(path)
+    (w,) = rec
+    assert w.filename == __file__
+    assert str(w.message).startswith(f"{path}: row 22: the pose does not follow")
+    assert str(w.message).endswith("; 40 more rows disagree")
+    with pytest.warns(ReferenceDataWarning) as rec:
+        parse_reference_csv(path)
+    assert rec[0].filename == __file__
+    one = _csv(tmp_path, _contradictions(_profile()[1])["a jump"], "jump.csv")
+    with pytest.warns(ReferenceDataWarning) as rec:
+        SampledReference.from_csv(one)
+    assert str(rec[0].message).endswith("omega [rad/s])")  # only the one interval
+
+
+def test_on_an_arc_the_step_is_the_chord_not_the_turn(tmp_path):
+    """Half a circle of radius 1/pi in one second (v = 1, omega = pi): the chord is 2/pi =
+    0.64 m, the turn pi rad. A written end 0.1 m off the arc's end is more than 2 mm + 10 % of
+    the chord (or of the written step) away: refused, although it is within 10 % of pi."""
+    from qpmpc.core.errors import ReferenceDataWarning
+
+    end = np.array([0.1, 2 / np.pi, np.pi])  # the arc ends at (0, 2/pi, pi)
+    data = np.array([[0, 0, 0, 0, 1, np.pi], [1, *end, 1, np.pi]])
+    with pytest.warns(ReferenceDataWarning, match="ends 0.1 m"):
+        SampledReference.from_csv(_csv(tmp_path, data))
+    data[1, 1] = 0.0
+    SampledReference.from_csv(_csv(tmp_path, data), strict=True)

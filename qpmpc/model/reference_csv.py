@@ -122,7 +122,9 @@ def twist_pose_mismatch(data: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     return bad, gap_p, gap_th
 
 
-def _check_twists(path: Path, data: np.ndarray, lines: np.ndarray, strict: bool) -> None:
+def _check_twists(
+    path: Path, data: np.ndarray, lines: np.ndarray, strict: bool, stacklevel: int
+) -> None:
     bad, gap_p, gap_th = twist_pose_mismatch(data)
     if not bad.any():
         return
@@ -136,14 +138,16 @@ def _check_twists(path: Path, data: np.ndarray, lines: np.ndarray, strict: bool)
     )
     if strict:
         raise ReferenceDataError(msg)
-    warnings.warn(msg, ReferenceDataWarning, stacklevel=3)
+    warnings.warn(msg, ReferenceDataWarning, stacklevel=stacklevel + 1)
 
 
 def parse_reference_csv(
-    path: str | Path, strict: bool = False
+    path: str | Path, strict: bool = False, *, warn_stacklevel: int = 2
 ) -> tuple[np.ndarray, np.ndarray]:
     """Read a reference CSV; poses that do not follow the ``v``, ``omega`` columns warn
     (:class:`~qpmpc.core.errors.ReferenceDataWarning`), or raise with ``strict``.
+    ``warn_stacklevel``: the frame the warning names, counted as :func:`warnings.warn` counts
+    from this function (2: its caller).
 
     Returns
     -------
@@ -178,7 +182,7 @@ def parse_reference_csv(
         for j, col in enumerate(idx):
             data[r, j] = _cell(path, line, CSV_COLUMNS[j], row[col])
     _check_times(path, data[:, 0], lines)
-    _check_twists(path, data, lines, strict)
+    _check_twists(path, data, lines, strict, warn_stacklevel)
     return data, lines
 
 
