@@ -7,6 +7,7 @@ and counted; an unwritable directory degrades to memory.
 
 import dataclasses
 import shutil
+import time
 from pathlib import Path
 
 import numpy as np
@@ -82,7 +83,7 @@ def test_warm_start_loads_identical_sets_without_building(cold):
         _same(cs, sets[tw])
         assert cs.build_time_s == 0.0
     assert cache.stats.builds == 0 and cache.stats.disk_loaded == 2
-    assert cache.stats.disk_rejected == {}
+    assert cache.stats.disk_rejected == {} and cache.stats.levels == {0: 2}
 
 
 @pytest.mark.parametrize("damage", ["truncate", "garbage", "empty"])
@@ -146,6 +147,8 @@ def test_unwritable_cache_dir_degrades_to_memory(tmp_path):
     assert isinstance(cs, CertifiedSet)
     assert cache.stats.disk_errors == 1 and cache.stats.disk_saved == 0
     assert cache.lookup(*TWISTS[0]) is cs  # kept in memory
+    cache.lookup(*TWISTS[1])
+    assert cache.stats.disk_errors == 2
 
 
 def test_default_location_and_switch(monkeypatch, tmp_path):
@@ -527,7 +530,10 @@ def test_a_cell_starts_from_the_nearest_certified_neighbour_box(monkeypatch):
     monkeypatch.setattr(tc, "build_certified_set", fake)
     c = _cache(None)
     (l0, i0, j0) = c._key(0.3, 0.3, 0)
+    t_wall = time.perf_counter()
     first = c.lookup(*c.cell((0, i0, j0)).center)
+    # the cache's own tuning reaches the construction: the set a direct call builds
+    _same(first, fake.real(c.cell((0, i0, j0)), DT, Q, P, VMAX, WMAX, FAST))
     far = c.lookup(*c.cell((0, i0 + 2, j0 + 2)).center)  # two cells away on both axes
     assert fake.calls[0][1] is None
     np.testing.assert_array_equal(fake.calls[1][1], first.box)  # within the 5 x 5 neighbourhood
@@ -537,8 +543,9 @@ def test_a_cell_starts_from_the_nearest_certified_neighbour_box(monkeypatch):
     np.testing.assert_array_equal(fake.calls[3][1], first.box)
     c.lookup(*c.cell((0, i0 - 6, j0)).center)  # nothing within two cells
     assert fake.calls[4][1] is None
-    assert near is not None and c.stats.builds == 5
-    assert c.stats.build_time_s >= c.stats.max_build_time_s > 0
+    assert near is not None and c.stats.builds == 5 and c.stats.levels == {0: 5}
+    elapsed = time.perf_counter() - t_wall
+    assert elapsed >= c.stats.build_time_s >= c.stats.max_build_time_s > 0
 
 
 def test_missing_fields_and_pickled_arrays_are_never_trusted(cold, tmp_path):
@@ -619,3 +626,35 @@ def test_the_edges_of_a_valid_stored_set(cold, tmp_path):
     for bad in (dict(good, H=H2), dict(good, K=np.full((2, 3), "x"))):
         np.savez(f, **bad)
         assert _status(root, TWISTS[0])[0] == "rejected:invalid"
+
+
+def test_integer_weights_are_the_same_configuration(monkeypatch):
+    import qpmpc.terminal.cache as tc
+
+    monkeypatch.setattr(tc, "_SHARED", {})
+    Qi, Pi = np.eye(3, dtype=int), np.eye(2, dtype=int)
+    a = tc.shared_cache(DT, Qi, Pi, VMAX, WMAX, FAST)
+    assert tc.shared_cache(DT, Qi.astype(float), Pi.astype(float), VMAX, WMAX, FAST) is a
+    assert a.Q.dtype == a.P.dtype == np.float64
+
+
+def test_the_slowest_speed_with_a_set_and_counters_that_add_up(monkeypatch, tmp_path):
+    """``v_min`` itself is looked up (below it is not); two rejected files of one reason and two
+    uncertified cells are counted as two."""
+    import qpmpc.terminal.cache as tc
+
+    fake = _Failing(tc.build_certified_set, certify_from=FAST.max_level + 1)
+    monkeypatch.setattr(tc, "build_certified_set", fake)
+    c = _cache(None)
+    assert c.lookup(FAST.v_min, 0.0) is None and c.stats.builds == FAST.max_level + 1
+    c.lookup(0.3, 0.3)
+    assert c.stats.uncertified == 2
+    root = tmp_path / "store"
+    store = TerminalSetStore(root)
+    good = _cache(store)
+    good.lookup(*TWISTS[0]), good.lookup(*TWISTS[1])
+    for tw in TWISTS:
+        _file(root, tw).write_bytes(b"garbage")
+    again = _cache(TerminalSetStore(root))
+    again.lookup(*TWISTS[0]), again.lookup(*TWISTS[1])
+    assert again.stats.disk_rejected == {"corrupt": 2}

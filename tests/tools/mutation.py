@@ -96,7 +96,11 @@ CORE_MODULES: dict[str, list[str]] = {
     # the store's file format and keys; the cache's keying, stats and sharing; the search is
     # exercised by every test that builds a set (the independent verifier checks the result)
     "terminal.store": ["test_terminal_cache.py"],
-    "terminal.cache": ["test_terminal_cache.py", "test_terminal_lqr.py"],
+    "terminal.cache": [
+        "test_terminal_cache.py",
+        "test_terminal_lqr.py",
+        "test_sweep.py::test_terminal_builds_count_the_sets_built",  # shared_builds
+    ],
     "terminal.search": [
         "test_terminal_search.py",
         "test_terminal_lqr.py",
