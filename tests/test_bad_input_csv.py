@@ -178,7 +178,8 @@ def test_simulate_warns_in_one_line_and_strict_refuses_before_any_work(tmp_path,
     data = _contradictions(_profile()[1])["omega negated"]
     path = _csv(tmp_path, data)
     out = tmp_path / "run.json"
-    base = ["simulate", "--reference", str(path), "--no-progress", "--duration", "1"]
+    base = ["simulate", "--reference", str(path), "--no-progress", "--duration", "1",
+            "--terminal", "none"]  # no terminal sets to build: the check is what is tested
     assert main([*base, "--json", str(out)]) == 0
     cap = capsys.readouterr()
     warn = [ln for ln in cap.err.splitlines() if ln.startswith("qpmpc: warning:")]
