@@ -133,3 +133,130 @@ def _same_set(a, b) -> bool:
         for f in dataclasses.fields(a)
         if f.name != "build_time_s"
     )
+
+
+# ------------------------------------------------------------------ the optimizer's parts
+class _Threshold:
+    """Stands for a builder whose checks pass exactly for scales up to ``limit`` (a monotone
+    predicate: the bisection's contract can be checked exactly); counts the checks."""
+
+    def __init__(self, limit: float) -> None:
+        self.limit, self.calls = limit, []
+
+    def passes(self, X, H, s, twists) -> bool:
+        self.calls.append(s)
+        return s <= self.limit
+
+
+@pytest.mark.parametrize("limit", [0.3, 0.017, 0.93])
+def test_largest_scale_brackets_the_limit_to_its_tolerance(limit):
+    from qpmpc.terminal.search import _CellBuilder
+
+    b = _Threshold(limit)
+    s = _CellBuilder.largest_scale(b, None, None, None)  # default rtol 0.003
+    assert limit / 1.003 <= s <= limit and b.passes(None, None, s, None)
+    s = _CellBuilder.largest_scale(b, None, None, None, rtol=0.03)
+    assert limit / 1.03 <= s <= limit
+    # from below: above s_lo only; s_lo itself failing means 0 at once
+    s = _CellBuilder.largest_scale(b, None, None, None, s_lo=0.5 * limit, rtol=0.003)
+    assert limit / 1.003 <= s <= limit
+    b.calls.clear()
+    assert _CellBuilder.largest_scale(b, None, None, None, s_lo=1.5 * limit) == 0.0
+    assert b.calls == [1.5 * limit]
+    # the upper end passing is returned as it is
+    assert _CellBuilder.largest_scale(b, None, None, None, s_hi=0.5 * limit) == 0.5 * limit
+    assert _CellBuilder.largest_scale(b, None, None, None, s_hi=0.5 * limit,
+                                      s_lo=0.1 * limit) == 0.5 * limit  # fmt: skip
+
+
+def test_largest_scale_gives_up_below_1e_minus_7():
+    from qpmpc.terminal.search import _CellBuilder
+
+    b = _Threshold(1e-9)
+    assert _CellBuilder.largest_scale(b, None, None, None) == 0.0
+    # 1, 1/2, ..., 2^-23 (the last above 1e-7) are checked, nothing smaller
+    assert b.calls == [0.5**k for k in range(24)]
+
+
+class _Synthetic:
+    """A stand-in for the cell builder with a known optimum: for a box ``b`` the shape's volume
+    is ``prod(min(b, R w))`` (fixed admissible bounds ``R w``) and the certified scale
+    ``min(1, (R / max(b / w))^2)``; the certified volume ``scale^3 x shape volume`` has its
+    unique maximum ``R^3 prod(w)`` at ``b = R w``. A candidate is returned only when it reaches
+    ``need`` (as ``_CellBuilder.evaluate``)."""
+
+    def __init__(self, w, R: float = 0.1) -> None:
+        self.w, self.R, self.evals = np.asarray(w, float), R, 0
+
+    @property
+    def best_volume(self) -> float:
+        return self.R**3 * float(np.prod(self.w))
+
+    def evaluate(self, box, need: float = 0.0):
+        from qpmpc.terminal.search import _Candidate
+
+        self.evals += 1
+        box = np.asarray(box, float)
+        scale = min(1.0, (self.R / np.max(box / self.w)) ** 2)
+        vol = scale**3 * float(np.prod(np.minimum(box, self.R * self.w)))
+        return None if vol < need else _Candidate(vol, scale, box.copy(), None, None)
+
+
+def test_tighten_moves_an_oversized_box_to_its_certified_extents():
+    from qpmpc.terminal.search import _tighten
+
+    b = _Synthetic((2.0, 1.0, 0.5))
+    start = b.evaluate(4 * b.R * b.w)
+    assert start.scale == 1 / 16
+    out = _tighten(b, start, max_evals=10)
+    np.testing.assert_allclose(out.box, b.R * b.w / 4)
+    assert out.scale == 1.0 and out.volume == pytest.approx(64 * start.volume)
+    assert b.evals == 2  # one step, then scale 1 ends it
+    assert _tighten(b, start, max_evals=b.evals) is start  # no budget left: unchanged
+
+
+def test_the_compass_search_finds_the_optimum_to_its_finest_step():
+    from qpmpc.terminal.search import _COLD_STEPS, _WARM_STEPS, _coordinate_search
+
+    b = _Synthetic((2.0, 1.0, 0.5))
+    start = b.evaluate(np.full(3, 0.01))
+    out = _coordinate_search(b, start, _COLD_STEPS, max_evals=400)
+    ratio = out.box / (b.R * b.w)
+    assert np.all(ratio <= 1.0 + 1e-12) and np.all(ratio >= 1 / 1.09**2), ratio
+    assert out.volume >= b.best_volume / 1.09**3 and out.scale == 1.0
+    assert b.evals <= 400
+    # a budget is a budget; the warm steps (1.19, 1.09) refine but do not leap
+    small = _Synthetic((2.0, 1.0, 0.5))
+    _coordinate_search(small, small.evaluate(np.full(3, 0.01)), _COLD_STEPS, max_evals=7)
+    assert small.evals == 7
+    warm = _Synthetic((2.0, 1.0, 0.5))
+    near = warm.evaluate(warm.R * warm.w / 1.2)
+    out = _coordinate_search(warm, near, _WARM_STEPS, max_evals=100)
+    assert out.volume > near.volume and np.all(out.box <= warm.R * warm.w * (1 + 1e-12))
+
+
+def test_nelder_mead_improves_on_its_start_within_its_budget():
+    from qpmpc.terminal.search import _nelder_mead
+
+    b = _Synthetic((2.0, 1.0, 0.5))
+    start = b.evaluate(b.R * np.array([0.5, 1.5, 0.2]))
+    out = _nelder_mead(b, start, max_evals=120)
+    assert out.volume >= 0.9 * b.best_volume > start.volume
+    assert b.evals <= 120 + 4 + 1  # the budget, the final tightening, the start
+    idle = _Synthetic((2.0, 1.0, 0.5))
+    s0 = idle.evaluate(idle.R * idle.w / 2)
+    assert _nelder_mead(idle, s0, max_evals=idle.evals + 4).box is s0.box  # budget <= 4: no run
+
+
+def test_at_the_optimum_the_compass_search_tries_every_direction_at_every_step():
+    from qpmpc.terminal.search import _COLD_STEPS, _coordinate_search, _tighten
+
+    b = _Synthetic((2.0, 1.0, 0.5))
+    top = b.evaluate(b.R * b.w)
+    out = _coordinate_search(b, top, _COLD_STEPS, max_evals=1000)
+    assert out is top and b.evals == 1 + 6 * len(_COLD_STEPS)  # +-1 on each axis, each step
+    # a scale just below 0.98 is tightened too (0.907 here), one at 0.98 or above is not
+    near = b.evaluate(1.05 * b.R * b.w)
+    assert _tighten(b, near, max_evals=10_000).scale == 1.0
+    close = b.evaluate(1.009 * b.R * b.w)  # scale 0.982
+    assert close.scale >= 0.98 and _tighten(b, close, max_evals=10_000) is close

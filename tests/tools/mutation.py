@@ -101,12 +101,10 @@ CORE_MODULES: dict[str, list[str]] = {
         "test_terminal_lqr.py",
         "test_sweep.py::test_terminal_builds_count_the_sets_built",  # shared_builds
     ],
-    "terminal.search": [
-        "test_terminal_search.py",
-        "test_terminal_lqr.py",
-        "test_terminal_small_dt.py",
-        "test_terminal_cache.py",
-    ],
+    # the construction against its docstring, the optimizer's parts on a synthetic landscape;
+    # test_terminal_lqr.py and test_terminal_small_dt.py (45 sets, ~30 s) also build sets but
+    # are left out for time (every surviving mutant would pay them)
+    "terminal.search": ["test_terminal_search.py", "test_terminal_cache.py"],
     "run.loop": ["test_loop.py", "test_faults.py"],
     "run.loop_clocks": ["test_loop_clocks.py", "test_loop.py"],
     "model.reference_csv": [
