@@ -409,11 +409,19 @@ def test_defaults_and_bad_settings_of_the_loop():
     assert loop.iteration_budget.margin == 0.8
     assert FixedRateLoop(_mpc(), clock="wall").adapt
     assert not FixedRateLoop(_mpc(), clock="wall", adapt=False).adapt
-    for kw, match in (({"measurement": 3}, "measurement must be a callable"),
-                      ({"margin": 0.0}, "margin"), ({"budget": -1.0}, "budget"),
-                      ({"clock": object()}, "clock must be")):  # fmt: skip
+    for kw, match in (({"measurement": 3}, r"^measurement must be a callable \(k, t, pose\)"),
+                      ({"margin": 0.0}, "^margin"), ({"budget": -1.0}, "^budget"),
+                      ({"period": 0.0}, "^period"), ({"clock": object()}, "^clock must be"),
+                      ({"plant": object()}, r"^plant \(object\) is not a qpmpc")):  # fmt: skip
         with pytest.raises(ConfigError, match=match):
             FixedRateLoop(_mpc(), **kw)
+    with pytest.raises(ConfigError, match=r"^controller \(object\) is not a qpmpc Controller"):
+        FixedRateLoop(object())
+    # the wall clock's cap before any calibration: half the budget as overhead, 10 us/iteration
+    wall = FixedRateLoop(_mpc(), clock="wall", adapt=False, budget=0.01)
+    ib = wall.iteration_budget
+    assert (ib.budget_us, ib.overhead_us, ib.per_iter_us) == (1e4, 5e3, 10.0)
+    assert ib.max_iter() == 300  # floor((0.8 * 10000 - 5000) / 10)
     with pytest.raises(ConfigError, match="duration"):
         FixedRateLoop(_mpc()).run(SCEN.pose0, duration=0.0)
     assert FixedRateLoop(_mpc()).run(SCEN.pose0, duration=0.04).outcome.shape == (1,)
@@ -546,6 +554,8 @@ class Calibrated(ScriptedController):
         return super().fallback_command(t, pose)
 
     def step(self, pose, t):
+        if not np.all(np.isfinite(pose)):
+            raise InputError("pose must be finite")
         tm, it = self.script[min(len(self.steps), len(self.script) - 1)]
         self.steps.append(t)
         return StepResult(u=np.array([0.2, 0.1]), status="solved", iterations=it, timings_us=tm)
@@ -604,9 +614,14 @@ def test_saturation_and_late_starts_are_counted_one_by_one():
 
 
 def test_run_defaults_and_which_runs_calibrate(monkeypatch):
+    from qpmpc.model.metrics import percentiles_us
+
     cfg = MPCConfig(**SCEN.config)
     ctrl = TimedController(cfg, SCEN.reference(), [(50.0, 20.0, 5)])
-    assert FixedRateLoop(ctrl).run().outcome.shape == (100,)  # 10 s at dt = 0.1 s from (0, 0, 0)
+    res = FixedRateLoop(ctrl).run()
+    assert res.outcome.shape == (100,)  # 10 s at dt = 0.1 s from (0, 0, 0)
+    assert res.timing_us["step"] == percentiles_us(res.step_us) and res.step_us.dtype == float
+    assert res.max_iter.dtype.kind == "i"
     for kw in ({"adapt": True}, {}):  # simulated clock: never calibrated
         ctrl.resets = 0
         FixedRateLoop(ctrl, **kw).run(SCEN.pose0, steps=2)
@@ -614,14 +629,41 @@ def test_run_defaults_and_which_runs_calibrate(monkeypatch):
     for bad, match in (({"duration": -1.0}, "^duration"), ({"steps": 0}, "^steps")):
         with pytest.raises(ConfigError, match=match):
             FixedRateLoop(ctrl).run(SCEN.pose0, **bad)
+
+
+def test_a_wall_clock_run_calibrates_at_its_start_and_measures_its_ticks():
+    """Calibrated at the run's own t0 (five cold steps and a warm-up, then the run), the
+    plant reset at t0, every compute time measured and within the run's elapsed time (a
+    consistency bound, not an absolute one), a bad measurement included."""
     seen = []
 
-    class Plant(type(FixedRateLoop(ctrl).plant)):
+    class Plant(type(FixedRateLoop(_mpc()).plant)):
         def reset(self, pose0, t0=0.0):
             seen.append(t0)
             super().reset(pose0, t0)
 
-    wall = FixedRateLoop(ctrl, plant=Plant(), clock=WallClock(spin_us=0.0), period=0.01)
-    ctrl.calls, ctrl.resets = 0, 0
-    wall.run(SCEN.pose0, steps=2, t0=3.0)
-    assert seen == [3.0] and ctrl.resets == 8 and ctrl.calls == 6 + 2  # calibrated first
+    ctrl = Calibrated(MPCConfig(**SCEN.config), SCEN.reference(),
+                      [({"total": 40.0, "solve": 10.0}, 4)])  # fmt: skip
+    loop = FixedRateLoop(ctrl, plant=Plant(), clock=WallClock(spin_us=0.0), period=0.01,
+                         measurement=lambda k, t, p: p * np.nan if k == 1 else p)  # fmt: skip
+    t_wall = time.perf_counter()
+    res = loop.run(SCEN.pose0, steps=3, t0=3.0)
+    elapsed_us = (time.perf_counter() - t_wall) * 1e6
+    assert seen == [3.0] and ctrl.steps[:6] == [3.0] * 6 and len(ctrl.steps) == 6 + 2
+    assert np.all(np.isfinite(res.compute_us)) and np.all(res.compute_us > 0)
+    assert np.all(res.compute_us <= elapsed_us)
+    assert res.events["resyncs"] == loop.clock.resyncs and isinstance(res.events["resyncs"], int)
+
+
+def test_adaptation_takes_the_overhead_as_the_step_minus_its_solve():
+    """A controller that reports a solve longer than the step it took (900 us scripted, the
+    step itself ~20 us): the overhead samples are negative and lower the estimate; without a
+    "solve" timing the whole step is overhead (and nothing breaks)."""
+    cfg = MPCConfig(**SCEN.config)
+    ctrl = TimedController(cfg, SCEN.reference(), [(1000.0, 900.0, 30)])
+    loop = FixedRateLoop(ctrl, clock=SimulatedClock(100.0, 5.0), budget=0.01, adapt=True)
+    loop.run(SCEN.pose0, steps=5)
+    assert loop.iteration_budget.overhead_us < 100.0
+    nosolve = Calibrated(cfg, SCEN.reference(), [({"total": 50.0}, 5)])
+    loop = FixedRateLoop(nosolve, clock=SimulatedClock(100.0, 5.0), budget=0.01, adapt=True)
+    assert loop.run(SCEN.pose0, steps=3).events["ok"] == 3
