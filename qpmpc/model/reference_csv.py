@@ -19,6 +19,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import sys
 import warnings
 from pathlib import Path
 
@@ -122,9 +123,17 @@ def twist_pose_mismatch(data: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     return bad, gap_p, gap_th
 
 
-def _check_twists(
-    path: Path, data: np.ndarray, lines: np.ndarray, strict: bool, stacklevel: int
-) -> None:
+def _outside_stacklevel() -> int:
+    """The ``stacklevel`` (for a :func:`warnings.warn` in the caller) of the first frame outside
+    the qpmpc package: the warning names the code that read the file."""
+    package = Path(__file__).resolve().parents[1]
+    frame, level = sys._getframe(1), 1
+    while frame is not None and Path(frame.f_code.co_filename).resolve().is_relative_to(package):
+        frame, level = frame.f_back, level + 1
+    return level
+
+
+def _check_twists(path: Path, data: np.ndarray, lines: np.ndarray, strict: bool) -> None:
     bad, gap_p, gap_th = twist_pose_mismatch(data)
     if not bad.any():
         return
@@ -138,16 +147,13 @@ def _check_twists(
     )
     if strict:
         raise ReferenceDataError(msg)
-    warnings.warn(msg, ReferenceDataWarning, stacklevel=stacklevel + 1)
+    warnings.warn(msg, ReferenceDataWarning, stacklevel=_outside_stacklevel())
 
 
-def parse_reference_csv(
-    path: str | Path, strict: bool = False, *, warn_stacklevel: int = 2
-) -> tuple[np.ndarray, np.ndarray]:
+def parse_reference_csv(path: str | Path, strict: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Read a reference CSV; poses that do not follow the ``v``, ``omega`` columns warn
-    (:class:`~qpmpc.core.errors.ReferenceDataWarning`), or raise with ``strict``.
-    ``warn_stacklevel``: the frame the warning names, counted as :func:`warnings.warn` counts
-    from this function (2: its caller).
+    (:class:`~qpmpc.core.errors.ReferenceDataWarning`, naming the code that called into qpmpc),
+    or raise with ``strict``.
 
     Returns
     -------
@@ -182,7 +188,7 @@ def parse_reference_csv(
         for j, col in enumerate(idx):
             data[r, j] = _cell(path, line, CSV_COLUMNS[j], row[col])
     _check_times(path, data[:, 0], lines)
-    _check_twists(path, data, lines, strict, warn_stacklevel)
+    _check_twists(path, data, lines, strict)
     return data, lines
 
 

@@ -322,7 +322,7 @@ class SampledReference(Reference):
         ``v``, ``omega`` columns warn (``ReferenceDataWarning``), or raise with ``strict``."""
         from .reference_csv import parse_reference_csv
 
-        data, lines = parse_reference_csv(path, strict=strict, warn_stacklevel=3)
+        data, lines = parse_reference_csv(path, strict=strict)
         ref = cls(*data.T, name=str(path), row_offset=2)
         ref._csv_lines = lines
         return ref
