@@ -251,8 +251,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = ap.parse_args(argv)
     out = []
+    failed = 0
     for module in args.modules or list(CORE_MODULES):
-        r = mutate(module, args.workdir, args.jobs, args.time_limit)
+        try:
+            r = mutate(module, args.workdir, args.jobs, args.time_limit)
+        except SystemExit as exc:  # this module's run failed: report it, go on with the next
+            print(exc, flush=True)
+            failed += 1
+            continue
         out.append(r)
         score = "n/a" if r["score"] is None else f"{100 * r['score']:.1f}%"
         part = " PARTIAL" if r["partial"] else ""
@@ -264,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
             )
         if args.json:
             args.json.write_text(json.dumps(out, indent=1))
-    return 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
