@@ -247,22 +247,28 @@ def test_files_beyond_the_first_read_and_the_size_limit(tmp_path, monkeypatch):
 
 
 def test_the_warning_names_the_caller_and_counts_the_other_rows(tmp_path):
-    """The warning points at the code that read the file (not into qpmpc); it says how many more
-    intervals disagree; ``parse_reference_csv`` warns by default too."""
+    """The warning points at the first frame outside qpmpc (here this file; under a tool that
+    wraps qpmpc's functions, such as mutmut, the wrapper), never into qpmpc; it says how many
+    more intervals disagree; ``parse_reference_csv`` warns by default too."""
+    from pathlib import Path
+
+    import qpmpc
     from qpmpc.core.errors import ReferenceDataWarning
     from qpmpc.model.reference_csv import parse_reference_csv
+
+    package = Path(qpmpc.__file__).resolve().parent
 
     data = _contradictions(_profile()[1])["v in cm/s"]  # every interval from 19 to 59 is off
     path = _csv(tmp_path, data)
     with pytest.warns(ReferenceDataWarning) as rec:
         SampledReference.from_csv(path)
     (w,) = rec
-    assert w.filename == __file__
+    assert not Path(w.filename).resolve().is_relative_to(package), w.filename
     assert str(w.message).startswith(f"{path}: row 22: the pose does not follow")
     assert str(w.message).endswith("; 40 more rows disagree")
     with pytest.warns(ReferenceDataWarning) as rec:
         parse_reference_csv(path)
-    assert rec[0].filename == __file__
+    assert not Path(rec[0].filename).resolve().is_relative_to(package)
     one = _csv(tmp_path, _contradictions(_profile()[1])["a jump"], "jump.csv")
     with pytest.warns(ReferenceDataWarning) as rec:
         SampledReference.from_csv(one)

@@ -124,16 +124,13 @@ def twist_pose_mismatch(data: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
 
 
 def _outside_stacklevel() -> int:
-    """The ``stacklevel`` (for a :func:`warnings.warn` in the caller) of the frame that called
-    into the qpmpc package, i.e. the one above the outermost qpmpc frame: the warning names the
-    code that read the file (frames of wrappers between qpmpc's own do not count)."""
+    """The ``stacklevel`` (for a :func:`warnings.warn` in the caller) of the first frame outside
+    the qpmpc package: the warning names the code that read the file."""
     package = Path(__file__).resolve().parents[1]
-    frame, level, outermost = sys._getframe(1), 1, 1
-    while frame is not None:
-        if Path(frame.f_code.co_filename).resolve().is_relative_to(package):
-            outermost = level
+    frame, level = sys._getframe(1), 1
+    while frame is not None and Path(frame.f_code.co_filename).resolve().is_relative_to(package):
         frame, level = frame.f_back, level + 1
-    return outermost + 1
+    return level
 
 
 def _check_twists(path: Path, data: np.ndarray, lines: np.ndarray, strict: bool) -> None:
