@@ -5,7 +5,15 @@ from __future__ import annotations
 
 import sys
 
-from .common import CLIError, check_run_size, choice, float_arg, int_arg
+from .common import (
+    CLIError,
+    add_strict_argument,
+    check_run_size,
+    choice,
+    float_arg,
+    int_arg,
+    read_reference,
+)
 from .progress import Phase, prepare_terminal_sets
 
 COMMAND = "codegen"
@@ -30,6 +38,7 @@ def add_parser(subparsers):
     src.add_argument(
         "--reference", metavar="FILE.csv", help="CSV reference with header t,x,y,theta,v,omega"
     )
+    add_strict_argument(p)
     p.add_argument("--terminal", default=None, help=terminal_help())
     p.add_argument(
         "--terminal-twists",
@@ -126,9 +135,7 @@ def run(args) -> int:
         scen = get_scenario(args.scenario)
         reference, cfg_kw, duration = scen.reference(), dict(scen.config), scen.duration
     else:
-        from ..model.references import SampledReference
-
-        reference = SampledReference.from_csv(args.reference)
+        reference = read_reference(args.reference, args.strict)
         cfg_kw, duration = {}, max(reference.t_end - reference.t_start, 1.0)
     for key in ("horizon", "dt", "v_max", "w_max"):
         if getattr(args, key) is not None:

@@ -15,12 +15,14 @@ from .common import (
     MAX_STEPS,
     CLIError,
     Progress,
+    add_strict_argument,
     check_run_size,
     choice,
     float_arg,
     int_arg,
     output_file,
     pose_arg,
+    read_reference,
     require_matplotlib,
 )
 from .dynamic import DEFAULT_INNER_RATE, add_dynamic_arguments, dynamic_options
@@ -46,6 +48,7 @@ def add_parser(subparsers):
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--scenario", help=f"one of: {', '.join(SCENARIOS)}")
     src.add_argument("--reference", metavar="FILE.csv", help="CSV with header t,x,y,theta,v,omega")
+    add_strict_argument(p)
     p.add_argument(
         "--controller", default="mpc", help=f"one of: {', '.join(CONTROLLERS)} (default mpc)"
     )
@@ -157,7 +160,6 @@ def _check_flags(args) -> None:
 
 def _source(args) -> tuple:
     """``(reference, config kwargs, pose0, duration [s], label)`` of the scenario or CSV."""
-    from ..model.references import SampledReference
     from ..run.scenarios import get_scenario
 
     if args.scenario is not None:
@@ -169,7 +171,7 @@ def _source(args) -> tuple:
             scen.duration,
             f"scenario {scen.name}",
         )
-    reference = SampledReference.from_csv(args.reference)
+    reference = read_reference(args.reference, args.strict)
     first = reference.at([reference.t_start])[0]
     pose0 = (first[0], first[1], first[2])
     duration = max(reference.t_end - reference.t_start, 1.0)

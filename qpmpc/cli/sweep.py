@@ -52,10 +52,11 @@ def run(args) -> int:
     """Run or resume the campaign; print where the outputs are and a short summary."""
     from ..run.sweep import check_campaign, import_distributed, run_campaign, summary_text
     from ..run.sweep_config import expand_runs, load_config
-    from .common import CLIError
+    from .common import CLIError, output_dir
 
     if args.workers is not None and args.scheduler is not None:
         raise CLIError("--workers and --scheduler exclude each other")
+    output_dir("--out", args.out)
     cfg = load_config(args.config)
     check_campaign(cfg, args.out)  # every file it names, before anything runs
     if args.workers != 0:

@@ -93,6 +93,25 @@ CORE_MODULES: dict[str, list[str]] = {
         "test_terminal_verify.py::test_a_loosened_construction_tolerance_is_caught",
     ],
     "terminal.verify_primitives": ["test_terminal_verify.py"],
+    # the store's file format and keys; the cache's keying, stats and sharing; the search is
+    # exercised by every test that builds a set (the independent verifier checks the result)
+    "terminal.store": ["test_terminal_cache.py"],
+    "terminal.cache": [
+        "test_terminal_cache.py",
+        "test_terminal_lqr.py",
+        "test_sweep.py::test_terminal_builds_count_the_sets_built",  # shared_builds
+    ],
+    # the construction against its docstring, the optimizer's parts on a synthetic landscape;
+    # test_terminal_lqr.py and test_terminal_small_dt.py (45 sets, ~30 s) also build sets but
+    # are left out for time (every surviving mutant would pay them)
+    "terminal.search": ["test_terminal_search.py", "test_terminal_cache.py"],
+    "run.loop": ["test_loop.py", "test_faults.py"],
+    "run.loop_clocks": ["test_loop_clocks.py", "test_loop.py"],
+    "model.reference_csv": [
+        "test_bad_input_csv.py",
+        "test_references.py",
+        "test_properties.py::test_csv_parser_parses_or_raises_reference_data_error",
+    ],
     # one compiled project per run; the soak of the same file is left out (8 s per mutant)
     "codegen.binding": [
         "test_codegen_faults.py::test_a_bad_pose_is_input_error_as_in_python_and_the_c_step_goes_on",
@@ -232,8 +251,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = ap.parse_args(argv)
     out = []
+    failed = 0
     for module in args.modules or list(CORE_MODULES):
-        r = mutate(module, args.workdir, args.jobs, args.time_limit)
+        try:
+            r = mutate(module, args.workdir, args.jobs, args.time_limit)
+        except SystemExit as exc:  # this module's run failed: report it, go on with the next
+            print(exc, flush=True)
+            failed += 1
+            continue
         out.append(r)
         score = "n/a" if r["score"] is None else f"{100 * r['score']:.1f}%"
         part = " PARTIAL" if r["partial"] else ""
@@ -245,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
             )
         if args.json:
             args.json.write_text(json.dumps(out, indent=1))
-    return 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

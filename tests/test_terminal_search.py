@@ -1,0 +1,262 @@
+"""The construction of one certified set (qpmpc.terminal.search) against its own docstring.
+
+Every number of the returned set is recomputed here from the formulas of the module docstring
+(the LQR at the cell centre, the Lyapunov equation of ``P_f`` by its residual, the shape map and
+its contraction, the vertices and volume by scipy's hull) and the set is checked by the
+independent verifier; the refusals (a cell touching ``U``, an unstable shape map, too many rows)
+and the warm start (a neighbour's box, or a box that does not certify) are checked by behaviour.
+One cheap construction per case (``FAST``), cells at dt 0.1 s and 0.05 s (below ``tau_min``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.spatial import ConvexHull
+
+from qpmpc.model.lqr import lqr_for_twist
+from qpmpc.terminal.cell import SetParams, TwistCell
+from qpmpc.terminal.search import build_certified_set
+from qpmpc.terminal.verify import verify_polytope
+
+VMAX, WMAX = 0.5, 1.0
+Q = np.diag([0.5, 0.5, 0.5])
+P = np.diag([0.2, 0.2])
+FAST = SetParams(search_interior=60, search_boundary=60, search_evals=8, polish_evals=6,
+                 final_interior=300, final_boundary=200)  # fmt: skip
+CELL = TwistCell(0.3, 0.33, 0.24, 0.3)
+
+
+@pytest.fixture(scope="module", params=[0.1, 0.05], ids=["dt=0.1", "dt=0.05"])
+def built(request):
+    dt = request.param
+    return dt, build_certified_set(CELL, dt, Q, P, VMAX, WMAX, FAST)
+
+
+def test_the_set_is_the_documented_construction(built):
+    dt, cs = built
+    assert cs is not None and cs.cell == CELL
+    vc, wc = CELL.center
+    lqr = lqr_for_twist(vc, wc, dt, Q, P)
+    np.testing.assert_allclose(cs.K, lqr.K, rtol=1e-12, atol=1e-14)
+    Acl = lqr.A - lqr.B @ cs.K
+    # P_f: A_cl' P_f A_cl - P_f = -alpha dt (Q + K' P K), symmetric positive definite
+    rhs = -FAST.alpha * dt * (Q + cs.K.T @ P @ cs.K)
+    np.testing.assert_allclose(Acl.T @ cs.P_f @ Acl - cs.P_f, rhs, rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(cs.P_f, cs.P_f.T)
+    assert np.all(np.linalg.eigvalsh(cs.P_f) > 0)
+    # the shape map over tau = max(dt, tau_min) and its contraction rate
+    tau = max(dt, FAST.tau_min)
+    assert cs.tau == tau
+    M = Acl if tau == dt else np.eye(3) + (tau / dt) * (Acl - np.eye(3))
+    rho = max(abs(np.linalg.eigvals(M)))
+    assert cs.rho == pytest.approx(rho, rel=1e-12)
+    lam_tau = rho + FAST.lam_frac * (1 - rho)
+    assert cs.lam == pytest.approx(1 - (dt / tau) * (1 - lam_tau), rel=1e-12)
+    # rows and vertices: unit rows, the origin inside, every vertex on >= 3 faces
+    m = len(cs.h)
+    assert cs.H.shape == (m, 3) and 4 <= m <= FAST.max_rows
+    np.testing.assert_allclose(np.linalg.norm(cs.H, axis=1), 1.0, rtol=0, atol=1e-12)
+    assert np.all(cs.h > 0)
+    slack = cs.h - cs.vertices @ cs.H.T
+    assert slack.min() > -1e-9 * cs.h.max()
+    assert np.all(np.sum(np.abs(slack) < 1e-8 * cs.h.max(), axis=1) >= 3)
+    assert cs.volume == pytest.approx(ConvexHull(cs.vertices).volume, rel=1e-9)
+    np.testing.assert_allclose(cs.extent, np.abs(cs.vertices).max(axis=0), rtol=0, atol=0)
+    assert 0 < cs.scale <= 1 and cs.box.shape == (3,) and np.all(cs.box > 0)
+    # the final check: every vertex and every sample, at nine twists of the cell
+    assert cs.checked == (len(cs.vertices) + FAST.final_interior + FAST.final_boundary) * 9
+    assert cs.build_time_s > 0
+
+
+def test_the_set_passes_the_independent_verifier_at_the_corners_of_its_cell(built):
+    dt, cs = built
+    for v, w in ((CELL.v_lo, CELL.w_lo), (CELL.v_hi, CELL.w_hi), CELL.center):
+        rep = verify_polytope(cs.H, cs.h, cs.K, cs.P_f, v, w, VMAX, WMAX, dt, samples=400,
+                              horizon_s=1.0, Q=Q, P=P, seed=3)  # fmt: skip
+        assert rep.certified, (v, w, rep)
+
+
+@pytest.mark.parametrize(
+    "cell",
+    [
+        TwistCell(0.0, 0.05, 0.0, 0.01),  # v_lo = 0
+        TwistCell(0.45, 0.5, 0.0, 0.1),  # v_hi = v_max
+        TwistCell(0.3, 0.33, 0.9, 1.0),  # w_hi = w_max
+        TwistCell(0.3, 0.33, -1.0, -0.9),  # w_lo = -w_max
+    ],
+)
+def test_a_cell_touching_the_bounds_of_u_has_no_set(cell):
+    assert build_certified_set(cell, 0.1, Q, P, VMAX, WMAX, FAST) is None
+
+
+def test_refusals_of_the_construction():
+    # an unstable shape map (tau far above the closed loop's time constants): no set
+    slow = dataclasses.replace(FAST, tau_min=50.0)
+    assert build_certified_set(CELL, 0.1, Q, P, VMAX, WMAX, slow) is None
+    # no polytope of at most 4 rows: none
+    few = dataclasses.replace(FAST, max_rows=4)
+    assert build_certified_set(CELL, 0.1, Q, P, VMAX, WMAX, few) is None
+
+
+def _certified(cs, dt, cell) -> bool:
+    rep = verify_polytope(cs.H, cs.h, cs.K, cs.P_f, *cell.center, VMAX, WMAX, dt, samples=400,
+                          horizon_s=1.0, Q=Q, P=P, seed=4)  # fmt: skip
+    return bool(rep.certified)
+
+
+def test_the_construction_is_deterministic_and_a_warm_start_keeps_its_volume(built):
+    """Seeded sampling: the same cell gives the same set. Started from its own box the short
+    warm search cannot lose volume (it only accepts gains)."""
+    dt, cs = built
+    assert _same_set(build_certified_set(CELL, dt, Q, P, VMAX, WMAX, FAST), cs)
+    warm = build_certified_set(CELL, dt, Q, P, VMAX, WMAX, FAST, box0=cs.box)
+    assert warm.volume >= cs.volume * (1 - 1e-12) and _certified(warm, dt, CELL)
+
+
+def test_a_warm_start_from_a_neighbour_or_from_a_box_that_cannot_start(built):
+    """A neighbour's box starts the next cell's search; a box no shape can be built for (zero)
+    falls back to the cold search. Both certify their cell."""
+    dt, cs = built
+    nxt = TwistCell(0.33, 0.363, 0.24, 0.3)
+    warm = build_certified_set(nxt, dt, Q, P, VMAX, WMAX, FAST, box0=cs.box)
+    assert warm is not None and warm.cell == nxt and _certified(warm, dt, nxt)
+    zero = build_certified_set(CELL, dt, Q, P, VMAX, WMAX, FAST, box0=np.zeros(3))
+    assert zero is not None and _certified(zero, dt, CELL)
+
+
+def _same_set(a, b) -> bool:
+    return all(
+        np.array_equal(getattr(a, f.name), getattr(b, f.name))
+        for f in dataclasses.fields(a)
+        if f.name != "build_time_s"
+    )
+
+
+# ------------------------------------------------------------------ the optimizer's parts
+class _Threshold:
+    """Stands for a builder whose checks pass exactly for scales up to ``limit`` (a monotone
+    predicate: the bisection's contract can be checked exactly); counts the checks."""
+
+    def __init__(self, limit: float) -> None:
+        self.limit, self.calls = limit, []
+
+    def passes(self, X, H, s, twists) -> bool:
+        self.calls.append(s)
+        return s <= self.limit
+
+
+@pytest.mark.parametrize("limit", [0.3, 0.017, 0.93])
+def test_largest_scale_brackets_the_limit_to_its_tolerance(limit):
+    from qpmpc.terminal.search import _CellBuilder
+
+    b = _Threshold(limit)
+    s = _CellBuilder.largest_scale(b, None, None, None)  # default rtol 0.003
+    assert limit / 1.003 <= s <= limit and b.passes(None, None, s, None)
+    s = _CellBuilder.largest_scale(b, None, None, None, rtol=0.03)
+    assert limit / 1.03 <= s <= limit
+    # from below: above s_lo only; s_lo itself failing means 0 at once
+    s = _CellBuilder.largest_scale(b, None, None, None, s_lo=0.5 * limit, rtol=0.003)
+    assert limit / 1.003 <= s <= limit
+    b.calls.clear()
+    assert _CellBuilder.largest_scale(b, None, None, None, s_lo=1.5 * limit) == 0.0
+    assert b.calls == [1.5 * limit]
+    # the upper end passing is returned as it is
+    assert _CellBuilder.largest_scale(b, None, None, None, s_hi=0.5 * limit) == 0.5 * limit
+    assert _CellBuilder.largest_scale(b, None, None, None, s_hi=0.5 * limit,
+                                      s_lo=0.1 * limit) == 0.5 * limit  # fmt: skip
+
+
+def test_largest_scale_gives_up_below_1e_minus_7():
+    from qpmpc.terminal.search import _CellBuilder
+
+    b = _Threshold(1e-9)
+    assert _CellBuilder.largest_scale(b, None, None, None) == 0.0
+    # 1, 1/2, ..., 2^-23 (the last above 1e-7) are checked, nothing smaller
+    assert b.calls == [0.5**k for k in range(24)]
+
+
+class _Synthetic:
+    """A stand-in for the cell builder with a known optimum: for a box ``b`` the shape's volume
+    is ``prod(min(b, R w))`` (fixed admissible bounds ``R w``) and the certified scale
+    ``min(1, (R / max(b / w))^2)``; the certified volume ``scale^3 x shape volume`` has its
+    unique maximum ``R^3 prod(w)`` at ``b = R w``. A candidate is returned only when it reaches
+    ``need`` (as ``_CellBuilder.evaluate``)."""
+
+    def __init__(self, w, R: float = 0.1) -> None:
+        self.w, self.R, self.evals = np.asarray(w, float), R, 0
+
+    @property
+    def best_volume(self) -> float:
+        return self.R**3 * float(np.prod(self.w))
+
+    def evaluate(self, box, need: float = 0.0):
+        from qpmpc.terminal.search import _Candidate
+
+        self.evals += 1
+        box = np.asarray(box, float)
+        scale = min(1.0, (self.R / np.max(box / self.w)) ** 2)
+        vol = scale**3 * float(np.prod(np.minimum(box, self.R * self.w)))
+        return None if vol < need else _Candidate(vol, scale, box.copy(), None, None)
+
+
+def test_tighten_moves_an_oversized_box_to_its_certified_extents():
+    from qpmpc.terminal.search import _tighten
+
+    b = _Synthetic((2.0, 1.0, 0.5))
+    start = b.evaluate(4 * b.R * b.w)
+    assert start.scale == 1 / 16
+    out = _tighten(b, start, max_evals=10)
+    np.testing.assert_allclose(out.box, b.R * b.w / 4)
+    assert out.scale == 1.0 and out.volume == pytest.approx(64 * start.volume)
+    assert b.evals == 2  # one step, then scale 1 ends it
+    assert _tighten(b, start, max_evals=b.evals) is start  # no budget left: unchanged
+
+
+def test_the_compass_search_finds_the_optimum_to_its_finest_step():
+    from qpmpc.terminal.search import _COLD_STEPS, _WARM_STEPS, _coordinate_search
+
+    b = _Synthetic((2.0, 1.0, 0.5))
+    start = b.evaluate(np.full(3, 0.01))
+    out = _coordinate_search(b, start, _COLD_STEPS, max_evals=400)
+    ratio = out.box / (b.R * b.w)
+    assert np.all(ratio <= 1.0 + 1e-12) and np.all(ratio >= 1 / 1.09**2), ratio
+    assert out.volume >= b.best_volume / 1.09**3 and out.scale == 1.0
+    assert b.evals <= 400
+    # a budget is a budget; the warm steps (1.19, 1.09) refine but do not leap
+    small = _Synthetic((2.0, 1.0, 0.5))
+    _coordinate_search(small, small.evaluate(np.full(3, 0.01)), _COLD_STEPS, max_evals=7)
+    assert small.evals == 7
+    warm = _Synthetic((2.0, 1.0, 0.5))
+    near = warm.evaluate(warm.R * warm.w / 1.2)
+    out = _coordinate_search(warm, near, _WARM_STEPS, max_evals=100)
+    assert out.volume > near.volume and np.all(out.box <= warm.R * warm.w * (1 + 1e-12))
+
+
+def test_nelder_mead_improves_on_its_start_within_its_budget():
+    from qpmpc.terminal.search import _nelder_mead
+
+    b = _Synthetic((2.0, 1.0, 0.5))
+    start = b.evaluate(b.R * np.array([0.5, 1.5, 0.2]))
+    out = _nelder_mead(b, start, max_evals=120)
+    assert out.volume >= 0.9 * b.best_volume > start.volume
+    assert b.evals <= 120 + 4 + 1  # the budget, the final tightening, the start
+    idle = _Synthetic((2.0, 1.0, 0.5))
+    s0 = idle.evaluate(idle.R * idle.w / 2)
+    assert _nelder_mead(idle, s0, max_evals=idle.evals + 4).box is s0.box  # budget <= 4: no run
+
+
+def test_at_the_optimum_the_compass_search_tries_every_direction_at_every_step():
+    from qpmpc.terminal.search import _COLD_STEPS, _coordinate_search, _tighten
+
+    b = _Synthetic((2.0, 1.0, 0.5))
+    top = b.evaluate(b.R * b.w)
+    out = _coordinate_search(b, top, _COLD_STEPS, max_evals=1000)
+    assert out is top and b.evals == 1 + 6 * len(_COLD_STEPS)  # +-1 on each axis, each step
+    # a scale just below 0.98 is tightened too (0.907 here), one at 0.98 or above is not
+    near = b.evaluate(1.05 * b.R * b.w)
+    assert _tighten(b, near, max_evals=10_000).scale == 1.0
+    close = b.evaluate(1.009 * b.R * b.w)  # scale 0.982
+    assert close.scale >= 0.98 and _tighten(b, close, max_evals=10_000) is close
