@@ -76,7 +76,9 @@ def test_generated_commands_equal_python_controller(built):
     # OSQP's "vectors" mode (fixed matrices) exactly where the matrices never change.
     fixed = case == "circle" and term == "none" and lin == "reference"
     assert project.manifest["osqp_parameters"] == ("vectors" if fixed else "matrices")
-    ctl = TrackingMPC(cfg, ref, prepare_terminal=False, linearization=lin)
+    # The Python QP with the generated one's terminal rows (the most of any tabulated set).
+    rows = project.manifest["terminal_rows"]
+    ctl = TrackingMPC(cfg, ref, prepare_terminal=False, linearization=lin, terminal_rows=rows)
     py = simulate(ctl, pose0=pose0, duration=DURATION)
     gen = load(project, cfg, ref)
     c = simulate(gen, pose0=pose0, duration=DURATION)
@@ -97,7 +99,9 @@ def test_generated_step_result_fields(built):
     import time
 
     case, term, lin, cfg, ref, pose0, project = built
-    py, gen = TrackingMPC(cfg, ref, prepare_terminal=False), load(project, cfg, ref)
+    rows = project.manifest["terminal_rows"]
+    py = TrackingMPC(cfg, ref, prepare_terminal=False, terminal_rows=rows)
+    gen = load(project, cfg, ref)
     assert gen.project is project and gen.timing
     a = py.step(pose0, 0.0)
     t0 = time.perf_counter_ns()

@@ -52,7 +52,10 @@ def project(tmp_path_factory):
 
 def _pair(project, reference=REF):
     cfg, proj = project
-    return TrackingMPC(cfg, reference, prepare_terminal=False), load(proj, cfg, reference), cfg
+    # The QP of the generated controller: as many terminal rows as its tables need.
+    rows = proj.manifest["terminal_rows"]
+    py = TrackingMPC(cfg, reference, prepare_terminal=False, terminal_rows=rows)
+    return py, load(proj, cfg, reference), cfg
 
 
 def _same_outcome(a, b) -> None:
@@ -105,7 +108,9 @@ def test_teleport_and_heading_jump_match_python_in_lockstep(project):
         v, w = a.u
         q = q + dt * np.array([v * np.cos(q[2]), v * np.sin(q[2]), w])
     # The heading jump of 2 pi is the same pose: the C step solved it without a fallback.
-    a = TrackingMPC(cfg, REF, prepare_terminal=False)
+    a = TrackingMPC(
+        cfg, REF, prepare_terminal=False, terminal_rows=project[1].manifest["terminal_rows"]
+    )
     g = load(project[1], cfg, REF)
     r1, r2 = g.step(POSE0, 0.0), g.step(np.add(POSE0, (0, 0, 2 * np.pi)), 0.0)
     assert not r2.fallback
@@ -283,12 +288,18 @@ def test_rti_in_c_follows_python_through_failures_gaps_and_jumps(rti_project):
     SQP iterations after them, a skipped sample (bad pose: the plan is two samples old), a 2 m
     teleport. Same commands, outcomes and OSQP iterations every step; every command in U."""
     cfg, proj, kw = rti_project
-    py, gen = TrackingMPC(cfg, REF, prepare_terminal=False, **kw), load(proj, cfg, REF)
+    rows = proj.manifest["terminal_rows"]
+    py = TrackingMPC(cfg, REF, prepare_terminal=False, terminal_rows=rows, **kw)
+    gen = load(proj, cfg, REF)
     dt = cfg.dt
     q = np.array(POSE0, dtype=float)
     kinds = set()
     for k in range(130):
-        cap = 1 if 20 <= k < 24 else 4000
+        # The default cap (400) elsewhere. The teleport makes the imposed set unreachable: a
+        # slack-active QP that OSQP does not finish (docs/terminal.md), so it runs to the cap.
+        # Over 4000 such iterations the two OSQP builds' rounding differences (1e-17) grow to
+        # 1e-7 in the iterate the next solve starts from, enough to move a termination check.
+        cap = 1 if 20 <= k < 24 else 400
         py.set_max_iter(cap)
         gen.set_max_iter(cap)
         if k == 60:

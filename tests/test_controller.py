@@ -198,7 +198,7 @@ def test_the_qp_gets_the_configured_terminal_softness_and_penalty():
     for soft, penalty in ((False, 1e3), (True, 250.0)):
         cfg = MPCConfig(terminal_soft=soft, terminal_penalty=penalty)
         qp = TrackingMPC(cfg, ConstantTwist(0.3, 0.3)).qp
-        assert qp.soft is soft and qp.ns == (qp.m if soft else 0)
+        assert qp.soft is soft and qp.ns == (1 if soft else 0)  # one shared slack
         if soft:
             assert qp.penalty == penalty
 
@@ -243,7 +243,7 @@ def test_an_active_slack_is_reported():
     term = ctl.terminal.ingredients(0.3, 0.3)
     H, h = np.zeros_like(term.H), np.ones_like(term.h)
     H[0, 0], h[0] = 1.0, -1.0  # xe <= -1 m: out of reach within one horizon (2 s)
-    row = dataclasses.replace(term, H=H, h=h, imposed=True)
+    row = dataclasses.replace(term, H=H, h=h, imposed=True, rows=1)  # a one-row set
     ctl.terminal.ingredients = lambda v, w, hint=None: row
     r = ctl.step((-0.2, 0.0, 0.0), 0.0)
     x = ctl.plan.warm[0]

@@ -308,8 +308,8 @@ def test_changing_only_one_term_between_solves_reaches_osqp(what, direct):
 
 def _dense_solution(qp, d, imposed=True):
     """The QP with data ``d`` built densely here (affine term, linear cost, soft terminal rows
-    with their slacks ``sigma = penalty * s`` at cost 1) and solved by a second solver:
-    ``(states (N+1, 3), inputs (N, 2), slacks (m,))``."""
+    sharing one slack ``sigma = penalty * s`` at cost 1: an L-infinity penalty) and solved by a
+    second solver: ``(states (N+1, 3), inputs (N, 2), slack (1,))``."""
     N, nx = N_DF, 3 * (N_DF + 1)
     H, Aeq, beq, lb, ub = _dense_qp(
         N, 0.1, np.diag([0.5, 0.7, 0.3]), np.diag([0.2, 0.3]), d["Pf"], d["A"], d["B"],
@@ -320,13 +320,13 @@ def _dense_solution(qp, d, imposed=True):
     Hs[:n0, :n0] = H
     beq = beq.copy()
     beq[3:nx] = -d["c"].ravel()  # A_k p_k + B_k du_k - p_{k+1} = -c_k
-    q = np.concatenate([d["q_p"].ravel(), d["q_du"].ravel(), np.ones(M_DF)])
-    Aeq = np.hstack([Aeq, np.zeros((nx, M_DF))])
+    q = np.concatenate([d["q_p"].ravel(), d["q_du"].ravel(), np.ones(1)])
+    Aeq = np.hstack([Aeq, np.zeros((nx, 1))])
     G = np.zeros((M_DF, qp.n))
     G[:, 3 * N : nx] = d["H"]
-    G[:, n0:] = -np.eye(M_DF) / qp.penalty
-    lb = np.concatenate([lb, np.zeros(M_DF)])
-    ub = np.concatenate([ub, np.full(M_DF, np.inf if imposed else 0.0)])
+    G[:, n0:] = -1.0 / qp.penalty
+    lb = np.concatenate([lb, np.zeros(1)])
+    ub = np.concatenate([ub, np.full(1, np.inf if imposed else 0.0)])
     h = d["h"] if imposed else np.full(M_DF, 1e30)
     x = qpsolvers.solve_qp(
         sp.csc_matrix(Hs), q, G=sp.csc_matrix(G), h=h, A=sp.csc_matrix(Aeq), b=beq,
@@ -476,7 +476,7 @@ def test_set_linear_cost_none_zeroes_a_block_and_keeps_the_slack_penalty():
     qp.solve()
     lay = qp.layout
     penalty = qp.qvec[lay.ix_s :].copy()
-    np.testing.assert_array_equal(penalty, np.ones(M_DF))
+    np.testing.assert_array_equal(penalty, np.ones(1))  # one slack shared by the rows
     for q_p, q_du in (("keep", None), (None, "keep"), (None, None)):
         d2 = dict(d)
         d2["q_p"] = d["q_p"] if q_p == "keep" else np.zeros_like(d["q_p"])

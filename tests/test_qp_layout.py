@@ -17,9 +17,10 @@ M = 4
 
 
 def _dense_constraints(A, B, H, penalty):
-    """Constraint matrix built by loops, independently of qp_layout."""
-    nx, nu, ns = 3 * (N + 1), 2 * N, M
-    n, ncon = nx + nu + ns, nx + nu + 2 * M
+    """Constraint matrix built by loops, independently of qp_layout: the terminal rows share
+    one slack (an L-infinity penalty), with one row ``sigma >= 0``."""
+    nx, nu, ns = 3 * (N + 1), 2 * N, 1
+    n, ncon = nx + nu + ns, nx + nu + M + 1
     D = np.zeros((ncon, n))
     for i in range(3):
         D[i, i] = 1.0
@@ -37,14 +38,14 @@ def _dense_constraints(A, B, H, penalty):
     for r in range(M):
         for j in range(3):
             D[nx + nu + r, 3 * N + j] = H[r, j]
-        D[nx + nu + r, nx + nu + r] = -1.0 / penalty
-        D[nx + nu + M + r, nx + nu + r] = 1.0
+        D[nx + nu + r, nx + nu] = -1.0 / penalty
+    D[nx + nu + M, nx + nu] = 1.0
     return D
 
 
 def _dense_hessian(Pf):
     nx, nu = 3 * (N + 1), 2 * N
-    Hs = np.zeros((nx + nu + M, nx + nu + M))
+    Hs = np.zeros((nx + nu + 1, nx + nu + 1))
     for k in range(N):
         Hs[3 * k : 3 * k + 3, 3 * k : 3 * k + 3] = 2 * DT * Q
         Hs[nx + 2 * k : nx + 2 * k + 2, nx + 2 * k : nx + 2 * k + 2] = 2 * DT * R
@@ -73,7 +74,7 @@ def test_layout_data_equal_dense_build_by_hand():
         lay.constraint_matrix(Ax).toarray(), _dense_constraints(A, B, H, 50.0)
     )
     np.testing.assert_allclose(lay.hessian(hx).toarray(), np.triu(_dense_hessian(Pf)), rtol=1e-15)
-    # Bounds: p0 rows 0, box rows +-1 placeholders, terminal rows free, slacks >= 0.
+    # Bounds: p0 rows 0, box rows +-1 placeholders, terminal rows free, slack >= 0.
     nx, nu = 3 * (N + 1), 2 * N
     assert np.all(lay.lower0[:nx] == 0) and np.all(lay.upper0[:nx] == 0)
     assert np.all(lay.lower0[nx + nu : nx + nu + M] == -INFTY)
@@ -110,7 +111,8 @@ def test_shift_maps_equal_hand_shift():
 
 def test_warm_start_is_shifted_one_stage(monkeypatch):
     """The planted bug "warm start without its one-stage shift" fails here: the point handed
-    to OSQP must be the hand-shifted previous solution."""
+    to OSQP must be the hand-shifted previous solution, in the solver's scaled units
+    (``x / D``, ``c y / E``: :mod:`qpmpc.mpc.scaling`)."""
     ctl = TrackingMPC(MPCConfig.from_terminal("lqr"), ConstantTwist(0.3, 0.3))
     seen = []
     real = ctl.qp.direct.warm_start
@@ -118,10 +120,11 @@ def test_warm_start_is_shifted_one_stage(monkeypatch):
     ctl.step((-0.2, 0.2, 0.3), 0.0)
     x0, y0 = ctl.plan.warm
     ctl.step((-0.19, 0.2, 0.3), 0.1)
-    xs, ys = _shift_by_hand(x0, y0, ctl.qp.layout)
+    lay = ctl.qp.layout
+    xs, ys = _shift_by_hand(x0, y0, lay)
     assert len(seen) == 1
-    np.testing.assert_array_equal(seen[0][0], xs)
-    np.testing.assert_array_equal(seen[0][1], ys)
+    np.testing.assert_array_equal(seen[0][0], xs * lay.scale_x)
+    np.testing.assert_array_equal(seen[0][1], ys * lay.scale_y)
     assert not np.array_equal(xs, x0)
 
 
@@ -152,10 +155,8 @@ def test_problem_osqp_holds_matches_clarabel_after_ingredients_change():
     ctl.step((-0.05, 0.05, 0.1), 0.0)
     cs = ctl.terminal.cache.lookup(*ctl._ref[cfg.horizon, 3:5])
     assert cs is not None and not np.allclose(cs.P_f, 0.5 * np.eye(3))
-    H = np.zeros((qp.m, 3))
-    h = np.ones(qp.m)
-    H[: len(cs.h)], h[: len(cs.h)] = cs.H, cs.h
-    qp.set_terminal(5.0 * cs.P_f, H, 0.2 * h, imposed=True)  # a cost and rows OSQP never saw
+    # A cost and rows OSQP never saw (the set's rows repeated to the QP's m).
+    qp.set_terminal(5.0 * cs.P_f, cs.H, 0.2 * cs.h, imposed=True)
     sol = qp.solve()
     assert sol.status == "solved"
     hess, qvec, A, lo, hi = qp.matrices()
@@ -178,12 +179,13 @@ def test_views_dimensions_and_the_lower_side_of_the_box():
     soft and no terminal set, and the box violation below ``lo``."""
     nx, nu = 3 * (N + 1), 2 * N
     soft = QPLayout(N, DT, Q, R, n_terminal_rows=M, soft_terminal=True, terminal_penalty=50.0)
-    p, u, s = np.arange(nx) + 0.5, -np.arange(nu) - 0.25, np.arange(1.0, M + 1)
+    p, u, s = np.arange(nx) + 0.5, -np.arange(nu) - 0.25, np.array([0.7])
     x = np.concatenate([p, u, 50.0 * s])  # the QP's slack variable is penalty * slack
     np.testing.assert_array_equal(soft.states(x), p.reshape(N + 1, 3))
     np.testing.assert_array_equal(soft.inputs(x), u.reshape(N, 2))
     np.testing.assert_array_equal(soft.slacks(x), s)
-    assert (soft.n, soft.n_con, soft.ns) == (nx + nu + M, nx + nu + 2 * M, M)
+    # One slack shared by the M rows, one row sigma >= 0.
+    assert (soft.n, soft.n_con, soft.ns) == (nx + nu + 1, nx + nu + M + 1, 1)
     hard = QPLayout(N, DT, Q, R, n_terminal_rows=M, soft_terminal=False)
     assert (hard.n, hard.n_con, hard.ns, hard.soft) == (nx + nu, nx + nu + M, 0, False)
     assert hard.slacks(np.zeros(hard.n)).size == 0

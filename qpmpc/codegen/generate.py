@@ -185,6 +185,10 @@ def _declarations(lay) -> list[tuple[str, str, int]]:
         ("double", "qvec0", lay.n), ("double", "lower0", lay.n_con),
         ("double", "upper0", lay.n_con), ("double", "R", 4), ("double", "pf_const", 6),
         ("double", "held0", lay.N * 2),
+        ("double", "scale_Ax", lay.Ax0.size), ("double", "scale_hess", lay.hess_x0.size),
+        ("double", "scale_q", lay.n), ("double", "scale_bounds", lay.n_con),
+        ("double", "scale_x", lay.n), ("double", "scale_y", lay.n_con),
+        ("double", "unscale_x", lay.n), ("double", "unscale_y", lay.n_con),
     ]  # fmt: skip
 
 
@@ -199,7 +203,7 @@ def _data_tables(mpc, qp: TrackingQP, duration: float | None, fixed=None) -> dic
     if term_lqr is None:
         term_lqr = tables.LQRCache(cfg.dt, cfg.Q, cfg.P, v_floor=0.05 * cfg.v_max)
     if mode == 2:
-        cells = tables.cell_tables(term, twists, cfg.terminal_cost)
+        cells = tables.cell_tables(term, twists, cfg.terminal_cost, lay.m)
         # DARE cost only where no set is found (cost-only ingredients).
         none_tw = np.array(
             [tw for tw in np.unique(twists, axis=0) if term.cache.lookup(*map(float, tw)) is None]
@@ -216,6 +220,7 @@ def _data_tables(mpc, qp: TrackingQP, duration: float | None, fixed=None) -> dic
         "IR_TERM": lay.ir_term,
         "IR_SLACK": lay.ir_slack,
         "PENALTY": _num(lay.penalty),
+        "UNSCALE_OBJ": _num(lay.unscale_obj),
         "EPS_ABS": _num(s.eps_abs),
         "EPS_REL": _num(s.eps_rel),
         "ACCEPT_INACCURATE": int(bool(s.accept_inaccurate)),
@@ -290,6 +295,8 @@ def _data_source(prefix: str, lay, tab: dict) -> str:
         "shift_x": lay.shift_x, "shift_y": lay.shift_y, "Ax0": tab["Ax0"], "held0": tab["held0"],
         "hess_x0": lay.hess_x0, "qvec0": lay.qvec0, "lower0": lay.lower0,
         "upper0": lay.upper0, "R": R, "pf_const": tables.hess_entries(0.5 * np.eye(3)),
+        **{k: getattr(lay, k) for k in ("scale_Ax", "scale_hess", "scale_q", "scale_bounds",
+                                         "scale_x", "scale_y", "unscale_x", "unscale_y")},
     }  # fmt: skip
     for t, n, _ in decl:
         c.append(_array(t, f"{prefix}_{n}", arrays[n]))
@@ -340,19 +347,32 @@ def _digest(directory: Path) -> str:
     return hsh.hexdigest()
 
 
-def _osqp_solver(mpc, path: Path, prefix: str, mode: str, fixed) -> TrackingQP:
-    """A fresh solver of the controller's QP (with the fixed model of a ``"vectors"`` build),
-    exported by OSQP's code generation into ``path``."""
+def terminal_rows(mpc, duration: float | None) -> int:
+    """Terminal rows of the generated QP: the most rows among the certified sets tabulated for
+    the run (:func:`tables.twist_grid`) and the controller's own QP's rows. A Python controller
+    built with ``terminal_rows=`` this number solves the same QP."""
+    if mpc.config.terminal_set != "lqr":
+        return mpc.qp.m
+    cells = tables.cell_tables(
+        mpc.terminal, tables.twist_grid(mpc, duration), mpc.config.terminal_cost
+    )
+    return max(mpc.qp.m, int(cells.rows.max()) if cells.sets else 0)
+
+
+def _osqp_solver(mpc, path: Path, prefix: str, mode: str, fixed, m: int) -> TrackingQP:
+    """A fresh solver of the controller's QP with ``m`` terminal rows and the controller's
+    fixed scaling (with the fixed model of a ``"vectors"`` build), exported by OSQP's code
+    generation into ``path``."""
     cfg = mpc.config
     qp = TrackingQP(
-        cfg.horizon, cfg.dt, cfg.Q, cfg.P, n_terminal_rows=mpc.terminal.n_rows,
+        cfg.horizon, cfg.dt, cfg.Q, cfg.P, n_terminal_rows=m,
         soft_terminal=cfg.terminal_soft, terminal_penalty=cfg.terminal_penalty,
-        settings=cfg.solver,
+        settings=cfg.solver, scaling=mpc.qp.layout.scaling,
     )  # fmt: skip
     if fixed is not None:
         # The one model of the run goes into the solver (and its factorization) before export.
         qp.set_dynamics(fixed.A, fixed.B)
-        qp.solver.update(Ax=qp.Ax)
+        qp.push()
     try:
         qp.solver.codegen(
             str(path), parameters=mode, prefix=f"{prefix}_osqp_", force_rewrite=True,
@@ -406,7 +426,7 @@ def generate(
     mode, fixed = osqp_parameters.choose(mpc, duration, parameters)
     path = check_output_dir(out)
     cfg = mpc.config
-    qp = _osqp_solver(mpc, path, prefix, mode, fixed)
+    qp = _osqp_solver(mpc, path, prefix, mode, fixed, terminal_rows(mpc, duration))
     lay = qp.layout
     data_h, data_c, tab_info = _data_files(mpc, qp, prefix, duration, fixed)
     subs = {
@@ -427,7 +447,8 @@ def generate(
     manifest = {
         "prefix": prefix, "horizon": lay.N, "dt": cfg.dt, "n_var": lay.n, "n_con": lay.n_con,
         "nnz_A": int(lay.Ax0.size), "nnz_hess": int(lay.hess_x0.size),
-        "terminal_rows": lay.m, "osqp_parameters": mode, "v_max": cfg.v_max,
+        "terminal_rows": lay.m, "scaled": lay.scaled, "osqp_parameters": mode,
+        "v_max": cfg.v_max,
         "w_max": cfg.w_max, "linearization": mpc.settings.linearization,
         "sqp_iterations": mpc.settings.sqp_iterations,
         "cold_start_iterations": mpc.settings.cold_start_iterations, **tab_info,

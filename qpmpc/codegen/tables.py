@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..model.lqr import LQRCache
-from ..mpc.layout import TRIU3
+from ..mpc.layout import TRIU3, fill_rows
 
 SUBDIVIDED = -1  # cell split into finer ones
 NO_SET = -2  # finest cell without a certified set
@@ -31,8 +31,10 @@ class TwistTable:
 @dataclass
 class CellTables:
     """Certified cells: ``keys (n, 3)`` (level, i, j) sorted, ``entry (n,)`` (set index,
-    :data:`SUBDIVIDED` or :data:`NO_SET`); per set ``H (s, m, 3)``, ``h (s, m)`` padded with
-    ``0 p <= 1``, ``Hh (s, m, 3)`` = ``H / h`` (gauge rows), ``rows (s,)``, ``pf (s, 6)``."""
+    :data:`SUBDIVIDED` or :data:`NO_SET`); per set ``H (s, m, 3)``, ``h (s, m)`` filled to the
+    QP's ``m`` rows by repeating the set's own (as the Python QP does:
+    :meth:`~qpmpc.mpc.layout.QPLayout.padded_rows`), ``Hh (s, m, 3)`` = ``H / h`` (gauge rows,
+    the first ``rows`` count), ``rows (s,)``, ``pf (s, 6)``."""
 
     keys: np.ndarray
     entry: np.ndarray
@@ -83,12 +85,14 @@ def lqr_table(cache: LQRCache, twists: np.ndarray, what: str) -> TwistTable:
     return TwistTable(res, keys, np.array(vals).reshape(len(keys), 6))
 
 
-def cell_tables(provider, twists: np.ndarray, terminal_cost: str) -> CellTables:
+def cell_tables(
+    provider, twists: np.ndarray, terminal_cost: str, m: int | None = None
+) -> CellTables:
     """Tables of the certified cells that ``provider`` (a CertifiedTerminalProvider) resolves
-    for ``twists``; ``P_f`` per set is the set's own (``terminal_cost="lqr"``) or ``I/2``."""
+    for ``twists``, rows filled to ``m`` (default: the most rows of a tabulated set); ``P_f``
+    per set is the set's own (``terminal_cost="lqr"``) or ``I/2``."""
     cache = provider.cache
     prm = cache.params
-    m = provider.n_rows
     entries: dict[tuple[int, int, int], int] = {}
     sets: list = []
     index: dict[int, int] = {}
@@ -111,15 +115,21 @@ def cell_tables(provider, twists: np.ndarray, terminal_cost: str) -> CellTables:
         entries[cache._key(v, w, final)] = index[id(cs)] if cs is not None else NO_SET
     keys = np.array(sorted(entries), dtype=np.int64).reshape(-1, 3)
     entry = np.array([entries[tuple(k)] for k in keys], dtype=np.int64)
+    most = max((len(cs.h) for cs in sets), default=0)
+    m = most if m is None else int(m)
+    if m < most:
+        raise ValueError(f"a tabulated set has {most} rows, more than the QP's {m}")
     s = max(len(sets), 1)
-    H = np.zeros((s, m, 3))
-    h = np.ones((s, m))
-    Hh = np.zeros((s, m, 3))
+    width = max(m, 1)
+    H = np.zeros((s, width, 3))
+    h = np.ones((s, width))
+    Hh = np.zeros((s, width, 3))
     rows = np.zeros(s, dtype=np.int64)
     pf = np.tile(hess_entries(0.5 * np.eye(3)), (s, 1))
     for i, cs in enumerate(sets):
         r = len(cs.h)
-        H[i, :r], h[i, :r] = cs.H, cs.h
+        fill = fill_rows(r, m)
+        H[i, :m], h[i, :m] = cs.H[fill], cs.h[fill]
         Hh[i, :r] = cs.H / cs.h[:, None]
         rows[i] = r
         if terminal_cost == "lqr":

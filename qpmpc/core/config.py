@@ -52,18 +52,30 @@ def _weight(name: str, value, n: int) -> np.ndarray:
     return 0.5 * (arr + arr.T)
 
 
+#: Most Ruiz passes ``SolverSettings.scaling`` accepts (the equilibration has converged to
+#: rounding long before: 10 and 100 passes give the same factors to 1e-12 on the tracking QP).
+MAX_SCALING_PASSES = 100
+
+
 @dataclass(frozen=True)
 class SolverSettings:
     """OSQP settings used by :class:`~qpmpc.TrackingMPC`.
 
-    ``check_termination`` defaults to 5 (OSQP's 25 hides warm-start gains); ``max_iter`` bounds
-    the work per solve (``time_limit`` is not honoured by every OSQP build, see design.md §4).
+    ``scaling``: passes of the fixed Ruiz equilibration that :mod:`qpmpc.mpc.scaling` computes
+    once at construction on a representative QP (0: the QP as posed; at most
+    :data:`MAX_SCALING_PASSES`). OSQP's own scaling, which it would redo on every matrix update,
+    is always off: the number no longer goes to OSQP. ``check_termination`` (>= 1: OSQP's 0
+    would never test convergence and always run ``max_iter`` iterations) is the termination
+    check interval; ``adaptive_rho_interval`` the iterations between rho updates (0: OSQP's
+    choice, 4 x ``check_termination``), used when ``adaptive_rho``. ``max_iter`` bounds the work
+    per solve (``time_limit`` is not honoured by every OSQP build, see design.md §4).
     ``accept_inaccurate`` accepts OSQP's "solved inaccurate" status; ``accept_max_iter`` accepts a
     max-iteration result if its primal residual is below ``10 * eps_abs``. ``rescue``: a
     qpsolvers solver name (e.g. ``"clarabel"``) that re-solves a QP whose OSQP result is
     unusable before the controller falls back (:mod:`qpmpc.mpc.rescue`; milliseconds per rescue, so
     off by default). The other fields (``eps_rel``, ``polish``, ``rho``, ``adaptive_rho``,
-    ``scaling``, ``warm_start``) are OSQP's settings of the same names.
+    ``warm_start``) are OSQP's settings of the same names; the tolerances apply to the residuals
+    of the scaled problem (docs/math.md, "The QP").
     """
 
     eps_abs: float = 1e-5
@@ -78,6 +90,7 @@ class SolverSettings:
     accept_inaccurate: bool = True
     accept_max_iter: bool = False
     rescue: str | None = None
+    adaptive_rho_interval: int = 0
 
     def __post_init__(self) -> None:
         if self.rescue is not None and not (isinstance(self.rescue, str) and self.rescue):
@@ -89,10 +102,19 @@ class SolverSettings:
             if not isinstance(v, (int, float, np.floating)) or isinstance(v, bool):
                 raise ConfigError(f"solver.{name} must be a finite number > 0, got {v!r}")
             positive(f"solver.{name}", v)
-        for name in ("max_iter", "check_termination", "scaling"):
-            v = getattr(self, name)
-            minimum = 1 if name == "max_iter" else 0
-            object.__setattr__(self, name, integer(f"solver.{name}", v, minimum))
+        if self.check_termination == 0 and not isinstance(self.check_termination, bool):
+            raise ConfigError(
+                "solver.check_termination must be >= 1: 0 (OSQP's 'never check') would run "
+                "max_iter iterations on every solve"
+            )
+        minimum = {"max_iter": 1, "check_termination": 1, "scaling": 0, "adaptive_rho_interval": 0}
+        for name, lo in minimum.items():
+            object.__setattr__(self, name, integer(f"solver.{name}", getattr(self, name), lo))
+        if self.scaling > MAX_SCALING_PASSES:
+            raise ConfigError(
+                f"solver.scaling must be at most {MAX_SCALING_PASSES} equilibration passes "
+                f"(it has converged long before), got {self.scaling}"
+            )
         for name in (
             "polish",
             "adaptive_rho",
@@ -115,7 +137,7 @@ class SolverSettings:
         return cls(**_known_keys(cls, d, "solver"))
 
     def osqp_kwargs(self) -> dict:
-        """Keyword arguments for ``osqp.OSQP.setup``."""
+        """Keyword arguments for ``osqp.OSQP.setup`` (OSQP's own scaling off)."""
         return dict(
             eps_abs=self.eps_abs,
             eps_rel=self.eps_rel,
@@ -124,7 +146,8 @@ class SolverSettings:
             polishing=bool(self.polish),
             rho=self.rho,
             adaptive_rho=bool(self.adaptive_rho),
-            scaling=int(self.scaling),
+            adaptive_rho_interval=int(self.adaptive_rho_interval),
+            scaling=0,  # the QP comes scaled (qpmpc.mpc.scaling); OSQP's would redo it per update
             warm_starting=bool(self.warm_start),
             verbose=False,
         )

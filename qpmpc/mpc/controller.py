@@ -29,6 +29,7 @@ from .qp import (
 )
 from .relinearize import Relinearizer
 from .rescue import RescueSolver
+from .scaling import controller_scaling
 
 __all__ = ["TrackingMPC"]
 
@@ -66,6 +67,12 @@ class TrackingMPC:
         that no step pays for a set construction; ``False`` builds them lazily.
     settings : LinearizationSettings, optional
         The four linearization options above as one validated object (takes precedence).
+    terminal_rows : int, optional
+        Terminal rows of the QP (its sparsity is fixed). Default: the most rows among the
+        certified sets prepared at construction; whenever the provider hands out a set with
+        more, the QP is set up again with that many (a one-off cost, counted in
+        :attr:`qp_rebuilds`). Pass the rows of a generated C controller
+        (``project.manifest["terminal_rows"]``) to solve the same QP as it from the start.
 
     Each :meth:`step` samples the reference over the horizon, forms the robot-frame error, takes
     the reference's own motion over each stage and the twist that stands in for it
@@ -87,6 +94,7 @@ class TrackingMPC:
         prepare_terminal: bool = True,
         *,
         settings: LinearizationSettings | None = None,
+        terminal_rows: int | None = None,
     ) -> None:
         if settings is None:
             settings = LinearizationSettings(
@@ -113,16 +121,21 @@ class TrackingMPC:
             # first step that reaches a new twist cell.
             self.terminal.prepare(reference.twist_samples())
         N = config.horizon
+        reserved = 0 if terminal_rows is None else integer("terminal_rows", terminal_rows, 0)
+        if reserved and config.terminal_set == "none":
+            raise InputError("terminal_rows needs a terminal set (terminal_set is 'none')")
         self.qp = TrackingQP(
             N,
             config.dt,
             config.Q,
             config.P,
-            n_terminal_rows=self.terminal.n_rows,
+            n_terminal_rows=max(reserved, self.terminal.max_set_rows),
             soft_terminal=config.terminal_soft,
             terminal_penalty=config.terminal_penalty,
             settings=config.solver,
+            scaling=controller_scaling(config),
         )
+        self.qp_rebuilds = 0
         self.rescue = RescueSolver(config.solver.rescue) if config.solver.rescue else None
         self.plan = Plan(N)
         self.safe = SafeCommand(config, self.plan)
@@ -162,7 +175,7 @@ class TrackingMPC:
     def set_max_iter(self, max_iter: int) -> None:
         """Change OSQP's iteration cap at run time (the fixed-rate loop sets it from a budget)."""
         n = integer("max_iter", max_iter, minimum=1, error=InputError)
-        self.qp.solver.update_settings(max_iter=n)
+        self.qp.set_max_iter(n)
 
     #: :meth:`set_max_iter` bounds OSQP's work (the fixed-rate loop relies on it).
     iteration_cap = True
@@ -256,15 +269,30 @@ class TrackingMPC:
         np.add(hi, self._box_tol, out=self._hi_tol)
         N = cfg.horizon
         term = self.terminal.ingredients(ref[N, 3], ref[N, 4], self.plan.terminal_state)
+        if self.terminal.max_set_rows > qp.m:
+            qp = self._grow_qp(self.terminal.max_set_rows)
         if term is not self._qp_terminal:
             # Providers return the same (unchanged) object for the same set and activation; the
             # QP still holds it then (only this method writes the QP's terminal data).
-            qp.set_terminal(term.P_f, term.H, term.h, imposed=term.imposed)
+            qp.set_terminal(term.P_f, term.H, term.h, imposed=term.imposed, rows=term.rows)
             self._qp_terminal = term
         if self.plan.warm is not None and cfg.solver.warm_start:
             x, y = self.plan.warm
             qp.warm_start_shifted(x, y)
         return term
+
+    def _grow_qp(self, m: int) -> TrackingQP:
+        """Set the QP up again with ``m`` terminal rows (a set with more rows than it has was
+        handed out); data and warm start carried over."""
+        old = self.qp
+        self.qp = qp = old.with_terminal_rows(m)
+        self.qp_rebuilds += 1
+        self._qp_terminal = None  # the new QP's terminal data is not set yet
+        lay = qp.layout
+        self._ix_u, self._ix_s, self._nx = lay.ix_u, lay.ix_s, lay.nx
+        if self.plan.warm is not None:
+            self.plan.warm = qp.carry_solution(*self.plan.warm, old.layout)
+        return qp
 
     def _solve(self, n_sqp: int) -> QPSolution | None:
         """Solve (and iterate SQP); ``None`` if the solver raised."""

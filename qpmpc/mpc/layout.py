@@ -7,18 +7,27 @@ the warm-start shift maps, the constant bounds and the input-box rows. The OSQP 
 (:class:`qpmpc.mpc.qp.TrackingQP`) and the C generator (:mod:`qpmpc.codegen`) both read it, so the
 Python solver and the generated C index the same arrays the same way.
 
-Variables ``z = (p_0..p_N, du_0..du_{N-1}, sigma_1..sigma_m)``: errors ``(N+1, 3)``, input
-deviations ``du = u - h`` ``(N, 2)`` from the twist ``h_k`` held over each stage, and (soft
-terminal set only) one scaled slack ``sigma = penalty * s`` per terminal row.
+Variables ``z = (p_0..p_N, du_0..du_{N-1}, sigma)``: errors ``(N+1, 3)``, input deviations
+``du = u - h`` ``(N, 2)`` from the twist ``h_k`` held over each stage, and (soft terminal set
+only) ONE scaled slack ``sigma = penalty * s`` shared by every terminal row.
 
 Rows, in order:
   ``p_0 = p_init``;  ``A_k p_k + B_k du_k - p_{k+1} = -c_k`` (``k < N``);
   ``lo_k <= du_k <= hi_k`` (exact box for ``U``);  ``H p_N - sigma / penalty <= h``;
   ``sigma >= 0``.
+The shared slack is an exact L-infinity penalty: ``s`` is the largest violation of any
+terminal row, charged ``penalty * s`` (exact when ``penalty`` exceeds the L1 norm of the hard
+problem's terminal multipliers). A set with fewer rows than the QP's ``m`` repeats its own rows
+(:meth:`QPLayout.padded_rows`): the same constraint again, so no row is there only to be
+inactive.
 Cost ``1/2 z' Hess z + qvec' z`` with ``Hess`` block-diagonal: ``2 dt Q`` per state stage
 ``k < N``, ``2 P_f`` for ``p_N``, ``2 dt R`` per input stage (``R``: the input weight, called
 ``P`` in the paper and in :class:`~qpmpc.core.config.MPCConfig`); the slack cost is linear (1 per
 unit of ``sigma``). Only the upper triangle of ``Hess`` is stored (OSQP's convention).
+
+Scaling (:mod:`qpmpc.mpc.scaling`): the layout carries the fixed diagonal scaling the solver
+sees (``scale_*``: original -> scaled, ``unscale_*``: scaled -> original, per entry of every
+array the step writes); the data held here and everything reported are in original units.
 
 Infinite bounds are stored as ``INFTY = 1e30``, OSQP's own infinity (the OSQP Python wrapper
 clips to it anyway; the direct call path and the generated C do not).
@@ -26,8 +35,13 @@ clips to it anyway; the direct call path and the generated C do not).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import scipy.sparse as sp
+
+if TYPE_CHECKING:
+    from .scaling import QPScaling
 
 #: OSQP's infinity (``OSQP_INFTY``): bounds at or beyond it are treated as absent.
 INFTY = 1e30
@@ -39,6 +53,15 @@ A_ROWS, A_COLS = (np.array(x) for x in zip(*A_PATTERN, strict=True))
 B_ROWS, B_COLS = (np.array(x) for x in zip(*B_PATTERN, strict=True))
 TRIU3 = np.triu_indices(3)
 TRIU2 = np.triu_indices(2)
+
+
+def fill_rows(rows: int, m: int) -> np.ndarray:
+    """Which of a terminal set's ``rows`` rows fills each of ``m`` QP rows: the set's own rows
+    repeated, ``(m,)`` (a repeated row is the same constraint again; with the shared slack it
+    changes neither the solution nor the slack)."""
+    if not 0 < rows <= m:
+        raise ValueError(f"a terminal set of {rows} rows does not fit the QP's {m} rows")
+    return np.arange(m) % rows
 
 
 def _coo_to_csc(
@@ -73,16 +96,21 @@ class QPLayout:
     n_terminal_rows : int
         Number ``m`` of terminal rows ``H p_N <= h`` (fixed, so the sparsity never changes).
     soft_terminal : bool
-        Add one slack per terminal row with an exact L1 penalty.
+        Add one slack shared by the terminal rows (exact L-infinity penalty).
     terminal_penalty : float
-        The L1 penalty (cost per unit of slack).
+        The penalty (cost per unit of the largest terminal-row violation).
+    scaling : QPScaling, optional
+        The fixed scaling the solver sees (:mod:`qpmpc.mpc.scaling`); default none (identity).
 
     Attributes (offsets): ``ix_p, ix_u, ix_s`` (variable blocks), ``ir_dyn, ir_box, ir_term,
     ir_slack`` (row blocks), ``n`` variables, ``n_con`` rows. Index maps into the data arrays:
     ``idx_A (N, 7)``, ``idx_B (N, 5)`` (entries of :data:`A_PATTERN`, :data:`B_PATTERN`),
     ``idx_H (m, 3)`` into ``Ax0``; ``idx_Pf (6,)`` (upper triangle of ``P_f``, row-major) into
     ``hess_x0``. Shift maps ``shift_x (n,)``, ``shift_y (n_con,)``: ``x[shift_x]`` is ``x`` one
-    stage forward with the last stage repeated.
+    stage forward with the last stage repeated. Scaling factors (all ones without a scaling):
+    ``scale_Ax (nnz_A,)``, ``scale_hess (nnz_hess,)``, ``scale_q (n,)``, ``scale_bounds
+    (n_con,)``, ``scale_x (n,)``, ``scale_y (n_con,)`` (original -> scaled), ``unscale_x``,
+    ``unscale_y``, ``unscale_obj`` (scaled -> original); ``scaled``: whether any is not 1.
     """
 
     def __init__(
@@ -94,15 +122,17 @@ class QPLayout:
         n_terminal_rows: int = 0,
         soft_terminal: bool = True,
         terminal_penalty: float = 1e3,
+        scaling: QPScaling | None = None,
     ) -> None:
         self.N, self.dt, self.m = int(N), float(dt), int(n_terminal_rows)
         self.Q = np.asarray(Q, float)
         self.R = np.asarray(R, float)
-        self.soft = bool(soft_terminal) and self.m > 0
+        self.soft_requested = bool(soft_terminal)
+        self.soft = self.soft_requested and self.m > 0
         self.penalty = float(terminal_penalty)
         N, m = self.N, self.m
         self.nx, self.nu = 3 * (N + 1), 2 * N
-        self.ns = m if self.soft else 0
+        self.ns = 1 if self.soft else 0
         self.n = self.nx + self.nu + self.ns
         self.ix_p, self.ix_u, self.ix_s = 0, self.nx, self.nx + self.nu
         self.ir_dyn, self.ir_box = 0, self.nx
@@ -113,6 +143,7 @@ class QPLayout:
         self._build_hessian()
         self._build_shift_maps()
         self._build_bounds()
+        self._build_scaling(scaling)
 
     # ------------------------------------------------------------------ construction
     def _build_constraints(self) -> None:
@@ -141,8 +172,8 @@ class QPLayout:
             # The variable is sigma = penalty * s (cost 1 per unit): with the penalty in the
             # cost instead, OSQP's cost scaling is dominated by it and ADMM needs several times
             # the iterations.
-            add(self.ir_term + np.arange(m), self.ix_s + np.arange(m), -1.0 / self.penalty)
-            add(self.ir_slack + np.arange(m), self.ix_s + np.arange(m), 1.0)
+            add(self.ir_term + np.arange(m), np.full(m, self.ix_s), -1.0 / self.penalty)
+            add(self.ir_slack, self.ix_s, 1.0)
         r, c, v = (np.concatenate(x) for x in (rows, cols, vals))
         self.A_indices, self.A_indptr, self.Ax0, pos = _coo_to_csc(r, c, v, (self.n_con, self.n))
         self.idx_A = pos[a_start : a_start + 7 * N].reshape(N, 7)
@@ -182,7 +213,7 @@ class QPLayout:
         self.shift_x = np.concatenate([xp, xu, xs]).astype(np.int64)
         yd = xp  # dynamics rows are stage-indexed like p
         yb = self.ir_box + (2 * ku[:, None] + np.arange(2)).ravel()
-        yt = self.ir_term + np.arange(self.m + self.ns)
+        yt = self.ir_term + np.arange(self.m + self.ns)  # terminal rows and the slack row
         self.shift_y = np.concatenate([yd, yb, yt]).astype(np.int64)
 
     def _build_bounds(self) -> None:
@@ -195,6 +226,25 @@ class QPLayout:
         lo[self.ir_slack :] = 0.0
         hi[self.ir_slack :] = INFTY
         self.lower0, self.upper0 = lo, hi
+
+    def _build_scaling(self, scaling: QPScaling | None) -> None:
+        self.scaling = scaling
+        if scaling is None:
+            D, E, c = np.ones(self.n), np.ones(self.n_con), 1.0
+        else:
+            D, E, c = scaling.expand(self)
+        self.scaled = not (np.all(D == 1.0) and np.all(E == 1.0) and c == 1.0)
+        a_cols = np.repeat(np.arange(self.n), np.diff(self.A_indptr))
+        h_cols = np.repeat(np.arange(self.n), np.diff(self.hess_indptr))
+        self.scale_Ax = E[self.A_indices] * D[a_cols]
+        self.scale_hess = c * D[self.hess_indices] * D[h_cols]
+        self.scale_q = c * D
+        self.scale_bounds = E
+        self.scale_x = 1.0 / D
+        self.scale_y = c / E
+        self.unscale_x = D
+        self.unscale_y = E / c
+        self.unscale_obj = 1.0 / c
 
     # ------------------------------------------------------------------ row / column blocks
     @property
@@ -219,8 +269,12 @@ class QPLayout:
 
     @property
     def rows_slack(self) -> slice:
-        """Rows ``sigma >= 0``."""
+        """Row ``sigma >= 0`` (empty when the set is hard or absent)."""
         return slice(self.ir_slack, self.n_con)
+
+    def padded_rows(self, rows: int) -> np.ndarray:
+        """:func:`fill_rows` for this QP's ``m`` terminal rows."""
+        return fill_rows(rows, self.m)
 
     # ------------------------------------------------------------------ data writers
     def write_dynamics(self, Ax: np.ndarray, A: np.ndarray, B: np.ndarray) -> None:
@@ -276,5 +330,6 @@ class QPLayout:
         return x[self.ix_u : self.ix_s].reshape(self.N, 2)
 
     def slacks(self, x: np.ndarray) -> np.ndarray:
-        """Terminal slacks ``s (m,)`` (empty when the set is hard or absent)."""
+        """Terminal slack ``s (1,)``, the largest terminal-row violation (empty when the set is
+        hard or absent)."""
         return x[self.ix_s :] / self.penalty

@@ -1,10 +1,12 @@
 """The tracking QP on OSQP: a thin adapter over :class:`~qpmpc.mpc.layout.QPLayout`.
 
-The layout (dimensions, sparsity, index maps, shift maps, constant bounds) lives in
-:mod:`qpmpc.mpc.layout`; this module holds the numbers of the current QP and pushes only what
-changed to OSQP. Per step it calls OSQP's extension object directly (:class:`OSQPDirect`): the
-``osqp.OSQP`` wrapper's ``update``/``solve`` rebuild a result namespace and look constants up
-on every call, which costs more than the solver's own bookkeeping on this problem.
+The layout (dimensions, sparsity, index maps, shift maps, constant bounds, the fixed scaling)
+lives in :mod:`qpmpc.mpc.layout`; this module holds the numbers of the current QP in original
+units and pushes only what changed to OSQP, scaled by the layout's fixed factors (OSQP's own
+scaling is off: :mod:`qpmpc.mpc.scaling`); solutions come back in original units. Per step
+it calls OSQP's extension object directly (:class:`OSQPDirect`): the ``osqp.OSQP`` wrapper's
+``update``/``solve`` rebuild a result namespace and look constants up on every call, which
+costs more than the solver's own bookkeeping on this problem.
 
 Naming: ``hess_x`` is the data of OSQP's cost matrix (OSQP calls it ``P``; here ``P`` is the
 input weight), ``qvec`` its linear cost, ``lower``/``upper`` the row bounds (OSQP's ``l``/``u``;
@@ -22,6 +24,7 @@ import scipy.sparse as sp
 from ..core.config import SolverSettings
 from ..core.result import SolverStatus
 from .layout import A_PATTERN, B_PATTERN, INFTY, QPLayout
+from .scaling import QPScaling, representative_scaling
 
 __all__ = [
     "A_PATTERN",
@@ -58,7 +61,9 @@ def osqp_status_name(status_val: int) -> str:
 
 @dataclass
 class QPSolution:
-    """Raw outcome of one OSQP solve: ``x (n,)``, ``y (n_con,)`` primal and dual solutions."""
+    """Outcome of one OSQP solve: ``x (n,)``, ``y (n_con,)`` primal and dual solutions and the
+    objective in original units; ``primal_residual`` is OSQP's, of the scaled problem it
+    solves (rows scaled by the layout's ``scale_bounds``)."""
 
     x: np.ndarray
     y: np.ndarray
@@ -132,29 +137,85 @@ class TrackingQP:
     """
 
     def __init__(
-        self, *layout_args, settings: SolverSettings | None = None, direct: bool = True, **layout_kw
+        self,
+        *layout_args,
+        settings: SolverSettings | None = None,
+        direct: bool = True,
+        scaling: QPScaling | None = None,
+        **layout_kw,
     ) -> None:
-        self.layout = lay = QPLayout(*layout_args, **layout_kw)
-        self.settings = settings or SolverSettings()
+        self.settings = settings = settings or SolverSettings()
+        if scaling is None:
+            probe = QPLayout(*layout_args, **layout_kw)
+            scaling = representative_scaling(
+                probe.N, probe.dt, probe.Q, probe.R, settings.scaling,
+                terminal_rows=probe.m > 0, soft_terminal=probe.soft,
+                terminal_penalty=probe.penalty,
+            )  # fmt: skip
+        self.layout = lay = QPLayout(*layout_args, scaling=scaling, **layout_kw)
         self.Ax = lay.Ax0.copy()
         self.hess_x = lay.hess_x0.copy()
         self.qvec = lay.qvec0.copy()
         self.lower = lay.lower0.copy()
         self.upper = lay.upper0.copy()
+        # What OSQP holds: the scaled copies (the same arrays as above without a scaling).
+        sc = lay.scaled
+        self._Ax_s = np.empty_like(self.Ax) if sc else self.Ax
+        self._hess_s = np.empty_like(self.hess_x) if sc else self.hess_x
+        self._q_s = np.empty_like(self.qvec) if sc else self.qvec
+        self._lo_s = np.empty_like(self.lower) if sc else self.lower
+        self._hi_s = np.empty_like(self.upper) if sc else self.upper
+        self._inf_mask = np.empty(lay.n_con, dtype=bool)
+        self._scale_all()
         self.solver = osqp.OSQP()
         self.solver.setup(
-            P=lay.hessian(self.hess_x),
-            q=self.qvec,
-            A=lay.constraint_matrix(self.Ax),
-            l=self.lower,
-            u=self.upper,
-            **self.settings.osqp_kwargs(),
+            P=lay.hessian(self._hess_s),
+            q=self._q_s,
+            A=lay.constraint_matrix(self._Ax_s),
+            l=self._lo_s,
+            u=self._hi_s,
+            **settings.osqp_kwargs(),
         )
         self.direct = OSQPDirect(self.solver) if direct else None
         self._dirty_A = self._dirty_hess = self._dirty_q = self._dirty_bounds = False
         self._warm_x = np.empty(lay.n)
         self._warm_y = np.empty(lay.n_con)
         self._warm_pending = False
+        self.max_iter: int | None = None  # set_max_iter's cap, if any
+
+    # ------------------------------------------------------------------ scaling
+    def _scale_all(self) -> None:
+        self._scale(True, True, True, True)
+
+    def _scale(self, A: bool, hess: bool, q: bool, bounds: bool) -> None:
+        """Scaled copies of the changed data (nothing to do without a scaling)."""
+        lay = self.layout
+        if not lay.scaled:
+            return
+        if A:
+            np.multiply(self.Ax, lay.scale_Ax, out=self._Ax_s)
+        if hess:
+            np.multiply(self.hess_x, lay.scale_hess, out=self._hess_s)
+        if q:
+            np.multiply(self.qvec, lay.scale_q, out=self._q_s)
+        if bounds:
+            # Infinite bounds stay OSQP's infinity whatever the row's factor.
+            mask = self._inf_mask
+            np.multiply(self.lower, lay.scale_bounds, out=self._lo_s)
+            np.less_equal(self.lower, -INFTY, out=mask)
+            np.copyto(self._lo_s, -INFTY, where=mask)
+            np.multiply(self.upper, lay.scale_bounds, out=self._hi_s)
+            np.greater_equal(self.upper, INFTY, out=mask)
+            np.copyto(self._hi_s, INFTY, where=mask)
+
+    def _unscale(self, sol: QPSolution) -> QPSolution:
+        """The solution of the scaled problem in original units (in place)."""
+        lay = self.layout
+        if lay.scaled and sol.x is not None:
+            np.multiply(sol.x, lay.unscale_x, out=sol.x)
+            np.multiply(sol.y, lay.unscale_y, out=sol.y)
+            sol.objective = sol.objective * lay.unscale_obj
+        return sol
 
     # Dimensions and offsets of the layout (read-only views kept for callers).
     N = property(lambda self: self.layout.N)
@@ -207,12 +268,16 @@ class TrackingQP:
         H: np.ndarray | None = None,
         h: np.ndarray | None = None,
         imposed: bool = True,
+        rows: int | None = None,
     ) -> None:
-        """Terminal cost ``p' P_f p`` (``P_f (3, 3)``) and rows ``H (m, 3) p_N <= h (m,)``.
+        """Terminal cost ``p' P_f p`` (``P_f (3, 3)``) and the set ``H (r, 3) p_N <= h (r,)``.
 
-        With ``imposed=False`` the rows are switched off through their bounds only (upper bound
-        +inf, slacks fixed at 0): ``Ax`` is not touched, so OSQP does not refactorize, and the
-        slacks with their large linear cost do not slow ADMM down.
+        ``rows``: use the first ``rows`` rows of ``H``, ``h`` (a provider's padded arrays); the
+        set's ``r <= m`` rows fill the QP's ``m`` by repetition
+        (:meth:`~qpmpc.mpc.layout.QPLayout.padded_rows`). With ``imposed=False`` the rows are
+        switched off through their bounds only (upper bound +inf, slack fixed at 0): ``Ax`` is
+        not touched, so OSQP does not refactorize, and the slack with its large linear cost
+        does not slow ADMM down.
         """
         lay = self.layout
         new_pf = lay.terminal_cost_data(P_f)
@@ -222,10 +287,13 @@ class TrackingQP:
         if not lay.m:
             return
         if imposed:
-            if not np.array_equal(self.Ax[lay.idx_H], H):
-                self.Ax[lay.idx_H] = H
+            r = H.shape[0] if rows is None else int(rows)
+            fill = lay.padded_rows(r)
+            H_fill = H[fill]
+            if not np.array_equal(self.Ax[lay.idx_H], H_fill):
+                self.Ax[lay.idx_H] = H_fill
                 self._dirty_A = True
-            self.upper[lay.rows_term] = h
+            self.upper[lay.rows_term] = h[fill]
             self.upper[lay.rows_slack] = INFTY
         else:
             self.upper[lay.rows_term] = INFTY
@@ -247,9 +315,8 @@ class TrackingQP:
     def warm_start(self, x: np.ndarray, y: np.ndarray) -> None:
         """Start the next :meth:`solve` from primal ``x (n,)`` and dual ``y (n_con,)`` (copied).
 
-        Handed to OSQP in :meth:`solve` *after* the data updates: OSQP scales a warm start with
-        its current data scaling and forms ``z = A x`` with its current ``A``, and a matrix
-        update rescales the data but not the iterates, so a warm start given before it starts
+        Handed to OSQP (scaled) in :meth:`solve` *after* the data updates: OSQP forms
+        ``z = A x`` with its current ``A``, so a warm start given before a matrix update starts
         ADMM from a slightly wrong point (at the exact optimum: 25-30 iterations instead of 5).
         """
         self._warm_x[...] = x
@@ -271,7 +338,46 @@ class TrackingQP:
 
     def set_max_iter(self, max_iter: int) -> None:
         """OSQP's iteration cap (a positive int)."""
-        self.solver.update_settings(max_iter=int(max_iter))
+        self.max_iter = int(max_iter)
+        self.solver.update_settings(max_iter=self.max_iter)
+
+    # ------------------------------------------------------------------ more terminal rows
+    def with_terminal_rows(self, m: int) -> TrackingQP:
+        """A new QP (own OSQP set-up) like this one with ``m`` terminal rows: the same settings,
+        scaling, iteration cap, stage models, bounds and costs; the terminal rows are off until
+        :meth:`set_terminal` is called again."""
+        lay = self.layout
+        new = TrackingQP(
+            lay.N, lay.dt, lay.Q, lay.R, n_terminal_rows=int(m),
+            soft_terminal=lay.soft_requested, terminal_penalty=lay.penalty,
+            settings=self.settings, direct=self.direct is not None,
+            scaling=lay.scaling if lay.scaling is not None else QPScaling(),
+        )  # fmt: skip
+        nl = new.layout
+        new.Ax[nl.idx_A] = self.Ax[lay.idx_A]
+        new.Ax[nl.idx_B] = self.Ax[lay.idx_B]
+        new.hess_x[nl.idx_Pf] = self.hess_x[lay.idx_Pf]
+        new.qvec[: nl.ix_s] = self.qvec[: lay.ix_s]
+        new.lower[: nl.ir_term] = self.lower[: lay.ir_term]
+        new.upper[: nl.ir_term] = self.upper[: lay.ir_term]
+        new._dirty_A = new._dirty_hess = new._dirty_q = new._dirty_bounds = True
+        if getattr(self, "max_iter", None) is not None:
+            new.set_max_iter(self.max_iter)
+        return new
+
+    def carry_solution(
+        self, x: np.ndarray, y: np.ndarray, old: QPLayout
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """A solution ``x, y`` of a QP with layout ``old`` as a starting point for this one:
+        states, inputs and the rows up to the terminal block carried over, terminal duals 0,
+        the slack carried if both have one."""
+        lay = self.layout
+        xn, yn = np.zeros(lay.n), np.zeros(lay.n_con)
+        xn[: lay.ix_s] = x[: old.ix_s]
+        yn[: lay.ir_term] = y[: old.ir_term]
+        if lay.ns and old.ns:
+            xn[lay.ix_s] = x[old.ix_s]
+        return xn, yn
 
     # ------------------------------------------------------------------ solve
     def solve(self) -> QPSolution:
@@ -282,47 +388,70 @@ class TrackingQP:
         if self.direct is None:
             return self._solve_wrapper(warm)
         d = self.direct
+        self.push()
+        if warm:
+            self._scale_warm()
+            d.warm_start(self._warm_x, self._warm_y)
+        return self._unscale(d.solve())
+
+    def push(self) -> None:
+        """Send the pending data updates (scaled) to OSQP without solving."""
+        if self.direct is None:
+            self._push_wrapper()
+            return
+        d = self.direct
+        self._scale(self._dirty_A, self._dirty_hess, self._dirty_q, self._dirty_bounds)
         if self._dirty_q or self._dirty_bounds:
             d.update_vectors(
-                self.qvec if self._dirty_q else None,
-                self.lower if self._dirty_bounds else None,
-                self.upper if self._dirty_bounds else None,
+                self._q_s if self._dirty_q else None,
+                self._lo_s if self._dirty_bounds else None,
+                self._hi_s if self._dirty_bounds else None,
             )
         if self._dirty_A or self._dirty_hess:
             d.update_matrices(
-                self.hess_x if self._dirty_hess else None, self.Ax if self._dirty_A else None
+                self._hess_s if self._dirty_hess else None, self._Ax_s if self._dirty_A else None
             )
         self._dirty_A = self._dirty_hess = self._dirty_bounds = self._dirty_q = False
-        if warm:
-            d.warm_start(self._warm_x, self._warm_y)
-        return d.solve()
 
-    def _solve_wrapper(self, warm: bool) -> QPSolution:
+    def _scale_warm(self) -> None:
+        lay = self.layout
+        if lay.scaled:
+            np.multiply(self._warm_x, lay.scale_x, out=self._warm_x)
+            np.multiply(self._warm_y, lay.scale_y, out=self._warm_y)
+
+    def _push_wrapper(self) -> None:
+        self._scale(self._dirty_A, self._dirty_hess, self._dirty_q, self._dirty_bounds)
         kw = {}
         if self._dirty_bounds:
-            kw["l"], kw["u"] = self.lower, self.upper
+            kw["l"], kw["u"] = self._lo_s, self._hi_s
         if self._dirty_A:
-            kw["Ax"] = self.Ax
+            kw["Ax"] = self._Ax_s
         if self._dirty_hess:
-            kw["Px"] = self.hess_x
+            kw["Px"] = self._hess_s
         if self._dirty_q:
-            kw["q"] = self.qvec
+            kw["q"] = self._q_s
         if kw:
             self.solver.update(**kw)
         self._dirty_A = self._dirty_hess = self._dirty_bounds = self._dirty_q = False
+
+    def _solve_wrapper(self, warm: bool) -> QPSolution:
+        self._push_wrapper()
         if warm:
+            self._scale_warm()
             self.solver.warm_start(x=self._warm_x, y=self._warm_y)
         res = self.solver.solve(raise_error=False)
         info = res.info
-        return QPSolution(
-            x=res.x,
-            y=res.y,
-            status=str(info.status),
-            status_val=int(info.status_val),
-            iterations=int(info.iter),
-            objective=float(info.obj_val),
-            primal_residual=float(info.prim_res),
-            solve_time_s=float(info.solve_time),
+        return self._unscale(
+            QPSolution(
+                x=np.array(res.x, float),
+                y=np.array(res.y, float),
+                status=str(info.status),
+                status_val=int(info.status_val),
+                iterations=int(info.iter),
+                objective=float(info.obj_val),
+                primal_residual=float(info.prim_res),
+                solve_time_s=float(info.solve_time),
+            )
         )
 
     # ------------------------------------------------------------------ views
@@ -335,7 +464,7 @@ class TrackingQP:
         return self.layout.inputs(x)
 
     def slacks(self, x: np.ndarray) -> np.ndarray:
-        """Terminal slacks ``(m,)`` (empty when the terminal set is hard or absent)."""
+        """Terminal slack ``(1,)`` (empty when the terminal set is hard or absent)."""
         return self.layout.slacks(x)
 
     def matrices(self) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matrix, np.ndarray, np.ndarray]:

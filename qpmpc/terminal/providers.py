@@ -1,13 +1,17 @@
 """Terminal ingredients of the MPC: cost ``V_f = p' P_f p`` and polyhedral set ``{H p <= h}``.
 
 A :class:`TerminalProvider` hands the QP the ingredients for the reference twist at the horizon
-end. It has a *fixed* number of rows ``n_rows`` so that the QP's sparsity never changes; a
+end. Its ingredients have a *fixed* number of rows ``n_rows`` (the most any of its sets can
+have; sets with fewer are padded with inactive rows ``0 p <= 1``, what the NMPC's fixed
+problem takes); ``rows`` of the ingredients says how many are the set's own, and
+:attr:`TerminalProvider.max_set_rows` is the most rows among the sets the provider has handed
+out or prepared so far: the tracking QP carries only that many (:mod:`qpmpc.mpc.layout`). A
 provider with ``n_rows = 0`` imposes no terminal set. Providers by ``config.terminal_set``:
 
 * ``"none"``: :class:`TerminalProvider` (cost only);
 * ``"lqr"``: :class:`CertifiedTerminalProvider`, the certified polyhedral set of
-  :mod:`qpmpc.terminal.search` for the LQR law, looked up in a cache of twist cells, padded to
-  ``n_rows = 64`` with inactive rows ``0 p <= 1``;
+  :mod:`qpmpc.terminal.search` for the LQR law, looked up in a cache of twist cells
+  (``n_rows = 64``, the sets' own row counts 26-62 on figure8);
 * ``"paper"``: :class:`PaperRegionProvider`, one convex piece of the paper's region Omega
   (:mod:`qpmpc.terminal.paper_region`; **not certified**), chosen from the sign pattern of the
   shifted
@@ -48,7 +52,8 @@ class TerminalIngredients:
     ``source``: what they came from (a :class:`~qpmpc.terminal.cell.CertifiedSet`, a piece of
     the paper's region ``(sign xe, sign the)``, or ``None``); ``imposed``: False when the rows
     are all inactive (``0 p <= 1``) this step although a set exists (see
-    :class:`CertifiedTerminalProvider`)."""
+    :class:`CertifiedTerminalProvider`); ``rows``: how many leading rows of ``H``, ``h`` are the
+    set's own (the rest is padding; ``None``: all)."""
 
     P_f: np.ndarray
     H: np.ndarray
@@ -57,12 +62,25 @@ class TerminalIngredients:
     certified: bool = False
     source: object = None
     imposed: bool = True
+    rows: int | None = None
+
+    @property
+    def set_rows(self) -> int:
+        """Number of the set's own rows (0 when none is imposed)."""
+        if not self.imposed:
+            return 0
+        return self.H.shape[0] if self.rows is None else int(self.rows)
 
 
 class TerminalProvider:
     """Base provider: terminal cost from the config, no terminal set (``n_rows = 0``)."""
 
     n_rows: int = 0
+
+    @property
+    def max_set_rows(self) -> int:
+        """Most rows of a set this provider has handed out or prepared (all ``n_rows`` here)."""
+        return self.n_rows
 
     def __init__(self, config: MPCConfig) -> None:
         self.config = config
@@ -115,7 +133,8 @@ class CertifiedTerminalProvider(TerminalProvider):
 
     Sets come from a process-wide :class:`~qpmpc.terminal.cache.CertifiedSetCache` (built on
     first use of a twist cell, then a dictionary lookup); each set is certified for every twist
-    of its cell. Rows are padded to ``n_rows`` with ``0 p <= 1``.
+    of its cell. Rows are padded to ``n_rows`` with ``0 p <= 1``; ``rows`` of the ingredients
+    is the set's own count, :attr:`max_set_rows` the most of any set resolved so far.
 
     *Activation.* The rows are imposed once the previous plan's terminal state ``p_hint`` lies
     in ``activate_below`` times the set (gauge ``max_i H_i p / h_i``), and dropped again only if
@@ -172,7 +191,19 @@ class CertifiedTerminalProvider(TerminalProvider):
         self._inactive_H = np.zeros((self.n_rows, 3))
         self._inactive_h = np.ones(self.n_rows)
         self.uncertified_calls = 0
+        self._max_set_rows = 0
         self.reset()
+
+    @property
+    def max_set_rows(self) -> int:
+        """Most rows of a certified set this provider has looked up (prepared or handed out)."""
+        return self._max_set_rows
+
+    def _lookup(self, v_r: float, w_r: float):
+        cs = self.cache.lookup(v_r, w_r)
+        if cs is not None and len(cs.h) > self._max_set_rows:
+            self._max_set_rows = len(cs.h)
+        return cs
 
     def use_store(self, store: TerminalSetStore | None) -> None:
         """Take the sets from the process-wide cache for this configuration and ``store``
@@ -221,7 +252,7 @@ class CertifiedTerminalProvider(TerminalProvider):
         if v_r == self._last_twist[0] and w_r == self._last_twist[1]:
             cs = self._last_twist[2]  # same twist as last call (constant references)
         else:
-            cs = self.cache.lookup(v_r, w_r)
+            cs = self._lookup(v_r, w_r)
             self._last_twist = (v_r, w_r, cs)
         if cs is None:
             self.uncertified_calls += 1
@@ -238,7 +269,7 @@ class CertifiedTerminalProvider(TerminalProvider):
             H[:m], h[:m] = cs.H, cs.h
             lqr_cost = self.config.terminal_cost == "lqr"
             Pf = cs.P_f if lqr_cost else self._paper_Pf
-            on = TerminalIngredients(Pf, H, h, cs.K, lqr_cost, cs, True)
+            on = TerminalIngredients(Pf, H, h, cs.K, lqr_cost, cs, True, m)
             off = TerminalIngredients(
                 Pf, self._inactive_H, self._inactive_h, cs.K, lqr_cost, cs, False
             )
@@ -265,7 +296,7 @@ class CertifiedTerminalProvider(TerminalProvider):
         """
         tw = np.asarray(twists, float).reshape(-1, 2)
         for k, (v, w) in enumerate(tw):
-            self.cache.lookup(float(v), float(w))
+            self._lookup(float(v), float(w))
             if progress is not None:
                 progress(k + 1, len(tw))
 
