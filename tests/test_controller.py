@@ -19,7 +19,9 @@ from qpmpc import (
     TrackingMPC,
     saturate,
 )
+from qpmpc.core.errors import ConfigError
 from qpmpc.model.discretization import discretize_reference
+from qpmpc.model.models import unicycle_step
 from qpmpc.model.stage import StageData, stage_residual
 
 rng = np.random.default_rng(11)
@@ -249,3 +251,55 @@ def test_an_active_slack_is_reported():
     x = ctl.plan.warm[0]
     assert not r.fallback and r.slack_max == float(ctl.qp.slacks(x).max()) > 1e-3
     assert r.slack_active is True
+
+
+def test_the_qp_has_the_most_rows_of_the_prepared_sets_and_grows_for_a_bigger_one():
+    """Terminal rows: the most rows among the prepared sets (no padding beyond). A lazily
+    built controller starts without rows and sets its QP up again once a set appears; one with
+    ``terminal_rows`` reserved from the start solves the same QPs (equal commands and
+    iterations). A set with more rows than the QP handed out mid-run grows it once (data and
+    warm start carried over into the new solver)."""
+    import dataclasses
+
+    ref, cfg = ConstantTwist(0.3, 0.3), MPCConfig()
+    eager = TrackingMPC(cfg, ref)
+    rows = len(eager.terminal.cache.lookup(0.3, 0.3).h)
+    assert eager.qp.m == eager.terminal.max_set_rows == rows < eager.terminal.n_rows
+    lazy = TrackingMPC(cfg, ref, prepare_terminal=False)
+    reserved = TrackingMPC(cfg, ref, prepare_terminal=False, terminal_rows=rows)
+    assert (lazy.qp.m, reserved.qp.m) == (0, rows)
+    q = np.array([-0.05, 0.02, 0.03])
+    for k in range(15):
+        a, b = lazy.step(q, 0.1 * k), reserved.step(q, 0.1 * k)
+        np.testing.assert_array_equal(a.u, b.u)
+        assert a.iterations == b.iterations
+        q = unicycle_step(q, a.u, 0.1)
+    assert a.terminal_imposed and (lazy.qp_rebuilds, reserved.qp_rebuilds) == (1, 0)
+    assert lazy.qp.m == rows
+    # A set with twice the rows (the same rows again) appears at step 15.
+    real = lazy.terminal.ingredients
+
+    def doubled(v, w, hint=None):
+        ing = real(v, w, hint)
+        if ing.source is None or not ing.imposed:
+            return ing
+        return dataclasses.replace(ing, H=np.vstack([ing.H[:rows]] * 2),
+                                   h=np.tile(ing.h[:rows], 2), rows=2 * rows)  # fmt: skip
+
+    lazy.terminal.ingredients = doubled
+    lazy.terminal._max_set_rows = 2 * rows  # what the provider reports having handed out
+    r = lazy.step(q, 1.5)
+    assert lazy.qp_rebuilds == 2 and lazy.qp.m == 2 * rows and r.terminal_imposed
+    same = reserved.step(q, 1.5)
+    # The same constraint (rows repeated): the same command, to OSQP's resolution (measured
+    # 6e-9; the new solver took 35 iterations, the old one 20).
+    assert not r.fallback
+    np.testing.assert_allclose(r.u, same.u, atol=1e-5)
+
+
+def test_terminal_rows_is_validated():
+    ref = ConstantTwist(0.3, 0.3)
+    with pytest.raises(ConfigError, match="terminal_rows must be an integer"):
+        TrackingMPC(MPCConfig(), ref, terminal_rows=2.5)
+    with pytest.raises(ConfigError, match="needs a terminal set"):
+        TrackingMPC(MPCConfig.from_terminal("none"), ref, terminal_rows=10)

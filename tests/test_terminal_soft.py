@@ -1,6 +1,9 @@
-"""Soft terminal constraint: the L1 penalty is exact (slack zero whenever the hard problem is
-feasible, because the penalty exceeds the hard problem's multipliers), and an active slack is
-reported.
+"""Soft terminal constraint: ONE slack shared by the terminal rows, an L-infinity penalty on
+their violation. It is exact (slack zero and the hard problem's solution whenever the hard
+problem is feasible, because the penalty exceeds the L1 norm of the hard problem's terminal
+multipliers, the dual norm of L-infinity); where the set cannot be reached the slack is the
+least violation of any plan (up to the cost the penalty trades against it), and an active slack
+is reported.
 
 Independent tools: hard feasibility by an LP (HiGHS) on the QP's rows; exact solutions and
 multipliers of the soft and hard QPs by Clarabel (interior point), not OSQP. Data: the circle
@@ -72,7 +75,8 @@ def _hard_feasible_lp(qp) -> bool:
 
 
 def _clarabel(qp, hard):
-    """Exact solution of the hard or soft QP: ``(x, largest terminal-row multiplier)``."""
+    """Exact solution of the hard or soft QP: ``(x, L1 norm of the terminal-row multipliers)``
+    (the exact-penalty threshold of the shared slack's L-infinity penalty)."""
     P, q, A, lo, u, eq, ub, lb = _split(qp, hard)
     G = sp.vstack([A[ub], -A[lb]]).tocsc()
     h = np.concatenate([u[ub], -lo[lb]])
@@ -83,7 +87,7 @@ def _clarabel(qp, hard):
         return None, np.nan
     rows = np.flatnonzero(ub)
     term = (rows >= qp.ir_term) & (rows < qp.ir_slack)
-    return sol.x, float(np.abs(sol.z[: ub.sum()][term]).max())
+    return sol.x, float(np.abs(sol.z[: ub.sum()][term]).sum())
 
 
 @pytest.fixture(scope="module")
@@ -106,8 +110,9 @@ def test_slack_is_zero_exactly_when_the_hard_problem_is_feasible(boundary_scale,
     slack = qp.slacks(x_soft).max()
     if feasible:
         x_hard, y = _clarabel(qp, hard=True)
-        # Multipliers grow towards the feasibility boundary (measured: 0.14, 2.2, 15 at 0.5, 0.9,
-        # 0.999) but stay far below the penalty 1e3: the L1 penalty is exact there.
+        # The multipliers' L1 norm grows towards the feasibility boundary (measured: 0.19, 3.4,
+        # 27 at 0.5, 0.9, 0.999; 34 at 0.9999) but stays far below the penalty 1e3: the shared
+        # slack's L-infinity penalty is exact there.
         assert y < 1e3 / 10, y
         assert slack < 1e-7
         # Same minimizer (to Clarabel's accuracy, ~1e-6 on the weakly determined last inputs).
@@ -117,13 +122,55 @@ def test_slack_is_zero_exactly_when_the_hard_problem_is_feasible(boundary_scale,
 
 
 def test_a_penalty_below_the_multipliers_is_not_exact(boundary_scale):
-    """The test above can fail: below the multiplier the slack opens on a feasible problem."""
+    """The test above can fail: below the multipliers' L1 norm the slack opens on a feasible
+    problem."""
     qp = _loaded_qp(0.9 * boundary_scale)
     assert _hard_feasible_lp(qp)
     _, y = _clarabel(qp, hard=True)
     weak = _loaded_qp(0.9 * boundary_scale, penalty=0.3 * y)
     x, _ = _clarabel(weak, hard=False)
     assert weak.slacks(x).max() > 1e-4
+
+
+def _least_violation(qp):
+    """``(s*, x*)``: the least largest terminal-row violation of any plan (one HiGHS LP on the
+    QP's rows with a violation variable ``s``) and a plan that has it."""
+    _, _, A, lo, u, eq, ub, lb = _split(qp, hard=True)
+    n = A.shape[1]
+    rows = np.arange(A.shape[0])
+    is_term = (rows >= qp.ir_term) & (rows < qp.ir_slack)
+    # Upper rows: A x - s [terminal] <= u; lower rows: -A x <= -lo (no terminal lower bounds).
+    s_col = -np.concatenate([is_term[ub], np.zeros(lb.sum())]).astype(float)[:, None]
+    r = linprog(
+        np.r_[np.zeros(n), 1.0],
+        A_ub=sp.hstack([sp.vstack([A[ub], -A[lb]]), sp.csr_matrix(s_col)]),
+        b_ub=np.concatenate([u[ub], -lo[lb]]),
+        A_eq=sp.hstack([A[eq], sp.csr_matrix((int(eq.sum()), 1))]),
+        b_eq=lo[eq],
+        bounds=[(None, None)] * n + [(0, None)],
+        method="highs",
+    )
+    assert r.status == 0, r.message
+    return float(r.x[-1]), r.x[:n]
+
+
+@pytest.mark.parametrize("frac", [1.5, 3.0])
+def test_an_unreachable_set_gets_the_least_violation_the_penalty_allows(boundary_scale, frac):
+    """Where the set cannot be reached the soft QP minimizes ``J + penalty * s``, so its slack
+    lies between the least violation ``s*`` of any plan and ``s* + (J(x*) - J(x)) / penalty``
+    (``x*`` a plan with violation ``s*``, ``x`` the soft optimum): the terminal state ends as
+    close to the set as the horizon allows, in the rows' own measure."""
+    qp = _loaded_qp(frac * boundary_scale)
+    s_min, x_lp = _least_violation(qp)
+    assert s_min > 1e-3
+    x_soft, _ = _clarabel(qp, hard=False)
+    P, q, *_ = _split(qp, hard=True)
+    x = x_soft[: qp.ix_s]
+    gap = (0.5 * x_lp @ (P @ x_lp) + q @ x_lp - 0.5 * x @ (P @ x) - q @ x) / qp.penalty
+    slack = float(qp.slacks(x_soft)[0])
+    # Measured (one set): s* = 0.19 / 0.97 at 1.5 / 3 times the boundary, the slack equal to it
+    # within 1e-9 (the gap is below 1e-11: the penalty dominates J).
+    assert s_min - 1e-6 <= slack <= s_min + max(gap, 0.0) + 1e-6, (s_min, slack, gap)
 
 
 def test_controller_reports_the_slack(boundary_scale):
@@ -142,3 +189,30 @@ def test_controller_reports_the_slack(boundary_scale):
     assert not res.fallback and res.slack_active and res.slack_max > 0.01
     x, _ = _clarabel(far.qp, hard=False)
     assert res.slack_max == pytest.approx(far.qp.slacks(x).max(), rel=1e-3, abs=1e-4)
+
+
+@pytest.mark.parametrize("frac", [0.5, 1.5])
+def test_a_set_repeated_to_more_rows_is_the_same_constraint(boundary_scale, frac):
+    """A QP with more terminal rows than the set has fills them with the set's own rows again:
+    the same solution and slack as a QP with exactly the set's rows, for a reachable and an
+    unreachable set (Clarabel on both; OSQP too where it converges, i.e. reachable)."""
+    base = _loaded_qp(frac * boundary_scale)
+    cs = _controller().terminal.cache.lookup(0.3, 0.3)
+    r = len(cs.h)
+    exact, osqp = [], []
+    for m in (r, 2 * r + 3):
+        qp = base.with_terminal_rows(m)  # the loaded model, m terminal rows
+        qp.set_terminal(cs.P_f, cs.H, cs.h)
+        x, _ = _clarabel(qp, hard=False)
+        exact.append((qp.inputs(x).copy(), float(qp.slacks(x)[0])))
+        if frac < 1:
+            qp.solver.update_settings(eps_abs=1e-10, eps_rel=1e-10, max_iter=200_000)
+            sol = qp.solve()
+            assert sol.status == "solved"
+            osqp.append(qp.inputs(sol.x).copy())
+    np.testing.assert_allclose(exact[1][0], exact[0][0], atol=1e-6)
+    assert exact[1][1] == pytest.approx(exact[0][1], abs=1e-7)
+    assert (exact[0][1] > 1e-4) is (frac > 1)
+    if osqp:
+        np.testing.assert_allclose(osqp[1], osqp[0], atol=1e-6)
+        np.testing.assert_allclose(osqp[0], exact[0][0], atol=1e-5)

@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from ..core.config import MPCConfig
-from ..core.errors import InputError
+from ..core.errors import ConfigError, InputError
 from ..core.result import STAGES, FallbackReason, SolverStatus, StepResult, stage_timings
 from ..core.validation import integer
 from ..model.measurement import finite_pose_or_none, reference_at, sample_reference, validate_time
@@ -123,7 +123,7 @@ class TrackingMPC:
         N = config.horizon
         reserved = 0 if terminal_rows is None else integer("terminal_rows", terminal_rows, 0)
         if reserved and config.terminal_set == "none":
-            raise InputError("terminal_rows needs a terminal set (terminal_set is 'none')")
+            raise ConfigError("terminal_rows needs a terminal set (terminal_set is 'none')")
         self.qp = TrackingQP(
             N,
             config.dt,
@@ -269,11 +269,12 @@ class TrackingMPC:
         np.add(hi, self._box_tol, out=self._hi_tol)
         N = cfg.horizon
         term = self.terminal.ingredients(ref[N, 3], ref[N, 4], self.plan.terminal_state)
-        if self.terminal.max_set_rows > qp.m:
-            qp = self._grow_qp(self.terminal.max_set_rows)
         if term is not self._qp_terminal:
             # Providers return the same (unchanged) object for the same set and activation; the
-            # QP still holds it then (only this method writes the QP's terminal data).
+            # QP still holds it then (only this method writes the QP's terminal data). A new
+            # set may have more rows than the QP.
+            if self.terminal.max_set_rows > qp.m:
+                qp = self._grow_qp(self.terminal.max_set_rows)
             qp.set_terminal(term.P_f, term.H, term.h, imposed=term.imposed, rows=term.rows)
             self._qp_terminal = term
         if self.plan.warm is not None and cfg.solver.warm_start:

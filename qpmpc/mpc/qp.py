@@ -159,7 +159,7 @@ class TrackingQP:
         self.lower = lay.lower0.copy()
         self.upper = lay.upper0.copy()
         # What OSQP holds: the scaled copies (the same arrays as above without a scaling).
-        sc = lay.scaled
+        self._scaled = sc = lay.scaled
         self._Ax_s = np.empty_like(self.Ax) if sc else self.Ax
         self._hess_s = np.empty_like(self.hess_x) if sc else self.hess_x
         self._q_s = np.empty_like(self.qvec) if sc else self.qvec
@@ -390,9 +390,11 @@ class TrackingQP:
         d = self.direct
         self.push()
         if warm:
-            self._scale_warm()
+            if self._scaled:
+                self._scale_warm()
             d.warm_start(self._warm_x, self._warm_y)
-        return self._unscale(d.solve())
+        sol = d.solve()
+        return self._unscale(sol) if self._scaled else sol
 
     def push(self) -> None:
         """Send the pending data updates (scaled) to OSQP without solving."""
@@ -400,7 +402,8 @@ class TrackingQP:
             self._push_wrapper()
             return
         d = self.direct
-        self._scale(self._dirty_A, self._dirty_hess, self._dirty_q, self._dirty_bounds)
+        if self._scaled:
+            self._scale(self._dirty_A, self._dirty_hess, self._dirty_q, self._dirty_bounds)
         if self._dirty_q or self._dirty_bounds:
             d.update_vectors(
                 self._q_s if self._dirty_q else None,

@@ -106,7 +106,9 @@ def ruiz(
     passes: int,
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """OSQP's ``scale_data``: ``passes`` Ruiz equilibration passes of the KKT matrix
-    ``[[P, A'], [A, 0]]`` with cost normalization; returns ``(D (n,), E (m,), c)``.
+    ``[[P, A'], [A, 0]]`` with cost normalization; returns ``(D (n,), E (m,), c)``. ``P`` is
+    the upper triangle (OSQP's convention) and, as in OSQP, its column norms are those of the
+    stored triangle.
     ``qvec=None``: normalize the cost by the Hessian alone (OSQP's rule with ``q = 0`` would
     count the zero norm as 1)."""
     P = sp.csc_matrix(hess_upper, dtype=float)
@@ -115,9 +117,10 @@ def ruiz(
     q = np.zeros(n) if qvec is None else np.array(qvec, float)
     D, E, c = np.ones(n), np.ones(m), 1.0
     for _ in range(int(passes)):
-        full = abs(P + sp.triu(P, 1).T)
+        # Column norms of the stored upper triangle of P, as OSQP computes them
+        # (OSQPMatrix_col_norm_inf ignores the symmetry; row norms of A are plain).
         absA = abs(A)
-        d_col = np.maximum(full.max(axis=0).toarray().ravel(), absA.max(axis=0).toarray().ravel())
+        d_col = np.maximum(abs(P).max(axis=0).toarray().ravel(), absA.max(axis=0).toarray().ravel())
         e_row = absA.max(axis=1).toarray().ravel() if m else np.zeros(0)
         dt = 1.0 / np.sqrt(_limit(d_col))
         et = 1.0 / np.sqrt(_limit(e_row))
@@ -125,7 +128,7 @@ def ruiz(
         A = sp.csc_matrix(sp.diags(et) @ A @ sp.diags(dt))
         q = q * dt
         D, E = D * dt, E * et
-        mean_col = float(abs(P + sp.triu(P, 1).T).max(axis=0).toarray().sum()) / n
+        mean_col = float(abs(P).max(axis=0).toarray().sum()) / n
         norm_q = float(np.max(np.abs(q))) if n else 0.0
         norm_q = 1.0 if norm_q < MIN_SCALING else min(norm_q, MAX_SCALING)
         ct = mean_col if qvec is None else max(mean_col, norm_q)
