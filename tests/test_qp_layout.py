@@ -111,8 +111,8 @@ def test_shift_maps_equal_hand_shift():
 
 def test_warm_start_is_shifted_one_stage(monkeypatch):
     """The planted bug "warm start without its one-stage shift" fails here: the point handed
-    to OSQP must be the hand-shifted previous solution, in the solver's scaled units
-    (``x / D``, ``c y / E``: :mod:`qpmpc.mpc.scaling`)."""
+    to OSQP must be the hand-shifted previous solution with the last state re-predicted, in
+    the solver's scaled units (``x / D``, ``c y / E``: :mod:`qpmpc.mpc.scaling`)."""
     ctl = TrackingMPC(MPCConfig.from_terminal("lqr"), ConstantTwist(0.3, 0.3))
     seen = []
     real = ctl.qp.direct.warm_start
@@ -122,8 +122,15 @@ def test_warm_start_is_shifted_one_stage(monkeypatch):
     ctl.step((-0.19, 0.2, 0.3), 0.1)
     lay = ctl.qp.layout
     xs, ys = _shift_by_hand(x0, y0, lay)
+    # ... with its last state the one the new last stage predicts (the dynamics row of p_N,
+    # taken from the QP's constraint matrix: A_{N-1} p_{N-1} + B_{N-1} du_{N-1} - p_N = -c).
+    _, _, A, lo, _ = ctl.qp.matrices()
+    rows = slice(3 * lay.N, 3 * lay.N + 3)
+    xs[rows] = 0.0
+    xs[rows] = A[rows] @ xs - lo[rows]
+    assert not np.allclose(xs[rows], x0[rows], atol=1e-6)  # the plain shift would repeat it
     assert len(seen) == 1
-    np.testing.assert_array_equal(seen[0][0], xs * lay.scale_x)
+    np.testing.assert_allclose(seen[0][0], xs * lay.scale_x, rtol=0, atol=1e-15)
     np.testing.assert_array_equal(seen[0][1], ys * lay.scale_y)
     assert not np.array_equal(xs, x0)
 

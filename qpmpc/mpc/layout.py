@@ -179,6 +179,8 @@ class QPLayout:
         self.idx_A = pos[a_start : a_start + 7 * N].reshape(N, 7)
         self.idx_B = pos[b_start : b_start + 5 * N].reshape(N, 5)
         self.idx_H = pos[h_start : h_start + 3 * m].reshape(m, 3)
+        self._tail_A = tuple(int(i) for i in self.idx_A[N - 1])  # last stage, as Python ints
+        self._tail_B = tuple(int(i) for i in self.idx_B[N - 1])
 
     def _build_hessian(self) -> None:
         N, dt = self.N, self.dt
@@ -275,6 +277,30 @@ class QPLayout:
     def padded_rows(self, rows: int) -> np.ndarray:
         """:func:`fill_rows` for this QP's ``m`` terminal rows."""
         return fill_rows(rows, self.m)
+
+    def predict_last_state(self, x: np.ndarray, Ax: np.ndarray, lower: np.ndarray) -> None:
+        """Set ``p_N`` of the warm start ``x (n,)`` (in place) to what the QP's last stage
+        predicts: ``A_{N-1} p_{N-1} + B_{N-1} du_{N-1} + c_{N-1}``, from the constraint data
+        ``Ax`` and the dynamics rows' bounds ``lower`` (``= -c``). A shifted plan repeats its
+        last stage, which breaks that row; made consistent, ADMM needs 15-20 % fewer
+        iterations on time-varying references (docs/codegen.md). Scalar arithmetic in a fixed
+        order, which the generated C repeats exactly."""
+        a, b, N = self._tail_A, self._tail_B, self.N
+        p0, p1, p2 = x[3 * N - 3], x[3 * N - 2], x[3 * N - 1]
+        u0, u1 = x[self.ix_u + 2 * N - 2], x[self.ix_u + 2 * N - 1]
+        r = 3 * N
+        x[r] = (
+            Ax[a[0]] * p0 + Ax[a[1]] * p1 + Ax[a[2]] * p2 + Ax[b[0]] * u0 + Ax[b[1]] * u1 - lower[r]
+        )
+        x[r + 1] = (
+            Ax[a[3]] * p0
+            + Ax[a[4]] * p1
+            + Ax[a[5]] * p2
+            + Ax[b[2]] * u0
+            + Ax[b[3]] * u1
+            - lower[r + 1]
+        )
+        x[r + 2] = Ax[a[6]] * p2 + Ax[b[4]] * u1 - lower[r + 2]
 
     # ------------------------------------------------------------------ data writers
     def write_dynamics(self, Ax: np.ndarray, A: np.ndarray, B: np.ndarray) -> None:

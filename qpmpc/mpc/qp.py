@@ -325,7 +325,8 @@ class TrackingQP:
 
     def warm_start_shifted(self, x: np.ndarray, y: np.ndarray) -> None:
         """:meth:`warm_start` from a previous solution ``x (n,)``, ``y (n_con,)`` shifted one
-        stage forward."""
+        stage forward, its last state predicted by the current last stage
+        (:meth:`~qpmpc.mpc.layout.QPLayout.predict_last_state`: call after the stage models)."""
         xs, ys = self._warm_x, self._warm_y
         np.take(x, self.layout.shift_x, out=xs)
         np.take(y, self.layout.shift_y, out=ys)
@@ -334,6 +335,7 @@ class TrackingQP:
         # slower. The generated C does the same.
         xs[np.abs(xs) < _TINY] = 0.0
         ys[np.abs(ys) < _TINY] = 0.0
+        self.layout.predict_last_state(xs, self.Ax, self.lower)
         self._warm_pending = True
 
     def set_max_iter(self, max_iter: int) -> None:
