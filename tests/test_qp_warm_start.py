@@ -33,7 +33,8 @@ def _optimum(A, B, p0):
     ref = _qp()
     ref.set_dynamics(A, B)
     ref.set_initial_error(p0)
-    ref.solver.update_settings(eps_abs=1e-10, eps_rel=1e-10, max_iter=100_000)
+    ref.solver.update_settings(eps_abs=1e-10, eps_rel=1e-10)
+    ref.set_max_iter(100_000)  # the QP's termination schedule owns the cap
     sol = ref.solve()
     assert sol.status == "solved"
     return sol
@@ -52,8 +53,9 @@ def test_a_warm_start_at_the_optimum_survives_a_matrix_update(seed):
     qp.set_dynamics(A2, B2)
     qp.set_initial_error(p2)
     sol = qp.solve()
-    # Measured: converged at OSQP's first termination check (5 iterations) and within 1e-11
-    # with the warm start after the update, against 30 iterations and 6e-7..9e-7 before it.
+    # Measured: converged at OSQP's first termination check (check_termination iterations:
+    # the matrices changed, so no early test) and within 1e-11 with the warm start after the
+    # update, against 30 iterations and 6e-7..9e-7 before it.
     assert sol.status == "solved"
     assert sol.iterations == CFG.solver.check_termination
     np.testing.assert_allclose(sol.x, best.x, rtol=0, atol=1e-9)
@@ -83,6 +85,7 @@ def test_a_warm_start_is_used_by_one_solve_only_even_one_that_raises():
         qp.solve()
     qp.set_initial_error(p0)
     again = qp.solve()
-    # From the optimum: the first termination check; from zero it takes ~100 iterations.
-    assert again.iterations == CFG.solver.check_termination
+    # From the optimum: the first termination test, here the early one after first_check
+    # iterations (the matrices did not change); from zero it takes ~100 iterations.
+    assert again.iterations == CFG.solver.first_check
     np.testing.assert_allclose(again.x, best.x, rtol=0, atol=1e-9)

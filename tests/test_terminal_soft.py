@@ -206,7 +206,8 @@ def test_a_set_repeated_to_more_rows_is_the_same_constraint(boundary_scale, frac
         x, _ = _clarabel(qp, hard=False)
         exact.append((qp.inputs(x).copy(), float(qp.slacks(x)[0])))
         if frac < 1:
-            qp.solver.update_settings(eps_abs=1e-10, eps_rel=1e-10, max_iter=200_000)
+            qp.solver.update_settings(eps_abs=1e-10, eps_rel=1e-10)
+            qp.set_max_iter(200_000)  # the QP's termination schedule owns the cap
             sol = qp.solve()
             assert sol.status == "solved"
             osqp.append(qp.inputs(sol.x).copy())

@@ -61,13 +61,21 @@ MAX_SCALING_PASSES = 100
 class SolverSettings:
     """OSQP settings used by :class:`~qpmpc.TrackingMPC`.
 
+    Defaults chosen from instruction counts of the generated C step over whole closed-loop
+    runs (docs/codegen.md, "Solver settings"): ``check_termination=6``, ``first_check=1``,
+    ``scaling=0`` (until issue 17: 5, none, 10 passes of OSQP's own per-update scaling), and
+    ``adaptive_rho_interval=0`` (OSQP's 4 x ``check_termination``; osqp's Python default,
+    used until then, is 50: no measured difference).
     ``scaling``: passes of the fixed Ruiz equilibration that :mod:`qpmpc.mpc.scaling` computes
     once at construction on a representative QP (0: the QP as posed; at most
     :data:`MAX_SCALING_PASSES`). OSQP's own scaling, which it would redo on every matrix update,
     is always off: the number no longer goes to OSQP. ``check_termination`` (>= 1: OSQP's 0
     would never test convergence and always run ``max_iter`` iterations) is the termination
-    check interval; ``adaptive_rho_interval`` the iterations between rho updates (0: OSQP's
-    choice, 4 x ``check_termination``), used when ``adaptive_rho``. ``max_iter`` bounds the work
+    check interval; ``first_check`` (0: none; else below ``check_termination``) adds a test
+    after that many iterations, where warm starts at the optimum finish
+    (:class:`~qpmpc.mpc.osqp_calls.TerminationSchedule`); ``adaptive_rho_interval`` the
+    iterations between rho updates (0: OSQP's choice, 4 x ``check_termination``), used when
+    ``adaptive_rho``. ``max_iter`` bounds the work
     per solve (``time_limit`` is not honoured by every OSQP build, see design.md §4).
     ``accept_inaccurate`` accepts OSQP's "solved inaccurate" status; ``accept_max_iter`` accepts a
     max-iteration result if its primal residual is below ``10 * eps_abs``. ``rescue``: a
@@ -81,16 +89,17 @@ class SolverSettings:
     eps_abs: float = 1e-5
     eps_rel: float = 1e-5
     max_iter: int = 400
-    check_termination: int = 5
+    check_termination: int = 6
     polish: bool = False
     rho: float = 0.1
     adaptive_rho: bool = True
-    scaling: int = 10
+    scaling: int = 0
     warm_start: bool = True
     accept_inaccurate: bool = True
     accept_max_iter: bool = False
     rescue: str | None = None
     adaptive_rho_interval: int = 0
+    first_check: int = 1
 
     def __post_init__(self) -> None:
         if self.rescue is not None and not (isinstance(self.rescue, str) and self.rescue):
@@ -107,9 +116,17 @@ class SolverSettings:
                 "solver.check_termination must be >= 1: 0 (OSQP's 'never check') would run "
                 "max_iter iterations on every solve"
             )
-        minimum = {"max_iter": 1, "check_termination": 1, "scaling": 0, "adaptive_rho_interval": 0}
+        minimum = {
+            "max_iter": 1, "check_termination": 1, "scaling": 0, "adaptive_rho_interval": 0,
+            "first_check": 0,
+        }  # fmt: skip
         for name, lo in minimum.items():
             object.__setattr__(self, name, integer(f"solver.{name}", getattr(self, name), lo))
+        if 0 < self.first_check and self.first_check >= self.check_termination:
+            raise ConfigError(
+                f"solver.first_check ({self.first_check}) must be below check_termination "
+                f"({self.check_termination}): OSQP tests there anyway, the extra test only costs"
+            )
         if self.scaling > MAX_SCALING_PASSES:
             raise ConfigError(
                 f"solver.scaling must be at most {MAX_SCALING_PASSES} equilibration passes "

@@ -15,15 +15,22 @@ input weight), ``qvec`` its linear cost, ``lower``/``upper`` the row bounds (OSQ
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import osqp
 import scipy.sparse as sp
 
 from ..core.config import SolverSettings
-from ..core.result import SolverStatus
 from .layout import A_PATTERN, B_PATTERN, INFTY, QPLayout
+from .osqp_calls import (
+    OSQP_MAX_ITER,
+    OSQP_SOLVED,
+    OSQP_SOLVED_INACCURATE,
+    OSQPDirect,
+    QPSolution,
+    TerminationSchedule,
+    osqp_outcome,
+    osqp_status_name,
+)
 from .scaling import QPScaling, representative_scaling
 
 __all__ = [
@@ -34,94 +41,13 @@ __all__ = [
     "OSQP_SOLVED_INACCURATE",
     "OSQPDirect",
     "QPSolution",
+    "TerminationSchedule",
     "TrackingQP",
+    "osqp_outcome",
+    "osqp_status_name",
 ]
 
 _TINY = np.finfo(float).tiny  # smallest normal float64
-
-OSQP_SOLVED = osqp.SolverStatus.OSQP_SOLVED.value
-OSQP_SOLVED_INACCURATE = osqp.SolverStatus.OSQP_SOLVED_INACCURATE.value
-OSQP_MAX_ITER = osqp.SolverStatus.OSQP_MAX_ITER_REACHED.value
-_OUTCOMES = {
-    OSQP_SOLVED: ("solved", SolverStatus.SOLVED),
-    OSQP_SOLVED_INACCURATE: ("solved inaccurate", SolverStatus.SOLVED_INACCURATE),
-    OSQP_MAX_ITER: ("maximum iterations reached", SolverStatus.MAX_ITER),
-}
-
-
-def osqp_outcome(status_val: int) -> SolverStatus:
-    """:class:`~qpmpc.core.result.SolverStatus` of an OSQP status code."""
-    return _OUTCOMES.get(int(status_val), (None, SolverStatus.FAILED))[1]
-
-
-def osqp_status_name(status_val: int) -> str:
-    """OSQP's name of a status code (as ``info.status``), for the codes the gate knows."""
-    return _OUTCOMES.get(int(status_val), (f"osqp status {status_val}",))[0]
-
-
-@dataclass
-class QPSolution:
-    """Outcome of one OSQP solve: ``x (n,)``, ``y (n_con,)`` primal and dual solutions and the
-    objective in original units; ``primal_residual`` is OSQP's, of the scaled problem it
-    solves (rows scaled by the layout's ``scale_bounds``)."""
-
-    x: np.ndarray
-    y: np.ndarray
-    status: str
-    status_val: int
-    iterations: int
-    objective: float
-    primal_residual: float
-    solve_time_s: float
-
-
-class OSQPDirect:
-    """The few calls the MPC makes per step, on OSQP's extension object (``osqp.OSQP._solver``).
-
-    Arrays must be float64, contiguous, of the set-up sizes, with infinities clipped to
-    :data:`~qpmpc.mpc.layout.INFTY` (the wrapper's ``update`` checks and clips; this does not).
-    """
-
-    def __init__(self, solver: osqp.OSQP) -> None:
-        self.wrapper = solver
-        self.ext = solver._solver
-
-    def update_bounds(self, lower: np.ndarray, upper: np.ndarray) -> None:
-        """Row bounds ``lower, upper (n_con,)``."""
-        self.ext.update_data_vec(None, lower, upper)
-
-    def update_qvec(self, qvec: np.ndarray) -> None:
-        """Linear cost ``(n,)``."""
-        self.ext.update_data_vec(qvec, None, None)
-
-    def update_vectors(self, qvec: np.ndarray | None, lower, upper) -> None:
-        """Any of linear cost and bounds in one call (``None``: unchanged)."""
-        self.ext.update_data_vec(qvec, lower, upper)
-
-    def update_matrices(self, hess_x: np.ndarray | None, Ax: np.ndarray | None) -> None:
-        """All nonzeros of the cost matrix and/or the constraint matrix (``None``: unchanged)."""
-        self.ext.update_data_mat(hess_x, None, Ax, None)
-
-    def warm_start(self, x: np.ndarray, y: np.ndarray) -> None:
-        """Primal ``x (n,)`` and dual ``y (n_con,)`` starting point."""
-        self.ext.warm_start(x, y)
-
-    def solve(self) -> QPSolution:
-        """Solve; ``x``/``y`` are fresh copies owned by the result."""
-        ext = self.ext
-        ext.solve()
-        info = ext.info
-        sol = ext.solution
-        return QPSolution(
-            x=sol.x,
-            y=sol.y,
-            status=info.status,
-            status_val=info.status_val,
-            iterations=info.iter,
-            objective=info.obj_val,
-            primal_residual=info.prim_res,
-            solve_time_s=info.solve_time,
-        )
 
 
 class TrackingQP:
@@ -176,7 +102,10 @@ class TrackingQP:
             u=self._hi_s,
             **settings.osqp_kwargs(),
         )
-        self.direct = OSQPDirect(self.solver) if direct else None
+        self.schedule = TerminationSchedule(
+            settings.check_termination, settings.first_check, settings.max_iter
+        )
+        self.direct = OSQPDirect(self.solver, self.schedule) if direct else None
         self._dirty_A = self._dirty_hess = self._dirty_q = self._dirty_bounds = False
         self._warm_x = np.empty(lay.n)
         self._warm_y = np.empty(lay.n_con)
@@ -339,9 +268,12 @@ class TrackingQP:
         self._warm_pending = True
 
     def set_max_iter(self, max_iter: int) -> None:
-        """OSQP's iteration cap (a positive int)."""
+        """OSQP's iteration cap of a whole solve (a positive int)."""
         self.max_iter = int(max_iter)
-        self.solver.update_settings(max_iter=self.max_iter)
+        if self.direct is not None:
+            self.direct.set_max_iter(self.max_iter)
+        else:
+            self.schedule.max_iter = self.max_iter
 
     # ------------------------------------------------------------------ more terminal rows
     def with_terminal_rows(self, m: int) -> TrackingQP:
@@ -387,15 +319,17 @@ class TrackingQP:
         # Taken now: a warm start never outlives the solve it was meant for (even one that
         # raises).
         warm, self._warm_pending = self._warm_pending, False
+        # The early test only where the last optimum may be this one's: same matrices.
+        early = not (self._dirty_A or self._dirty_hess)
         if self.direct is None:
-            return self._solve_wrapper(warm)
+            return self._solve_wrapper(warm, early)
         d = self.direct
         self.push()
         if warm:
             if self._scaled:
                 self._scale_warm()
             d.warm_start(self._warm_x, self._warm_y)
-        sol = d.solve()
+        sol = d.solve(early)
         return self._unscale(sol) if self._scaled else sol
 
     def push(self) -> None:
@@ -439,25 +373,36 @@ class TrackingQP:
             self.solver.update(**kw)
         self._dirty_A = self._dirty_hess = self._dirty_bounds = self._dirty_q = False
 
-    def _solve_wrapper(self, warm: bool) -> QPSolution:
+    def _solve_wrapper(self, warm: bool, early: bool) -> QPSolution:
         self._push_wrapper()
         if warm:
-            self._scale_warm()
+            if self._scaled:
+                self._scale_warm()
             self.solver.warm_start(x=self._warm_x, y=self._warm_y)
-        res = self.solver.solve(raise_error=False)
+        (f, fk), (r, rk) = self.schedule.phases()
+        done, t, phased = 0, 0.0, early and self.schedule.phased
+        if phased:
+            self.solver.update_settings(max_iter=f, check_termination=fk)
+            res = self.solver.solve(raise_error=False)
+            if res.info.status_val == OSQP_SOLVED:
+                f = r = 0  # done in phase 1
+            else:
+                done, t = int(res.info.iter), float(res.info.solve_time)
+        if not phased or r:
+            self.solver.update_settings(max_iter=r if phased else r + f, check_termination=rk)
+            res = self.solver.solve(raise_error=False)
         info = res.info
-        return self._unscale(
-            QPSolution(
-                x=np.array(res.x, float),
-                y=np.array(res.y, float),
-                status=str(info.status),
-                status_val=int(info.status_val),
-                iterations=int(info.iter),
-                objective=float(info.obj_val),
-                primal_residual=float(info.prim_res),
-                solve_time_s=float(info.solve_time),
-            )
+        sol = QPSolution(
+            x=np.array(res.x, float),
+            y=np.array(res.y, float),
+            status=str(info.status),
+            status_val=int(info.status_val),
+            iterations=done + int(info.iter),
+            objective=float(info.obj_val),
+            primal_residual=float(info.prim_res),
+            solve_time_s=t + float(info.solve_time),
         )
+        return self._unscale(sol) if self._scaled else sol
 
     # ------------------------------------------------------------------ views
     def states(self, x: np.ndarray) -> np.ndarray:
