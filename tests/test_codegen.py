@@ -45,12 +45,20 @@ CASES = {
 
 
 #: (case, terminal, linearization): both terminals around the reference on every case, RTI
-#: (``linearization="previous"``) with the default terminal on every case and with none once.
+#: (``linearization="previous"``) with the default terminal on every case and with none once,
+#: and once the QP in a fixed Ruiz scaling (``lqr-scaled``: ``SolverSettings(scaling=10)``;
+#: the default, 0, solves the QP as posed and the C skips the scaling arithmetic).
 BUILDS = (
     [(c, t, "reference") for c in CASES for t in ("lqr", "none")]
     + [(c, "lqr", "previous") for c in CASES]
-    + [("figure8", "none", "previous")]
+    + [("figure8", "none", "previous"), ("figure8", "lqr-scaled", "reference")]
 )
+
+
+def _config(term: str) -> MPCConfig:
+    if term == "lqr-scaled":
+        return MPCConfig.from_terminal("lqr", solver=SolverSettings(scaling=10))
+    return MPCConfig.from_terminal(term)
 
 
 @pytest.fixture(scope="module", params=BUILDS, ids=lambda p: "-".join(p).replace("-reference", ""))
@@ -58,7 +66,7 @@ def built(request, tmp_path_factory):
     case, term, lin = request.param
     make_ref, pose0 = CASES[case]
     ref = make_ref(tmp_path_factory)
-    cfg = MPCConfig.from_terminal(term)
+    cfg = _config(term)
     # Terminal sets only for the twists of the run (built by generate); the test session's
     # terminal-set cache starts empty.
     mpc = TrackingMPC(cfg, ref, prepare_terminal=False, linearization=lin)
@@ -76,6 +84,7 @@ def test_generated_commands_equal_python_controller(built):
     # OSQP's "vectors" mode (fixed matrices) exactly where the matrices never change.
     fixed = case == "circle" and term == "none" and lin == "reference"
     assert project.manifest["osqp_parameters"] == ("vectors" if fixed else "matrices")
+    assert project.manifest["scaled"] is (term == "lqr-scaled")
     # The Python QP with the generated one's terminal rows (the most of any tabulated set).
     rows = project.manifest["terminal_rows"]
     ctl = TrackingMPC(cfg, ref, prepare_terminal=False, linearization=lin, terminal_rows=rows)

@@ -99,3 +99,38 @@ def test_a_first_check_at_or_above_the_interval_is_refused():
     with pytest.raises(ConfigError, match="first_check must be an integer >= 0"):
         SolverSettings(first_check=-1)
     assert TrackingQP(5, 0.1, np.eye(3), np.eye(2), settings=SolverSettings()).schedule
+
+
+@pytest.fixture(scope="module")
+def closed_loops(references):
+    """Default settings, the former cadence (every 5, no early test) and a tight solve (eps
+    1e-9) of the same controller: closed loops with the certified set on figure8 and circle
+    (60 s: steady state dominates, as in a long run) and the CSV reference (its 25 s)."""
+    starts = {"circle": (-0.3, -0.3, -0.5), "figure8": (-0.2, 0.2, 0.3), "csv": (0.4, -0.1, 0.2)}
+    durations = {"circle": 60.0, "figure8": 60.0, "csv": 24.0}
+    settings = {
+        "default": SolverSettings(),
+        "former": SolverSettings(check_termination=5, first_check=0),
+        "tight": SolverSettings(eps_abs=1e-9, eps_rel=1e-9, max_iter=20_000),
+    }
+    out = {}
+    for name, pose0 in starts.items():
+        for tag, s in settings.items():
+            ctl = TrackingMPC(MPCConfig(solver=s), references[name])
+            out[name, tag] = simulate(ctl, pose0=pose0, duration=durations[name])
+    return out
+
+
+@pytest.mark.parametrize("name", ["circle", "figure8", "csv"])
+def test_the_default_schedule_keeps_the_closed_loop_and_takes_fewer_iterations(closed_loops, name):
+    """The defaults (chosen by instruction count) change the closed loop by no more than OSQP's
+    tolerance does: the cost equals the former cadence's within 1e-6 relative (measured <= 2e-7
+    over 60 s runs; against the code before issue 17, OSQP's own scaling included, the same)
+    and the tight solve's within 2e-6 (measured <= 1.1e-6: both eps-1e-5 cadences sit there),
+    with fewer OSQP iterations on average and no fallback."""
+    d, f, t = (closed_loops[name, k] for k in ("default", "former", "tight"))
+    assert not (d.fallback.any() or f.fallback.any() or t.fallback.any())
+    cost = d.metrics["cost"]
+    assert cost == pytest.approx(f.metrics["cost"], rel=1e-6)
+    assert cost == pytest.approx(t.metrics["cost"], rel=2e-6)
+    assert d.iterations.mean() < f.iterations.mean()

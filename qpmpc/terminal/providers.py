@@ -64,13 +64,6 @@ class TerminalIngredients:
     imposed: bool = True
     rows: int | None = None
 
-    @property
-    def set_rows(self) -> int:
-        """Number of the set's own rows (0 when none is imposed)."""
-        if not self.imposed:
-            return 0
-        return self.H.shape[0] if self.rows is None else int(self.rows)
-
 
 class TerminalProvider:
     """Base provider: terminal cost from the config, no terminal set (``n_rows = 0``)."""
