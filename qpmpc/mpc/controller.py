@@ -121,20 +121,7 @@ class TrackingMPC:
             # first step that reaches a new twist cell.
             self.terminal.prepare(reference.twist_samples())
         N = config.horizon
-        reserved = 0 if terminal_rows is None else integer("terminal_rows", terminal_rows, 0)
-        if reserved and config.terminal_set == "none":
-            raise ConfigError("terminal_rows needs a terminal set (terminal_set is 'none')")
-        self.qp = TrackingQP(
-            N,
-            config.dt,
-            config.Q,
-            config.P,
-            n_terminal_rows=max(reserved, self.terminal.max_set_rows),
-            soft_terminal=config.terminal_soft,
-            terminal_penalty=config.terminal_penalty,
-            settings=config.solver,
-            scaling=controller_scaling(config),
-        )
+        self.qp = self._make_qp(terminal_rows)
         self.qp_rebuilds = 0
         self.rescue = RescueSolver(config.solver.rescue) if config.solver.rescue else None
         self.plan = Plan(N)
@@ -165,6 +152,25 @@ class TrackingMPC:
         self._qp_terminal: TerminalIngredients | None = None  # what the QP's terminal data is
         self._const = 0.0  # QP objective + this = quadratic model of J
         self.reset()
+
+    def _make_qp(self, terminal_rows: int | None) -> TrackingQP:
+        """The QP: as many terminal rows as reserved or as the provider's largest set so far,
+        the configuration's fixed scaling."""
+        config = self.config
+        reserved = 0 if terminal_rows is None else integer("terminal_rows", terminal_rows, 0)
+        if reserved and config.terminal_set == "none":
+            raise ConfigError("terminal_rows needs a terminal set (terminal_set is 'none')")
+        return TrackingQP(
+            config.horizon,
+            config.dt,
+            config.Q,
+            config.P,
+            n_terminal_rows=max(reserved, self.terminal.max_set_rows),
+            soft_terminal=config.terminal_soft,
+            terminal_penalty=config.terminal_penalty,
+            settings=config.solver,
+            scaling=controller_scaling(config),
+        )
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:

@@ -63,6 +63,8 @@ class OSQPDirect:
         # The solver's own settings (``get_settings`` returns the live object): a phased solve
         # sets its iteration cap and check interval per phase, nothing else.
         self._live = self.ext.get_settings()
+        #: Whether the next solve may make the early test (its matrices did not change).
+        self.early = True
         self.set_max_iter(schedule.max_iter)
 
     def set_max_iter(self, max_iter: int) -> None:
@@ -97,12 +99,12 @@ class OSQPDirect:
         """Primal ``x (n,)`` and dual ``y (n_con,)`` starting point."""
         self.ext.warm_start(x, y)
 
-    def solve(self, early: bool = True) -> QPSolution:
-        """Solve (in the schedule's phases if ``early``); ``x``/``y`` are fresh copies owned by
-        the result."""
+    def solve(self) -> QPSolution:
+        """Solve (in the schedule's phases if :attr:`early`, which the caller sets per solve);
+        ``x``/``y`` are fresh copies owned by the result."""
         ext = self.ext
         (f, fk), (r, rk) = self._phases
-        if not (early and self.schedule.phased):
+        if not (self.early and self.schedule.phased):
             if self.schedule.phased:
                 self._use(r + f, rk)  # one plain solve with the whole cap
             ext.solve()

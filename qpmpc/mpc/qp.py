@@ -58,7 +58,11 @@ class TrackingQP:
     Only what changed is sent to OSQP. ``layout_args`` are those of
     :class:`~qpmpc.mpc.layout.QPLayout` (``N``, ``dt``, ``Q``, ``R`` = the input weight
     ``MPCConfig.P``, ``n_terminal_rows``, ``soft_terminal``, ``terminal_penalty``);
-    ``settings``: the OSQP settings. With ``direct=False`` every call goes through the public
+    ``settings``: the OSQP settings (their ``check_termination``, ``first_check`` and
+    ``max_iter`` make the :class:`~qpmpc.mpc.osqp_calls.TerminationSchedule`; change the cap with
+    :meth:`set_max_iter`). ``scaling``: the fixed :class:`~qpmpc.mpc.scaling.QPScaling` the
+    solver sees (default: :func:`~qpmpc.mpc.scaling.representative_scaling` with
+    ``settings.scaling`` passes). With ``direct=False`` every call goes through the public
     ``osqp.OSQP`` wrapper (the reference the direct path is tested against).
     """
 
@@ -329,7 +333,8 @@ class TrackingQP:
             if self._scaled:
                 self._scale_warm()
             d.warm_start(self._warm_x, self._warm_y)
-        sol = d.solve(early)
+        d.early = early
+        sol = d.solve()
         return self._unscale(sol) if self._scaled else sol
 
     def push(self) -> None:
