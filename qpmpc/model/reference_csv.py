@@ -22,6 +22,7 @@ import math
 import sys
 import warnings
 from pathlib import Path
+from types import FrameType
 
 import numpy as np
 
@@ -127,7 +128,8 @@ def _outside_stacklevel() -> int:
     """The ``stacklevel`` (for a :func:`warnings.warn` in the caller) of the first frame outside
     the qpmpc package: the warning names the code that read the file."""
     package = Path(__file__).resolve().parents[1]
-    frame, level = sys._getframe(1), 1
+    frame: FrameType | None = sys._getframe(1)
+    level = 1
     while frame is not None and Path(frame.f_code.co_filename).resolve().is_relative_to(package):
         frame, level = frame.f_back, level + 1
     return level
