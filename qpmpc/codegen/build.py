@@ -53,6 +53,7 @@ def _osqp_objects(project: GeneratedProject, cc: str, flags: list[str], objdir: 
     d = project.directory
     h = hashlib.sha256("\0".join([cc, *flags]).encode())
     files = sorted(d.glob("src/*.c")) + sorted(d.glob("inc/**/*.h")) + [d / "osqp_configure.h"]
+    files += sorted(d.glob("*_osqp_rename.h"))
     for f in files:
         h.update(str(f.relative_to(d)).encode() + b"\0" + f.read_bytes())
     store = cache_dir() / "osqp-objects" / h.hexdigest()[:20]

@@ -33,13 +33,20 @@ def run_driver(
     out: str | os.PathLike | None = None,
     wrapper: list[str] | None = None,
     env: dict | None = None,
+    fault_every: int = 0,
+    log: str | os.PathLike | None = None,
 ) -> dict:
     """Run the driver; returns its summary (``steps``, ``fallbacks``, ``out_of_U``, ``p50_us``,
-    ...) plus ``returncode``, ``stderr`` and, with ``out``, ``commands (steps, 2)``."""
+    ...) plus ``returncode``, ``stderr``, with ``out`` ``commands (steps, 2)`` and with ``log``
+    ``log`` (a dict of per-step arrays, :data:`LOG_FIELDS`). ``fault_every > 0`` injects a
+    fault every that many steps (NaN pose, infinite pose, teleport, bad window, solve capped
+    at one iteration, in turn)."""
     cmd = [*(wrapper or []), str(exe), str(ref_bin), str(int(steps))]
     cmd += [repr(float(x)) for x in pose0] + [str(int(nan_every)), str(int(max_iter))]
-    if out is not None:
-        cmd.append(str(out))
+    if out is not None or fault_every or log is not None:
+        cmd.append(str(out) if out is not None else "-")
+    if fault_every or log is not None:
+        cmd += [str(int(fault_every)), str(log) if log is not None else "-"]
     res = subprocess.run(cmd, capture_output=True, text=True, check=False, env=env)
     lines = [ln for ln in res.stdout.splitlines() if ln.startswith("steps ")]
     if not lines:
@@ -62,4 +69,21 @@ def run_driver(
     summary["stderr"] = res.stderr
     if out is not None:
         summary["commands"] = np.fromfile(out, dtype="<f8").reshape(-1, 2)
+    if log is not None:
+        rows = np.fromfile(log, dtype="<f8").reshape(-1, len(LOG_FIELDS))
+        summary["log"] = read_log(rows)
     return summary
+
+
+#: Columns of the driver's per-step log (and of the firmware's).
+LOG_FIELDS = ("t", "x", "y", "theta", "v", "w", "status_val", "iterations", "fallback",
+              "fallback_reason", "fallback_source")  # fmt: skip
+
+
+def read_log(rows: np.ndarray) -> dict:
+    """Per-step arrays of a log ``(K, 11)``: ``t (K,)``, ``pose (K, 3)``, ``command (K, 2)`` and
+    the integer fields."""
+    out = {"t": rows[:, 0], "pose": rows[:, 1:4], "command": rows[:, 4:6]}
+    for i, name in enumerate(LOG_FIELDS[6:], start=6):
+        out[name] = rows[:, i].astype(int)
+    return out

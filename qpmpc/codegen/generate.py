@@ -28,6 +28,7 @@ from ..mpc.qp import TrackingQP
 from . import parameters as osqp_parameters
 from . import tables
 from .errors import CodegenError
+from .osqp_rename import prefix_osqp_symbols
 
 #: C keywords (C99) and names a prefix must not take.
 _C_RESERVED = set(
@@ -219,6 +220,7 @@ def _data_tables(mpc, qp: TrackingQP, duration: float | None, fixed=None) -> dic
         "PENALTY": _num(lay.penalty),
         "EPS_ABS": _num(s.eps_abs),
         "EPS_REL": _num(s.eps_rel),
+        "RHO": _num(s.rho),
         "ACCEPT_INACCURATE": int(bool(s.accept_inaccurate)),
         "ACCEPT_MAX_ITER": int(bool(s.accept_max_iter)),
         "WARM_START": int(bool(s.warm_start)),
@@ -425,6 +427,7 @@ def generate(
         (path / name).write_text(_render((tdir / tmpl).read_text(), subs))
     (path / f"{prefix}_data.h").write_text(data_h)
     (path / f"{prefix}_data.c").write_text(data_c)
+    renamed = prefix_osqp_symbols(path, prefix)
     manifest = {
         "prefix": prefix, "horizon": lay.N, "dt": cfg.dt, "n_var": lay.n, "n_con": lay.n_con,
         "nnz_A": int(lay.Ax0.size), "nnz_hess": int(lay.hess_x0.size),
@@ -432,6 +435,7 @@ def generate(
         "w_max": cfg.w_max, "linearization": mpc.settings.linearization,
         "sqp_iterations": mpc.settings.sqp_iterations,
         "cold_start_iterations": mpc.settings.cold_start_iterations, **tab_info,
+        "osqp_symbols_prefixed": len(renamed),
     }  # fmt: skip
     digest = _digest(path)
     manifest["digest"] = digest
