@@ -5,9 +5,10 @@ linker script shipped in ``codegen/firmware/``, a ``main.c`` rendered for the pr
 on the exact unicycle, output through the ARM semihosting calls of ``startup.c``), the reference
 as a table ``fw_ref.c`` and a Makefile. :func:`build_firmware` compiles it with
 ``arm-none-eabi-gcc`` against newlib-nano (``--specs=nano.specs``, libm; no POSIX, no system
-calls, no heap: newlib's rdimon is not used, its stdio start-up allocates), :func:`firmware_size` reads
-``arm-none-eabi-size``, :func:`run_firmware` runs it in ``qemu-system-arm`` (optionally with
-``-icount shift=0``, where the step's timer ticks count instructions) and parses its log.
+calls, no heap: newlib's rdimon is not used, its stdio start-up allocates),
+:func:`firmware_size` reads ``arm-none-eabi-size``, :func:`run_firmware` runs it in
+``qemu-system-arm`` (optionally with ``-icount shift=0``, where the step's timer ticks count
+instructions) and parses its log.
 Argument lists only, no shell, no network.
 """
 
@@ -79,9 +80,12 @@ def arm_tools() -> tuple[str, str] | None:
 def missing_tools() -> str | None:
     """Why the firmware cannot be built and run here (one line), or ``None``."""
     if arm_tools() is None:
-        return "arm-none-eabi-gcc with newlib-nano (gcc-arm-none-eabi, libnewlib-arm-none-eabi) missing"
+        return (
+            "arm-none-eabi-gcc with newlib-nano missing (packages gcc-arm-none-eabi, "
+            "libnewlib-arm-none-eabi)"
+        )
     if shutil.which("qemu-system-arm") is None:
-        return "qemu-system-arm (qemu-system-arm) missing"
+        return "qemu-system-arm missing (package qemu-system-arm)"
     return None
 
 
