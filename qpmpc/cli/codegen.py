@@ -80,6 +80,20 @@ def add_parser(subparsers):
         help="also compile the shared library and the test driver (system cc, -O2)",
     )
     p.add_argument(
+        "--firmware",
+        metavar="BOARD",
+        default=None,
+        help="also write and build the bare-metal test firmware for QEMU's BOARD (mps2-an500: "
+        "Cortex-M7, mps2-an386: Cortex-M4F; needs arm-none-eabi-gcc with newlib) into "
+        "DIR/firmware and print its arm-none-eabi-size",
+    )
+    p.add_argument(
+        "--firmware-steps",
+        type=int_arg("--firmware-steps"),
+        default=300,
+        help="closed-loop steps of the firmware run (default 300)",
+    )
+    p.add_argument(
         "--no-progress",
         action="store_true",
         help="never show the progress bar of the terminal-set build",
@@ -117,6 +131,7 @@ def run(args) -> int:
 
     check_prefix(args.prefix)
     twists = _terminal_twists(args.terminal_twists)
+    _check_firmware(args.firmware)
     check_output_dir(args.out)
     if args.terminal is not None and args.terminal not in TERMINAL_PRESETS:
         raise CLIError(f"unknown terminal option {args.terminal!r}")
@@ -162,4 +177,36 @@ def run(args) -> int:
         with Phase("compiling (library and driver)", enabled=not args.no_progress):
             lib = build(project, driver=True)
         print(f"built {lib} and {project.driver}")
+    if args.firmware is not None:
+        pose0 = scen.pose0 if args.scenario is not None else tuple(reference.at([0.0])[0, :3])
+        _firmware(project, reference, args, pose0)
     return 0
+
+
+def _check_firmware(board: str | None) -> None:
+    """``--firmware BOARD``: a known board and its toolchain, before any work."""
+    if board is None:
+        return
+    from ..codegen.firmware import BOARDS, arm_tools, missing_tools
+
+    choice("--firmware", board, tuple(BOARDS))
+    if arm_tools() is None:
+        raise CLIError(f"--firmware: {missing_tools()}")
+
+
+def _firmware(project, reference, args, pose0) -> None:
+    """Write and build the firmware; print its size and how to run it."""
+    import json
+
+    from ..codegen.firmware import build_firmware, firmware_size, qemu_command, write_firmware
+
+    with Phase("building the firmware", enabled=not args.no_progress):
+        fw = write_firmware(project, reference, args.firmware_steps, pose0, board=args.firmware)
+        build_firmware(fw)
+    size = firmware_size(fw.elf)
+    (fw.directory / "size.json").write_text(json.dumps(size, indent=2) + "\n")
+    print(
+        f"firmware {fw.elf} ({args.firmware}): flash {size['flash']} bytes (text {size['text']}, "
+        f"data {size['data']}), RAM {size['ram']} bytes (data {size['data']}, bss {size['bss']})"
+    )
+    print("run: " + " ".join(qemu_command(fw)))

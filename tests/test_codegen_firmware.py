@@ -1,0 +1,120 @@
+"""The generated controller as bare-metal firmware: compiled with arm-none-eabi-gcc (Cortex-M7,
+double-precision FPU, -Os, newlib-nano, no POSIX, no heap), run in QEMU's mps2-an500 with
+semihosting output, its commands equal the Python controller's at the poses it met (<= 1e-9,
+same OSQP iterations); under injected faults every command stays finite and in U. The figure8
+build of the issue's size targets (N 20, dt 0.1, default terminal) is built once (~3 s) and run
+for 300 steps (~3 s in QEMU)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+
+import numpy as np
+import pytest
+from codegen_replay import replay
+
+from qpmpc import Lemniscate, MPCConfig, TrackingMPC
+from qpmpc.cli.main import main as cli_main
+from qpmpc.codegen import generate
+from qpmpc.codegen.firmware import (
+    build_firmware,
+    firmware_size,
+    missing_tools,
+    run_firmware,
+    write_firmware,
+)
+
+_MISSING = missing_tools()
+pytestmark = pytest.mark.skipif(_MISSING is not None, reason=str(_MISSING))
+
+REF = Lemniscate(period=30.0, peak_speed=0.4)
+POSE0 = (-0.2, 0.2, 0.3)
+STEPS = 300
+
+
+@pytest.fixture(scope="module")
+def figure8(tmp_path_factory):
+    cfg = MPCConfig()
+    mpc = TrackingMPC(cfg, REF, prepare_terminal=False)
+    project = generate(mpc, tmp_path_factory.mktemp("fw"), prefix="robot", duration=30.0)
+    fw = write_firmware(project, REF, STEPS, POSE0)
+    build_firmware(fw)
+    return cfg, project, fw
+
+
+def test_firmware_in_qemu_equals_the_python_controller(figure8):
+    cfg, project, fw = figure8
+    run = run_firmware(fw, icount=True)
+    assert run["summary"]["steps"] == STEPS and run["summary"]["fallbacks"] == 0
+    # Under -icount shift=0 the 25 MHz timer ticks once per 40 instructions.
+    assert run["instructions_per_tick"] == pytest.approx(40.0, rel=1e-3)
+    rows = REF.at(cfg.dt * np.arange(STEPS + cfg.horizon + 1))
+    worst = replay(cfg, rows, run["t"], run["pose"], run["command"], run["iterations"], 1e-9)
+    assert worst <= 1e-9
+    # The firmware's own plant (the exact unicycle in C) moved the robot as Python's would.
+    from qpmpc.model.models import unicycle_step
+
+    for k in range(0, STEPS - 1, 37):
+        q1 = unicycle_step(run["pose"][k], run["command"][k], cfg.dt)
+        np.testing.assert_allclose(run["pose"][k + 1], q1, rtol=0, atol=1e-12)
+    # It tracks: at the end the robot is on the figure eight.
+    assert np.hypot(*(run["summary"]["final"][:2] - REF.at([STEPS * cfg.dt])[0, :2])) < 0.02
+
+
+def test_firmware_has_no_heap_and_a_small_stack(figure8):
+    """No allocator is linked (nothing calls malloc; the linker script gives sbrk no `end`), and
+    the painted stack shows how deep the step went."""
+    cfg, project, fw = figure8
+    nm = subprocess.run(["arm-none-eabi-nm", str(fw.elf)], capture_output=True, text=True)
+    names = {ln.split()[-1] for ln in nm.stdout.splitlines()}
+    assert not names & {"malloc", "_malloc_r", "free", "_free_r", "calloc", "realloc", "_sbrk"}
+    run = run_firmware(fw)  # without -icount: the same program, faster
+    assert 0 < run["summary"]["stack_bytes"] < 8192
+    size = firmware_size(fw.elf)
+    assert (
+        size["flash"] == size["text"] + size["data"] and size["ram"] == size["data"] + size["bss"]
+    )
+
+
+def test_firmware_under_faults_keeps_every_command_in_U(figure8, tmp_path):
+    """NaN and infinite poses, a teleport, NaN/inf in the window, a solve capped at one
+    iteration, every 7th step: bad input is refused without a solve, the rest solves or falls
+    back, every command is finite and in U."""
+    cfg, project, _ = figure8
+    fw = write_firmware(project, REF, 140, POSE0, fault_every=7, log="full")
+    build_firmware(fw)
+    run = run_firmware(fw)
+    k = np.arange(140)
+    kind = np.where(k % 7 == 6, (k // 7) % 5, -1)
+    assert run["summary"]["faults"] == np.count_nonzero(kind >= 0)
+    assert np.all(run["fallback_reason"][np.isin(kind, (0, 1))] == 4)
+    assert np.all(run["fallback_reason"][kind == 3] == 5)
+    u = run["command"]
+    assert np.all(np.isfinite(u))
+    assert np.all((u[:, 0] >= 0) & (u[:, 0] <= cfg.v_max) & (np.abs(u[:, 1]) <= cfg.w_max))
+
+
+def test_cli_builds_the_firmware_and_prints_its_size(tmp_path, capsys):
+    out = tmp_path / "c"
+    args = ["codegen", "--scenario", "circle", "--terminal", "none", "--horizon", "8",
+            "--out", str(out), "--prefix", "cfw", "--firmware", "mps2-an500",
+            "--firmware-steps", "20", "--no-progress"]  # fmt: skip
+    assert cli_main(args) == 0
+    text = capsys.readouterr().out
+    assert "flash" in text and "qemu-system-arm -M mps2-an500" in text
+    size = json.loads((out / "firmware" / "size.json").read_text())
+    assert size["flash"] > 0 and (out / "firmware" / "cfw_fw.elf").is_file()
+    # The Makefile written beside it builds the same firmware.
+    res = subprocess.run(
+        ["make", "-C", str(out / "firmware"), "-s"], capture_output=True, text=True
+    )
+    assert res.returncode == 0, res.stderr[-2000:]
+
+
+def test_cli_refuses_an_unknown_board(tmp_path, capsys):
+    args = ["codegen", "--scenario", "circle", "--out", str(tmp_path), "--firmware", "uno"]
+    assert cli_main(args) == 2
+    err = capsys.readouterr().err
+    assert "--firmware must be one of" in err and err.count("\n") == 1
+    assert not any(tmp_path.iterdir())  # refused before any work
