@@ -79,6 +79,18 @@ def add_parser(subparsers):
         action="store_true",
         help="also compile the shared library and the test driver (system cc, -O2)",
     )
+    _add_firmware_args(p)
+    p.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="never show the progress bar of the terminal-set build",
+    )
+    p.set_defaults(func=run)
+    return p
+
+
+def _add_firmware_args(p) -> None:
+    """``--firmware BOARD`` and ``--firmware-steps N``."""
     p.add_argument(
         "--firmware",
         metavar="BOARD",
@@ -93,13 +105,6 @@ def add_parser(subparsers):
         default=300,
         help="closed-loop steps of the firmware run (default 300)",
     )
-    p.add_argument(
-        "--no-progress",
-        action="store_true",
-        help="never show the progress bar of the terminal-set build",
-    )
-    p.set_defaults(func=run)
-    return p
 
 
 def _terminal_twists(flag: str | None) -> str:
