@@ -97,7 +97,7 @@ def _add_firmware_args(p) -> None:
         default=None,
         help="also write and build the bare-metal test firmware for QEMU's BOARD (mps2-an500: "
         "Cortex-M7, mps2-an386: Cortex-M4F; needs arm-none-eabi-gcc with newlib) into "
-        "DIR/firmware and print its arm-none-eabi-size",
+        "DIR/firmware and print its arm-none-eabi-size (default: no firmware)",
     )
     p.add_argument(
         "--firmware-steps",
