@@ -370,3 +370,25 @@ def test_prefix_clash_with_generated_names_is_refused(vec, tmp_path):
     (d / "vec_extra.c").write_text("int vec_osqp_solve;\n")
     with pytest.raises(CodegenError, match="clash"):
         prefix_osqp_symbols(Path(d), "vec")
+
+
+@pytest.mark.skipif(shutil.which("nm") is None, reason="nm not installed")
+@pytest.mark.parametrize("which", ["vec", "mat"])
+def test_the_solver_structure_is_read_only_data(which, request):
+    """The arrays OSQP only reads (sparsity patterns, KKT maps, elimination tree, permutation;
+    in "vectors" mode also the fixed factorization) sit in read-only data, so on a
+    microcontroller they stay in flash; every run of this suite would fault on a write."""
+    from qpmpc.codegen.osqp_const import FIXED_MODEL, STRUCTURE
+
+    cfg, proj = request.getfixturevalue(which)
+    obj = proj.directory / "build" / f"{proj.prefix}_osqp_workspace.o"
+    res = subprocess.run(["nm", str(obj)], capture_output=True, text=True, check=True)
+    kinds = {ln.split()[-1]: ln.split()[-2] for ln in res.stdout.splitlines()}
+    expect = STRUCTURE + (FIXED_MODEL if which == "vec" else ())
+    ro = [n for n in expect if f"{proj.prefix}_osqp_{n}" in kinds]
+    assert len(ro) == proj.manifest["osqp_const_arrays"] >= 8
+    assert all(kinds[f"{proj.prefix}_osqp_{n}"] in "Rr" for n in ro), kinds
+    # What stays writable: the iterate and (in mode 2) the factorization.
+    assert kinds[f"{proj.prefix}_osqp_work_x_val"] in "BbDd"
+    if which == "mat":
+        assert kinds[f"{proj.prefix}_osqp_linsys_L_x"] in "Dd"

@@ -28,6 +28,7 @@ from ..mpc.qp import TrackingQP
 from . import parameters as osqp_parameters
 from . import tables
 from .errors import CodegenError
+from .osqp_const import constant_arrays
 from .osqp_rename import prefix_osqp_symbols
 
 #: C keywords (C99) and names a prefix must not take.
@@ -428,6 +429,7 @@ def generate(
     (path / f"{prefix}_data.h").write_text(data_h)
     (path / f"{prefix}_data.c").write_text(data_c)
     renamed = prefix_osqp_symbols(path, prefix)
+    constant = constant_arrays(path, prefix, mode)
     manifest = {
         "prefix": prefix, "horizon": lay.N, "dt": cfg.dt, "n_var": lay.n, "n_con": lay.n_con,
         "nnz_A": int(lay.Ax0.size), "nnz_hess": int(lay.hess_x0.size),
@@ -436,6 +438,7 @@ def generate(
         "sqp_iterations": mpc.settings.sqp_iterations,
         "cold_start_iterations": mpc.settings.cold_start_iterations, **tab_info,
         "osqp_symbols_prefixed": len(renamed),
+        "osqp_const_arrays": len(constant),
     }  # fmt: skip
     digest = _digest(path)
     manifest["digest"] = digest
