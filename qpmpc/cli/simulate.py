@@ -193,10 +193,16 @@ def _config(args, cfg_kw: dict):
     return MPCConfig(**cfg_kw)
 
 
-def _build(args, config, reference, options: dict):
-    """The controller (terminal sets prepared with a progress bar) and the plant."""
+def _build(args, config, reference, options: dict, t0: float, duration: float):
+    """The plant, then the controller on the reference it must track on that plant (the
+    Husky's tracked point for a reference of its base; terminal sets prepared with a progress
+    bar)."""
     from ..run.factory import build_controller, build_plant
+    from ..run.simulation import controller_reference
 
+    with Phase(f"building the {args.plant} plant", enabled=not args.no_progress):
+        plant = build_plant(args.plant, options)  # the Husky calibrates itself: seconds
+    reference = controller_reference(reference, plant, config, t0, duration)
     if args.controller == "mpc":
         options["mpc"]["prepare_terminal"] = False  # done below, with a progress bar
     controller = build_controller(args.controller, config, reference, options)
@@ -204,8 +210,6 @@ def _build(args, config, reference, options: dict):
     if args.no_terminal_cache and use_store is not None:
         use_store(None)
     prepare_terminal_sets(controller, reference, not args.no_progress)
-    with Phase(f"building the {args.plant} plant", enabled=not args.no_progress):
-        plant = build_plant(args.plant, options)  # the Husky calibrates itself: seconds
     return controller, plant
 
 
@@ -253,10 +257,10 @@ def run(args) -> int:
     if args.plant == "dynamic":
         inner_rate = args.inner_rate or DEFAULT_INNER_RATE
     check_run_size(duration, config.dt, config.horizon, inner_rate)
-    controller, plant = _build(args, config, reference, options)
+    t_start = getattr(reference, "t_start", 0.0) if args.scenario is None else 0.0
+    controller, plant = _build(args, config, reference, options, t_start, duration)
     controller = recording(controller, animate_requested(args))
 
-    t_start = getattr(reference, "t_start", 0.0) if args.scenario is None else 0.0
     prog = Progress(f"{args.controller}", enabled=not args.no_progress)
     result = simulate(
         controller, reference, pose0, duration, plant=plant, t0=t_start, progress=prog

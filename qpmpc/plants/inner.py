@@ -14,9 +14,15 @@ plant's geometry ``(b, r)`` assumed known. With ``e = sigma - sigma_c``:
   term.
 
 Torques are clipped to ``+-tau_max`` per wheel; the integral is frozen while a wheel saturates
-(clamping anti-windup). The laws run at the inner rate of
-:class:`~qpmpc.plants.cascade.DynamicPlant`
-and take their step ``h`` [s] from it. Scalar code: one call per inner step.
+(clamping anti-windup) and it integrates the error's deviation from the *nominal response*
+``e_n``, the error the law itself would leave on its nominal model without an integral (after
+a command step ``Delta`` the error jumps by ``-Delta`` and decays; :meth:`_InnerBase._nominal`).
+With the model exact and no disturbance, a command step from rest winds no integral up, so the
+body speed does not overshoot the command to pay it back (before: 0.60 m/s for a 0.5 m/s step);
+what a disturbance or a model error adds to the error is integrated away as before, and in steady
+tracking ``e_n`` is ~0. The laws run at the inner rate of
+:class:`~qpmpc.plants.cascade.DynamicPlant` and take their step ``h``
+[s] from it. Scalar code: one call per inner step.
 """
 
 from __future__ import annotations
@@ -61,7 +67,8 @@ class NominalModel:
 
 
 class _InnerBase:
-    """Common part: nominal model, torque limit, integral state, wheel mapping."""
+    """Common part: nominal model, torque limit, integral state, nominal response, wheel
+    mapping."""
 
     name = "inner"
 
@@ -75,13 +82,34 @@ class _InnerBase:
         self.reset()
 
     def reset(self) -> None:
-        """Zero the integral of the velocity error."""
+        """Zero the integral; the nominal response restarts from the first error (a new run)."""
         self.int_v = 0.0
         self.int_w = 0.0
+        self._en = [0.0, 0.0]
+        self._cmd = None
+
+    def _track(self, vc, wc, dvc, dwc, ev, ew, h) -> None:
+        """Before the torques: the nominal error jumps with the part of a command step that the
+        command derivative ``(dvc, dwc)`` did not announce (``e = sigma - sigma_c`` jumps by
+        minus it; a step of a held command is all unannounced); the first call starts it at
+        the error."""
+        en = self._en
+        if self._cmd is None:
+            en[0], en[1] = ev, ew
+        else:
+            en[0] -= vc - self._cmd[0] - h * dvc
+            en[1] -= wc - self._cmd[1] - h * dwc
+        self._cmd = (vc, wc)
+
+    def _nominal(self, i: int, e: float, h: float) -> float:
+        """The nominal error of channel ``i`` after ``h`` [s] from ``e`` (the law's own closed
+        loop on its nominal model, without the integral)."""
+        raise NotImplementedError
 
     def _wheels(self, fv: float, fw: float, ev: float, ew: float, h: float) -> tuple[float, float]:
-        """``tau = Bbar^-1 (fv, fw)`` clipped to ``+-tau_max``; the error integral advances by
-        ``h (ev, ew)`` only while no wheel saturates (clamping anti-windup)."""
+        """``tau = Bbar^-1 (fv, fw)`` clipped to ``+-tau_max``; each channel's integral advances
+        by ``h (e - e_n)`` while no wheel saturates (clamping anti-windup; while one does, the
+        nominal response restarts from the error), then the nominal response advances."""
         tR = self._half_r * (fv + fw * self._inv_b)
         tL = self._half_r * (fv - fw * self._inv_b)
         lim = self.tau_max
@@ -92,9 +120,14 @@ class _InnerBase:
         if tL > lim or tL < -lim:
             tL = lim if tL > 0 else -lim
             sat = True
-        if not sat:
-            self.int_v += h * ev
-            self.int_w += h * ew
+        en = self._en
+        if sat:
+            en[0], en[1] = ev, ew
+        else:
+            self.int_v += h * (ev - en[0])
+            self.int_w += h * (ew - en[1])
+        en[0] = self._nominal(0, en[0], h)
+        en[1] = self._nominal(1, en[1], h)
         return tR, tL
 
     def torque(
@@ -150,9 +183,19 @@ class SlidingModeInner(_InnerBase):
         self.phi = _positive("phi", phi)
         super().__init__(nominal, tau_max)
 
+    def _nominal(self, i, e, h):
+        # M e' = -M Lambda e - K_D e - K_S sat(e / phi), semi-implicit (stable for any h)
+        m = self.nominal.m_v if i == 0 else self.nominal.m_w
+        lam, kd, ks, phi = self.lam[i], self.kd[i], self.ks[i], self.phi
+        if -phi <= e <= phi:
+            return e / (1.0 + h * (lam + (kd + ks / phi) / m))
+        out = (e - h * (ks / m if e > 0 else -ks / m)) / (1.0 + h * (lam + kd / m))
+        return out if out * e > 0 or abs(out) <= phi else 0.0
+
     def torque(self, v, w, vc, wc, dvc, dwc, h):
         nm = self.nominal
         ev, ew = v - vc, w - wc
+        self._track(vc, wc, dvc, dwc, ev, ew, h)
         lv, lw = self.lam
         sv = ev + lv * self.int_v
         sw = ew + lw * self.int_w
@@ -199,9 +242,15 @@ class ComputedTorquePD(_InnerBase):
             raise ConfigError("K_d and K_p must be >= 0")
         super().__init__(nominal, tau_max)
 
+    def _nominal(self, i, e, h):
+        # M e' = -K_d e (implicit Euler)
+        m = self.nominal.m_v if i == 0 else self.nominal.m_w
+        return e / (1.0 + h * self.kd[i] / m)
+
     def torque(self, v, w, vc, wc, dvc, dwc, h):
         nm = self.nominal
         ev, ew = v - vc, w - wc
+        self._track(vc, wc, dvc, dwc, ev, ew, h)
         cw = nm.c * w
         fv = nm.m_v * dvc - cw * w - self.kd[0] * ev - self.kp[0] * self.int_v
         fw = nm.m_w * dwc + cw * v - self.kd[1] * ew - self.kp[1] * self.int_w
