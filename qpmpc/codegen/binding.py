@@ -30,6 +30,7 @@ from .errors import CodegenError
 from .generate import GeneratedProject
 
 _dptr = ctypes.POINTER(ctypes.c_double)
+_fptr = ctypes.POINTER(ctypes.c_float)
 
 #: C reason / source / terminal codes (see the generated header) -> Python values.
 REASONS = {
@@ -45,10 +46,8 @@ TERMINAL = {0: "cost_only", 1: "certified_set", 2: "uncertified", 3: "outside_ta
 _STAGES = ("reference", "linearize", "qp_update", "solve", "post", "total")
 
 
-class CInfo(ctypes.Structure):
-    """Mirror of ``PREFIX_info`` (checked against the library's ``sizeof``)."""
-
-    _fields_ = [
+def _info_fields(real) -> list:
+    return [
         ("status_val", ctypes.c_int),
         ("iterations", ctypes.c_int),
         ("qp_solves", ctypes.c_int),
@@ -58,11 +57,23 @@ class CInfo(ctypes.Structure):
         ("terminal", ctypes.c_int),
         ("terminal_imposed", ctypes.c_int),
         ("slack_active", ctypes.c_int),
-        ("slack_max", ctypes.c_double),
-        ("cost", ctypes.c_double),
-        ("error", ctypes.c_double * 3),
-        ("t_us", ctypes.c_double * 6),
+        ("slack_max", real),
+        ("cost", real),
+        ("error", real * 3),
+        ("t_us", real * 6),
     ]
+
+
+class CInfo(ctypes.Structure):
+    """Mirror of ``PREFIX_info`` (checked against the library's ``sizeof``)."""
+
+    _fields_ = _info_fields(ctypes.c_double)
+
+
+class CInfoSingle(ctypes.Structure):
+    """Mirror of ``PREFIX_info`` of a ``precision="single"`` build (its reals are float)."""
+
+    _fields_ = _info_fields(ctypes.c_float)
 
 
 def _private_copy(lib_path: Path) -> ctypes.CDLL:
@@ -117,30 +128,38 @@ class GeneratedController:
         sizes = (ctypes.c_int * 3)()
         getattr(lib, f"{p}_sizes")(sizes)
         N = config.horizon
-        if sizes[2] != N or sizes[1] != ctypes.sizeof(CInfo):
+        #: "double" or "single" (float tables, arithmetic and API reals).
+        self.precision = project.manifest.get("precision", "double")
+        single = self.precision == "single"
+        info_t, real, ptr = (CInfoSingle, ctypes.c_float, _fptr) if single else (
+            CInfo, ctypes.c_double, _dptr)  # fmt: skip
+        self._dtype = np.float32 if single else np.float64
+        if sizes[2] != N or sizes[1] != ctypes.sizeof(info_t):
             raise CodegenError(
                 f"library {lib_path.name} does not match the config (N {sizes[2]} vs {N}, "
-                f"info {sizes[1]} vs {ctypes.sizeof(CInfo)} bytes)"
+                f"info {sizes[1]} vs {ctypes.sizeof(info_t)} bytes)"
             )
         self._work = ctypes.create_string_buffer(sizes[0])
-        self._info = CInfo()
-        self._ref = np.empty((N + 1, 5))
-        self._pose = np.empty(3)
-        self._cmd = np.empty(2)
-        self._plan_u = np.empty((N, 2))
-        self._plan_x = np.empty((N + 1, 3))
-        self._ref_p = self._ref.ctypes.data_as(_dptr)
-        self._pose_p = self._pose.ctypes.data_as(_dptr)
-        self._cmd_p = self._cmd.ctypes.data_as(_dptr)
-        self._plan_u_p = self._plan_u.ctypes.data_as(_dptr)
-        self._plan_x_p = self._plan_x.ctypes.data_as(_dptr)
+        self._info = info_t()
+        dt = self._dtype
+        self._ref = np.empty((N + 1, 5), dtype=dt)
+        self._pose = np.empty(3, dtype=dt)
+        self._cmd = np.empty(2, dtype=dt)
+        self._plan_u = np.empty((N, 2), dtype=dt)
+        self._plan_x = np.empty((N + 1, 3), dtype=dt)
+        self._ptr = ptr
+        self._ref_p = self._ref.ctypes.data_as(ptr)
+        self._pose_p = self._pose.ctypes.data_as(ptr)
+        self._cmd_p = self._cmd.ctypes.data_as(ptr)
+        self._plan_u_p = self._plan_u.ctypes.data_as(ptr)
+        self._plan_x_p = self._plan_x.ctypes.data_as(ptr)
         self._info_p = ctypes.byref(self._info)
         step = getattr(lib, f"{p}_step")
-        step.argtypes = [ctypes.c_void_p, ctypes.c_double, _dptr, _dptr, _dptr, ctypes.c_void_p]
+        step.argtypes = [ctypes.c_void_p, real, ptr, ptr, ptr, ctypes.c_void_p]
         step.restype = ctypes.c_int
         self._c_step = step
         fb = getattr(lib, f"{p}_fallback")
-        fb.argtypes = [ctypes.c_void_p, ctypes.c_double, _dptr, _dptr, _dptr]
+        fb.argtypes = [ctypes.c_void_p, real, ptr, ptr, ptr]
         fb.restype = ctypes.c_int
         self._c_fallback = fb
         self._c_plan = getattr(lib, f"{p}_plan")
@@ -187,7 +206,7 @@ class GeneratedController:
                 "for (OSQP 'vectors' build: fixed matrices; generate with "
                 "parameters='matrices' for a reference whose twist changes)"
             )
-        u = self._cmd.copy()
+        u = self._cmd.astype(float)
         status_val = info.status_val
         res = StepResult(
             u=u,
@@ -208,8 +227,8 @@ class GeneratedController:
             res.fallback_source = SOURCES.get(info.fallback_source)
         else:
             self._c_plan(self._work, self._plan_u_p, self._plan_x_p)
-            res.predicted_inputs = self._plan_u.copy()
-            res.predicted_states = self._plan_x.copy()
+            res.predicted_inputs = self._plan_u.astype(float)
+            res.predicted_states = self._plan_x.astype(float)
         if self.timing:
             res.timings_us = dict(zip(_STAGES, info.t_us[:], strict=True))
             res.timings_us["c_total"] = res.timings_us["total"]
@@ -237,11 +256,12 @@ class GeneratedController:
         """A safe command in ``U`` without solving: ``(u (2,), source)`` (as
         :meth:`qpmpc.TrackingMPC.fallback_command`)."""
         t = validate_time(t)
-        ref0 = np.ascontiguousarray(reference_at(self.reference, t), dtype=float)
+        ref0 = np.ascontiguousarray(reference_at(self.reference, t), dtype=self._dtype)
         q = finite_pose_or_none(pose)
-        qp = None if q is None else np.ascontiguousarray(q, dtype=float).ctypes.data_as(_dptr)
-        cmd = np.empty(2)
+        pose_c = None if q is None else np.ascontiguousarray(q, dtype=self._dtype)
+        qp = None if pose_c is None else pose_c.ctypes.data_as(self._ptr)
+        cmd = np.empty(2, dtype=self._dtype)
         src = self._c_fallback(
-            self._work, t, qp, ref0.ctypes.data_as(_dptr), cmd.ctypes.data_as(_dptr)
+            self._work, t, qp, ref0.ctypes.data_as(self._ptr), cmd.ctypes.data_as(self._ptr)
         )
-        return cmd, SOURCES[src]
+        return cmd.astype(float), SOURCES[src]

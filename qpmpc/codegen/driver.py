@@ -12,10 +12,12 @@ import numpy as np
 from .errors import CodegenError
 
 
-def write_reference_bin(reference, dt: float, rows: int, path: str | os.PathLike) -> Path:
+def write_reference_bin(
+    reference, dt: float, rows: int, path: str | os.PathLike, dtype: str = "<f8"
+) -> Path:
     """Write ``rows`` reference samples at ``t = i dt`` in the driver's format (int32 count,
-    then ``(rows, 5)`` float64)."""
-    data = np.ascontiguousarray(reference.at(dt * np.arange(rows)), dtype="<f8")
+    then ``(rows, 5)`` reals: float64, or ``dtype="<f4"`` for a ``precision="single"`` build)."""
+    data = np.ascontiguousarray(reference.at(dt * np.arange(rows)), dtype=dtype)
     path = Path(path)
     with path.open("wb") as f:
         f.write(np.int32(rows).tobytes())
@@ -35,12 +37,13 @@ def run_driver(
     env: dict | None = None,
     fault_every: int = 0,
     log: str | os.PathLike | None = None,
+    dtype: str = "<f8",
 ) -> dict:
     """Run the driver; returns its summary (``steps``, ``fallbacks``, ``out_of_U``, ``p50_us``,
     ...) plus ``returncode``, ``stderr``, with ``out`` ``commands (steps, 2)`` and with ``log``
     ``log`` (a dict of per-step arrays, :data:`LOG_FIELDS`). ``fault_every > 0`` injects a
     fault every that many steps (NaN pose, infinite pose, teleport, bad window, solve capped
-    at one iteration, in turn)."""
+    at one iteration, in turn). ``dtype``: the build's reals (``"<f4"`` for single)."""
     cmd = [*(wrapper or []), str(exe), str(ref_bin), str(int(steps))]
     cmd += [repr(float(x)) for x in pose0] + [str(int(nan_every)), str(int(max_iter))]
     if out is not None or fault_every or log is not None:
@@ -68,9 +71,9 @@ def run_driver(
     summary["returncode"] = res.returncode
     summary["stderr"] = res.stderr
     if out is not None:
-        summary["commands"] = np.fromfile(out, dtype="<f8").reshape(-1, 2)
+        summary["commands"] = np.fromfile(out, dtype=dtype).reshape(-1, 2).astype(float)
     if log is not None:
-        rows = np.fromfile(log, dtype="<f8").reshape(-1, len(LOG_FIELDS))
+        rows = np.fromfile(log, dtype=dtype).reshape(-1, len(LOG_FIELDS)).astype(float)
         summary["log"] = read_log(rows)
     return summary
 

@@ -30,6 +30,7 @@ from . import tables
 from .errors import CodegenError
 from .osqp_const import constant_arrays
 from .osqp_rename import prefix_osqp_symbols
+from .precision import check_precision, convert_project
 
 #: C keywords (C99) and names a prefix must not take.
 _C_RESERVED = set(
@@ -344,7 +345,9 @@ def _digest(directory: Path) -> str:
     return hsh.hexdigest()
 
 
-def _osqp_solver(mpc, path: Path, prefix: str, mode: str, fixed) -> TrackingQP:
+def _osqp_solver(
+    mpc, path: Path, prefix: str, mode: str, fixed, single: bool = False
+) -> TrackingQP:
     """A fresh solver of the controller's QP (with the fixed model of a ``"vectors"`` build),
     exported by OSQP's code generation into ``path``."""
     cfg = mpc.config
@@ -360,7 +363,7 @@ def _osqp_solver(mpc, path: Path, prefix: str, mode: str, fixed) -> TrackingQP:
     try:
         qp.solver.codegen(
             str(path), parameters=mode, prefix=f"{prefix}_osqp_", force_rewrite=True,
-            compile=False, extension_name=None,
+            compile=False, extension_name=None, use_float=single,
         )  # fmt: skip
     except (AssertionError, OSError) as exc:
         raise CodegenError(f"OSQP code generation failed: {exc}") from None
@@ -375,6 +378,7 @@ def generate(
     prefix: str = "qpmpc",
     duration: float | None = None,
     parameters: str = "auto",
+    precision: str = "double",
 ) -> GeneratedProject:
     """Write the C project of the controller ``mpc`` into ``out``.
 
@@ -400,23 +404,28 @@ def generate(
         ``"matrices"``; ``"auto"`` picks. A ``"vectors"`` controller refuses a reference window
         whose held twists differ from those it was generated for (fallback, reason
         ``MODEL_CHANGED``).
+    precision : {"double", "single"}
+        ``"single"``: float tables, float arithmetic in our step and OSQP's float build
+        (:mod:`qpmpc.codegen.precision`), for FPUs without doubles; the API's reals are float.
 
     Returns
     -------
     GeneratedProject
     """
     prefix = check_prefix(prefix)
+    single = check_precision(precision) == "single"
     _check_controller(mpc)
     mode, fixed = osqp_parameters.choose(mpc, duration, parameters)
     path = check_output_dir(out)
     cfg = mpc.config
-    qp = _osqp_solver(mpc, path, prefix, mode, fixed)
+    qp = _osqp_solver(mpc, path, prefix, mode, fixed, single)
     lay = qp.layout
     data_h, data_c, tab_info = _data_files(mpc, qp, prefix, duration, fixed)
     subs = {
         "prefix": prefix, "PREFIX": prefix.upper(), "N": str(lay.N), "NVAR": str(lay.n),
         "NCON": str(lay.n_con), "NNZA": str(lay.Ax0.size), "NNZP": str(lay.hess_x0.size),
         "M": str(lay.m), "DT": _num(cfg.dt), "VMAX": _num(cfg.v_max), "WMAX": _num(cfg.w_max),
+        "SINGLE": str(int(single)),
     }  # fmt: skip
     tdir = template_dir() / "templates"
     files = {
@@ -428,6 +437,9 @@ def generate(
         (path / name).write_text(_render((tdir / tmpl).read_text(), subs))
     (path / f"{prefix}_data.h").write_text(data_h)
     (path / f"{prefix}_data.c").write_text(data_c)
+    if single:
+        ours = (*files, f"{prefix}_data.h", f"{prefix}_data.c")
+        convert_project(path, [n for n in ours if n.endswith((".c", ".h"))])
     renamed = prefix_osqp_symbols(path, prefix)
     constant = constant_arrays(path, prefix, mode)
     manifest = {
@@ -437,6 +449,7 @@ def generate(
         "w_max": cfg.w_max, "linearization": mpc.settings.linearization,
         "sqp_iterations": mpc.settings.sqp_iterations,
         "cold_start_iterations": mpc.settings.cold_start_iterations, **tab_info,
+        "precision": precision,
         "osqp_symbols_prefixed": len(renamed),
         "osqp_const_arrays": len(constant),
     }  # fmt: skip
