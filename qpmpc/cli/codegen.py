@@ -79,7 +79,7 @@ def add_parser(subparsers):
         action="store_true",
         help="also compile the shared library and the test driver (system cc, -O2)",
     )
-    _add_firmware_args(p)
+    _add_embedded_args(p)
     p.add_argument(
         "--no-progress",
         action="store_true",
@@ -89,8 +89,15 @@ def add_parser(subparsers):
     return p
 
 
-def _add_firmware_args(p) -> None:
-    """``--firmware BOARD`` and ``--firmware-steps N``."""
+def _add_embedded_args(p) -> None:
+    """``--precision``, ``--firmware BOARD`` and ``--firmware-steps N``."""
+    p.add_argument(
+        "--precision",
+        choices=("double", "single"),
+        default="double",
+        help="real type of the generated C: 'single' writes float tables and float arithmetic "
+        "(OSQP's float build) for FPUs without doubles, e.g. Cortex-M4F (default double)",
+    )
     p.add_argument(
         "--firmware",
         metavar="BOARD",
@@ -166,7 +173,12 @@ def run(args) -> int:
     prepare_terminal_sets(mpc, reference, not args.no_progress)
     with Phase("generating the C project", enabled=not args.no_progress):
         project = generate(
-            mpc, args.out, prefix=args.prefix, duration=duration, parameters=args.osqp_parameters
+            mpc,
+            args.out,
+            prefix=args.prefix,
+            duration=duration,
+            parameters=args.osqp_parameters,
+            precision=args.precision,
         )
     print(
         f"generated {project.directory} (prefix {project.prefix}, OSQP "
