@@ -38,8 +38,10 @@ def main(argv=None) -> int:
     mpc = TrackingMPC(cfg, ref, prepare_terminal=False, linearization=args.linearization)
     with tempfile.TemporaryDirectory() as d:
         project = generate(mpc, d, prefix="robot", duration=30.0)
-        fw = write_firmware(project, ref, args.steps, (-0.2, 0.2, 0.3), fault_every=args.fault_every,
-                            max_iter=args.max_iter, log="counts", period_rows=300)  # fmt: skip
+        fw = write_firmware(
+            project, ref, args.steps, (-0.2, 0.2, 0.3), fault_every=args.fault_every,
+            max_iter=args.max_iter, log="counts", period_rows=300,
+        )  # fmt: skip
         build_firmware(fw)
         t0 = time.time()
         run = run_firmware(fw, icount=True, timeout=7200)
@@ -47,20 +49,34 @@ def main(argv=None) -> int:
     ins = run["ticks"] * run["instructions_per_tick"]
     it = run["iterations"]
     p50, p99, mx = (float(np.percentile(ins, q)) for q in (50, 99, 100))
-    worst = np.argsort(ins)[-5:][::-1]
+    values, counts = np.unique(it, return_counts=True)
+    worst = [
+        {
+            "k": int(k),
+            "instructions": float(ins[k]),
+            "iterations": int(it[k]),
+            "status": int(run["status_val"][k]),
+            "reason": int(run["fallback_reason"][k]),
+        }
+        for k in np.argsort(ins)[-5:][::-1]
+    ]
     out = {
-        "steps": args.steps, "fault_every": args.fault_every, "max_iter": args.max_iter,
+        "steps": args.steps,
+        "fault_every": args.fault_every,
+        "max_iter": args.max_iter,
         "linearization": args.linearization,
         "instructions": {"p50": p50, "p99": p99, "max": mx, "max_over_p50": mx / p50},
-        "iterations": {"p50": float(np.percentile(it, 50)), "p99": float(np.percentile(it, 99)),
-                       "p999": float(np.percentile(it, 99.9)), "max": int(it.max()),
-                       "histogram": {int(k): int(v) for k, v in zip(*np.unique(it, return_counts=True))}},
+        "iterations": {
+            "p50": float(np.percentile(it, 50)),
+            "p99": float(np.percentile(it, 99)),
+            "p999": float(np.percentile(it, 99.9)),
+            "max": int(it.max()),
+            "histogram": {int(k): int(v) for k, v in zip(values, counts, strict=True)},
+        },
         "fallbacks": int(run["fallback"].sum()),
-        "worst_steps": [{"k": int(k), "instructions": float(ins[k]), "iterations": int(it[k]),
-                         "status": int(run["status_val"][k]), "reason": int(run["fallback_reason"][k])}
-                        for k in worst],
+        "worst_steps": worst,
         "qemu_wall_s": wall,
-    }  # fmt: skip
+    }
     print(json.dumps(out, indent=1))
     if args.json:
         with open(args.json, "w") as f:
