@@ -240,7 +240,12 @@ def test_survives_a_lateral_push():
     assert pos[k - 10 : k].max() < 0.03
     assert pos[k:].max() > 0.025  # the push really moved it
     assert pos[k + 55 :].max() < 0.03  # recovering 5 s after the push's end ...
-    assert pos[-1] < 0.01  # ... and recovered
+    # ... and recovered: over the last 2 s as close as the same run without the push (whose
+    # steady error itself oscillates 0.5-1.6 cm on the Husky; measured 1.7 vs 1.6 cm)
+    calm, _ = _run("circle", 15.0)
+    tail = int(2.0 / res.dt)
+    calm_pos = np.hypot(calm.error[-tail:, 0], calm.error[-tail:, 1])
+    assert pos[-tail:].max() < calm_pos.max() + 0.005
     assert res.metrics["max_slip"] > 0.05  # measured 0.096-0.11 (sets vary with build order)
 
 

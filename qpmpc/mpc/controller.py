@@ -174,9 +174,15 @@ class TrackingMPC:
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
-        """Forget the warm start and the stored plan (call before a new run)."""
+        """Forget the warm start and the stored plan and restore the QP as set up
+        (:meth:`TrackingQP.restore`; call before a new run): a run after ``reset`` is the run
+        of a fresh controller."""
         self.plan.clear()
         self.terminal.reset()
+        self.qp.restore()
+        self._reflin.invalidate()  # the QP holds none of the models built so far
+        self._relin_loaded = False
+        self._qp_terminal = None
 
     def set_max_iter(self, max_iter: int) -> None:
         """Change OSQP's iteration cap at run time (the fixed-rate loop sets it from a budget)."""

@@ -279,6 +279,24 @@ class TrackingQP:
         else:
             self.schedule.max_iter = self.max_iter
 
+    def restore(self) -> None:
+        """The QP and its solver as set up: the layout's initial data (every stage model, bound
+        and cost of the construction), rho at its set-up value, OSQP's iterate at zero and no
+        pending warm start, so a new run starts from the same state as a fresh QP (the
+        generated C's ``reset`` does the same)."""
+        lay = self.layout
+        self.Ax[:] = lay.Ax0
+        self.hess_x[:] = lay.hess_x0
+        self.qvec[:] = lay.qvec0
+        self.lower[:] = lay.lower0
+        self.upper[:] = lay.upper0
+        self._dirty_A = self._dirty_hess = self._dirty_q = self._dirty_bounds = True
+        self.push()
+        ext = self.solver._solver
+        ext.update_rho(float(self.settings.rho))
+        ext.warm_start(np.zeros(lay.n), np.zeros(lay.n_con))  # OSQP's cold start: x, y, z = 0
+        self._warm_pending = False
+
     # ------------------------------------------------------------------ more terminal rows
     def with_terminal_rows(self, m: int) -> TrackingQP:
         """A new QP (own OSQP set-up) like this one with ``m`` terminal rows: the same settings,

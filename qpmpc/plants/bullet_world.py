@@ -211,6 +211,7 @@ class BulletWorld:
         self.wheels = [j for pair in zip(g.left, g.right, strict=True) for j in pair]
         self._sign = [1.0 if j in g.left else -1.0 for j in self.wheels]  # +1 left
         self._rest_z: float | None = None
+        self._rest_state: int | None = None  # pybullet's saved state of the settled robot
         links = range(-1, p.getNumJoints(self.body, physicsClientId=cid))
         self._nominal = {
             j: p.getDynamicsInfo(self.body, j, physicsClientId=cid)[:3:2] for j in links
@@ -268,6 +269,13 @@ class BulletWorld:
             ):
                 p.stepSimulation(physicsClientId=cid)
             self._rest_z = p.getBasePositionAndOrientation(self.body, physicsClientId=cid)[0][2]
+            if self._rest_state is not None:
+                p.removeState(self._rest_state, physicsClientId=cid)
+            self._rest_state = p.saveState(physicsClientId=cid)
+        # Back to the settled state first: that also restores the solver's contact and motor
+        # caches, so a run after a reset drives exactly as in a new world (a teleport alone
+        # keeps the last run's cached impulses: measured 7 mm apart within 1 s).
+        p.restoreState(self._rest_state, physicsClientId=cid)
         q = p.getQuaternionFromEuler([0.0, 0.0, yaw])
         p.resetBasePositionAndOrientation(self.body, [x, y, self._rest_z], q, physicsClientId=cid)
         p.resetBaseVelocity(self.body, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
