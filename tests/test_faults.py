@@ -157,7 +157,7 @@ def test_unreachable_terminal_rows_only_activate_the_slack():
     H, h = np.zeros_like(term.H), np.ones_like(term.h)
     H[0, 0], h[0] = 1.0, -1.0
     H[1, 0], h[1] = -1.0, -1.0
-    empty = dataclasses.replace(term, H=H, h=h, imposed=True)
+    empty = dataclasses.replace(term, H=H, h=h, imposed=True, rows=2)
     ctl.terminal.ingredients = lambda v, w, hint=None: empty
     for k in range(5):
         r = ctl.step(POSE0, 0.1 * k)
@@ -396,11 +396,13 @@ def test_the_gate_box_is_the_configured_input_bounds(v, w, inside):
     ctl = TrackingMPC(cfg, REF)
     ctl.qp.solve = _ShiftedInputs(ctl.qp, plan, (v, w))
     r = ctl.step(POSE0, 0.0)
-    if inside:  # (the reference plan is projected onto U: entries move by OSQP's tolerance)
+    if inside:  # (the reference plan is projected onto U: entries move by OSQP's tolerance,
+        # measured 3e-6 with the default termination schedule)
+        tol = cfg.solver.eps_abs
         assert not r.fallback
-        np.testing.assert_allclose(r.u, (v, w), atol=1e-6)
+        np.testing.assert_allclose(r.u, (v, w), atol=tol)
         np.testing.assert_allclose(r.predicted_inputs, np.tile((v, w), (cfg.horizon, 1)),
-                                   atol=1e-6)  # fmt: skip
+                                   atol=tol)  # fmt: skip
     else:
         assert r.fallback and r.fallback_reason == FallbackReason.INPUT_BOX
         assert _in_U(r.u, cfg)

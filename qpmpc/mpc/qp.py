@@ -294,7 +294,10 @@ class TrackingQP:
         self.push()
         ext = self.solver._solver
         ext.update_rho(float(self.settings.rho))
-        ext.warm_start(np.zeros(lay.n), np.zeros(lay.n_con))  # OSQP's cold start: x, y, z = 0
+        if self.settings.warm_start:
+            # OSQP's cold start (x, y, z = 0). Not without warm starting: OSQP's warm_start
+            # switches it on, and a solve without it starts from zero anyway.
+            ext.warm_start(np.zeros(lay.n), np.zeros(lay.n_con))
         self._warm_pending = False
 
     # ------------------------------------------------------------------ more terminal rows
