@@ -3,11 +3,12 @@
 ``python -m bench.bench_python_step --baseline DIR`` times, on ``figure8`` at N 20, the plain OSQP
 loop (:mod:`bench.plain_osqp`) and ``mpc`` (``--terminal none``) / ``mpc-default`` (certified
 terminal set) twice: once from the working tree ("after") and once from a copy of the working
-tree in which the files found in ``DIR`` (e.g. ``controller.py``, ``stage.py`` as they were before
-a change) replace their current versions ("before"), imported as a separate package. Only those
-files differ between the two, so other work in the tree does not blur the comparison. All
-controllers take turns in blocks of steps (:func:`bench.closed_loop.interleave`), so that host
-noise is spread over all of them; ratios to ``plain-osqp`` within the run are the figures to read.
+tree in which the files found in ``DIR`` (at their paths inside the package, e.g.
+``mpc/controller.py``, ``model/stage.py`` as they were before a change) replace their current
+versions ("before"), imported as a separate package. Only those files differ between the two, so
+other work in the tree does not blur the comparison. All controllers take turns in blocks of
+steps (:func:`bench.closed_loop.interleave`), so that host noise is spread over all of them;
+ratios to ``plain-osqp`` within the run are the figures to read.
 
 Without ``--baseline`` only the working tree is timed. ``--profile`` adds a cProfile of
 ``mpc-default`` (own time, top entries).
@@ -40,8 +41,8 @@ def baseline_package(baseline: Path, tmp: Path):
     src = Path(qpmpc.__file__).resolve().parent
     dst = tmp / "qpmpc_base"
     shutil.copytree(src, dst, ignore=shutil.ignore_patterns("__pycache__"))
-    for f in sorted(baseline.glob("*.py")):
-        shutil.copy(f, dst / f.name)
+    for f in sorted(baseline.rglob("*.py")):  # subfolders as in the package: model/stage.py
+        shutil.copy(f, dst / f.relative_to(baseline))
     sys.path.insert(0, str(tmp))
     return importlib.import_module("qpmpc_base")
 
