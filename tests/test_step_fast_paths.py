@@ -1,7 +1,9 @@
-"""The fused fast paths of the controller step against the straightforward functions they
-replace: identical floating-point results (bit for bit), identical decisions at the boundaries.
+"""The fast paths of the controller step (the stage functions called with ``out=`` buffers and
+shared trig factors, the shortcuts of the wrap and the clip) against the straightforward
+computations: identical floating-point results (bit for bit), identical decisions at the
+boundaries.
 
-Straightforward references: :func:`qpmpc.model.stage.reference_motion`,
+Straightforward references: the relative pose written out with NumPy (``np.mod`` always),
 :func:`~qpmpc.model.stage.log_twist`,
 :func:`~qpmpc.model.models.trig_factors`, :func:`~qpmpc.model.discretization.discretize_reference`,
 :func:`~qpmpc.model.stage.stage_residual`, and the gate and validation written out with NumPy's
@@ -26,8 +28,12 @@ N, DT, V_MAX, W_MAX = 20, 0.1, 0.5, 1.0
 
 
 def straightforward_stage(ref: np.ndarray) -> dict:
-    """Stage data composed from the module's plain functions (the pre-fusion update)."""
-    motion = reference_motion(ref)
+    """Stage data composed from plain NumPy and the module's functions without buffers."""
+    th, dx, dy = ref[:-1, 2], ref[1:, 0] - ref[:-1, 0], ref[1:, 1] - ref[:-1, 1]
+    c, s = np.cos(th), np.sin(th)
+    turn = np.mod(ref[1:, 2] - ref[:-1, 2] + np.pi, 2.0 * np.pi) - np.pi
+    motion = np.column_stack([c * dx + s * dy, c * dy - s * dx, turn])
+    assert np.array_equal(reference_motion(ref), motion)  # the function, without a buffer
     trig = trig_factors(motion[:, 2])
     held = log_twist(motion, DT, trig=trig)
     w = held[:, 1]
@@ -79,7 +85,7 @@ def test_stage_update_is_bitwise_the_composed_plain_functions():
     assert {b[3] for b in branches} == {True, False}  # heading steps needing the wrap or not
 
 
-def test_fused_linearization_is_bitwise_discretize_reference_plus_stage_residual():
+def test_reference_linearization_is_bitwise_discretize_reference_plus_stage_residual():
     rng = np.random.default_rng(12)
     P = np.array([[0.2, 0.03], [0.03, 0.3]])
     lin = ReferenceLinearization(N, DT, P)

@@ -146,6 +146,30 @@ class SolverSettings:
                 raise ConfigError(f"solver.{name} must be True or False, got {v!r}")
             object.__setattr__(self, name, bool(v))
 
+    # The tolerances the controller derives from eps_abs/eps_rel, defined once here (the Python
+    # controller uses them, and the generated C gets them as constants).
+    @property
+    def box_tolerance(self) -> float:
+        """How far a solution's ``du`` may lie outside the input box before the gate rejects it:
+        ``100 (eps_abs + eps_rel)``."""
+        return 1e2 * (self.eps_abs + self.eps_rel)
+
+    @property
+    def slack_tolerance(self) -> float:
+        """The terminal slack counts as active above ``10 (eps_abs + eps_rel)``."""
+        return 10.0 * (self.eps_abs + self.eps_rel)
+
+    @property
+    def step_tolerance(self) -> float:
+        """SQP iterations stop once the iterate moves less than ``10 max(eps_abs, eps_rel)``
+        (OSQP's own resolution)."""
+        return 10.0 * max(self.eps_abs, self.eps_rel)
+
+    @property
+    def max_iter_residual(self) -> float:
+        """With ``accept_max_iter``: the largest primal residual accepted, ``10 eps_abs``."""
+        return 10.0 * self.eps_abs
+
     def to_dict(self) -> dict:
         """Plain-JSON view of the settings."""
         return {f.name: getattr(self, f.name) for f in fields(self)}

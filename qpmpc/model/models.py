@@ -16,6 +16,21 @@ from numpy.typing import ArrayLike
 SERIES_BELOW = 1e-2
 
 
+def _series_s1(p2):
+    """``sin(phi)/phi`` from ``p2 = phi^2`` (series; floats or arrays)."""
+    return 1.0 - p2 / 6.0 * (1.0 - p2 / 20.0 * (1.0 - p2 / 42.0))
+
+
+def _series_c2(p2):
+    """``(1 - cos phi)/phi^2`` from ``p2 = phi^2`` (series; floats or arrays)."""
+    return 0.5 - p2 / 24.0 * (1.0 - p2 / 30.0 * (1.0 - p2 / 56.0))
+
+
+def _series_s2(phi, p2):
+    """``(phi - sin phi)/phi^2`` (series; floats or arrays)."""
+    return phi / 6.0 * (1.0 - p2 / 20.0 * (1.0 - p2 / 42.0))
+
+
 def trig_factors(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``(sin(phi)/phi, (1-cos phi)/phi, (1-cos phi)/phi^2, (phi-sin phi)/phi^2)``, elementwise.
 
@@ -31,9 +46,7 @@ def trig_factors(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, n
         c1 = (1.0 - cs) * inv
         return s1, c1, c1 * inv, (1.0 - s1) * inv
     p2 = phi * phi
-    s1 = 1.0 - p2 / 6.0 * (1.0 - p2 / 20.0 * (1.0 - p2 / 42.0))
-    c2 = 0.5 - p2 / 24.0 * (1.0 - p2 / 30.0 * (1.0 - p2 / 56.0))
-    s2 = phi / 6.0 * (1.0 - p2 / 20.0 * (1.0 - p2 / 42.0))
+    s1, c2, s2 = _series_s1(p2), _series_c2(p2), _series_s2(phi, p2)
     if n_small < small.size:
         big = ~small
         pb = phi[big]
@@ -42,6 +55,12 @@ def trig_factors(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, n
         c2[big] = (1.0 - cs) / (pb * pb)
         s2[big] = (pb - sn) / (pb * pb)
     return s1, phi * c2, c2, s2
+
+
+def _into_frame(c, s, x, y):
+    """``R(a)^T (x, y)``: the vector seen in a frame turned by ``a`` (``c, s = cos a, sin a``;
+    floats or arrays)."""
+    return c * x + s * y, -s * x + c * y
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
@@ -101,18 +120,13 @@ def tracking_error(q: np.ndarray, q_r: np.ndarray) -> np.ndarray:
     q_r = np.asarray(q_r, dtype=float)
     dx = q_r[..., 0] - q[..., 0]
     dy = q_r[..., 1] - q[..., 1]
-    c, s = np.cos(q[..., 2]), np.sin(q[..., 2])
-    return np.stack(
-        [c * dx + s * dy, -s * dx + c * dy, wrap_angle(q_r[..., 2] - q[..., 2])], axis=-1
-    )
+    ex, ey = _into_frame(np.cos(q[..., 2]), np.sin(q[..., 2]), dx, dy)
+    return np.stack([ex, ey, wrap_angle(q_r[..., 2] - q[..., 2])], axis=-1)
 
 
 def tracking_error_single(q: np.ndarray, q_r: np.ndarray, out: np.ndarray) -> np.ndarray:
     """:func:`tracking_error` for one pose ``(3,)``, written into ``out (3,)`` (no temporaries)."""
-    c, s = math.cos(q[2]), math.sin(q[2])
-    dx, dy = q_r[0] - q[0], q_r[1] - q[1]
-    out[0] = c * dx + s * dy
-    out[1] = -s * dx + c * dy
+    out[0], out[1] = _into_frame(math.cos(q[2]), math.sin(q[2]), q_r[0] - q[0], q_r[1] - q[1])
     d = math.remainder(q_r[2] - q[2], 2.0 * math.pi)  # in [-pi, pi]
     out[2] = math.pi if d == -math.pi else d
     return out
@@ -203,35 +217,55 @@ def error_map_jacobians(
         F, A, B = out
     phi = w * dt
     s1, c1, c2, s2 = trig_factors(phi)
-    cp, sp = np.cos(phi), np.sin(phi)
-    dr0, dr1 = motion[..., 0], motion[..., 1]
-    ct, st = np.cos(th), np.sin(th)
-    # r = p_xy - d + R(the) D_xy, and dr/dthe = R'(the) D_xy.
-    r0 = xe - v * dt * s1 + ct * dr0 - st * dr1
-    r1 = ye - v * dt * c1 + st * dr0 + ct * dr1
-    g0 = -st * dr0 - ct * dr1
-    g1 = ct * dr0 - st * dr1
-    F[..., 0] = cp * r0 + sp * r1
-    F[..., 1] = -sp * r0 + cp * r1
-    F[..., 2] = th + motion[..., 2] - phi
+    F[..., 0], F[..., 1], F[..., 2], cp, sp, ct, st = _map_core(
+        xe,
+        ye,
+        th,
+        v,
+        phi,
+        motion[..., 0],
+        motion[..., 1],
+        motion[..., 2],
+        dt,
+        s1,
+        c1,
+        np.cos,
+        np.sin,
+    )
     if A is None or B is None:  # the map only (error_map)
         return F, None, None
+    # dr/dthe = R'(the) D_xy.
+    g0 = -st * motion[..., 0] - ct * motion[..., 1]
+    g1 = ct * motion[..., 0] - st * motion[..., 1]
     A[..., 0, 0] = cp
     A[..., 0, 1] = sp
     A[..., 1, 0] = -sp
     A[..., 1, 1] = cp
-    A[..., 0, 2] = cp * g0 + sp * g1
-    A[..., 1, 2] = -sp * g0 + cp * g1
+    A[..., 0, 2], A[..., 1, 2] = _into_frame(cp, sp, g0, g1)
     A[..., 2, 2] = 1.0
     # dr/dv = -dt (s1, c1); dr/dphi = -v dt (s1', c1') with s1' = s2 - c1, c1' = s1 - c2.
-    B[..., 0, 0] = -dt * (cp * s1 + sp * c1)
-    B[..., 1, 0] = -dt * (-sp * s1 + cp * c1)
+    b0, b1 = _into_frame(cp, sp, s1, c1)
+    B[..., 0, 0] = -dt * b0
+    B[..., 1, 0] = -dt * b1
     e0 = -v * dt * (s2 - c1)
     e1 = -v * dt * (s1 - c2)
     B[..., 0, 1] = dt * (F[..., 1] + cp * e0 + sp * e1)
     B[..., 1, 1] = dt * (-F[..., 0] - sp * e0 + cp * e1)
     B[..., 2, 1] = -dt
     return F, A, B
+
+
+def _map_core(xe, ye, th, v, phi, m0, m1, m2, dt, s1, c1, cos, sin):
+    """The exact error map of :func:`error_map_jacobians` on floats or arrays (``cos``, ``sin``:
+    :mod:`math`'s or NumPy's; ``phi = w dt``, ``s1, c1`` its trig factors): ``F`` and the
+    cosines and sines of ``phi`` and ``the`` (the Jacobians reuse them)."""
+    ct, st = cos(th), sin(th)
+    # r = p_xy - d(v, w) + R(the) D_xy
+    r0 = xe - v * dt * s1 + ct * m0 - st * m1
+    r1 = ye - v * dt * c1 + st * m0 + ct * m1
+    cp, sp = cos(phi), sin(phi)
+    f0, f1 = _into_frame(cp, sp, r0, r1)
+    return f0, f1, th + m2 - phi, cp, sp, ct, st
 
 
 def error_map(p: np.ndarray, u: np.ndarray, motion: np.ndarray, dt: float) -> np.ndarray:
@@ -255,14 +289,10 @@ def error_step(
 
 
 def _scalar_trig(phi: float) -> tuple[float, float]:
-    """Scalar ``(sin(phi)/phi, (1 - cos phi)/phi)``, the series of :func:`trig_factors` below
-    ``SERIES_BELOW``."""
+    """Scalar ``(sin(phi)/phi, (1 - cos phi)/phi)``: :func:`trig_factors` without arrays."""
     if abs(phi) < SERIES_BELOW:
         p2 = phi * phi
-        return (
-            1.0 - p2 / 6.0 * (1.0 - p2 / 20.0 * (1.0 - p2 / 42.0)),
-            phi * (0.5 - p2 / 24.0 * (1.0 - p2 / 30.0 * (1.0 - p2 / 56.0))),
-        )
+        return _series_s1(p2), phi * _series_c2(p2)
     return math.sin(phi) / phi, (1.0 - math.cos(phi)) / phi
 
 
@@ -282,10 +312,6 @@ def rollout(p0: np.ndarray, inputs: np.ndarray, motion: np.ndarray, dt: float) -
         m0, m1, m2 = float(motion[k, 0]), float(motion[k, 1]), float(motion[k, 2])
         phi = w * dt
         s1, c1 = _scalar_trig(phi)
-        ct, st = math.cos(th), math.sin(th)
-        r0 = xe - v * dt * s1 + ct * m0 - st * m1
-        r1 = ye - v * dt * c1 + st * m0 + ct * m1
-        cp, sp = math.cos(phi), math.sin(phi)
-        xe, ye, th = cp * r0 + sp * r1, -sp * r0 + cp * r1, th + m2 - phi
+        xe, ye, th = _map_core(xe, ye, th, v, phi, m0, m1, m2, dt, s1, c1, math.cos, math.sin)[:3]
         X[k + 1] = xe, ye, th
     return X

@@ -46,9 +46,11 @@ def reference_motion(ref: np.ndarray, out: np.ndarray | None = None) -> np.ndarr
     np.multiply(c, dy, out=out[:, 1])
     out[:, 1] -= s * dx
     d = np.subtract(ref[1:, 2], ref[:-1, 2], out=out[:, 2])
-    # Wrap (a reference cannot turn by pi within one sample).
+    # Wrap (a reference cannot turn by pi within one sample). np.mod is the identity on
+    # [0, 2 pi) (bit for bit), and costs more than this check.
     d += np.pi
-    np.mod(d, 2.0 * np.pi, out=d)
+    if not (np.minimum.reduce(d) >= 0.0 and np.maximum.reduce(d) < _TWO_PI):
+        np.mod(d, _TWO_PI, out=d)
     d -= np.pi
     return out
 
@@ -75,17 +77,28 @@ def log_twist(
     return out
 
 
+def project_twists(twist: np.ndarray, v_max: float, w_max: float) -> bool:
+    """Project twists ``(N, 2)`` onto ``U = {0 <= v <= v_max, |w| <= w_max}`` in place; returns
+    whether an angular rate was clipped (then ``trig_factors`` of the motion no longer hold)."""
+    v, w = twist[:, 0], twist[:, 1]
+    clipped = bool(np.maximum.reduce(np.abs(w)) > w_max)
+    if clipped:
+        clip_into(w, -w_max, w_max, out=w)
+    clip_into(v, 0.0, v_max, out=v)
+    return clipped
+
+
 def held_twists(
     motion: np.ndarray, dt: float, v_max: float, w_max: float, out: np.ndarray | None = None
 ) -> np.ndarray:
-    """Held twists ``(N, 2)`` [m/s, rad/s]: :func:`log_twist` projected onto ``U``.
+    """Held twists ``(N, 2)`` [m/s, rad/s]: :func:`log_twist` projected onto ``U``
+    (:func:`project_twists`).
 
     The projection matters only for references at the edge of ``U`` whose curvature varies
     inside a stage; what it removes is carried by the residual (:func:`stage_residual`).
     """
     out = log_twist(motion, dt, out)
-    np.clip(out[:, 0], 0.0, v_max, out=out[:, 0])
-    np.clip(out[:, 1], -w_max, w_max, out=out[:, 1])
+    project_twists(out, v_max, w_max)
     return out
 
 
@@ -124,9 +137,9 @@ class StageData:
 
     Attributes after :meth:`update`: ``motion (N, 3)``, ``held (N, 2)``, ``cost_twist (N, 2)``
     (the twist sampled at each stage start), ``offset (N, 2) = cost_twist - held``, ``trig``:
-    :func:`~qpmpc.model.models.trig_factors` of ``held[:, 1] dt`` (shared by the discretization and
-    the
-    residual: one evaluation per step).
+    :func:`~qpmpc.model.models.trig_factors` of ``held[:, 1] dt`` (of the motion's turn, which is
+    the same angle unless clipped; shared by the discretization and the residual: one evaluation
+    per step).
     """
 
     def __init__(self, N: int, dt: float, v_max: float, w_max: float) -> None:
@@ -136,57 +149,18 @@ class StageData:
         self.cost_twist = np.empty((N, 2))
         self.offset = np.empty((N, 2))
         self.trig: tuple[np.ndarray, ...] = ()
-        # Column views of the own buffers, made once (a view costs as much as a small ufunc).
-        self._m = (self.motion[:, 0], self.motion[:, 1], self.motion[:, 2])
-        self._h = (self.held[:, 0], self.held[:, 1])
-        self._ref: np.ndarray | None = None
-        self._ref_views: tuple[np.ndarray, ...] = ()
-
-    def _views_of(self, ref: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Views of ``ref`` the update reads; kept while the caller passes the same buffer."""
-        if ref is not self._ref:
-            self._ref_views = (
-                ref[:-1, 2], ref[1:, 2], ref[1:, 0], ref[:-1, 0], ref[1:, 1], ref[:-1, 1],
-                ref[:-1, 3:5],
-            )  # fmt: skip
-            self._ref = ref
-        return self._ref_views
 
     def update(self, ref: np.ndarray) -> StageData:
-        """Fill every array from the reference window ``ref (N+1, 5)``.
-
-        The operations are those of :func:`reference_motion`, :func:`log_twist` and the
-        projection of :func:`held_twists`, inlined on cached views (tested equal).
-        """
-        th, th1, x1, x0, y1, y0, twist = self._views_of(ref)
-        m0, m1, m2 = self._m
-        c, s = np.cos(th), np.sin(th)
-        dx = x1 - x0
-        dy = y1 - y0
-        np.multiply(c, dx, out=m0)
-        m0 += s * dy
-        np.multiply(c, dy, out=m1)
-        m1 -= s * dx
-        np.subtract(th1, th, out=m2)
-        m2 += np.pi  # wrap (a reference cannot turn by pi within one sample)
-        # np.mod is the identity on [0, 2 pi) (bit for bit), and costs more than this check.
-        if not (np.minimum.reduce(m2) >= 0.0 and np.maximum.reduce(m2) < _TWO_PI):
-            np.mod(m2, _TWO_PI, out=m2)
-        m2 -= np.pi
-        trig = trig_factors(m2)
-        s1, c1 = trig[0], trig[1]
-        v, w = self._h
-        dt = self.dt
-        den = (s1 * s1 + c1 * c1) * dt
-        np.multiply(s1, m0, out=v)
-        v += c1 * m1
-        v /= den
-        np.multiply(m2, 1.0 / dt, out=w)
-        if np.maximum.reduce(np.abs(w)) > self.w_max:  # clipped: the held turn is not the motion's
-            clip_into(w, -self.w_max, self.w_max, out=w)
-            trig = trig_factors(w * dt)
-        clip_into(v, 0.0, self.v_max, out=v)
+        """Fill every array from the reference window ``ref (N+1, 5)``: :func:`reference_motion`,
+        then :func:`held_twists` (its two steps, so that the trig factors of the motion serve the
+        logarithm and, unless an angular rate was clipped, the discretization)."""
+        motion, held, dt = self.motion, self.held, self.dt
+        reference_motion(ref, out=motion)
+        trig = trig_factors(motion[:, 2])
+        log_twist(motion, dt, out=held, trig=trig)
+        if project_twists(held, self.v_max, self.w_max):
+            trig = trig_factors(held[:, 1] * dt)
         self.trig = trig
-        self.cost_twist[...] = twist
-        np.subtract(self.cost_twist, self.held, out=self.offset)
+        self.cost_twist[...] = ref[:-1, 3:5]
+        np.subtract(self.cost_twist, held, out=self.offset)
         return self

@@ -135,13 +135,12 @@ class TrackingMPC:
         self._u_hi = np.array([config.v_max, config.w_max])
         # Gate buffers: the box widened by the gate's tolerance, and the margins to it.
         s = config.solver
-        self._box_tol = 1e2 * (s.eps_abs + s.eps_rel)
-        self._lo_shift = np.array([0.0, config.w_max])
+        self._box_tol = s.box_tolerance
         self._lo_tol = np.empty((N, 2))
         self._hi_tol = np.empty((N, 2))
         margin = np.empty((N, 4))
         self._margin = (margin, margin[:, :2], margin[:, 2:])
-        self._slack_tol = 10.0 * (s.eps_abs + s.eps_rel)
+        self._slack_tol = s.slack_tolerance
         lay = self.qp.layout
         self._ix_u, self._ix_s, self._nx = lay.ix_u, lay.ix_s, lay.nx
         self._reflin = ReferenceLinearization(N, config.dt, config.P)
@@ -272,10 +271,7 @@ class TrackingMPC:
         """Initial error, input box, terminal ingredients and warm start."""
         cfg, qp, held = self.config, self.qp, self.stage.held
         qp.set_initial_error(p0)
-        lo, hi = self._lo, self._hi
-        np.negative(held, out=lo)
-        np.subtract(lo, self._lo_shift, out=lo)  # (-v - 0, -w - w_max)
-        np.subtract(self._u_hi, held, out=hi)  # (v_max - v, w_max - w)
+        lo, hi = qp.layout.box_bounds(held, cfg.v_max, cfg.w_max, (self._lo, self._hi))
         qp.set_input_box(lo, hi)
         np.subtract(lo, self._box_tol, out=self._lo_tol)
         np.add(hi, self._box_tol, out=self._hi_tol)
@@ -320,10 +316,9 @@ class TrackingMPC:
     def _sqp_iterate(self, sol: QPSolution, n_sqp: int) -> QPSolution:
         """SQP iterations 2..``n_sqp``: re-linearize around the last QP solution and solve again
         (OSQP warm-starts from it). Stops early on an unusable solve or once the iterate moves
-        less than ``10 * max(eps_abs, eps_rel)`` (OSQP's own resolution)."""
+        less than ``SolverSettings.step_tolerance``."""
         qp, relin, iters, stage = self.qp, self._relin, sol.iterations, self.stage
-        s = self.config.solver
-        tol = 10.0 * max(s.eps_abs, s.eps_rel)
+        tol = self.config.solver.step_tolerance
         for _ in range(n_sqp - 1):
             if self._gate(sol) is not None:
                 break
@@ -367,7 +362,7 @@ class TrackingMPC:
             or (
                 s.accept_max_iter
                 and sol.status_val == OSQP_MAX_ITER
-                and sol.primal_residual <= 10 * s.eps_abs
+                and sol.primal_residual <= s.max_iter_residual
             )
         )
         if not ok:

@@ -55,6 +55,12 @@ TRIU3 = np.triu_indices(3)
 TRIU2 = np.triu_indices(2)
 
 
+def terminal_cost_entries(P_f: np.ndarray) -> np.ndarray:
+    """The 6 Hessian entries ``2 P_f[triu]`` of the terminal cost ``p' P_f p`` (row-major upper
+    triangle; the Python QP and the C tables both take them from here)."""
+    return 2.0 * np.asarray(P_f, float)[TRIU3]
+
+
 def fill_rows(rows: int, m: int) -> np.ndarray:
     """Which of a terminal set's ``rows`` rows fills each of ``m`` QP rows: the set's own rows
     repeated, ``(m,)`` (a repeated row is the same constraint again; with the shared slack it
@@ -310,7 +316,7 @@ class QPLayout:
 
     def terminal_cost_data(self, P_f: np.ndarray) -> np.ndarray:
         """Hessian entries ``(6,)`` of the terminal cost ``p' P_f p`` (at :attr:`idx_Pf`)."""
-        return 2.0 * np.asarray(P_f, float)[TRIU3]
+        return terminal_cost_entries(P_f)
 
     def box_bounds(
         self,
@@ -319,14 +325,13 @@ class QPLayout:
         w_max: float,
         out: tuple[np.ndarray, np.ndarray],
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Exact box on ``du = u - h`` for ``u in U``: ``lo = (-v_h, -w_max - w_h)``, ``hi =
+        """Exact box on ``du = u - held`` for ``u in U``: ``lo = (-v_h, -w_h - w_max)``, ``hi =
         (v_max - v_h, w_max - w_h)``; ``held_twist (N, 2)`` [m/s, rad/s], written into ``out =
         (lo (N, 2), hi (N, 2))``."""
         lo, hi = out
         np.negative(held_twist, out=lo)
         lo[:, 1] -= w_max
-        hi[:, 0] = v_max - held_twist[:, 0]
-        hi[:, 1] = w_max - held_twist[:, 1]
+        np.subtract((v_max, w_max), held_twist, out=hi)
         return lo, hi
 
     @staticmethod

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.validation import integer, one_of
+from ..model.discretization import discretize_reference
 from ..model.stage import StageData, stage_residual
 
 LINEARIZATIONS = ("reference", "previous")
@@ -90,21 +91,11 @@ class ReferenceLinearization:
         self.N, self.dt = N, float(dt)
         self.P = np.asarray(P, dtype=float)
         self.model = LinearModel.zeros(N)
-        # Constant entries of A_k, B_k, written once (only linearize() writes the model).
-        self.model.A[:, 2, 2] = 1.0
-        self.model.B[:, 2, 1] = -self.dt
         self.held = np.full((N, 2), np.nan)  # twists the current A, B were built for
         self._offset = np.full((N, 2), np.nan)
         self._d = np.empty((N, 2))
         self._dh = np.empty((N, 2))
-        self._vdt = np.empty(N)
-        self._phi = np.empty(N)
-        self._nvdt2 = np.empty(N)
-        A, B, c = self.model.A, self.model.B, self.model.c
-        # Entry views of the own buffers, made once (a view costs as much as a small ufunc).
-        self._Av = (A[:, 0, 0], A[:, 0, 1], A[:, 0, 2], A[:, 1, 0], A[:, 1, 1], A[:, 1, 2])
-        self._Bv = (B[:, 0, 0], B[:, 0, 1], B[:, 1, 0], B[:, 1, 1])
-        self._cv = (c[:, 0], c[:, 1], c[:, 2])
+        # Column views of the own buffer, made once (a view costs as much as a small ufunc).
         self._hv = (self.held[:, 0], self.held[:, 1])
 
     def invalidate(self) -> None:
@@ -136,36 +127,8 @@ class ReferenceLinearization:
         return mdl
 
     def _discretize_with_residual(self, stage: StageData) -> None:
-        """``A, B`` (:func:`~qpmpc.model.discretization.discretize_reference`) and ``c``
-        (:func:`~qpmpc.model.stage.stage_residual`) at ``self.held`` (= ``stage.held``), fused: the
-        same floating-point operations per entry, with the products the two share computed once
-        (tested equal to the two functions)."""
-        dt = self.dt
-        a00, a01, a02, a10, a11, a12 = self._Av
-        b00, b01, b10, b11 = self._Bv
-        s1, c1, c2, s2 = stage.trig
-        v, w = self._hv
-        vdt = np.multiply(v, dt, out=self._vdt)
-        phi = np.multiply(w, dt, out=self._phi)
-        np.multiply(phi, c1, out=a00)
-        np.subtract(1.0, a00, out=a00)  # cos(phi) = 1 - phi c1
-        np.multiply(phi, s1, out=a01)  # sin(phi) = phi s1
-        np.multiply(vdt, c1, out=a02)
-        np.negative(a01, out=a10)
-        a11[...] = a00
-        np.multiply(vdt, s1, out=a12)
-        np.multiply(-dt, s1, out=b00)
-        nvdt2 = np.multiply(vdt, -dt, out=self._nvdt2)  # (-v dt) dt, exactly -(v dt dt)
-        np.multiply(nvdt2, s2, out=b01)
-        np.multiply(dt, c1, out=b10)
-        np.multiply(nvdt2, c2, out=b11)
-        # Residual: r = D_xy - (v dt s1, v dt c1) = D_xy - (a12, a02); c_xy = R(-phi) r.
-        m0, m1, m2 = stage.motion[:, 0], stage.motion[:, 1], stage.motion[:, 2]
-        r0 = m0 - a12
-        r1 = m1 - a02
-        o0, o1, o2 = self._cv
-        np.multiply(a00, r0, out=o0)
-        o0 += a01 * r1
-        np.multiply(a00, r1, out=o1)
-        o1 -= a01 * r0
-        np.subtract(m2, phi, out=o2)
+        """``A, B`` and ``c`` at ``self.held`` (= ``stage.held``), with the trig factors the stage
+        computed once for both."""
+        mdl, v, w = self.model, self._hv[0], self._hv[1]
+        discretize_reference(v, w, self.dt, out=(mdl.A, mdl.B), trig=stage.trig)
+        stage_residual(stage.motion, self.held, self.dt, out=mdl.c, trig=stage.trig)

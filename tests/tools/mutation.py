@@ -50,7 +50,7 @@ CORE_MODULES: dict[str, list[str]] = {
         "test_stage.py",
         # StageData.update is the fused form of the plain functions, tested bit for bit there
         "test_step_fast_paths.py::test_stage_update_is_bitwise_the_composed_plain_functions",
-        "test_step_fast_paths.py::test_fused_linearization_is_bitwise_discretize_reference_plus_stage_residual",
+        "test_step_fast_paths.py::test_reference_linearization_is_bitwise_discretize_reference_plus_stage_residual",
     ],
     "model.references": [
         "test_references.py",
@@ -65,7 +65,7 @@ CORE_MODULES: dict[str, list[str]] = {
         "test_relinearize.py",
         "test_stage.py",
         # the fused A, B, c and the cost terms against the plain functions, bit for bit
-        "test_step_fast_paths.py::test_fused_linearization_is_bitwise_discretize_reference_plus_stage_residual",
+        "test_step_fast_paths.py::test_reference_linearization_is_bitwise_discretize_reference_plus_stage_residual",
     ],
     "mpc.controller": [
         "test_controller.py",
