@@ -26,6 +26,41 @@ def continuous_linearization(v_r: np.ndarray, w_r: np.ndarray) -> tuple[np.ndarr
     return A, B
 
 
+def entry_views(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Views of the entries of ``A_d (..., 3, 3)`` and ``B_d (..., 3, 2)`` that
+    :func:`discretize_into` writes: ``A00 A01 A02 A10 A11 A12 B00 B01 B10 B11``."""
+    return (
+        A[..., 0, 0], A[..., 0, 1], A[..., 0, 2], A[..., 1, 0], A[..., 1, 1], A[..., 1, 2],
+        B[..., 0, 0], B[..., 0, 1], B[..., 1, 0], B[..., 1, 1],
+    )  # fmt: skip
+
+
+def discretize_into(
+    vdt: np.ndarray,
+    phi: np.ndarray,
+    dt: float,
+    trig: tuple[np.ndarray, ...],
+    views: tuple[np.ndarray, ...],
+) -> None:
+    """:func:`discretize_reference` into the :func:`entry_views` of preallocated ``A_d``,
+    ``B_d`` (the constant entries ``A22 = 1``, ``B21 = -dt`` are the caller's), from
+    ``vdt = v_r dt``, ``phi = w_r dt`` and the trig factors of ``phi``."""
+    a00, a01, a02, a10, a11, a12, b00, b01, b10, b11 = views
+    s1, c1, c2, s2 = trig
+    np.multiply(phi, c1, out=a00)
+    np.subtract(1.0, a00, out=a00)  # cos(phi) = 1 - phi c1
+    np.multiply(phi, s1, out=a01)  # sin(phi) = phi s1
+    np.multiply(vdt, c1, out=a02)
+    np.negative(a01, out=a10)
+    a11[...] = a00
+    np.multiply(vdt, s1, out=a12)
+    np.multiply(-dt, s1, out=b00)
+    nvdt2 = vdt * -dt  # (v dt)(-dt), exactly -(v dt dt)
+    np.multiply(nvdt2, s2, out=b01)
+    np.multiply(dt, c1, out=b10)
+    np.multiply(nvdt2, c2, out=b11)
+
+
 def discretize_reference(
     v_r: np.ndarray,
     w_r: np.ndarray,
@@ -41,26 +76,16 @@ def discretize_reference(
     ``trig``: :func:`~qpmpc.model.models.trig_factors` of ``w_r dt`` if the caller has them.
     """
     v_r = np.asarray(v_r, dtype=float)
-    w_r = np.asarray(w_r, dtype=float)
-    phi = w_r * dt
-    s1, c1, c2, s2 = trig_factors(phi) if trig is None else trig
-    c, s = 1.0 - phi * c1, phi * s1  # cos(phi), sin(phi) from the factors
+    phi = np.asarray(w_r, dtype=float) * dt
     if out is None:
         A = np.zeros(phi.shape + (3, 3))
         B = np.zeros(phi.shape + (3, 2))
     else:
         A, B = out
-    A[..., 0, 0] = c
-    A[..., 0, 1] = s
-    A[..., 0, 2] = v_r * dt * c1
-    A[..., 1, 0] = -s
-    A[..., 1, 1] = c
-    A[..., 1, 2] = v_r * dt * s1
+    discretize_into(
+        v_r * dt, phi, dt, trig_factors(phi) if trig is None else trig, entry_views(A, B)
+    )
     A[..., 2, 2] = 1.0
-    B[..., 0, 0] = -dt * s1
-    B[..., 0, 1] = -v_r * dt * dt * s2
-    B[..., 1, 0] = dt * c1
-    B[..., 1, 1] = -v_r * dt * dt * c2
     B[..., 2, 1] = -dt
     return A, B
 

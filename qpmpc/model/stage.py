@@ -28,31 +28,64 @@ from .saturation import clip_into
 
 _TWO_PI = 2.0 * np.pi
 
+# Each formula is written once, on columns (the ``*_into`` functions write into given column
+# buffers): the public functions slice their arrays and call them; StageData and the reference
+# linearization call them on column views made once (a view costs as much as a small ufunc).
+
+
+def motion_into(ref_cols: tuple[np.ndarray, ...], out_cols: tuple[np.ndarray, ...]) -> None:
+    """:func:`reference_motion` on columns: ``ref_cols = (theta_k, theta_k+1, x_k, x_k+1, y_k,
+    y_k+1)`` (N,) each, written into ``out_cols = (dx, dy, dtheta)``."""
+    th, th1, x0, x1, y0, y1 = ref_cols
+    m0, m1, m2 = out_cols
+    c, s = np.cos(th), np.sin(th)
+    dx = x1 - x0
+    dy = y1 - y0
+    np.multiply(c, dx, out=m0)
+    m0 += s * dy
+    np.multiply(c, dy, out=m1)
+    m1 -= s * dx
+    np.subtract(th1, th, out=m2)
+    # Wrap (a reference cannot turn by pi within one sample). np.mod is the identity on
+    # [0, 2 pi) (bit for bit), and costs more than this check.
+    m2 += np.pi
+    if not (np.minimum.reduce(m2) >= 0.0 and np.maximum.reduce(m2) < _TWO_PI):
+        np.mod(m2, _TWO_PI, out=m2)
+    m2 -= np.pi
+
+
+def ref_columns(ref: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The column views of ``ref (N+1, 5)`` that :func:`motion_into` reads."""
+    return ref[:-1, 2], ref[1:, 2], ref[:-1, 0], ref[1:, 0], ref[:-1, 1], ref[1:, 1]
+
 
 def reference_motion(ref: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """Relative reference poses ``D (N, 3)`` [m, m, rad] of the stages of ``ref (N+1, 5)``.
 
     ``D_k = R(theta_k) (q_{k+1} - q_k)`` with the heading difference wrapped to ``(-pi, pi]``.
     """
-    n = ref.shape[0] - 1
     if out is None:
-        out = np.empty((n, 3))
-    th = ref[:-1, 2]
-    c, s = np.cos(th), np.sin(th)
-    dx = ref[1:, 0] - ref[:-1, 0]
-    dy = ref[1:, 1] - ref[:-1, 1]
-    np.multiply(c, dx, out=out[:, 0])
-    out[:, 0] += s * dy
-    np.multiply(c, dy, out=out[:, 1])
-    out[:, 1] -= s * dx
-    d = np.subtract(ref[1:, 2], ref[:-1, 2], out=out[:, 2])
-    # Wrap (a reference cannot turn by pi within one sample). np.mod is the identity on
-    # [0, 2 pi) (bit for bit), and costs more than this check.
-    d += np.pi
-    if not (np.minimum.reduce(d) >= 0.0 and np.maximum.reduce(d) < _TWO_PI):
-        np.mod(d, _TWO_PI, out=d)
-    d -= np.pi
+        out = np.empty((ref.shape[0] - 1, 3))
+    motion_into(ref_columns(ref), (out[:, 0], out[:, 1], out[:, 2]))
     return out
+
+
+def log_twist_into(
+    motion_cols: tuple[np.ndarray, ...],
+    dt: float,
+    trig: tuple[np.ndarray, ...],
+    out_cols: tuple[np.ndarray, np.ndarray],
+) -> None:
+    """:func:`log_twist` on columns ``(dx, dy, dtheta)`` into ``(v, w)``, with the trig factors
+    of ``dtheta``."""
+    m0, m1, phi = motion_cols
+    v, w = out_cols
+    s1, c1 = trig[0], trig[1]
+    den = (s1 * s1 + c1 * c1) * dt
+    np.multiply(s1, m0, out=v)
+    v += c1 * m1
+    v /= den
+    np.multiply(phi, 1.0 / dt, out=w)
 
 
 def log_twist(
@@ -67,20 +100,17 @@ def log_twist(
     :func:`~qpmpc.model.models.trig_factors` of ``motion[:, 2]`` if the caller has them."""
     if out is None:
         out = np.empty((motion.shape[0], 2))
-    phi = motion[:, 2]
-    s1, c1 = (trig_factors(phi) if trig is None else trig)[:2]
-    den = (s1 * s1 + c1 * c1) * dt
-    np.multiply(s1, motion[:, 0], out=out[:, 0])
-    out[:, 0] += c1 * motion[:, 1]
-    out[:, 0] /= den
-    np.multiply(phi, 1.0 / dt, out=out[:, 1])
+    cols = (motion[:, 0], motion[:, 1], motion[:, 2])
+    log_twist_into(
+        cols, dt, trig_factors(cols[2]) if trig is None else trig, (out[:, 0], out[:, 1])
+    )
     return out
 
 
-def project_twists(twist: np.ndarray, v_max: float, w_max: float) -> bool:
-    """Project twists ``(N, 2)`` onto ``U = {0 <= v <= v_max, |w| <= w_max}`` in place; returns
-    whether an angular rate was clipped (then ``trig_factors`` of the motion no longer hold)."""
-    v, w = twist[:, 0], twist[:, 1]
+def project_twists(v: np.ndarray, w: np.ndarray, v_max: float, w_max: float) -> bool:
+    """Project twists (columns ``v``, ``w`` (N,)) onto ``U = {0 <= v <= v_max, |w| <= w_max}``
+    in place; returns whether an angular rate was clipped (then the trig factors of the motion
+    are no longer those of ``w dt``)."""
     clipped = bool(np.maximum.reduce(np.abs(w)) > w_max)
     if clipped:
         clip_into(w, -w_max, w_max, out=w)
@@ -98,8 +128,31 @@ def held_twists(
     inside a stage; what it removes is carried by the residual (:func:`stage_residual`).
     """
     out = log_twist(motion, dt, out)
-    project_twists(out, v_max, w_max)
+    project_twists(out[:, 0], out[:, 1], v_max, w_max)
     return out
+
+
+def residual_into(
+    motion_cols: tuple[np.ndarray, ...],
+    phi: np.ndarray,
+    rotation: tuple[np.ndarray, np.ndarray],
+    arc: tuple[np.ndarray, np.ndarray],
+    out_cols: tuple[np.ndarray, ...],
+) -> None:
+    """:func:`stage_residual` on columns: motion ``(dx, dy, dtheta)``, the held turn ``phi = w
+    dt``, ``rotation = (cos phi, sin phi)`` and the robot's arc ``(v dt sin(phi)/phi, v dt (1 -
+    cos phi)/phi)``, into ``(c_x, c_y, c_theta)``. The discretization computes the same
+    rotation and arc (entries of ``A_d``), so the linearization passes them on."""
+    m0, m1, m2 = motion_cols
+    cp, sp = rotation
+    o0, o1, o2 = out_cols
+    r0 = m0 - arc[0]
+    r1 = m1 - arc[1]
+    np.multiply(cp, r0, out=o0)
+    o0 += sp * r1
+    np.multiply(cp, r1, out=o1)
+    o1 -= sp * r0
+    np.subtract(m2, phi, out=o2)
 
 
 def stage_residual(
@@ -117,17 +170,11 @@ def stage_residual(
     """
     if out is None:
         out = np.empty((motion.shape[0], 3))
-    v, w = held[:, 0], held[:, 1]
-    phi = w * dt
+    vdt, phi = held[:, 0] * dt, held[:, 1] * dt
     s1, c1 = (trig_factors(phi) if trig is None else trig)[:2]
-    r0 = motion[:, 0] - v * dt * s1
-    r1 = motion[:, 1] - v * dt * c1
-    cp, sp = 1.0 - phi * c1, phi * s1  # cos(phi), sin(phi) from the factors
-    np.multiply(cp, r0, out=out[:, 0])
-    out[:, 0] += sp * r1
-    np.multiply(cp, r1, out=out[:, 1])
-    out[:, 1] -= sp * r0
-    np.subtract(motion[:, 2], phi, out=out[:, 2])
+    cols = (motion[:, 0], motion[:, 1], motion[:, 2])
+    rotation = (1.0 - phi * c1, phi * s1)  # cos(phi), sin(phi) from the factors
+    residual_into(cols, phi, rotation, (vdt * s1, vdt * c1), (out[:, 0], out[:, 1], out[:, 2]))
     return out
 
 
@@ -139,7 +186,7 @@ class StageData:
     (the twist sampled at each stage start), ``offset (N, 2) = cost_twist - held``, ``trig``:
     :func:`~qpmpc.model.models.trig_factors` of ``held[:, 1] dt`` (of the motion's turn, which is
     the same angle unless clipped; shared by the discretization and the residual: one evaluation
-    per step).
+    per step); ``motion_cols``, ``held_cols``: column views of ``motion`` and ``held``.
     """
 
     def __init__(self, N: int, dt: float, v_max: float, w_max: float) -> None:
@@ -149,18 +196,26 @@ class StageData:
         self.cost_twist = np.empty((N, 2))
         self.offset = np.empty((N, 2))
         self.trig: tuple[np.ndarray, ...] = ()
+        # Column views of the own buffers, made once.
+        self.motion_cols = (self.motion[:, 0], self.motion[:, 1], self.motion[:, 2])
+        self.held_cols = (self.held[:, 0], self.held[:, 1])
+        self._ref: np.ndarray | None = None
+        self._ref_cols: tuple[np.ndarray, ...] = ()
+        self._ref_twist = np.empty((0, 2))
 
     def update(self, ref: np.ndarray) -> StageData:
         """Fill every array from the reference window ``ref (N+1, 5)``: :func:`reference_motion`,
         then :func:`held_twists` (its two steps, so that the trig factors of the motion serve the
         logarithm and, unless an angular rate was clipped, the discretization)."""
-        motion, held, dt = self.motion, self.held, self.dt
-        reference_motion(ref, out=motion)
-        trig = trig_factors(motion[:, 2])
-        log_twist(motion, dt, out=held, trig=trig)
-        if project_twists(held, self.v_max, self.w_max):
-            trig = trig_factors(held[:, 1] * dt)
+        if ref is not self._ref:  # views kept while the caller passes the same buffer
+            self._ref, self._ref_cols, self._ref_twist = ref, ref_columns(ref), ref[:-1, 3:5]
+        m, h, dt = self.motion_cols, self.held_cols, self.dt
+        motion_into(self._ref_cols, m)
+        trig = trig_factors(m[2])
+        log_twist_into(m, dt, trig, h)
+        if project_twists(h[0], h[1], self.v_max, self.w_max):
+            trig = trig_factors(h[1] * dt)
         self.trig = trig
-        self.cost_twist[...] = ref[:-1, 3:5]
-        np.subtract(self.cost_twist, held, out=self.offset)
+        self.cost_twist[...] = self._ref_twist
+        np.subtract(self.cost_twist, self.held, out=self.offset)
         return self

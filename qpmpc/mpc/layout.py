@@ -150,6 +150,8 @@ class QPLayout:
         self._build_shift_maps()
         self._build_bounds()
         self._build_scaling(scaling)
+        self._box_key: tuple[float, float] = (np.nan, np.nan)
+        self._box_shift = (np.zeros(2), np.zeros(2))
 
     # ------------------------------------------------------------------ construction
     def _build_constraints(self) -> None:
@@ -329,9 +331,12 @@ class QPLayout:
         (v_max - v_h, w_max - w_h)``; ``held_twist (N, 2)`` [m/s, rad/s], written into ``out =
         (lo (N, 2), hi (N, 2))``."""
         lo, hi = out
+        if (v_max, w_max) != self._box_key:  # the bounds as arrays, made once per U
+            self._box_key = (v_max, w_max)
+            self._box_shift = (np.array([0.0, w_max]), np.array([v_max, w_max]))
         np.negative(held_twist, out=lo)
-        lo[:, 1] -= w_max
-        np.subtract((v_max, w_max), held_twist, out=hi)
+        np.subtract(lo, self._box_shift[0], out=lo)  # (-v_h - 0, -w_h - w_max)
+        np.subtract(self._box_shift[1], held_twist, out=hi)
         return lo, hi
 
     @staticmethod

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.validation import integer, one_of
-from ..model.discretization import discretize_reference
-from ..model.stage import StageData, stage_residual
+from ..model.discretization import discretize_into, entry_views
+from ..model.stage import StageData, residual_into, stage_residual
 
 LINEARIZATIONS = ("reference", "previous")
 RELINEARIZATIONS = ("exact", "zoh")
@@ -95,7 +95,15 @@ class ReferenceLinearization:
         self._offset = np.full((N, 2), np.nan)
         self._d = np.empty((N, 2))
         self._dh = np.empty((N, 2))
-        # Column views of the own buffer, made once (a view costs as much as a small ufunc).
+        self._vdt = np.empty(N)
+        self._phi = np.empty(N)
+        mdl = self.model
+        # Constant entries of A_k, B_k, written once (only linearize() writes the model).
+        mdl.A[:, 2, 2] = 1.0
+        mdl.B[:, 2, 1] = -self.dt
+        # Views of the own buffers, made once (a view costs as much as a small ufunc).
+        self._views = entry_views(mdl.A, mdl.B)
+        self._cv = (mdl.c[:, 0], mdl.c[:, 1], mdl.c[:, 2])
         self._hv = (self.held[:, 0], self.held[:, 1])
 
     def invalidate(self) -> None:
@@ -127,8 +135,13 @@ class ReferenceLinearization:
         return mdl
 
     def _discretize_with_residual(self, stage: StageData) -> None:
-        """``A, B`` and ``c`` at ``self.held`` (= ``stage.held``), with the trig factors the stage
-        computed once for both."""
-        mdl, v, w = self.model, self._hv[0], self._hv[1]
-        discretize_reference(v, w, self.dt, out=(mdl.A, mdl.B), trig=stage.trig)
-        stage_residual(stage.motion, self.held, self.dt, out=mdl.c, trig=stage.trig)
+        """``A, B`` (:func:`~qpmpc.model.discretization.discretize_reference`) and ``c``
+        (:func:`~qpmpc.model.stage.stage_residual`) at ``self.held`` (= ``stage.held``), on the
+        views made once, with the trig factors the stage computed and the rotation and arc of
+        ``A`` reused by the residual."""
+        v, w = self._hv
+        vdt = np.multiply(v, self.dt, out=self._vdt)
+        phi = np.multiply(w, self.dt, out=self._phi)
+        discretize_into(vdt, phi, self.dt, stage.trig, self._views)
+        a00, a01, a02, _, _, a12 = self._views[:6]
+        residual_into(stage.motion_cols, phi, (a00, a01), (a12, a02), self._cv)
