@@ -180,18 +180,18 @@ def run_one(
     parameters: str = "auto",
 ) -> dict:
     ref, pose0 = REFERENCES[name]
-    cfg = MPCConfig.from_terminal(terminal, horizon=horizon)
-    mpc = TrackingMPC(cfg, ref, linearization=lin)
+    cfg = MPCConfig.from_terminal(terminal, horizon=horizon, linearization=lin)
+    mpc = TrackingMPC(cfg, ref)
     project = generate(mpc, work / name, prefix="bmpc", duration=duration, parameters=parameters)
     build(project, driver=True)
     steps = int(round(duration / cfg.dt))
     # The QP sequence the Python controller sends to OSQP (a separate, untimed run).
-    rec_ctl = TrackingMPC(cfg, ref, linearization=lin)
+    rec_ctl = TrackingMPC(cfg, ref)
     rec = _Recorder(rec_ctl.qp, work / f"{name}.qplog")
     _closed_loop(rec_ctl, pose0, steps, cfg.dt)
     rec.close()
     # Python step and the generated controller from Python, same closed loop.
-    py = _closed_loop(TrackingMPC(cfg, ref, linearization=lin), pose0, steps, cfg.dt)
+    py = _closed_loop(TrackingMPC(cfg, ref), pose0, steps, cfg.dt)
     g = _closed_loop(load(project, cfg, ref, timing=False), pose0, steps, cfg.dt)
     # The C step in C (closed loop in the driver).
     ref_bin = write_reference_bin(ref, cfg.dt, steps + horizon + 2, work / f"{name}.bin")

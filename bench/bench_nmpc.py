@@ -53,19 +53,19 @@ VARIANTS = [
         "previous",
         "TrackingMPC",
         "previous (RTI, 1 QP/step)",
-        lambda c, r: TrackingMPC(c, r, linearization="previous"),
+        lambda c, r: TrackingMPC(c.replace(linearization="previous"), r),
     ),
     (
         "previous-zoh",
         "TrackingMPC",
         "previous, frozen-ZOH model",
-        lambda c, r: TrackingMPC(c, r, linearization="previous", relinearization="zoh"),
+        lambda c, r: TrackingMPC(c.replace(linearization="previous", relinearization="zoh"), r),
     ),
     (
         "previous-sqp3",
         "TrackingMPC",
         "previous, 3 SQP iterations/step",
-        lambda c, r: TrackingMPC(c, r, linearization="previous", sqp_iterations=3),
+        lambda c, r: TrackingMPC(c.replace(linearization="previous", sqp_iterations=3), r),
     ),
 ]
 

@@ -63,7 +63,9 @@ def _factories(
     make = {
         "mpc": lambda: TrackingMPC(cfg_none, reference),
         "mpc-default": lambda: TrackingMPC(cfg_default, reference),
-        "mpc-previous": lambda: TrackingMPC(cfg_default, reference, linearization="previous"),
+        "mpc-previous": lambda: TrackingMPC(
+            cfg_default.replace(linearization="previous"), reference
+        ),
         "plain-osqp": lambda: PlainOSQPController(cfg_none, reference),
         "plain-osqp-precomputed": lambda: PlainOSQPController(
             cfg_none, reference, precomputed=run_steps + 1

@@ -73,7 +73,7 @@ def run_all() -> dict[str, np.ndarray]:
     with tempfile.TemporaryDirectory() as d:
         for key, make, pose0, lin, term in _cases(Path(d)):
             ref = make()
-            mpc = TrackingMPC(MPCConfig.from_terminal(term, horizon=20), ref, linearization=lin)
+            mpc = TrackingMPC(MPCConfig.from_terminal(term, horizon=20, linearization=lin), ref)
             mpc.step, log = _observe(mpc.step)
             run = qpmpc.simulate(mpc, pose0=pose0, duration=DURATION)
             out[f"{key}:metric_cost"] = np.array([run.metrics["cost"]])

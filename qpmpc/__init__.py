@@ -14,6 +14,7 @@ from .core.version import __version__ as __version__
 
 if TYPE_CHECKING:  # the same names, for type checkers and editors
     from .core.config import (
+        LinearizationSettings,
         MPCConfig,
         SolverSettings,
     )
@@ -61,7 +62,6 @@ if TYPE_CHECKING:  # the same names, for type checkers and editors
         PaperTerminalLaw,
     )
     from .mpc.controller import TrackingMPC
-    from .mpc.linearization import LinearizationSettings
     from .mpc.nmpc import (
         NLPSolution,
         NonlinearMPC,
@@ -149,7 +149,7 @@ _LAZY: dict[str, str] = {
     "LQRLaw": ".mpc.baselines",
     "PaperTerminalLaw": ".mpc.baselines",
     "TrackingMPC": ".mpc.controller",
-    "LinearizationSettings": ".mpc.linearization",
+    "LinearizationSettings": ".core.config",
     "NLPSolution": ".mpc.nmpc",
     "NonlinearMPC": ".mpc.nmpc",
     "DynamicPlant": ".plants.cascade",

@@ -69,7 +69,7 @@ def built(request, tmp_path_factory):
     cfg = _config(term)
     # Terminal sets only for the twists of the run (built by generate); the test session's
     # terminal-set cache starts empty.
-    mpc = TrackingMPC(cfg, ref, prepare_terminal=False, linearization=lin)
+    mpc = TrackingMPC(cfg.replace(linearization=lin), ref, prepare_terminal=False)
     project = generate(
         mpc, tmp_path_factory.mktemp(f"{case}_{term}_{lin}"), prefix="tmpc", duration=DURATION
     )
@@ -87,7 +87,9 @@ def test_generated_commands_equal_python_controller(built):
     assert project.manifest["scaled"] is (term == "lqr-scaled")
     # The Python QP with the generated one's terminal rows (the most of any tabulated set).
     rows = project.manifest["terminal_rows"]
-    ctl = TrackingMPC(cfg, ref, prepare_terminal=False, linearization=lin, terminal_rows=rows)
+    ctl = TrackingMPC(
+        cfg.replace(linearization=lin), ref, prepare_terminal=False, terminal_rows=rows
+    )
     py = simulate(ctl, pose0=pose0, duration=DURATION)
     gen = load(project, cfg, ref)
     c = simulate(gen, pose0=pose0, duration=DURATION)
@@ -148,7 +150,7 @@ def sanitized(request, tmp_path_factory):
     ref = ConstantTwist(0.3, 0.3)
     term, lin = request.param
     cfg = MPCConfig.from_terminal(term)
-    mpc = TrackingMPC(cfg, ref, linearization=lin)
+    mpc = TrackingMPC(cfg.replace(linearization=lin), ref)
     project = generate(mpc, tmp_path_factory.mktemp("san"), prefix="san")
     flags = ("-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-g")
     exe = build(project, driver=True, extra_flags=flags, output=project.directory / "drv_san")
@@ -302,10 +304,10 @@ def test_generated_makefile_builds_offline(small_mpc, tmp_path):
     [
         lambda: TrackingMPC(MPCConfig.from_terminal("paper"), ConstantTwist(0.3, 0.3)),
         lambda: TrackingMPC(
-            MPCConfig.from_terminal("none"),
+            MPCConfig.from_terminal("none").replace(
+                linearization="previous", relinearization="zoh"
+            ),
             ConstantTwist(0.3, 0.3),
-            linearization="previous",
-            relinearization="zoh",
         ),
         lambda: TrackingMPC(
             MPCConfig.from_terminal("none", solver=SolverSettings(rescue="clarabel")),
@@ -401,7 +403,8 @@ def test_vectors_build_refuses_a_window_it_was_not_generated_for(built):
         (lambda: TrackingMPC(MPCConfig.from_terminal("none"), Lemniscate(30.0, 0.4)), "twist"),
         (
             lambda: TrackingMPC(
-                MPCConfig.from_terminal("none"), ConstantTwist(0.3, 0.3), linearization="previous"
+                MPCConfig.from_terminal("none").replace(linearization="previous"),
+                ConstantTwist(0.3, 0.3),
             ),
             "every step",
         ),

@@ -274,9 +274,9 @@ def test_a_library_that_is_missing_or_of_another_config_is_refused(project, tmp_
 @pytest.fixture(scope="module", params=[1, 3], ids=["rti", "rti-sqp3"])
 def rti_project(request, tmp_path_factory):
     """Circle, certified set, N = 8, ``linearization="previous"`` with 1 or 3 QPs per step."""
-    cfg = MPCConfig.from_terminal("lqr", horizon=8)
     kw = dict(linearization="previous", sqp_iterations=request.param)
-    mpc = TrackingMPC(cfg, REF, prepare_terminal=False, **kw)
+    cfg = MPCConfig.from_terminal("lqr", horizon=8, **kw)
+    mpc = TrackingMPC(cfg, REF, prepare_terminal=False)
     proj = generate(mpc, tmp_path_factory.mktemp("rti"), prefix="rti", duration=20.0)
     build(proj)
     return cfg, proj, kw
@@ -289,7 +289,7 @@ def test_rti_in_c_follows_python_through_failures_gaps_and_jumps(rti_project):
     teleport. Same commands, outcomes and OSQP iterations every step; every command in U."""
     cfg, proj, kw = rti_project
     rows = proj.manifest["terminal_rows"]
-    py = TrackingMPC(cfg, REF, prepare_terminal=False, terminal_rows=rows, **kw)
+    py = TrackingMPC(cfg, REF, prepare_terminal=False, terminal_rows=rows)
     gen = load(proj, cfg, REF)
     dt = cfg.dt
     q = np.array(POSE0, dtype=float)

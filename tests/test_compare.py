@@ -51,7 +51,7 @@ def costs(references):
         ctls = {
             "nmpc": NonlinearMPC(cfg, ref),
             "reference": TrackingMPC(cfg, ref),
-            "previous": TrackingMPC(cfg, ref, linearization="previous"),
+            "previous": TrackingMPC(cfg.replace(linearization="previous"), ref),
         }
         out = {}
         for key, ctl in ctls.items():

@@ -100,7 +100,7 @@ def project_run(name: str, start: str, direction: str, variant: str, duration: f
     ctl = {
         "nmpc": lambda: NonlinearMPC(cfg, ref),
         "reference": lambda: TrackingMPC(cfg, ref),
-        "previous": lambda: TrackingMPC(cfg, ref, linearization="previous"),
+        "previous": lambda: TrackingMPC(cfg.replace(linearization="previous"), ref),
     }[variant]()
     pose = start_pose(ref, start, direction) if start else get_scenario(name).pose0
     res = simulate(ctl, ref, pose, duration)

@@ -191,8 +191,9 @@ def test_constructor_type_errors_name_the_argument():
     with pytest.raises(TypeError, match=r"^settings must be a LinearizationSettings, got dict$"):
         TrackingMPC(MPCConfig(), ref, settings={"linearization": "previous"})
     st = LinearizationSettings("previous", 2, "zoh", 3)
-    ctl = TrackingMPC(MPCConfig(), ref, settings=st)
-    assert ctl.settings is st and ctl.linearization == "previous"
+    with pytest.warns(DeprecationWarning, match="deprecated"):
+        ctl = TrackingMPC(MPCConfig(), ref, settings=st)
+    assert ctl.settings == st and ctl.linearization == "previous"
     assert (ctl.sqp_iterations, ctl.cold_start_iterations) == (2, 3)
 
 

@@ -324,7 +324,7 @@ def _counted(solve, calls):
 
 def test_sqp_iterations_solve_that_often_and_report_the_iterations_of_all():
     calls = []
-    ctl = TrackingMPC(MPCConfig(), REF, sqp_iterations=2)
+    ctl = TrackingMPC(MPCConfig(sqp_iterations=2), REF)
     real = ctl.qp.solve
     ctl.qp.solve = lambda: _counted(real, calls)
     r = ctl.step(POSE0, 0.0)
@@ -333,7 +333,7 @@ def test_sqp_iterations_solve_that_often_and_report_the_iterations_of_all():
     # With more iterations allowed, SQP stops once the iterate no longer moves (from a pose
     # near the reference: well before 12 solves).
     calls.clear()
-    ctl = TrackingMPC(MPCConfig(), REF, sqp_iterations=12)
+    ctl = TrackingMPC(MPCConfig(sqp_iterations=12), REF)
     real = ctl.qp.solve
     ctl.qp.solve = lambda: _counted(real, calls)
     r = ctl.step(POSE0, 0.0)
@@ -342,7 +342,7 @@ def test_sqp_iterations_solve_that_often_and_report_the_iterations_of_all():
 
 
 def test_a_fault_inside_the_sqp_iterations_falls_back_with_its_reason():
-    ctl = TrackingMPC(MPCConfig(), REF, sqp_iterations=3)
+    ctl = TrackingMPC(MPCConfig(sqp_iterations=3), REF)
     ctl.qp.solve = FaultySolver(ctl.qp, {1: "nan"})  # the second QP of the first step
     r = ctl.step(POSE0, 0.0)
     assert r.fallback and r.fallback_reason == FallbackReason.NON_FINITE

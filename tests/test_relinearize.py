@@ -273,7 +273,8 @@ def test_converged_sqp_reaches_the_nmpc_optimum_and_zoh_does_not(ref):
     errs = {}
     for method in ("exact", "zoh"):
         ctl = TrackingMPC(
-            cfg, ref, linearization="previous", relinearization=method, cold_start_iterations=40
+            cfg.replace(linearization="previous", relinearization=method, cold_start_iterations=40),
+            ref,
         )
         r = ctl.step(pose, t)
         assert not r.fallback
@@ -293,7 +294,7 @@ def test_converged_sqp_reaches_the_nmpc_optimum_and_zoh_does_not(ref):
 def test_previous_mode_falls_back_to_the_reference_model_and_restores_it():
     ref = Lemniscate(30.0, 0.4)
     cfg = MPCConfig.from_terminal("none")  # wiring only; no terminal rows
-    ctl = TrackingMPC(cfg, ref, linearization="previous", cold_start_iterations=1)
+    ctl = TrackingMPC(cfg.replace(linearization="previous", cold_start_iterations=1), ref)
     t = 2.0
     pose = hard_pose(ref.at([t])[0])
     ctl.step(pose, t)
@@ -327,7 +328,7 @@ def test_reported_cost_is_the_quadratic_model_of_J():
     cfg = MPCConfig(terminal_cost="paper", terminal_set="none")  # V_f = 0.5 |p|^2
     t = 0.0
     pose = hard_pose(ref.at([t])[0])
-    ctl = TrackingMPC(cfg, ref, linearization="previous", sqp_iterations=3)
+    ctl = TrackingMPC(cfg.replace(linearization="previous", sqp_iterations=3), ref)
     r0 = ctl.step(pose, t)
     r1 = ctl.step(pose, t + cfg.dt)
     for r in (r0, r1):
@@ -350,8 +351,14 @@ def test_reported_cost_is_the_quadratic_model_of_J():
     ],
 )
 def test_bad_relinearization_options_raise_config_error(kw, message):
-    # The message names the option (the one the caller has to fix).
+    # The message names the option (the one the caller has to fix), in the config and through
+    # the deprecated TrackingMPC keywords alike.
     with pytest.raises(ConfigError, match="^" + re.escape(message)):
+        MPCConfig(**kw)
+    with (
+        pytest.warns(DeprecationWarning),
+        pytest.raises(ConfigError, match="^" + re.escape(message)),
+    ):
         TrackingMPC(MPCConfig(), ConstantTwist(0.3, 0.3), **kw)
 
 
@@ -388,7 +395,7 @@ def test_warm_rti_step_linearizes_around_the_shifted_plan():
     shifted by one stage: its model equals the exact-map Jacobians there, recomputed here."""
     ref = Lemniscate(30.0, 0.4)
     cfg = MPCConfig.from_terminal("none")
-    ctl = TrackingMPC(cfg, ref, linearization="previous", cold_start_iterations=1)
+    ctl = TrackingMPC(cfg.replace(linearization="previous", cold_start_iterations=1), ref)
     pose = hard_pose(ref.at([2.0])[0])
     first = ctl.step(pose, 2.0)
     second = ctl.step(pose, 2.0 + cfg.dt)

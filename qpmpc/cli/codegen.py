@@ -168,6 +168,7 @@ def run(args) -> int:
         if getattr(args, key) is not None:
             cfg_kw[key] = getattr(args, key)
     cfg_kw["terminal_twists"] = twists
+    cfg_kw["linearization"] = args.linearization
     cfg = (
         MPCConfig.from_terminal(args.terminal, **cfg_kw)
         if args.terminal is not None
@@ -176,7 +177,7 @@ def run(args) -> int:
     if args.duration is not None:
         duration = args.duration
     check_run_size(duration, cfg.dt, cfg.horizon)
-    mpc = TrackingMPC(cfg, reference, linearization=args.linearization, prepare_terminal=False)
+    mpc = TrackingMPC(cfg, reference, prepare_terminal=False)
     prepare_terminal_sets(mpc, reference, not args.no_progress)
     with Phase("generating the C project", enabled=not args.no_progress):
         project = generate(

@@ -126,10 +126,9 @@ def _add_controller_arguments(p) -> None:
 
 
 def builder_options(args) -> dict:
-    """Extra builder options from ``simulate`` flags (``options["mpc"]``: TrackingMPC kwargs)."""
+    """Extra builder options from ``simulate`` flags (``options["mpc"]``: TrackingMPC keywords;
+    ``--linearization`` goes into the config)."""
     mpc: dict = {}
-    if args.linearization is not None:
-        mpc["linearization"] = args.linearization
     nmpc: dict = {}
     if args.nmpc_backend is not None:
         nmpc["backend"] = args.nmpc_backend
@@ -190,6 +189,8 @@ def _config(args, cfg_kw: dict):
         cfg_kw["solver"] = SolverSettings(rescue=args.rescue)
     if args.terminal_twists is not None:
         cfg_kw["terminal_twists"] = args.terminal_twists
+    if args.linearization is not None:
+        cfg_kw["linearization"] = args.linearization
     if args.terminal is not None:
         return MPCConfig.from_terminal(args.terminal, **cfg_kw)
     return MPCConfig(**cfg_kw)
@@ -228,6 +229,7 @@ def _write_outputs(args, result, config, title: str) -> None:
             plant=args.plant,
             horizon=config.horizon,
         )
+        doc["config"] = config.to_dict()  # the whole description, linearization options too
         print(f"  wrote {write_json(doc, args.json)}")
     if args.plot:
         from ..run.plotting import plot_run

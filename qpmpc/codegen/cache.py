@@ -38,10 +38,11 @@ def cached_controller(
 
 def controller_for(config, reference, options: dict | None = None) -> GeneratedController:
     """Factory builder of ``--controller generated``: a TrackingMPC from ``config``,
-    ``reference`` and ``options["mpc"]`` (its kwargs), generated, built (cached) and loaded."""
+    ``reference`` and ``options["mpc"]`` (config fields to change), generated, built (cached)
+    and loaded."""
     from ..mpc.controller import TrackingMPC
 
     kw = dict((options or {}).get("mpc", {}))
     kw.pop("prepare_terminal", None)  # the tables need the sets
-    mpc = TrackingMPC(config, reference, **kw)
+    mpc = TrackingMPC(config.with_options(kw), reference)
     return cached_controller(mpc, duration=(options or {}).get("duration"))

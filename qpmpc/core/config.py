@@ -54,6 +54,46 @@ def _weight(name: str, value, n: int) -> np.ndarray:
     return 0.5 * (arr + arr.T)
 
 
+#: ``MPCConfig.linearization``: around the reference, or around the shifted previous plan (RTI).
+LINEARIZATIONS = ("reference", "previous")
+#: ``MPCConfig.relinearization``: the model of ``"previous"`` and of extra SQP iterations.
+RELINEARIZATIONS = ("exact", "zoh")
+#: The fields of :class:`LinearizationSettings`, which :class:`MPCConfig` has too.
+LINEARIZATION_FIELDS = (
+    "linearization",
+    "sqp_iterations",
+    "relinearization",
+    "cold_start_iterations",
+)
+
+
+def _check_linearization(obj) -> None:
+    """Validate (and normalize) the linearization fields of ``obj`` (a frozen dataclass)."""
+    one_of("linearization", obj.linearization, LINEARIZATIONS)
+    one_of("relinearization", obj.relinearization, RELINEARIZATIONS)
+    for name in ("sqp_iterations", "cold_start_iterations"):
+        object.__setattr__(obj, name, integer(name, getattr(obj, name), minimum=1))
+
+
+@dataclass(frozen=True)
+class LinearizationSettings:
+    """How :class:`~qpmpc.TrackingMPC` linearizes: the four linearization fields of
+    :class:`MPCConfig` as one object (documented there; validated at construction).
+
+    Deprecated as a :class:`~qpmpc.TrackingMPC` argument (``settings=``, accepted with a
+    ``DeprecationWarning`` until the next release): set the fields on :class:`MPCConfig`.
+    :attr:`MPCConfig.linearization_settings` gives this view of a config.
+    """
+
+    linearization: str = "reference"
+    sqp_iterations: int = 1
+    relinearization: str = "exact"
+    cold_start_iterations: int = 10
+
+    def __post_init__(self) -> None:
+        _check_linearization(self)
+
+
 #: Most Ruiz passes ``SolverSettings.scaling`` accepts (the equilibration has converged to
 #: rounding long before: 10 and 100 passes give the same factors to 1e-12 on the tracking QP).
 MAX_SCALING_PASSES = 100
@@ -232,6 +272,24 @@ class MPCConfig:
         twist cells the reference visits; ``"grid"`` takes them from a grid of certified cells
         over the whole input box (:mod:`qpmpc.terminal.grid`), built once per configuration and
         kept on disk, so any path given at run time finds its set.
+    linearization : {"reference", "previous"}
+        ``"reference"`` (default): linearize around the reference (docs/design.md §3).
+        ``"previous"`` (RTI): linearize the exact sampled-data error map around the shifted
+        previous prediction (states and inputs; stage 0 at the measured error) with its affine
+        term, and give the QP the exact gradient of the cost through a linear term
+        (:mod:`qpmpc.mpc.relinearize`); the first step, or one after a fallback, uses the
+        reference linearization.
+    sqp_iterations : int
+        QP solves per step (default 1, i.e. RTI); each extra one re-linearizes around the last
+        QP solution. Converged SQP iterations reach the NMPC's KKT point.
+    relinearization : {"exact", "zoh"}
+        Model used by ``"previous"`` and by extra SQP iterations: Jacobians of the exact sampled
+        map (default), or the ZOH (augmented ``expm``) of the continuous linearization frozen at
+        each stage start.
+    cold_start_iterations : int
+        With ``"previous"``: SQP iterations on a step without a usable previous plan (the first
+        one), which starts from the reference linearization (default 10; stops early when the
+        iterates stop moving). Set 1 to bound the first step's time like the others.
     """
 
     horizon: int = 20
@@ -248,6 +306,11 @@ class MPCConfig:
     k2: float = 1.0
     solver: SolverSettings = field(default_factory=SolverSettings)
     terminal_twists: str = "reference"
+    # One default each: LinearizationSettings' (its class attributes).
+    linearization: str = LinearizationSettings.linearization
+    sqp_iterations: int = LinearizationSettings.sqp_iterations
+    relinearization: str = LinearizationSettings.relinearization
+    cold_start_iterations: int = LinearizationSettings.cold_start_iterations
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "horizon", integer("horizon", self.horizon, 1))
@@ -271,6 +334,12 @@ class MPCConfig:
         object.__setattr__(self, "terminal_soft", bool(self.terminal_soft))
         if not isinstance(self.solver, SolverSettings):
             raise ConfigError(f"solver must be a SolverSettings, got {type(self.solver).__name__}")
+        _check_linearization(self)
+
+    @property
+    def linearization_settings(self) -> LinearizationSettings:
+        """The linearization fields as a :class:`LinearizationSettings`."""
+        return LinearizationSettings(**{k: getattr(self, k) for k in LINEARIZATION_FIELDS})
 
     @classmethod
     def from_terminal(cls, terminal: str, **kwargs) -> MPCConfig:
@@ -285,6 +354,13 @@ class MPCConfig:
     def replace(self, **changes) -> MPCConfig:
         """A copy with some fields changed (validated again)."""
         return replace(self, **changes)
+
+    def with_options(self, options: dict) -> MPCConfig:
+        """A copy with the fields named in ``options`` changed (validated); an unknown name
+        raises :class:`ConfigError` (builder options of :mod:`qpmpc.run.factory`)."""
+        if not options:
+            return self
+        return self.replace(**_known_keys(type(self), options, "controller option"))
 
     def to_dict(self) -> dict:
         """Plain-JSON view of the config (weights as full matrices, ``solver`` as a dict)."""

@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 
-from ..core.config import MPCConfig
+from ..core.config import LinearizationSettings, MPCConfig
 from ..core.errors import ConfigError, InputError
 from ..core.result import STAGES, FallbackReason, SolverStatus, StepResult, stage_timings
 from ..core.validation import integer
@@ -17,7 +17,8 @@ from ..model.saturation import clip_into
 from ..model.stage import StageData
 from ..terminal.providers import TerminalIngredients, TerminalProvider, make_terminal_provider
 from .fallback import SafeCommand
-from .linearization import LinearizationSettings, LinearModel, ReferenceLinearization
+from .legacy_options import fold_legacy_options
+from .linearization import LinearModel, ReferenceLinearization
 from .plan import Plan
 from .qp import (
     OSQP_MAX_ITER,
@@ -45,28 +46,14 @@ class TrackingMPC:
         Horizon, sample time, weights, bounds, terminal options and solver settings.
     reference : Reference
         The trajectory to track; rejected if its twist leaves ``U`` anywhere.
-    linearization : {"reference", "previous"}
-        ``"reference"``: linearize around the reference (design.md §3). ``"previous"`` (RTI):
-        linearize the exact sampled-data error map around the shifted previous prediction
-        (states and inputs; stage 0 at the measured error) with its affine term, and give the
-        QP the exact gradient of the cost through a linear term (:mod:`qpmpc.mpc.relinearize`); the
-        first step, or one after a fallback, uses the reference linearization.
-    sqp_iterations : int
-        QP solves per step (default 1, i.e. RTI); each extra one re-linearizes around the last
-        QP solution. Converged SQP iterations reach the NMPC's KKT point.
-    relinearization : {"exact", "zoh"}
-        Model used by ``"previous"`` and by extra SQP iterations: Jacobians of the exact sampled
-        map, or the ZOH (augmented ``expm``) of the continuous linearization frozen at each stage
-        start.
-    cold_start_iterations : int
-        With ``"previous"``: SQP iterations on a step without a usable previous plan (the first
-        one), which starts from the reference linearization (default 10; stops early when the
-        iterates stop moving). Set 1 to bound the first step's time like the others.
+    *legacy, linearization, sqp_iterations, relinearization, cold_start_iterations, settings
+        Deprecated (until the next release, with a ``DeprecationWarning``): the linearization
+        options, now fields of :class:`~qpmpc.MPCConfig` (``config.linearization`` etc.); given
+        here (positionally as before, as keywords, or as ``settings=LinearizationSettings(...)``,
+        which takes precedence) they are set on the config (:mod:`qpmpc.mpc.legacy_options`).
     prepare_terminal : bool
         Build the terminal sets for all twists of the reference at construction (default), so
         that no step pays for a set construction; ``False`` builds them lazily.
-    settings : LinearizationSettings, optional
-        The four linearization options above as one validated object (takes precedence).
     terminal_rows : int, optional
         Terminal rows of the QP (its sparsity is fixed). Default: the most rows among the
         certified sets prepared at construction; whenever the provider hands out a set with
@@ -87,36 +74,29 @@ class TrackingMPC:
         self,
         config: MPCConfig,
         reference: Reference,
-        linearization: str = "reference",
-        sqp_iterations: int = 1,
-        relinearization: str = "exact",
-        cold_start_iterations: int = 10,
-        prepare_terminal: bool = True,
-        *,
-        settings: LinearizationSettings | None = None,
+        *legacy: object,
+        prepare_terminal: bool | None = None,
         terminal_rows: int | None = None,
+        settings: LinearizationSettings | None = None,
+        **legacy_options: object,
     ) -> None:
-        if settings is None:
-            settings = LinearizationSettings(
-                linearization, sqp_iterations, relinearization, cold_start_iterations
-            )
-        elif not isinstance(settings, LinearizationSettings):
-            raise TypeError(
-                f"settings must be a LinearizationSettings, got {type(settings).__name__}"
-            )
-        self.settings = settings
         if not isinstance(config, MPCConfig):
             raise TypeError(f"config must be an MPCConfig, got {type(config).__name__}")
+        config, old_prepare = fold_legacy_options(config, legacy, legacy_options, settings)
+        if old_prepare is not None:
+            if prepare_terminal is not None:
+                raise TypeError("TrackingMPC got multiple values for argument 'prepare_terminal'")
+            prepare_terminal = bool(old_prepare)
         if not isinstance(reference, Reference):
             raise TypeError(f"reference must be a qpmpc Reference, got {type(reference).__name__}")
         reference.check_input_bounds(config.v_max, config.w_max)
-        self.linearization = settings.linearization
-        self.sqp_iterations = settings.sqp_iterations
-        self.cold_start_iterations = settings.cold_start_iterations
+        self.linearization = config.linearization
+        self.sqp_iterations = config.sqp_iterations
+        self.cold_start_iterations = config.cold_start_iterations
         self.config = config
         self.reference = reference
         self.terminal: TerminalProvider = make_terminal_provider(config)
-        if prepare_terminal:
+        if prepare_terminal is None or prepare_terminal:
             # Build the certified sets for every twist the reference visits now, not on the
             # first step that reaches a new twist cell.
             self.terminal.prepare(reference.twist_samples())
@@ -144,13 +124,17 @@ class TrackingMPC:
         lay = self.qp.layout
         self._ix_u, self._ix_s, self._nx = lay.ix_u, lay.ix_s, lay.nx
         self._reflin = ReferenceLinearization(N, config.dt, config.P)
-        self._relin = Relinearizer(
-            N, config.dt, config.Q, config.P, method=settings.relinearization
-        )
+        self._relin = Relinearizer(N, config.dt, config.Q, config.P, method=config.relinearization)
         self._relin_loaded = False  # whether the QP holds an RTI model (affine + linear cost)
         self._qp_terminal: TerminalIngredients | None = None  # what the QP's terminal data is
         self._const = 0.0  # QP objective + this = quadratic model of J
         self.reset()
+
+    @property
+    def settings(self) -> LinearizationSettings:
+        """The linearization options of :attr:`config` as one object (kept for callers of the
+        former ``settings`` attribute)."""
+        return self.config.linearization_settings
 
     def _make_qp(self, terminal_rows: int | None) -> TrackingQP:
         """The QP: as many terminal rows as reserved or as the provider's largest set so far,

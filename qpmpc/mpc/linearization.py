@@ -11,36 +11,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.validation import integer, one_of
+# The linearization options are MPCConfig's; these names stay importable from here.
+from ..core.config import LINEARIZATIONS, RELINEARIZATIONS, LinearizationSettings  # noqa: F401
 from ..model.discretization import discretize_into, entry_views
 from ..model.stage import StageData, residual_into, stage_residual
-
-LINEARIZATIONS = ("reference", "previous")
-RELINEARIZATIONS = ("exact", "zoh")
-
-
-@dataclass(frozen=True)
-class LinearizationSettings:
-    """How :class:`~qpmpc.TrackingMPC` linearizes (validated at construction).
-
-    ``linearization``: ``"reference"`` (around the reference) or ``"previous"`` (RTI: around the
-    shifted previous plan); ``sqp_iterations`` >= 1: QP solves per step; ``relinearization``:
-    ``"exact"`` (Jacobians of the exact sampled map) or ``"zoh"`` (ZOH of the frozen continuous
-    linearization); ``cold_start_iterations`` >= 1: SQP iterations on a step without a plan
-    (``"previous"`` only).
-    """
-
-    linearization: str = "reference"
-    sqp_iterations: int = 1
-    relinearization: str = "exact"
-    cold_start_iterations: int = 10
-
-    def __post_init__(self) -> None:
-        one_of("linearization", self.linearization, LINEARIZATIONS)
-        one_of("relinearization", self.relinearization, RELINEARIZATIONS)
-        for name in ("sqp_iterations", "cold_start_iterations"):
-            object.__setattr__(self, name, integer(name, getattr(self, name), minimum=1))
-
 
 #: Held twists closer than this [m/s, rad/s] to the ones the current ``A_k``, ``B_k`` were built
 #: for reuse them (a constant-twist reference reproduces its twist only to rounding).

@@ -24,10 +24,9 @@ PlantBuilder = Callable[[dict], object]
 
 def _mpc(cfg: MPCConfig, ref: Reference, opts: dict) -> TrackingMPC:
     from ..mpc.controller import TrackingMPC
-    from ..mpc.linearization import LinearizationSettings
 
     prepare = bool(opts.pop("prepare_terminal", True))
-    return TrackingMPC(cfg, ref, prepare_terminal=prepare, settings=LinearizationSettings(**opts))
+    return TrackingMPC(cfg.with_options(opts), ref, prepare_terminal=prepare)
 
 
 def _terminal_law(cfg: MPCConfig, ref: Reference, opts: dict):
@@ -55,7 +54,7 @@ def _generated(cfg: MPCConfig, ref: Reference, opts: dict):
 
 
 CONTROLLERS: dict[str, ControllerBuilder] = {
-    # options["mpc"]: LinearizationSettings fields (validated there) and prepare_terminal.
+    # options["mpc"]: MPCConfig fields to change (e.g. linearization) and prepare_terminal.
     "mpc": lambda cfg, ref, opts: _mpc(cfg, ref, dict(opts.get("mpc", {}))),
     "terminal-law": _terminal_law,
     "lqr-law": _lqr_law,

@@ -35,7 +35,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     ref = Lemniscate(period=30.0, peak_speed=0.4)
     cfg = MPCConfig()
-    mpc = TrackingMPC(cfg, ref, prepare_terminal=False, linearization=args.linearization)
+    mpc = TrackingMPC(cfg.replace(linearization=args.linearization), ref, prepare_terminal=False)
     with tempfile.TemporaryDirectory() as d:
         project = generate(mpc, d, prefix="robot", duration=30.0)
         fw = write_firmware(
