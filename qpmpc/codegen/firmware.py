@@ -280,7 +280,7 @@ def run_firmware(fw: FirmwareProject, icount: bool = False, timeout: float = 600
         )
     single = "float" in (fw.directory / "fw_config.h").read_text().split("FW_REAL", 1)[1][:8]
     tok = end[-1].split()[1:]
-    summary = {tok[i]: int(tok[i + 1]) for i in range(0, tok.index("final"), 2)}
+    summary: dict = {tok[i]: int(tok[i + 1]) for i in range(0, tok.index("final"), 2)}
     summary["final"] = _bits(tok[tok.index("final") + 1 :], single)
     cal = next(ln.split() for ln in lines if ln.startswith("calibrate "))
     out: dict = {"summary": summary, "instructions_per_tick": int(cal[2]) / max(int(cal[1]), 1)}

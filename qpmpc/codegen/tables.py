@@ -9,11 +9,13 @@ set", or subdivided), the DARE terminal cost on the twists the reference visits 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from ..model.lqr import LQRCache
-from ..mpc.layout import TRIU3, fill_rows
+from ..mpc.layout import fill_rows
+from ..mpc.layout import terminal_cost_entries as hess_entries  # the one formula
 
 SUBDIVIDED = -1  # cell split into finer ones
 NO_SET = -2  # finest cell without a certified set
@@ -43,13 +45,8 @@ class CellTables:
     Hh: np.ndarray
     rows: np.ndarray
     pf: np.ndarray
-    params: object = None
+    params: Any = None
     sets: list = field(default_factory=list)
-
-
-def hess_entries(P_f: np.ndarray) -> np.ndarray:
-    """The 6 Hessian entries ``2 P_f[triu]`` of the terminal cost ``p' P_f p``."""
-    return 2.0 * np.asarray(P_f, float)[TRIU3]
 
 
 def twist_grid(mpc, duration: float | None) -> np.ndarray:
