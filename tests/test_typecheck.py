@@ -18,8 +18,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.mark.skipif(importlib.util.find_spec("mypy") is None, reason="mypy not installed")
 def test_mypy_is_clean_over_the_configured_tree():
-    """``mypy`` with the project's configuration (files = qpmpc; the modules still listed under
-    ``ignore_errors`` are the ones left for the whole-tree clean-up)."""
+    """``mypy`` with the project's configuration: files = qpmpc, every module checked (no
+    ``ignore_errors`` override: only third-party imports without stubs are excused)."""
+    assert "ignore_errors" not in (ROOT / "pyproject.toml").read_text()
     r = subprocess.run(
         [sys.executable, "-m", "mypy"], cwd=ROOT, capture_output=True, text=True, timeout=600
     )

@@ -203,10 +203,11 @@ class TrackingMPC:
         if reason is not None and self.rescue is not None:
             sol, reason = self._rescue(sol, reason)
         t4 = _ns()
-        if reason is None:
+        if reason is None and sol is not None:  # (the gate passes no missing solution)
             result = self._accept(sol, t, p0, stage, term)
         else:
-            result = self._reject(sol, reason, t, q, ref[0], p0, term)
+            why = FallbackReason.SOLVER_ERROR if reason is None else reason
+            result = self._reject(sol, why, t, q, ref[0], p0, term)
         t5 = _ns()
         result.timings_us = stage_timings(STAGES, (t0, t1, t2, t3, t4, t5))
         return result
@@ -284,7 +285,8 @@ class TrackingMPC:
         lay = qp.layout
         self._ix_u, self._ix_s, self._nx = lay.ix_u, lay.ix_s, lay.nx
         if self.plan.warm is not None:
-            self.plan.warm = qp.carry_solution(*self.plan.warm, old.layout)
+            x, y = self.plan.warm
+            self.plan.warm = qp.carry_solution(x, y, old.layout)
         return qp
 
     def _solve(self, n_sqp: int) -> QPSolution | None:
@@ -325,6 +327,8 @@ class TrackingMPC:
     def _rescue(self, sol, reason: FallbackReason):
         """Re-solve the QP OSQP holds with the rescue solver; keep OSQP's outcome if that fails
         too (the rescue's iteration count is not OSQP's: the step reports OSQP's)."""
+        if self.rescue is None:
+            return sol, reason
         try:
             alt = self.rescue.solve(self.qp)
         except (ValueError, RuntimeError, ArithmeticError):

@@ -156,7 +156,9 @@ class QPLayout:
     # ------------------------------------------------------------------ construction
     def _build_constraints(self) -> None:
         N, m = self.N, self.m
-        rows, cols, vals = [], [], []
+        rows: list[np.ndarray] = []
+        cols: list[np.ndarray] = []
+        vals: list[np.ndarray] = []
 
         def add(r, c, v) -> int:
             start = sum(x.size for x in rows)

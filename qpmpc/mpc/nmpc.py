@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Any
 
 import numpy as np
 
@@ -120,6 +121,7 @@ class NonlinearMPC:
             self.terminal.prepare(reference.twist_samples())
         m = self.terminal.n_rows
         soft = bool(config.terminal_soft and m > 0)
+        self._nlp: CasadiBackend | ScipyBackend
         if backend == "casadi":
             self._nlp = CasadiBackend(
                 config, m, soft, 1e-8 if tol is None else tol, max_iter, dict(ipopt_options or {})
@@ -235,12 +237,12 @@ class NonlinearMPC:
             sol = None
         t3 = _ns()
         reason = self._gate(sol)
-        common = dict(
+        common: dict[str, Any] = dict(
             error=p0,
             terminal_certified=term.certified,
             terminal_imposed=bool(term.imposed and term.H.shape[0] > 0),
         )
-        if reason is None:
+        if reason is None and sol is not None:  # (the gate passes no missing solution)
             u = saturate(sol.inputs[0].copy(), cfg.v_max, cfg.w_max)
             self.plan.store(t, sol.inputs, sol.states, sol)
             slack_max = float(sol.slack.max()) if sol.slack.size else 0.0

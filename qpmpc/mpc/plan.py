@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 
@@ -19,7 +21,7 @@ class Plan:
         self.inputs = np.full((N, 2), np.nan)
         self.states = np.full((N + 1, 3), np.nan)
         self.t: float | None = None
-        self.warm: object | None = None
+        self.warm: Any = None
 
     def clear(self) -> None:
         """Forget everything (a new run)."""
@@ -28,7 +30,7 @@ class Plan:
         self.t = None
         self.warm = None
 
-    def store(self, t: float, inputs: np.ndarray, states: np.ndarray, warm: object) -> None:
+    def store(self, t: float, inputs: np.ndarray, states: np.ndarray, warm: Any) -> None:
         """Keep a usable solution computed at ``t``."""
         self.inputs[...] = inputs
         self.states[...] = states

@@ -82,7 +82,7 @@ class TrackingQP:
                 terminal_rows=probe.m > 0, soft_terminal=probe.soft,
                 terminal_penalty=probe.penalty,
             )  # fmt: skip
-        self.layout = lay = QPLayout(*layout_args, scaling=scaling, **layout_kw)
+        self.layout = lay = QPLayout(*layout_args, **{**layout_kw, "scaling": scaling})
         self.Ax = lay.Ax0.copy()
         self.hess_x = lay.hess_x0.copy()
         self.qvec = lay.qvec0.copy()
@@ -220,6 +220,8 @@ class TrackingQP:
         if not lay.m:
             return
         if imposed:
+            if H is None or h is None:
+                raise ValueError("an imposed terminal set needs H and h")
             r = H.shape[0] if rows is None else int(rows)
             fill = lay.padded_rows(r)
             H_fill = H[fill]
@@ -317,7 +319,7 @@ class TrackingQP:
         new.lower[: nl.ir_term] = self.lower[: lay.ir_term]
         new.upper[: nl.ir_term] = self.upper[: lay.ir_term]
         new._dirty_A = new._dirty_hess = new._dirty_q = new._dirty_bounds = True
-        if getattr(self, "max_iter", None) is not None:
+        if self.max_iter is not None:
             new.set_max_iter(self.max_iter)
         return new
 

@@ -197,6 +197,8 @@ class BulletPlant:
     def _build_drive(self) -> None:
         """The drive of the actuation mode (the torque law on the URDF's nominal model)."""
         g, h = self.geometry, 1.0 / self.physics_rate
+        self.drive: VelocityDrive | TorqueDrive
+        self.inner: SlidingModeInner | ComputedTorquePD | None
         if self.actuation == "velocity":
             self.drive = VelocityDrive(self.calibration, g.half_track, g.wheel_radius, h,
                                        self.bandwidth, self.feedforward, self.limits)  # fmt: skip
@@ -358,7 +360,7 @@ class BulletPlant:
         """This physics step's motor settings from the drive (all four wheels)."""
         p, cid, body = self.world.p, self.world.cid, self.world.body
         sign = self.world._sign
-        if self.actuation == "velocity":
+        if isinstance(self.drive, VelocityDrive):  # actuation "velocity"
             wr, wl = self.drive.step(v, w)
             targets, forces = [wl if sg > 0 else wr for sg in sign], [self.tau_max] * len(sign)
         else:

@@ -114,7 +114,9 @@ def read_geometry(p, body: int, cid: int) -> HuskyGeometry:
     ``p``, the body standing level."""
     base_pos, base_orn = p.getBasePositionAndOrientation(body, physicsClientId=cid)
     inv_pos, inv_orn = p.invertTransform(base_pos, base_orn)
-    left, right, ys, xs, radii, axle = [], [], [], [], [], []
+    left: list = []
+    right: list = []
+    ys, xs, radii, axle = [], [], [], []
     masses, coms, izz = [], [], 0.0
     info = p.getDynamicsInfo(body, -1, physicsClientId=cid)
     masses.append(info[0])
@@ -218,7 +220,8 @@ class BulletWorld:
         }  # link -> (mass, local inertia diagonal)
         self._plane_friction = p.getDynamicsInfo(self.plane, -1, physicsClientId=cid)[1]
         self._couple_sides()
-        self.friction, self.mass_scale = None, 1.0
+        self.friction: float | None = None
+        self.mass_scale = 1.0
         self.perturb(friction, mass_scale)
 
     def _couple_sides(self) -> None:

@@ -86,7 +86,7 @@ class _InnerBase:
         self.int_v = 0.0
         self.int_w = 0.0
         self._en = [0.0, 0.0]
-        self._cmd = None
+        self._cmd: tuple[float, float] | None = None
 
     def _track(self, vc, wc, dvc, dwc, ev, ew, h) -> None:
         """Before the torques: the nominal error jumps with the part of a command step that the

@@ -158,7 +158,7 @@ class FixedRateLoop:
         self.measurement = measurement
         self._cap = int(cfg.solver.max_iter)
         self._can_cap = bool(controller.iteration_cap)
-        if clock.kind == "simulated":
+        if isinstance(clock, SimulatedClock):
             est = (clock.overhead_us, clock.per_iter_us)
         else:
             est = (0.5 * self.budget * 1e6, 10.0)  # replaced by calibrate()

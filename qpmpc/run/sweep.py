@@ -355,7 +355,7 @@ def summarize(cfg: CampaignConfig, rows: list[dict], records: list[dict]) -> dic
 
     per_axis = {}
     for ax in cfg.varied():
-        vals = {}
+        vals: dict[str, list] = {}
         for r in rows:
             vals.setdefault(str(r[ax]), []).append(r["success"])
         per_axis[ax] = {k: float(np.mean(v)) for k, v in sorted(vals.items())}

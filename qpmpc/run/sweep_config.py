@@ -43,6 +43,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -128,7 +129,7 @@ def _num(name: str, x, lo: float | None = None, integer: bool = False):
     return int(x) if integer else float(x)
 
 
-def _check_value(axis: str, v) -> object:
+def _check_value(axis: str, v) -> Any:
     if axis in NUMERIC_AXES:
         if axis == "start_distance" and v is None:
             return None

@@ -117,8 +117,10 @@ class TerminalProvider:
     def solve_failed(self) -> None:
         """The controller's last solve was unusable (providers with state may react)."""
 
-    #: Certified twist cells available to the provider (none for this one).
-    cells: int = 0
+    @property
+    def cells(self) -> int:
+        """Certified twist cells available to the provider (none for this one)."""
+        return 0
 
 
 class CertifiedTerminalProvider(TerminalProvider):
@@ -178,7 +180,11 @@ class CertifiedTerminalProvider(TerminalProvider):
         self.activate_below = float(activate_below)
         self.deactivate_above = float(deactivate_above)
         self.n_rows = self.params.max_rows
-        self.use_store(TerminalSetStore.from_env() if store == FROM_ENV else store)
+        if isinstance(store, str):
+            if store != FROM_ENV:
+                raise ConfigError(f"store must be a TerminalSetStore, None or {FROM_ENV!r}")
+            store = TerminalSetStore.from_env()
+        self.use_store(store)
         self._fallback = LQRCache(config.dt, config.Q, config.P, v_floor=0.05 * config.v_max)
         self._padded: dict[int, tuple] = {}  # id(set) -> (set, imposed, not imposed, H/h)
         self._inactive_H = np.zeros((self.n_rows, 3))
@@ -203,7 +209,7 @@ class CertifiedTerminalProvider(TerminalProvider):
         (``None``: memory only). Call before :meth:`prepare`."""
         c = self.config
         self.cache = shared_cache(c.dt, c.Q, c.P, c.v_max, c.w_max, self.params, store)
-        self._last_twist = (math.nan, math.nan, None)
+        self._last_twist: tuple = (math.nan, math.nan, None)
 
     @property
     def cells(self) -> int:
@@ -221,7 +227,7 @@ class CertifiedTerminalProvider(TerminalProvider):
         self.activations = 0
         self.failed_solves = 0
         self._failed = False
-        self._last_twist: tuple = (math.nan, math.nan, None)
+        self._last_twist = (math.nan, math.nan, None)
 
     def solve_failed(self) -> None:
         """Tell the provider that the last solve was unusable: the next call drops the rows
