@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 from qpmpc.core.result import StepResult
-from qpmpc.terminal.providers import make_terminal_provider
+from qpmpc.terminal.choose import make_terminal_provider
 
 _ns = time.perf_counter_ns
 

@@ -10,6 +10,7 @@ import pytest
 from qpmpc import ConfigError, MPCConfig, TrackingMPC
 from qpmpc.model.models import error_rhs, error_step
 from qpmpc.model.references import ConstantTwist
+from qpmpc.terminal.choose import make_terminal_provider
 from qpmpc.terminal.paper_region import (
     PIECES,
     check_paper_gains,
@@ -19,7 +20,7 @@ from qpmpc.terminal.paper_region import (
     printed_law,
     sample_omega,
 )
-from qpmpc.terminal.providers import PaperRegionProvider, make_terminal_provider
+from qpmpc.terminal.providers import PaperRegionProvider
 from qpmpc.terminal.verify import verify_terminal
 
 VMAX, WMAX, DT, K1, K2 = 0.5, 1.0, 0.1, 2.0, 1.0

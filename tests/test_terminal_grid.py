@@ -20,11 +20,11 @@ from qpmpc.model.lqr import LQRGrid, lqr_for_twist
 from qpmpc.run.simulation import simulate
 from qpmpc.terminal import grid_provider
 from qpmpc.terminal.certify import linear_checks
+from qpmpc.terminal.choose import make_terminal_provider
 from qpmpc.terminal.grid import TerminalGrid, mirror_symmetric
 from qpmpc.terminal.grid_layout import EDGE_PAD, GridLayout, GridParams
 from qpmpc.terminal.grid_provider import GRID_SET_PARAMS, GridTerminalProvider
 from qpmpc.terminal.grid_tables import grid_tables
-from qpmpc.terminal.providers import make_terminal_provider
 from qpmpc.terminal.store import TerminalSetStore
 from qpmpc.terminal.verify import verify_polytope
 

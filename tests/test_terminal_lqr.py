@@ -12,7 +12,8 @@ from qpmpc.core.config import TERMINAL_PRESETS
 from qpmpc.model.discretization import discretize_reference
 from qpmpc.model.lqr import lqr_for_twist
 from qpmpc.terminal import linear_checks
-from qpmpc.terminal.providers import CertifiedTerminalProvider, make_terminal_provider
+from qpmpc.terminal.choose import make_terminal_provider
+from qpmpc.terminal.providers import CertifiedTerminalProvider
 from qpmpc.terminal.verify import verify_polytope, verify_terminal
 
 VMAX, WMAX, DT = 0.5, 1.0, 0.1

@@ -15,7 +15,8 @@ from ..model.models import tracking_error_single
 from ..model.references import Reference
 from ..model.saturation import clip_into
 from ..model.stage import StageData
-from ..terminal.providers import TerminalIngredients, TerminalProvider, make_terminal_provider
+from ..terminal.choose import make_terminal_provider
+from ..terminal.providers import TerminalIngredients, TerminalProvider
 from .fallback import SafeCommand
 from .legacy_options import fold_legacy_options
 from .linearization import LinearModel, ReferenceLinearization

@@ -40,7 +40,8 @@ from ..model.models import rollout, tracking_error
 from ..model.references import Reference
 from ..model.saturation import saturate
 from ..model.stage import StageData
-from ..terminal.providers import TerminalIngredients, TerminalProvider, make_terminal_provider
+from ..terminal.choose import make_terminal_provider
+from ..terminal.providers import TerminalIngredients, TerminalProvider
 from .fallback import SafeCommand
 from .nlp import MissingExtraError, NLPSolution, trajectory_cost
 from .nmpc_casadi import CasadiBackend

@@ -8,6 +8,7 @@ May import: :mod:`qpmpc.core`, :mod:`qpmpc.model`.
 from .cache import CacheStats, CertifiedSetCache, shared_cache
 from .cell import CertifiedSet, SetParams, TwistCell
 from .certify import MEMBERSHIP_RTOL, LawChecks, law_checks, linear_checks, lqr_law
+from .choose import make_terminal_provider
 from .geometry import (
     maximal_admissible_set,
     maximal_admissible_set_lp,
@@ -22,7 +23,6 @@ from .providers import (
     PaperRegionProvider,
     TerminalIngredients,
     TerminalProvider,
-    make_terminal_provider,
 )
 from .search import build_certified_set
 from .store import TerminalSetStore, default_cache_root

@@ -373,18 +373,3 @@ class PaperRegionProvider(TerminalProvider):
                 self._cache.clear()
             self._cache[key] = ing
         return ing
-
-
-def make_terminal_provider(config: MPCConfig) -> TerminalProvider:
-    """The provider for ``config.terminal_set``."""
-    if config.terminal_set == "none":
-        return TerminalProvider(config)
-    if config.terminal_set == "lqr":
-        if config.terminal_twists == "grid":
-            from .grid_provider import GridTerminalProvider  # it builds on this module
-
-            return GridTerminalProvider(config)
-        return CertifiedTerminalProvider(config)
-    if config.terminal_set == "paper":
-        return PaperRegionProvider(config)
-    raise ConfigError(f"unknown terminal_set {config.terminal_set!r}")
