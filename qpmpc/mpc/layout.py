@@ -8,7 +8,7 @@ the warm-start shift maps, the constant bounds and the input-box rows. The OSQP 
 Python solver and the generated C index the same arrays the same way.
 
 Variables ``z = (p_0..p_N, du_0..du_{N-1}, sigma)``: errors ``(N+1, 3)``, input deviations
-``du = u - h`` ``(N, 2)`` from the twist ``h_k`` held over each stage, and (soft terminal set
+``du = u - held`` ``(N, 2)`` from the twist ``held_k`` held over each stage, and (soft terminal set
 only) ONE scaled slack ``sigma = penalty * s`` shared by every terminal row.
 
 Rows, in order:
@@ -21,8 +21,8 @@ problem's terminal multipliers). A set with fewer rows than the QP's ``m`` repea
 (:meth:`QPLayout.padded_rows`): the same constraint again, so no row is there only to be
 inactive.
 Cost ``1/2 z' Hess z + qvec' z`` with ``Hess`` block-diagonal: ``2 dt Q`` per state stage
-``k < N``, ``2 P_f`` for ``p_N``, ``2 dt R`` per input stage (``R``: the input weight, called
-``P`` in the paper and in :class:`~qpmpc.core.config.MPCConfig`); the slack cost is linear (1 per
+``k < N``, ``2 P_f`` for ``p_N``, ``2 dt P`` per input stage (``P``: the input weight, as in
+the paper and :class:`~qpmpc.core.config.MPCConfig`); the slack cost is linear (1 per
 unit of ``sigma``). Only the upper triangle of ``Hess`` is stored (OSQP's convention).
 
 Scaling (:mod:`qpmpc.mpc.scaling`): the layout carries the fixed diagonal scaling the solver
@@ -97,7 +97,7 @@ class QPLayout:
         Sample time [s].
     Q : ndarray (3, 3)
         State weight.
-    R : ndarray (2, 2)
+    P : ndarray (2, 2)
         Input weight (``MPCConfig.P``).
     n_terminal_rows : int
         Number ``m`` of terminal rows ``H p_N <= h`` (fixed, so the sparsity never changes).
@@ -124,7 +124,7 @@ class QPLayout:
         N: int,
         dt: float,
         Q: np.ndarray,
-        R: np.ndarray,
+        P: np.ndarray,
         n_terminal_rows: int = 0,
         soft_terminal: bool = True,
         terminal_penalty: float = 1e3,
@@ -132,7 +132,7 @@ class QPLayout:
     ) -> None:
         self.N, self.dt, self.m = int(N), float(dt), int(n_terminal_rows)
         self.Q = np.asarray(Q, float)
-        self.R = np.asarray(R, float)
+        self.P = np.asarray(P, float)
         self.soft_requested = bool(soft_terminal)
         self.soft = self.soft_requested and self.m > 0
         self.penalty = float(terminal_penalty)
@@ -206,7 +206,7 @@ class QPLayout:
         for k in range(N):
             rows.append(self.ix_u + 2 * k + TRIU2[0])
             cols.append(self.ix_u + 2 * k + TRIU2[1])
-            vals.append(2 * dt * self.R[TRIU2])
+            vals.append(2 * dt * self.P[TRIU2])
         r, c, v = (np.concatenate(x) for x in (rows, cols, vals))
         self.hess_indices, self.hess_indptr, self.hess_x0, pos = _coo_to_csc(
             r, c, v, (self.n, self.n)

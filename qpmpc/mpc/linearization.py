@@ -54,8 +54,9 @@ class ReferenceLinearization:
     """Linearization around the reference: closed-form ZOH at the held twists, the stage
     residual as affine term, and the linear cost of the sample-time twist.
 
-    With ``u_e ~ u_ref - u = -(du - d)``, ``d = cost_twist - held``, the stage input cost
-    ``dt |du - d|_P^2`` gives ``q_du = -2 dt P d`` and ``const = dt sum d' P d``. ``A, B`` are
+    With ``u_e ~ u_ref - u = -(du - offset)``, ``offset = cost_twist - held`` (``offset_k`` in
+    docs/design.md), the stage input cost ``dt |du - offset|_P^2`` gives ``q_du = -2 dt P
+    offset`` and ``const = dt sum offset' P offset``. ``A, B`` are
     recomputed only when a held twist moves by more than :data:`TWIST_REUSE_TOL`, and the
     residual and the box are then taken at the twists they were built for, so the model stays
     exact at zero deviation.
@@ -66,8 +67,8 @@ class ReferenceLinearization:
         self.P = np.asarray(P, dtype=float)
         self.model = LinearModel.zeros(N)
         self.held = np.full((N, 2), np.nan)  # twists the current A, B were built for
-        self._offset = np.full((N, 2), np.nan)
-        self._d = np.empty((N, 2))
+        self._offset_built = np.full((N, 2), np.nan)  # offsets the current q was built for
+        self._offset = np.empty((N, 2))
         self._dh = np.empty((N, 2))
         self._vdt = np.empty(N)
         self._phi = np.empty(N)
@@ -83,7 +84,7 @@ class ReferenceLinearization:
     def invalidate(self) -> None:
         """Forget the cached ``A, B`` (the QP was given another model meanwhile)."""
         self.held.fill(np.nan)
-        self._offset.fill(np.nan)
+        self._offset_built.fill(np.nan)
 
     def linearize(self, stage: StageData) -> LinearModel:
         """The :class:`LinearModel` for ``stage`` (owned by this object, reused each call)."""
@@ -98,13 +99,15 @@ class ReferenceLinearization:
             self._discretize_with_residual(stage)
         else:
             stage_residual(stage.motion, held, dt, out=mdl.c, trig=stage.trig)
-        d = np.subtract(stage.cost_twist, held, out=self._d)
+        offset = np.subtract(stage.cost_twist, held, out=self._offset)
         # np.array_equal without its wrapper; NaN (invalidated) compares unequal: changed.
-        mdl.cost_changed = not np.logical_and.reduce(np.equal(d, self._offset), axis=None)
+        mdl.cost_changed = not np.logical_and.reduce(
+            np.equal(offset, self._offset_built), axis=None
+        )
         if mdl.cost_changed:
-            self._offset[...] = d
-            np.matmul(d, self.P, out=mdl.q_du)
-            mdl.const = dt * float(np.einsum("ni,ni->", mdl.q_du, d))
+            self._offset_built[...] = offset
+            np.matmul(offset, self.P, out=mdl.q_du)
+            mdl.const = dt * float(np.einsum("ni,ni->", mdl.q_du, offset))
             mdl.q_du *= -2.0 * dt
         return mdl
 

@@ -56,7 +56,7 @@ class TrackingQP:
     Update the numbers with :meth:`set_initial_error`, :meth:`set_dynamics`, :meth:`set_affine`,
     :meth:`set_input_box`, :meth:`set_terminal`, :meth:`set_linear_cost`; call :meth:`solve`.
     Only what changed is sent to OSQP. ``layout_args`` are those of
-    :class:`~qpmpc.mpc.layout.QPLayout` (``N``, ``dt``, ``Q``, ``R`` = the input weight
+    :class:`~qpmpc.mpc.layout.QPLayout` (``N``, ``dt``, ``Q``, ``P`` = the input weight
     ``MPCConfig.P``, ``n_terminal_rows``, ``soft_terminal``, ``terminal_penalty``);
     ``settings``: the OSQP settings (their ``check_termination``, ``first_check`` and
     ``max_iter`` make the :class:`~qpmpc.mpc.osqp_calls.TerminationSchedule`; change the cap with
@@ -78,7 +78,7 @@ class TrackingQP:
         if scaling is None:
             probe = QPLayout(*layout_args, **layout_kw)
             scaling = representative_scaling(
-                probe.N, probe.dt, probe.Q, probe.R, settings.scaling,
+                probe.N, probe.dt, probe.Q, probe.P, settings.scaling,
                 terminal_rows=probe.m > 0, soft_terminal=probe.soft,
                 terminal_penalty=probe.penalty,
             )  # fmt: skip
@@ -306,7 +306,7 @@ class TrackingQP:
         :meth:`set_terminal` is called again."""
         lay = self.layout
         new = TrackingQP(
-            lay.N, lay.dt, lay.Q, lay.R, n_terminal_rows=int(m),
+            lay.N, lay.dt, lay.Q, lay.P, n_terminal_rows=int(m),
             soft_terminal=lay.soft_requested, terminal_penalty=lay.penalty,
             settings=self.settings, direct=self.direct is not None,
             scaling=lay.scaling if lay.scaling is not None else QPScaling(),

@@ -5,10 +5,10 @@ i.e. on every step of a time-varying reference: about a third of the generated C
 Instead the QP is posed in scaled variables fixed at construction, and OSQP runs with its
 scaling off, so that a matrix update costs a refactorization and nothing more.
 
-The scaled problem: ``x = D xs``, rows scaled by ``E``, cost by ``c``:
-``Ps = c D P D``, ``qs = c D q``, ``As = E A D``, ``ls = E l``, ``us = E u``; its solution maps
-back by ``x = D xs``, ``y = E ys / c``, objective ``= objs / c``. ``D``, ``E`` and ``c`` are
-those of OSQP's own Ruiz passes (:func:`ruiz`) on a representative QP, then made
+The scaled problem: ``x = D xs``, rows scaled by ``E``, cost by ``c``: ``Hs = c D Hess D`` (the
+cost Hessian, OSQP's ``P``), ``qs = c D q``, ``As = E A D``, ``ls = E l``, ``us = E u``; its
+solution maps back by ``x = D xs``, ``y = E ys / c``, objective ``= objs / c``. ``D``, ``E``
+and ``c`` are those of OSQP's own Ruiz passes (:func:`ruiz`) on a representative QP, then made
 *stage-periodic*: one factor per component of ``p_k`` (``k < N``), of ``p_N``, of ``du_k``, of
 the slack, and per row block (initial state, dynamics, input box, terminal rows, slack row), the
 geometric mean over the block. One factor per block keeps the warm-start shift maps valid in
@@ -106,34 +106,36 @@ def ruiz(
     passes: int,
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """OSQP's ``scale_data``: ``passes`` Ruiz equilibration passes of the KKT matrix
-    ``[[P, A'], [A, 0]]`` with cost normalization; returns ``(D (n,), E (m,), c)``. ``P`` is
-    the upper triangle (OSQP's convention) and, as in OSQP, its column norms are those of the
-    stored triangle.
+    ``[[Hess, A'], [A, 0]]`` with cost normalization; returns ``(D (n,), E (m,), c)``. ``Hess``
+    (OSQP's ``P``) is the upper triangle (OSQP's convention) and, as in OSQP, its column norms
+    are those of the stored triangle.
     ``qvec=None``: normalize the cost by the Hessian alone (OSQP's rule with ``q = 0`` would
     count the zero norm as 1)."""
-    P = sp.csc_matrix(hess_upper, dtype=float)
+    Hess = sp.csc_matrix(hess_upper, dtype=float)
     A = sp.csc_matrix(A, dtype=float)
     n, m = A.shape[1], A.shape[0]
     q = np.zeros(n) if qvec is None else np.array(qvec, float)
     D, E, c = np.ones(n), np.ones(m), 1.0
     for _ in range(int(passes)):
-        # Column norms of the stored upper triangle of P, as OSQP computes them
+        # Column norms of the stored upper triangle of Hess, as OSQP computes them
         # (OSQPMatrix_col_norm_inf ignores the symmetry; row norms of A are plain).
         absA = abs(A)
-        d_col = np.maximum(abs(P).max(axis=0).toarray().ravel(), absA.max(axis=0).toarray().ravel())
+        d_col = np.maximum(
+            abs(Hess).max(axis=0).toarray().ravel(), absA.max(axis=0).toarray().ravel()
+        )
         e_row = absA.max(axis=1).toarray().ravel() if m else np.zeros(0)
         dt = 1.0 / np.sqrt(_limit(d_col))
         et = 1.0 / np.sqrt(_limit(e_row))
-        P = sp.csc_matrix(sp.diags(dt) @ P @ sp.diags(dt))
+        Hess = sp.csc_matrix(sp.diags(dt) @ Hess @ sp.diags(dt))
         A = sp.csc_matrix(sp.diags(et) @ A @ sp.diags(dt))
         q = q * dt
         D, E = D * dt, E * et
-        mean_col = float(abs(P).max(axis=0).toarray().sum()) / n
+        mean_col = float(abs(Hess).max(axis=0).toarray().sum()) / n
         norm_q = float(np.max(np.abs(q))) if n else 0.0
         norm_q = 1.0 if norm_q < MIN_SCALING else min(norm_q, MAX_SCALING)
         ct = mean_col if qvec is None else max(mean_col, norm_q)
         ct = 1.0 / (1.0 if ct < MIN_SCALING else min(ct, MAX_SCALING))
-        P = P * ct
+        Hess = Hess * ct
         q = q * ct
         c *= ct
     return D, E, c
@@ -175,7 +177,7 @@ def representative_scaling(
     N: int,
     dt: float,
     Q: np.ndarray,
-    R: np.ndarray,
+    P: np.ndarray,
     passes: int,
     P_f: np.ndarray | None = None,
     held_twist: tuple[float, float] = (0.0, 0.0),
@@ -195,7 +197,7 @@ def representative_scaling(
     if passes == 0:
         return QPScaling()
     m = CANONICAL_ROWS.shape[0] if terminal_rows else 0
-    lay = QPLayout(N, dt, Q, R, m, soft_terminal, terminal_penalty)
+    lay = QPLayout(N, dt, Q, P, m, soft_terminal, terminal_penalty)
     v, w = (float(x) for x in held_twist)
     A, B = discretize_reference(np.full(N, v), np.full(N, w), dt)
     Ax = lay.Ax0.copy()
