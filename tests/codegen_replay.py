@@ -30,7 +30,8 @@ def replay(cfg, rows: np.ndarray, t, poses, commands, iterations, atol: float, *
     rows the C side read; assert the same OSQP iterations and ``commands (K, 2)`` within
     ``atol``; returns the largest difference."""
     ref = RowsReference(np.asarray(rows, float), cfg.dt)
-    py = TrackingMPC(cfg.with_options(mpc_kw), ref, prepare_terminal=False)
+    rows_qp = mpc_kw.pop("terminal_rows", None)  # a TrackingMPC keyword; the rest config fields
+    py = TrackingMPC(cfg.with_options(mpc_kw), ref, prepare_terminal=False, terminal_rows=rows_qp)
     worst = 0.0
     for k in range(len(t)):
         res = py.step(poses[k], float(t[k]))

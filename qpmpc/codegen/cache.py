@@ -44,5 +44,6 @@ def controller_for(config, reference, options: dict | None = None) -> GeneratedC
 
     kw = dict((options or {}).get("mpc", {}))
     kw.pop("prepare_terminal", None)  # the tables need the sets
-    mpc = TrackingMPC(config.with_options(kw), reference)
+    rows = kw.pop("terminal_rows", None)
+    mpc = TrackingMPC(config.with_options(kw), reference, terminal_rows=rows)
     return cached_controller(mpc, duration=(options or {}).get("duration"))

@@ -78,7 +78,12 @@ def _check_linearization(obj) -> None:
 @dataclass(frozen=True)
 class LinearizationSettings:
     """How :class:`~qpmpc.TrackingMPC` linearizes: the four linearization fields of
-    :class:`MPCConfig` as one object (documented there; validated at construction).
+    :class:`MPCConfig` as one object (validated at construction; details there).
+
+    ``linearization``: ``"reference"`` or ``"previous"`` (RTI around the shifted previous plan);
+    ``sqp_iterations`` >= 1: QP solves per step; ``relinearization``: ``"exact"`` (Jacobians of
+    the exact sampled map) or ``"zoh"`` (ZOH of the frozen continuous linearization);
+    ``cold_start_iterations`` >= 1: SQP iterations on a step without a plan (``"previous"``).
 
     Deprecated as a :class:`~qpmpc.TrackingMPC` argument (``settings=``, accepted with a
     ``DeprecationWarning`` until the next release): set the fields on :class:`MPCConfig`.

@@ -26,7 +26,8 @@ def _mpc(cfg: MPCConfig, ref: Reference, opts: dict) -> TrackingMPC:
     from ..mpc.controller import TrackingMPC
 
     prepare = bool(opts.pop("prepare_terminal", True))
-    return TrackingMPC(cfg.with_options(opts), ref, prepare_terminal=prepare)
+    rows = opts.pop("terminal_rows", None)
+    return TrackingMPC(cfg.with_options(opts), ref, prepare_terminal=prepare, terminal_rows=rows)
 
 
 def _terminal_law(cfg: MPCConfig, ref: Reference, opts: dict):
@@ -54,7 +55,8 @@ def _generated(cfg: MPCConfig, ref: Reference, opts: dict):
 
 
 CONTROLLERS: dict[str, ControllerBuilder] = {
-    # options["mpc"]: MPCConfig fields to change (e.g. linearization) and prepare_terminal.
+    # options["mpc"]: MPCConfig fields to change (e.g. linearization), prepare_terminal and
+    # terminal_rows (TrackingMPC keywords).
     "mpc": lambda cfg, ref, opts: _mpc(cfg, ref, dict(opts.get("mpc", {}))),
     "terminal-law": _terminal_law,
     "lqr-law": _lqr_law,
