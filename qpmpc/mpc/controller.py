@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 
-from ..core.config import MPCConfig
+from ..core.config import LinearizationSettings, MPCConfig
 from ..core.errors import ConfigError, InputError
 from ..core.result import STAGES, FallbackReason, SolverStatus, StepResult, stage_timings
 from ..core.validation import integer
@@ -15,9 +15,11 @@ from ..model.models import tracking_error_single
 from ..model.references import Reference
 from ..model.saturation import clip_into
 from ..model.stage import StageData
-from ..terminal.providers import TerminalIngredients, TerminalProvider, make_terminal_provider
+from ..terminal.choose import make_terminal_provider
+from ..terminal.providers import TerminalIngredients, TerminalProvider
 from .fallback import SafeCommand
-from .linearization import LinearizationSettings, LinearModel, ReferenceLinearization
+from .legacy_options import fold_legacy_options
+from .linearization import LinearModel, ReferenceLinearization
 from .plan import Plan
 from .qp import (
     OSQP_MAX_ITER,
@@ -45,28 +47,14 @@ class TrackingMPC:
         Horizon, sample time, weights, bounds, terminal options and solver settings.
     reference : Reference
         The trajectory to track; rejected if its twist leaves ``U`` anywhere.
-    linearization : {"reference", "previous"}
-        ``"reference"``: linearize around the reference (design.md §3). ``"previous"`` (RTI):
-        linearize the exact sampled-data error map around the shifted previous prediction
-        (states and inputs; stage 0 at the measured error) with its affine term, and give the
-        QP the exact gradient of the cost through a linear term (:mod:`qpmpc.mpc.relinearize`); the
-        first step, or one after a fallback, uses the reference linearization.
-    sqp_iterations : int
-        QP solves per step (default 1, i.e. RTI); each extra one re-linearizes around the last
-        QP solution. Converged SQP iterations reach the NMPC's KKT point.
-    relinearization : {"exact", "zoh"}
-        Model used by ``"previous"`` and by extra SQP iterations: Jacobians of the exact sampled
-        map, or the ZOH (augmented ``expm``) of the continuous linearization frozen at each stage
-        start.
-    cold_start_iterations : int
-        With ``"previous"``: SQP iterations on a step without a usable previous plan (the first
-        one), which starts from the reference linearization (default 10; stops early when the
-        iterates stop moving). Set 1 to bound the first step's time like the others.
+    *legacy, linearization, sqp_iterations, relinearization, cold_start_iterations, settings
+        Deprecated (until the next release, with a ``DeprecationWarning``): the linearization
+        options, now fields of :class:`~qpmpc.MPCConfig` (``config.linearization`` etc.); given
+        here (positionally as before, as keywords, or as ``settings=LinearizationSettings(...)``,
+        which takes precedence) they are set on the config (:mod:`qpmpc.mpc.legacy_options`).
     prepare_terminal : bool
         Build the terminal sets for all twists of the reference at construction (default), so
         that no step pays for a set construction; ``False`` builds them lazily.
-    settings : LinearizationSettings, optional
-        The four linearization options above as one validated object (takes precedence).
     terminal_rows : int, optional
         Terminal rows of the QP (its sparsity is fixed). Default: the most rows among the
         certified sets prepared at construction; whenever the provider hands out a set with
@@ -87,36 +75,29 @@ class TrackingMPC:
         self,
         config: MPCConfig,
         reference: Reference,
-        linearization: str = "reference",
-        sqp_iterations: int = 1,
-        relinearization: str = "exact",
-        cold_start_iterations: int = 10,
-        prepare_terminal: bool = True,
-        *,
-        settings: LinearizationSettings | None = None,
+        *legacy: object,
+        prepare_terminal: bool | None = None,
         terminal_rows: int | None = None,
+        settings: LinearizationSettings | None = None,
+        **legacy_options: object,
     ) -> None:
-        if settings is None:
-            settings = LinearizationSettings(
-                linearization, sqp_iterations, relinearization, cold_start_iterations
-            )
-        elif not isinstance(settings, LinearizationSettings):
-            raise TypeError(
-                f"settings must be a LinearizationSettings, got {type(settings).__name__}"
-            )
-        self.settings = settings
         if not isinstance(config, MPCConfig):
             raise TypeError(f"config must be an MPCConfig, got {type(config).__name__}")
+        config, old_prepare = fold_legacy_options(config, legacy, legacy_options, settings)
+        if old_prepare is not None:
+            if prepare_terminal is not None:
+                raise TypeError("TrackingMPC got multiple values for argument 'prepare_terminal'")
+            prepare_terminal = bool(old_prepare)
         if not isinstance(reference, Reference):
             raise TypeError(f"reference must be a qpmpc Reference, got {type(reference).__name__}")
         reference.check_input_bounds(config.v_max, config.w_max)
-        self.linearization = settings.linearization
-        self.sqp_iterations = settings.sqp_iterations
-        self.cold_start_iterations = settings.cold_start_iterations
+        self.linearization = config.linearization
+        self.sqp_iterations = config.sqp_iterations
+        self.cold_start_iterations = config.cold_start_iterations
         self.config = config
         self.reference = reference
         self.terminal: TerminalProvider = make_terminal_provider(config)
-        if prepare_terminal:
+        if prepare_terminal is None or prepare_terminal:
             # Build the certified sets for every twist the reference visits now, not on the
             # first step that reaches a new twist cell.
             self.terminal.prepare(reference.twist_samples())
@@ -135,23 +116,26 @@ class TrackingMPC:
         self._u_hi = np.array([config.v_max, config.w_max])
         # Gate buffers: the box widened by the gate's tolerance, and the margins to it.
         s = config.solver
-        self._box_tol = 1e2 * (s.eps_abs + s.eps_rel)
-        self._lo_shift = np.array([0.0, config.w_max])
+        self._box_tol = s.box_tolerance
         self._lo_tol = np.empty((N, 2))
         self._hi_tol = np.empty((N, 2))
         margin = np.empty((N, 4))
         self._margin = (margin, margin[:, :2], margin[:, 2:])
-        self._slack_tol = 10.0 * (s.eps_abs + s.eps_rel)
+        self._slack_tol = s.slack_tolerance
         lay = self.qp.layout
         self._ix_u, self._ix_s, self._nx = lay.ix_u, lay.ix_s, lay.nx
         self._reflin = ReferenceLinearization(N, config.dt, config.P)
-        self._relin = Relinearizer(
-            N, config.dt, config.Q, config.P, method=settings.relinearization
-        )
+        self._relin = Relinearizer(N, config.dt, config.Q, config.P, method=config.relinearization)
         self._relin_loaded = False  # whether the QP holds an RTI model (affine + linear cost)
         self._qp_terminal: TerminalIngredients | None = None  # what the QP's terminal data is
         self._const = 0.0  # QP objective + this = quadratic model of J
         self.reset()
+
+    @property
+    def settings(self) -> LinearizationSettings:
+        """The linearization options of :attr:`config` as one object (kept for callers of the
+        former ``settings`` attribute)."""
+        return self.config.linearization_settings
 
     def _make_qp(self, terminal_rows: int | None) -> TrackingQP:
         """The QP: as many terminal rows as reserved or as the provider's largest set so far,
@@ -220,10 +204,11 @@ class TrackingMPC:
         if reason is not None and self.rescue is not None:
             sol, reason = self._rescue(sol, reason)
         t4 = _ns()
-        if reason is None:
+        if reason is None and sol is not None:  # (the gate passes no missing solution)
             result = self._accept(sol, t, p0, stage, term)
         else:
-            result = self._reject(sol, reason, t, q, ref[0], p0, term)
+            why = FallbackReason.SOLVER_ERROR if reason is None else reason
+            result = self._reject(sol, why, t, q, ref[0], p0, term)
         t5 = _ns()
         result.timings_us = stage_timings(STAGES, (t0, t1, t2, t3, t4, t5))
         return result
@@ -272,10 +257,7 @@ class TrackingMPC:
         """Initial error, input box, terminal ingredients and warm start."""
         cfg, qp, held = self.config, self.qp, self.stage.held
         qp.set_initial_error(p0)
-        lo, hi = self._lo, self._hi
-        np.negative(held, out=lo)
-        np.subtract(lo, self._lo_shift, out=lo)  # (-v - 0, -w - w_max)
-        np.subtract(self._u_hi, held, out=hi)  # (v_max - v, w_max - w)
+        lo, hi = qp.layout.box_bounds(held, cfg.v_max, cfg.w_max, (self._lo, self._hi))
         qp.set_input_box(lo, hi)
         np.subtract(lo, self._box_tol, out=self._lo_tol)
         np.add(hi, self._box_tol, out=self._hi_tol)
@@ -304,7 +286,8 @@ class TrackingMPC:
         lay = qp.layout
         self._ix_u, self._ix_s, self._nx = lay.ix_u, lay.ix_s, lay.nx
         if self.plan.warm is not None:
-            self.plan.warm = qp.carry_solution(*self.plan.warm, old.layout)
+            x, y = self.plan.warm
+            self.plan.warm = qp.carry_solution(x, y, old.layout)
         return qp
 
     def _solve(self, n_sqp: int) -> QPSolution | None:
@@ -320,10 +303,9 @@ class TrackingMPC:
     def _sqp_iterate(self, sol: QPSolution, n_sqp: int) -> QPSolution:
         """SQP iterations 2..``n_sqp``: re-linearize around the last QP solution and solve again
         (OSQP warm-starts from it). Stops early on an unusable solve or once the iterate moves
-        less than ``10 * max(eps_abs, eps_rel)`` (OSQP's own resolution)."""
+        less than ``SolverSettings.step_tolerance``."""
         qp, relin, iters, stage = self.qp, self._relin, sol.iterations, self.stage
-        s = self.config.solver
-        tol = 10.0 * max(s.eps_abs, s.eps_rel)
+        tol = self.config.solver.step_tolerance
         for _ in range(n_sqp - 1):
             if self._gate(sol) is not None:
                 break
@@ -346,6 +328,8 @@ class TrackingMPC:
     def _rescue(self, sol, reason: FallbackReason):
         """Re-solve the QP OSQP holds with the rescue solver; keep OSQP's outcome if that fails
         too (the rescue's iteration count is not OSQP's: the step reports OSQP's)."""
+        if self.rescue is None:
+            return sol, reason
         try:
             alt = self.rescue.solve(self.qp)
         except (ValueError, RuntimeError, ArithmeticError):
@@ -367,7 +351,7 @@ class TrackingMPC:
             or (
                 s.accept_max_iter
                 and sol.status_val == OSQP_MAX_ITER
-                and sol.primal_residual <= 10 * s.eps_abs
+                and sol.primal_residual <= s.max_iter_residual
             )
         )
         if not ok:
