@@ -133,9 +133,15 @@ def parse(path: Path) -> Profile:
     return prof
 
 
-def _chain(fn: str) -> list[str]:
-    """Base names of a node and its callers, innermost first (recursion marks dropped)."""
-    return [p for p in fn.split("'") if p and not p.isdigit()]
+def _chain(fn: str, prefix: str | None = None) -> list[str]:
+    """Base names of a node and its callers, innermost first (recursion marks dropped;
+    ``prefix``: the generated code's symbol prefix, removed so that ``P_scale_data`` is
+    OSQP's ``scale_data``)."""
+    names = [p for p in fn.split("'") if p and not p.isdigit()]
+    if prefix:
+        cut = prefix + "_"
+        names = [n[len(cut) :] if n.startswith(cut) else n for n in names]
+    return names
 
 
 def _home_of_object(ob: str, fl: str, osqp_sources: str | None) -> str | None:
@@ -160,29 +166,31 @@ def _home_of_object(ob: str, fl: str, osqp_sources: str | None) -> str | None:
     return "interpreter"  # the Python executable itself
 
 
-def split(prof: Profile, osqp_sources: str | None = None) -> dict:
+def split(prof: Profile, osqp_sources: str | None = None, prefix: str | None = None) -> dict:
     """Instructions by group (:data:`GROUPS`), and the check of each root group.
 
     ``osqp_sources``: for a C program compiled with ``-g``, the path prefix of OSQP's source
-    files (every other file of the program is ours). Returns ``{"total", "groups": {group:
+    files (every other file of the program is ours); ``prefix``: the symbol prefix of its OSQP
+    functions (the generated code renames them ``PREFIX_name``). Returns ``{"total", "groups": {group:
     instructions}, "root_check": {group: [attributed, inclusive from arcs]}}``.
     """
     homes: dict[str, str | None] = {}
     for fn in prof.obj:
-        base = _chain(fn)[0] if _chain(fn) else fn
+        chain = _chain(fn, prefix)
+        base = chain[0] if chain else fn
         homes.setdefault(base, _home_of_object(prof.obj[fn], prof.file.get(fn, ""), osqp_sources))
     groups = dict.fromkeys(GROUPS, 0)
     for fn, cost in prof.self_cost.items():
         if not cost:
             continue
-        chain = _chain(fn)
+        chain = _chain(fn, prefix)
         g = next((ROOTS[n] for n in chain if n in ROOTS), None)
         if g is None:
             g = next((homes[n] for n in chain if homes.get(n)), None) or "other"
         groups[g] += cost
     check: dict[str, list[int]] = {}
     for fn in set(prof.self_cost) | set(prof.call_cost):
-        chain = _chain(fn)
+        chain = _chain(fn, prefix)
         if not chain or chain[0] not in ROOTS:
             continue
         if any(n in ROOTS for n in chain[1:]):  # inside another root: counted there

@@ -86,7 +86,7 @@ def _driver_split(exe: Path, ref_bin: Path, steps: int, pose0, out: Path, src: s
         f"--separate-callers={cg.SEPARATE_CALLERS}",
     ]
     res = run_driver(exe, ref_bin, steps, pose0, wrapper=wrapper)
-    s = cg.split(cg.parse(out), osqp_sources=src)
+    s = cg.split(cg.parse(out), osqp_sources=src, prefix=PREFIX)
     s["iterations"], s["fallbacks"] = res["iterations"], res["fallbacks"]
     s["final"] = res.get("final")
     return s

@@ -23,6 +23,16 @@ def _c_instructions(doc: dict, scenario: str, terminal: str = "default") -> floa
     return None
 
 
+def _instr_window(doc: dict) -> str:
+    """Which steps an instruction count is the mean over: the targets are whole-run figures
+    (steps 20..599 of the 60 s scenario); a shorter window is mostly the start's transient."""
+    d = doc.get("instructions") or {}
+    if "steps" not in d:
+        return ""
+    w = d.get("warmup", 0)
+    return f" (mean over steps {w}..{w + d['steps'] - 1}; the target is of steps 20..599)"
+
+
 def evaluate(doc: dict) -> list[dict]:
     """``[{"target", "value", "limit", "holds"}]``; ``holds`` is ``None`` when not measured."""
     c = doc.get("controllers", {})
@@ -53,13 +63,15 @@ def evaluate(doc: dict) -> list[dict]:
         False,
     )
     add(
-        "generated C step, figure8, default terminal: <= 900 k instructions per step",
+        "generated C step, figure8, default terminal: <= 900 k instructions per step"
+        + _instr_window(doc),
         _c_instructions(doc, "figure8"),
         900e3,
         False,
     )
     add(
-        "generated C step, circle, default terminal: <= 400 k instructions per step",
+        "generated C step, circle, default terminal: <= 400 k instructions per step"
+        + _instr_window(doc),
         _c_instructions(doc, "circle"),
         400e3,
         False,
