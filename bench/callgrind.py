@@ -171,8 +171,8 @@ def split(prof: Profile, osqp_sources: str | None = None, prefix: str | None = N
 
     ``osqp_sources``: for a C program compiled with ``-g``, the path prefix of OSQP's source
     files (every other file of the program is ours); ``prefix``: the symbol prefix of its OSQP
-    functions (the generated code renames them ``PREFIX_name``). Returns ``{"total", "groups": {group:
-    instructions}, "root_check": {group: [attributed, inclusive from arcs]}}``.
+    functions (the generated code renames them ``PREFIX_name``). Returns ``{"total", "groups":
+    {group: instructions}, "root_check": {group: [attributed, inclusive from arcs]}}``.
     """
     homes: dict[str, str | None] = {}
     for fn in prof.obj:
