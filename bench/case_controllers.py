@@ -1,7 +1,8 @@
 """Controllers on the same reference and start, interleaved in one process.
 
 ``mpc`` (reference linearization, ``--terminal none``), ``mpc-default`` (the certified terminal
-set), ``mpc-previous`` (RTI), ``nmpc`` (CasADi/IPOPT, else SciPy; fewer steps), ``generated``
+set, reference linearization), ``mpc-previous`` (RTI with the certified set: the project's default
+controller since issue 17 item 6), ``nmpc`` (CasADi/IPOPT, else SciPy; fewer steps), ``generated``
 (the C controller of ``mpc-default``'s settings, timed from Python through its binding) and
 ``generated-c`` (the same steps, timed inside C), ``plain-osqp`` (the baseline of
 :mod:`bench.plain_osqp`: the QP of ``mpc``, same iterations), ``plain-osqp-precomputed`` (the same
@@ -25,6 +26,10 @@ from .options import CONTROLLER_NAMES
 from .plain_osqp import PlainOSQPController
 from .stats import summary
 
+#: The linearization of ``mpc``, ``mpc-default`` and ``generated``, as named before the project's
+#: default became ``"previous"`` (issue 17 item 6; that default is ``mpc-previous``): ``mpc`` solves
+#: the QP of ``plain-osqp``, and the figures stay comparable across runs.
+REF = "reference"
 #: Every controller key of the JSON contract, in report order.
 CONTROLLERS = CONTROLLER_NAMES
 STAGES = ("reference", "linearize", "qp_update", "solve", "post", "total")
@@ -61,8 +66,8 @@ def _factories(
     cfg_none = MPCConfig.from_terminal("none", **cfg_kw)
     cfg_default = MPCConfig(**cfg_kw)
     make = {
-        "mpc": lambda: TrackingMPC(cfg_none, reference),
-        "mpc-default": lambda: TrackingMPC(cfg_default, reference),
+        "mpc": lambda: TrackingMPC(cfg_none, reference, linearization=REF),
+        "mpc-default": lambda: TrackingMPC(cfg_default, reference, linearization=REF),
         "mpc-previous": lambda: TrackingMPC(cfg_default, reference, linearization="previous"),
         "plain-osqp": lambda: PlainOSQPController(cfg_none, reference),
         "plain-osqp-precomputed": lambda: PlainOSQPController(
@@ -89,7 +94,7 @@ def _factories(
             def gen():
                 from qpmpc import codegen
 
-                mpc = TrackingMPC(cfg_default, reference)
+                mpc = TrackingMPC(cfg_default, reference, linearization=REF)
                 # Generated, built (or found in the build cache) and loaded.
                 return codegen.cached_controller(mpc, prefix="benchgen", timing=True)
 

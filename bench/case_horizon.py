@@ -18,7 +18,12 @@ def run(scenario: str, horizons: list[int], steps: int, warmup: int, block: int,
         cfg_kw, reference, pose0 = scenario_setup(scenario, N)
         cfg = MPCConfig(**cfg_kw)
         runs.append(
-            Run(f"N={N}", lambda c=cfg, r=reference: TrackingMPC(c, r), steps + warmup, pose0)
+            Run(
+                f"N={N}",
+                lambda c=cfg, r=reference: TrackingMPC(c, r, linearization="reference"),
+                steps + warmup,
+                pose0,
+            )
         )
     log(f"  horizons {', '.join(str(N) for N in horizons)} in turns")
     interleave(runs, cfg.dt, block=block, log=log)

@@ -102,7 +102,12 @@ def c_step(scenario: str, terminal: str, steps: int, warmup: int, work: Path) ->
     ref = sc.reference()
     total = warmup + steps
     d = work / f"c-{scenario}-{terminal}"
-    proj = generate(TrackingMPC(cfg, ref), d, prefix=PREFIX, duration=(total + 1) * cfg.dt)
+    proj = generate(
+        TrackingMPC(cfg, ref, linearization="reference"),
+        d,
+        prefix=PREFIX,
+        duration=(total + 1) * cfg.dt,
+    )
     build(proj, driver=True)
     exe = build(proj, driver=True, extra_flags=("-g",), output=d / f"{PREFIX}_driver_g")
     ref_bin = write_reference_bin(ref, cfg.dt, total + cfg.horizon + 2, d / "ref.bin")

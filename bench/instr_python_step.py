@@ -4,7 +4,8 @@ script, in its own process, by :mod:`bench.case_instructions`).
     python bench/instr_python_step.py CONTROLLER SCENARIO TERMINAL STEPS WARMUP SHIM \
         [--bench-root R]
 
-``CONTROLLER``: ``mpc`` (``TrackingMPC``), ``plain-osqp``, ``nmpc`` or ``nmpc-plain``. The loop
+``CONTROLLER``: ``mpc`` (``TrackingMPC``, reference linearization), ``mpc-previous`` (RTI),
+``plain-osqp``, ``nmpc`` or ``nmpc-plain``. The loop
 runs ``WARMUP`` untimed steps, then ``STEPS`` steps with callgrind's collection switched on just
 before and off just after each ``step`` call, through ``SHIM`` (a tiny shared library whose two
 functions issue callgrind's client requests), then as many empty on/off pairs (the cost of the
@@ -30,7 +31,9 @@ def _controller(name: str, scenario: str, terminal: str, steps: int, root: str |
     cfg = MPCConfig(**kw) if terminal == "default" else MPCConfig.from_terminal(terminal, **kw)
     ref = sc.reference()
     if name == "mpc":
-        return TrackingMPC(cfg, ref), cfg, sc
+        return TrackingMPC(cfg, ref, linearization="reference"), cfg, sc
+    if name == "mpc-previous":  # RTI: the project's default linearization
+        return TrackingMPC(cfg, ref, linearization="previous"), cfg, sc
     if name == "nmpc":
         from qpmpc import NonlinearMPC
 

@@ -16,16 +16,19 @@ from numpy.typing import ArrayLike
 SERIES_BELOW = 1e-2
 
 
-def trig_factors(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def trig_factors(
+    phi: np.ndarray, sin_cos: tuple[np.ndarray, np.ndarray] | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``(sin(phi)/phi, (1-cos phi)/phi, (1-cos phi)/phi^2, (phi-sin phi)/phi^2)``, elementwise.
 
     Series forms for ``|phi| < 1e-2`` (truncation error below 1e-17), closed forms elsewhere.
+    ``sin_cos``: ``(sin(phi), cos(phi))`` if the caller has them.
     """
     phi = np.asarray(phi, dtype=float)
     small = np.abs(phi) < SERIES_BELOW
     n_small = int(np.count_nonzero(small))
     if n_small == 0:  # common case: closed forms only, no masking
-        sn, cs = np.sin(phi), np.cos(phi)
+        sn, cs = (np.sin(phi), np.cos(phi)) if sin_cos is None else sin_cos
         inv = 1.0 / phi
         s1 = sn * inv
         c1 = (1.0 - cs) * inv
@@ -202,17 +205,20 @@ def error_map_jacobians(
     else:
         F, A, B = out
     phi = w * dt
-    s1, c1, c2, s2 = trig_factors(phi)
-    cp, sp = np.cos(phi), np.sin(phi)
+    sp, cp = np.sin(phi), np.cos(phi)
+    s1, c1, c2, s2 = trig_factors(phi, (sp, cp))
     dr0, dr1 = motion[..., 0], motion[..., 1]
     ct, st = np.cos(th), np.sin(th)
-    # r = p_xy - d + R(the) D_xy, and dr/dthe = R'(the) D_xy.
-    r0 = xe - v * dt * s1 + ct * dr0 - st * dr1
-    r1 = ye - v * dt * c1 + st * dr0 + ct * dr1
-    g0 = -st * dr0 - ct * dr1
+    vdt = v * dt
+    # R(the) D_xy = (g1, -g0), and dr/dthe = R'(the) D_xy = (g0, g1) (common subexpressions).
     g1 = ct * dr0 - st * dr1
+    g0 = st * dr0
+    g0 += ct * dr1
+    r0 = xe - vdt * s1 + g1  # r = p_xy - d + R(the) D_xy
+    r1 = ye - vdt * c1 + g0
+    g0 = -g0
     F[..., 0] = cp * r0 + sp * r1
-    F[..., 1] = -sp * r0 + cp * r1
+    F[..., 1] = cp * r1 - sp * r0
     F[..., 2] = th + motion[..., 2] - phi
     if A is None or B is None:  # the map only (error_map)
         return F, None, None
@@ -221,15 +227,15 @@ def error_map_jacobians(
     A[..., 1, 0] = -sp
     A[..., 1, 1] = cp
     A[..., 0, 2] = cp * g0 + sp * g1
-    A[..., 1, 2] = -sp * g0 + cp * g1
+    A[..., 1, 2] = cp * g1 - sp * g0
     A[..., 2, 2] = 1.0
     # dr/dv = -dt (s1, c1); dr/dphi = -v dt (s1', c1') with s1' = s2 - c1, c1' = s1 - c2.
     B[..., 0, 0] = -dt * (cp * s1 + sp * c1)
-    B[..., 1, 0] = -dt * (-sp * s1 + cp * c1)
-    e0 = -v * dt * (s2 - c1)
-    e1 = -v * dt * (s1 - c2)
+    B[..., 1, 0] = dt * (sp * s1 - cp * c1)
+    e0 = vdt * (c1 - s2)
+    e1 = vdt * (c2 - s1)
     B[..., 0, 1] = dt * (F[..., 1] + cp * e0 + sp * e1)
-    B[..., 1, 1] = dt * (-F[..., 0] - sp * e0 + cp * e1)
+    B[..., 1, 1] = dt * (cp * e1 - sp * e0 - F[..., 0])
     B[..., 2, 1] = -dt
     return F, A, B
 

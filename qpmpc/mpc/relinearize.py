@@ -81,6 +81,7 @@ class Relinearizer:
         self._g = np.zeros((N, 2))
         self._du = np.empty((N, 2))
         self._tmp = np.empty((N, 2))
+        self._Pg = np.empty((N, 2))
 
     # -------------------------------------------------------------- linearization trajectory
     def shift_previous(
@@ -136,25 +137,21 @@ class Relinearizer:
         np.einsum("nij,nj->ni", mdl.A, pb, out=mdl.c)
         np.subtract(self.F, mdl.c, out=mdl.c)
         mdl.c -= np.einsum("nij,nj->ni", mdl.B, du)
-        # Exact cost gradient through the linear term (design.md §2 u_e, sample-time twist).
-        cth, sth = np.cos(pb[:, 2]), np.sin(pb[:, 2])
-        ue = self._ue
-        ue[:, 0] = tw[:, 0] * cth - ub[:, 0]
-        ue[:, 1] = tw[:, 1] - ub[:, 1]
-        Pue = np.matmul(ue, P, out=self._tmp)  # rows (P u_e)' (P symmetric)
-        mdl.q_p[:-1, 2] = -2.0 * dt * tw[:, 0] * sth * Pue[:, 0]
+        # Exact cost gradient through the linear term (design.md §2 u_e, sample-time twist):
         # u_e = g(the) - du with g = (v_r cos the - v_held, w_r - w_held).
-        self._g[:, 0] = tw[:, 0] * cth - held[:, 0]
-        self._g[:, 1] = tw[:, 1] - held[:, 1]
-        np.matmul(self._g, P, out=mdl.q_du)
-        mdl.q_du *= -2.0 * dt
-        # Constant so that (QP objective + const) is the quadratic model of J at the point.
-        mdl.const = float(
-            dt * np.einsum("ni,ni->", ue, Pue)
-            - mdl.q_p[:-1, 2] @ pb[:, 2]
-            + 2.0 * dt * np.einsum("ni,ni->", du, Pue)
-            + dt * np.einsum("ni,ij,nj->", du, P, du)
-        )
+        cth, sth = np.cos(pb[:, 2]), np.sin(pb[:, 2])
+        g = self._g
+        np.multiply(tw[:, 0], cth, out=g[:, 0])
+        g[:, 0] -= held[:, 0]
+        np.subtract(tw[:, 1], held[:, 1], out=g[:, 1])
+        Pg = np.matmul(g, P, out=self._Pg)  # rows (P g)' (P symmetric)
+        ue = np.subtract(g, du, out=self._ue)
+        Pue = np.matmul(ue, P, out=self._tmp)
+        mdl.q_p[:-1, 2] = -2.0 * dt * tw[:, 0] * sth * Pue[:, 0]
+        np.multiply(Pg, -2.0 * dt, out=mdl.q_du)
+        # Constant so that (QP objective + const) is the quadratic model of J at the point:
+        # dt (u_e' P u_e + 2 du' P u_e + du' P du) - q_p' p_bar = dt g' P g - q_p' p_bar.
+        mdl.const = float(dt * np.vdot(g, Pg) - mdl.q_p[:-1, 2] @ pb[:, 2])
         mdl.dynamics_changed = True
         mdl.cost_changed = True
         return mdl
