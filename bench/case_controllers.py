@@ -1,16 +1,15 @@
 """Controllers on the same reference and start, interleaved in one process.
 
 ``mpc`` (reference linearization, ``--terminal none``), ``mpc-default`` (the certified terminal
-set, reference linearization), ``mpc-previous`` (RTI with the certified set: the project's default
-controller since issue 17 item 6), ``nmpc`` (CasADi/IPOPT, else SciPy; fewer steps), ``generated``
-(the C controller of ``mpc-default``'s settings, timed from Python through its binding) and
-``generated-c`` (the same steps, timed inside C), ``plain-osqp`` (the baseline of
-:mod:`bench.plain_osqp`: the QP of ``mpc``, same iterations), ``plain-osqp-precomputed`` (the same
-loop with the run's reference sampled before the loop), ``nmpc-plain`` (the CasADi+IPOPT baseline
-of :mod:`bench.plain_nmpc`, the problem of ``nmpc``). Every row has its p50 as a ratio to
-``plain-osqp``'s (``p50_over_plain_osqp``, same process, interleaved); ``plain-osqp`` and
-``nmpc-plain`` carry their agreement with ``mpc`` and ``nmpc`` (``agreement``). Controllers that
-cannot be built here are reported as skipped.
+set, reference linearization), ``mpc-previous`` (RTI with the certified set), ``nmpc``
+(CasADi/IPOPT, else SciPy; fewer steps), ``generated`` (the C controller of ``mpc-default``'s
+settings, timed from Python through its binding) and ``generated-c`` (the same steps, timed inside
+C), ``plain-osqp`` (the baseline of :mod:`bench.plain_osqp`: the QP of ``mpc``, same iterations),
+``plain-osqp-precomputed`` (the same loop with the run's reference sampled before the loop),
+``nmpc-plain`` (the CasADi+IPOPT baseline of :mod:`bench.plain_nmpc`, the problem of ``nmpc``).
+Every row has its p50 as a ratio to ``plain-osqp``'s (``p50_over_plain_osqp``, same process,
+interleaved); ``plain-osqp`` and ``nmpc-plain`` carry their agreement with ``mpc`` and ``nmpc``
+(``agreement``). Controllers that cannot be built here are reported as skipped.
 """
 
 from __future__ import annotations
@@ -26,9 +25,9 @@ from .options import CONTROLLER_NAMES
 from .plain_osqp import PlainOSQPController
 from .stats import summary
 
-#: The linearization of ``mpc``, ``mpc-default`` and ``generated``, as named before the project's
-#: default became ``"previous"`` (issue 17 item 6; that default is ``mpc-previous``): ``mpc`` solves
-#: the QP of ``plain-osqp``, and the figures stay comparable across runs.
+#: The linearization of ``mpc``, ``mpc-default`` and ``generated``, named rather than taken from
+#: the project's default (which may become ``"previous"``, issue 17 item 6): ``mpc`` solves the QP
+#: of ``plain-osqp``, and the figures stay comparable across runs.
 REF = "reference"
 #: Every controller key of the JSON contract, in report order.
 CONTROLLERS = CONTROLLER_NAMES

@@ -92,8 +92,10 @@ def _driver_split(exe: Path, ref_bin: Path, steps: int, pose0, out: Path, src: s
     return s
 
 
-def c_step(scenario: str, terminal: str, steps: int, warmup: int, work: Path) -> dict:
-    """The generated C step (see the module docstring)."""
+def c_step(
+    scenario: str, terminal: str, steps: int, warmup: int, work: Path, lin: str = "reference"
+) -> dict:
+    """The generated C step (see the module docstring); ``lin``: its linearization."""
     from qpmpc import TrackingMPC
     from qpmpc.codegen import build, generate
     from qpmpc.codegen.driver import run_driver, write_reference_bin
@@ -101,9 +103,9 @@ def c_step(scenario: str, terminal: str, steps: int, warmup: int, work: Path) ->
     sc, cfg = _config(scenario, terminal)
     ref = sc.reference()
     total = warmup + steps
-    d = work / f"c-{scenario}-{terminal}"
+    d = work / (f"c-{scenario}-{terminal}" + ("" if lin == "reference" else f"-{lin}"))
     proj = generate(
-        TrackingMPC(cfg, ref, linearization="reference"),
+        TrackingMPC(cfg, ref, linearization=lin),
         d,
         prefix=PREFIX,
         duration=(total + 1) * cfg.dt,

@@ -78,6 +78,21 @@ def test_simulate_circle_writes_json_and_plot(tmp_path, capsys):
     assert set(doc["timing_us"]["step"]) == {"p50", "p99", "max"}
     assert doc["metrics"]["final_position_error"] < 0.02
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    assert doc["linearization"] == "reference"  # the default, echoed
+
+
+def test_simulate_json_echoes_the_linearization_asked_for(tmp_path):
+    """``--linearization`` runs the linearization asked for and says so; the two linearizations
+    give different closed loops from the scenario's start."""
+    docs = {}
+    for lin in ("reference", "previous"):
+        out = tmp_path / f"{lin}.json"
+        argv = ["simulate", "--scenario", "circle", "--duration", "2", "--linearization", lin,
+                "--json", str(out), "--no-progress"]  # fmt: skip
+        assert main(argv) == 0
+        docs[lin] = json.loads(out.read_text())
+    assert [docs[k]["linearization"] for k in docs] == ["reference", "previous"]
+    assert docs["reference"]["metrics"]["cost"] != docs["previous"]["metrics"]["cost"]
 
 
 def test_simulate_csv_reference_and_overrides(tmp_path, capsys):

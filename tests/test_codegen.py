@@ -109,7 +109,7 @@ def test_generated_step_result_fields(built):
 
     case, term, lin, cfg, ref, pose0, project = built
     rows = project.manifest["terminal_rows"]
-    py = TrackingMPC(cfg, ref, prepare_terminal=False, terminal_rows=rows)
+    py = TrackingMPC(cfg, ref, prepare_terminal=False, linearization=lin, terminal_rows=rows)
     gen = load(project, cfg, ref)
     assert gen.project is project and gen.timing
     a = py.step(pose0, 0.0)

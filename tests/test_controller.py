@@ -59,7 +59,7 @@ def test_step_result_contents():
 def test_prediction_obeys_the_linear_model():
     cfg = MPCConfig(horizon=10, solver=SolverSettings(eps_abs=1e-9, eps_rel=1e-9, max_iter=5000))
     ref = Lemniscate()
-    ctl = TrackingMPC(cfg, ref)
+    ctl = TrackingMPC(cfg, ref, linearization="reference")  # its model is checked
     res = ctl.step((0.1, -0.1, 0.5), 3.0)
     r = ref.horizon(3.0, cfg.dt, cfg.horizon)
     st = StageData(cfg.horizon, cfg.dt, cfg.v_max, cfg.w_max).update(r)

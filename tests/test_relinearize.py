@@ -307,7 +307,7 @@ def test_previous_mode_falls_back_to_the_reference_model_and_restores_it():
     _, q, A2, lo, hi = ctl.qp.matrices()
     # The QP holds exactly the reference model a fresh controller builds (dynamics, affine
     # residual, linear cost of the sample-time twist), none of the RTI model.
-    fresh = TrackingMPC(cfg, ref)
+    fresh = TrackingMPC(cfg, ref, linearization="reference")
     fresh.step(pose, t_jump)
     _, q_f, A_f, lo_f, hi_f = fresh.qp.matrices()
     np.testing.assert_array_equal(A2.toarray(), A_f.toarray())

@@ -17,7 +17,12 @@ from ..model.saturation import clip_into
 from ..model.stage import StageData
 from ..terminal.providers import TerminalIngredients, TerminalProvider, make_terminal_provider
 from .fallback import SafeCommand
-from .linearization import LinearizationSettings, LinearModel, ReferenceLinearization
+from .linearization import (
+    DEFAULT_LINEARIZATION,
+    LinearizationSettings,
+    LinearModel,
+    ReferenceLinearization,
+)
 from .plan import Plan
 from .qp import (
     OSQP_MAX_ITER,
@@ -87,7 +92,7 @@ class TrackingMPC:
         self,
         config: MPCConfig,
         reference: Reference,
-        linearization: str = "reference",
+        linearization: str = DEFAULT_LINEARIZATION,
         sqp_iterations: int = 1,
         relinearization: str = "exact",
         cold_start_iterations: int = 10,

@@ -15,6 +15,12 @@ from ..core.validation import integer, one_of
 from ..model.stage import StageData, stage_residual
 
 LINEARIZATIONS = ("reference", "previous")
+#: The default linearization, in one place. ``"previous"`` (RTI, cold-started from the reference
+#: linearization) is within 0.05 % of the full NMPC's closed-loop cost from every start measured,
+#: where ``"reference"`` loses up to 47 % from large initial errors (docs/nmpc.md, issue 17 item
+#: 6); switching this value also needs the tests that rely on the reference linearization through
+#: the default to name it (docs/nmpc.md lists them).
+DEFAULT_LINEARIZATION = "reference"
 RELINEARIZATIONS = ("exact", "zoh")
 
 
@@ -29,7 +35,7 @@ class LinearizationSettings:
     (``"previous"`` only).
     """
 
-    linearization: str = "reference"
+    linearization: str = DEFAULT_LINEARIZATION
     sqp_iterations: int = 1
     relinearization: str = "exact"
     cold_start_iterations: int = 10

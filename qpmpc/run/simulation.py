@@ -239,6 +239,25 @@ def summarize_run(
     return ref, error, metrics, timing
 
 
+def _echo(extras: dict, controller, point: str) -> None:
+    """The run's settings the JSON echoes: the metrics point and the linearization (possibly the
+    default one) of a controller that has one."""
+    extras["metrics_point"] = point
+    lin = linearization_of(controller)
+    if lin is not None:
+        extras["linearization"] = lin
+
+
+def linearization_of(controller) -> str | None:
+    """The linearization a controller runs (``"reference"``/``"previous"``; a generated one: what
+    it was generated with), ``None`` for controllers without one (NMPC, laws)."""
+    lin = getattr(controller, "linearization", None)
+    if lin is None:
+        manifest = getattr(getattr(controller, "project", None), "manifest", None) or {}
+        lin = manifest.get("linearization")
+    return lin if isinstance(lin, str) else None
+
+
 def simulate(
     controller,
     reference: Reference | None = None,
@@ -306,7 +325,7 @@ def simulate(
     )  # fmt: skip
     tp = np.append(t, t[-1] + dt)
     metrics.update(point_metrics(error, extras.get("base_pose", pose)[:, :2], reference, tp, dt))
-    extras["metrics_point"] = point
+    _echo(extras, controller, point)
     if controller.reference is not reference:
         tracked = controller.reference.at(tp)
         extras["tracked_reference"] = tracked
