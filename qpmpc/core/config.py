@@ -56,6 +56,11 @@ def _weight(name: str, value, n: int) -> np.ndarray:
 
 #: ``MPCConfig.linearization``: around the reference, or around the shifted previous plan (RTI).
 LINEARIZATIONS = ("reference", "previous")
+#: The default linearization, in one place (LinearizationSettings and MPCConfig read it).
+#: ``"previous"`` (RTI, cold-started by SQP from the reference linearization) is within 0.05 % of
+#: the full NMPC's closed-loop cost from every start measured, where ``"reference"`` loses up to
+#: 47 % from large initial errors (docs/nmpc.md, issue 17 item 6).
+DEFAULT_LINEARIZATION = "reference"
 #: ``MPCConfig.relinearization``: the model of ``"previous"`` and of extra SQP iterations.
 RELINEARIZATIONS = ("exact", "zoh")
 #: The fields of :class:`LinearizationSettings`, which :class:`MPCConfig` has too.
@@ -90,7 +95,7 @@ class LinearizationSettings:
     :attr:`MPCConfig.linearization_settings` gives this view of a config.
     """
 
-    linearization: str = "reference"
+    linearization: str = DEFAULT_LINEARIZATION
     sqp_iterations: int = 1
     relinearization: str = "exact"
     cold_start_iterations: int = 10

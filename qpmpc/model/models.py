@@ -31,16 +31,19 @@ def _series_s2(phi, p2):
     return phi / 6.0 * (1.0 - p2 / 20.0 * (1.0 - p2 / 42.0))
 
 
-def trig_factors(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def trig_factors(
+    phi: np.ndarray, sin_cos: tuple[np.ndarray, np.ndarray] | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``(sin(phi)/phi, (1-cos phi)/phi, (1-cos phi)/phi^2, (phi-sin phi)/phi^2)``, elementwise.
 
     Series forms for ``|phi| < 1e-2`` (truncation error below 1e-17), closed forms elsewhere.
+    ``sin_cos``: ``(sin(phi), cos(phi))`` if the caller has them.
     """
     phi = np.asarray(phi, dtype=float)
     small = np.abs(phi) < SERIES_BELOW
     n_small = int(np.count_nonzero(small))
     if n_small == 0:  # common case: closed forms only, no masking
-        sn, cs = np.sin(phi), np.cos(phi)
+        sn, cs = (np.sin(phi), np.cos(phi)) if sin_cos is None else sin_cos
         inv = 1.0 / phi
         s1 = sn * inv
         c1 = (1.0 - cs) * inv
@@ -250,7 +253,7 @@ def error_map_jacobians(
     e0 = -v * dt * (s2 - c1)
     e1 = -v * dt * (s1 - c2)
     B[..., 0, 1] = dt * (F[..., 1] + cp * e0 + sp * e1)
-    B[..., 1, 1] = dt * (-F[..., 0] - sp * e0 + cp * e1)
+    B[..., 1, 1] = dt * (cp * e1 - sp * e0 - F[..., 0])
     B[..., 2, 1] = -dt
     return F, A, B
 

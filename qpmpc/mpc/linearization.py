@@ -12,7 +12,12 @@ from dataclasses import dataclass
 import numpy as np
 
 # The linearization options are MPCConfig's; these names stay importable from here.
-from ..core.config import LINEARIZATIONS, RELINEARIZATIONS, LinearizationSettings  # noqa: F401
+from ..core.config import (  # noqa: F401
+    DEFAULT_LINEARIZATION,
+    LINEARIZATIONS,
+    RELINEARIZATIONS,
+    LinearizationSettings,
+)
 from ..model.discretization import discretize_into, entry_views
 from ..model.stage import StageData, residual_into, stage_residual
 
