@@ -25,8 +25,9 @@ import numpy as np
 from ..model.models import SERIES_BELOW
 from ..mpc.linearization import TWIST_REUSE_TOL
 from ..mpc.qp import TrackingQP
+from . import data_c, grid_emit, tables
 from . import parameters as osqp_parameters
-from . import tables
+from .cformat import array, num
 from .errors import CodegenError
 from .osqp_const import constant_arrays
 from .osqp_rename import prefix_osqp_symbols
@@ -40,6 +41,8 @@ _C_RESERVED = set(
 )
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,39}$")
 MANIFEST = "qpmpc_codegen.json"
+#: ``MPCConfig.terminal_twists`` the generator emits (``qpmpc codegen`` defaults to the grid).
+TERMINAL_TWISTS = ("reference", "grid")
 
 
 @dataclass
@@ -132,23 +135,7 @@ def _check_controller(mpc) -> None:
 
 
 # ---------------------------------------------------------------------- C emission
-def _num(x: float) -> str:
-    x = float(x)
-    if not np.isfinite(x):
-        raise CodegenError(f"non-finite constant {x!r} in the generated tables")
-    r = repr(x)
-    return r if ("." in r or "e" in r or "n" in r) else r + ".0"
-
-
-def _array(ctype: str, name: str, data, per_line: int = 6) -> str:
-    flat = np.asarray(data).reshape(-1)
-    if flat.size == 0:
-        flat = np.zeros(1, dtype=flat.dtype)  # C99 has no empty arrays
-    fmt = _num if ctype == "double" else (lambda v: str(int(v)))
-    items = [fmt(v) for v in flat]
-    lines = [", ".join(items[i : i + per_line]) for i in range(0, len(items), per_line)]
-    body = ",\n    ".join(lines)
-    return f"const {ctype} {name}[{flat.size}] = {{\n    {body}\n}};\n"
+_num, _array = num, array  # the names firmware.py and older callers import
 
 
 def _render(text: str, subs: dict[str, str]) -> str:
@@ -161,39 +148,27 @@ def _render(text: str, subs: dict[str, str]) -> str:
 
 
 def _data_files(
-    mpc, qp: TrackingQP, prefix: str, duration: float | None, fixed=None
+    mpc, qp: TrackingQP, prefix: str, duration: float | None, fixed=None, single: bool = False
 ) -> tuple[str, str, dict]:
     """``(PREFIX_data.h, PREFIX_data.c, manifest part)``; ``fixed``: the model of a
     ``"vectors"`` solver (:class:`~qpmpc.codegen.parameters.FixedModel`), else ``None``."""
     tab = _data_tables(mpc, qp, duration, fixed)
     mode, twists, fl, dare, cells = (tab[k] for k in ("mode", "twists", "fl", "dare", "cells"))
-    header = _data_header(prefix, qp.layout, tab)
-    source = _data_source(prefix, qp.layout, tab)
+    header = data_c.data_header(prefix, qp.layout, tab)
+    source = data_c.data_source(prefix, qp.layout, tab)
+    gt = tab["grid"]
     manifest = {
-        "terminal_mode": ["cost", "cost-dare-table", "certified-cells"][mode],
-        "terminal_sets": 0 if cells is None else len(cells.sets),
-        "terminal_cells": 0 if cells is None else len(cells.keys),
-        "dare_table": len(dare.keys),
-        "fallback_lqr_table": len(fl.keys),
+        "terminal_mode": ["cost", "cost-dare-table", "certified-cells", "certified-grid"][mode],
+        "terminal_twists": "grid" if gt is not None else "reference",
+        "terminal_sets": gt.n_sets if gt is not None else (0 if cells is None else len(cells.sets)),
+        "terminal_cells": len(gt.cell_set) if gt is not None else (
+            0 if cells is None else len(cells.keys)),
+        "dare_table": 0 if dare is None else len(dare.keys),
+        "fallback_lqr_table": int(gt.lqr_K.size // 6) if gt is not None else len(fl.keys),
         "twists_tabulated": len(twists),
-    }
+        "table_bytes": data_c.table_bytes(qp.layout, tab, single),
+    }  # fmt: skip
     return header, source, manifest
-
-
-def _declarations(lay) -> list[tuple[str, str, int]]:
-    """``(C type, name, length)`` of the layout tables, in file order."""
-    return [
-        ("int", "idx_A", lay.N * 7), ("int", "idx_B", lay.N * 5), ("int", "idx_H", lay.m * 3),
-        ("int", "idx_Pf", 6), ("int", "shift_x", lay.n), ("int", "shift_y", lay.n_con),
-        ("double", "Ax0", lay.Ax0.size), ("double", "hess_x0", lay.hess_x0.size),
-        ("double", "qvec0", lay.n), ("double", "lower0", lay.n_con),
-        ("double", "upper0", lay.n_con), ("double", "R", 4), ("double", "pf_const", 6),
-        ("double", "held0", lay.N * 2),
-        ("double", "scale_Ax", lay.Ax0.size), ("double", "scale_hess", lay.hess_x0.size),
-        ("double", "scale_q", lay.n), ("double", "scale_bounds", lay.n_con),
-        ("double", "scale_x", lay.n), ("double", "scale_y", lay.n_con),
-        ("double", "unscale_x", lay.n), ("double", "unscale_y", lay.n_con),
-    ]  # fmt: skip
 
 
 def _data_tables(mpc, qp: TrackingQP, duration: float | None, fixed=None) -> dict:
@@ -202,11 +177,22 @@ def _data_tables(mpc, qp: TrackingQP, duration: float | None, fixed=None) -> dic
     twists = tables.twist_grid(mpc, duration)
     term = mpc.terminal
     mode = {"none": 0 if cfg.terminal_cost == "paper" else 1, "lqr": 2}[cfg.terminal_set]
-    fl = tables.lqr_table(mpc.safe.lqr, tables.sample_time_twists(mpc, duration), "K")
+    grid = None
+    if mode == 2 and cfg.terminal_twists == "grid":
+        # The grid: its sets and the LQR grid that is both the cost-only terminal cost and the
+        # fallback law's gain (mpc.safe.lqr is the same table).
+        mode, grid = 3, grid_emit.tables_of(term)
+        if mpc.safe.lqr is not term.fallback_lqr:
+            raise CodegenError("the fallback law of a grid controller must use its LQR grid")
+    fl = dare = cells = None
+    if mode != 3:
+        fl = tables.lqr_table(mpc.safe.lqr, tables.sample_time_twists(mpc, duration), "K")
     term_lqr = getattr(term, "_fallback", None) or getattr(term, "_lqr", None)
     if term_lqr is None:
         term_lqr = tables.LQRCache(cfg.dt, cfg.Q, cfg.P, v_floor=0.05 * cfg.v_max)
-    if mode == 2:
+    if mode == 3:
+        pass
+    elif mode == 2:
         cells = tables.cell_tables(term, twists, cfg.terminal_cost, lay.m)
         # DARE cost only where no set is found (cost-only ingredients).
         none_tw = np.array(
@@ -214,7 +200,6 @@ def _data_tables(mpc, qp: TrackingQP, duration: float | None, fixed=None) -> dic
         ).reshape(-1, 2)
         dare = tables.lqr_table(term_lqr, none_tw if len(none_tw) else twists[:1], "P_f")
     else:
-        cells = None
         dare = tables.lqr_table(term_lqr, twists if mode == 1 else twists[:1], "P_f")
     R = np.asarray(cfg.P, float)
     defs = {
@@ -242,10 +227,16 @@ def _data_tables(mpc, qp: TrackingQP, duration: float | None, fixed=None) -> dic
         "COLD_START_ITERATIONS": int(mpc.settings.cold_start_iterations),
         "TERM_MODE": mode,
         "TERM_COST_LQR": int(cfg.terminal_cost == "lqr"),
-        "DARE_RES": _num(dare.resolution),
-        "FLQR_RES": _num(fl.resolution),
+        "DARE_RES": _num(dare.resolution) if dare is not None else "0.0",
+        "FLQR_RES": _num(fl.resolution) if fl is not None else "0.0",
         "VECTORS": int(fixed is not None),
     }
+    if grid is not None:
+        defs.update(grid_emit.defs(grid))
+        defs.update(
+            ACTIVATE_BELOW=_num(term.activate_below),
+            DEACTIVATE_ABOVE=_num(term.deactivate_above),
+        )
     if cells is not None:
         prm = cells.params
         defs.update(
@@ -259,87 +250,7 @@ def _data_tables(mpc, qp: TrackingQP, duration: float | None, fixed=None) -> dic
     held0 = np.zeros((qp.N, 2)) if fixed is None else fixed.held
     # Ax0: the layout's initial values, or the fixed model's (set into qp before the export).
     return dict(mode=mode, twists=twists, fl=fl, dare=dare, cells=cells, defs=defs, R=R, term=term,
-                held0=held0, Ax0=qp.Ax.copy())  # fmt: skip
-
-
-def _data_header(prefix: str, lay, tab: dict) -> str:
-    """``PREFIX_data.h``: the macros and the declarations of every table."""
-    P, defs, cells = prefix.upper(), tab["defs"], tab["cells"]
-    m = max(lay.m, 1)
-    h = [f"/* Tables of {prefix} (generated by qpmpc; do not edit). */",
-         f"#ifndef {P}_DATA_H", f"#define {P}_DATA_H", ""]  # fmt: skip
-    h += [f"#define {P}_{k} {v}" for k, v in defs.items()]
-    decl = _declarations(lay)
-    h += [""] + [f"extern const {t} {prefix}_{n}[{max(k, 1)}];" for t, n, k in decl]
-    h += [
-        f"extern const int {prefix}_n_flqr, {prefix}_n_dare;",
-        f"extern const int {prefix}_flqr_key[][2];",
-        f"extern const double {prefix}_flqr_K[][6];",
-        f"extern const int {prefix}_dare_key[][2];",
-        f"extern const double {prefix}_dare_pf[][6];",
-    ]
-    if cells is not None:
-        h += [
-            f"extern const int {prefix}_n_cells;",
-            f"extern const long {prefix}_cell_key[][3];",
-            f"extern const int {prefix}_cell_entry[];",
-            f"extern const double {prefix}_set_H[][{m * 3}];",
-            f"extern const double {prefix}_set_h[][{m}];",
-            f"extern const double {prefix}_set_Hh[][{m * 3}];",
-            f"extern const int {prefix}_set_m[];",
-            f"extern const double {prefix}_set_pf[][6];",
-        ]
-    h += ["", "#endif", ""]
-    return "\n".join(h)
-
-
-def _data_source(prefix: str, lay, tab: dict) -> str:
-    """``PREFIX_data.c``: the tables."""
-    fl, dare, cells, R = tab["fl"], tab["dare"], tab["cells"], tab["R"]
-    decl = _declarations(lay)
-    c = [f"/* Tables of {prefix} (generated by qpmpc from qpmpc.mpc.layout; do not edit). */",
-         f'#include "{prefix}_data.h"', ""]  # fmt: skip
-    arrays = {
-        "idx_A": lay.idx_A, "idx_B": lay.idx_B, "idx_H": lay.idx_H, "idx_Pf": lay.idx_Pf,
-        "shift_x": lay.shift_x, "shift_y": lay.shift_y, "Ax0": tab["Ax0"], "held0": tab["held0"],
-        "hess_x0": lay.hess_x0, "qvec0": lay.qvec0, "lower0": lay.lower0,
-        "upper0": lay.upper0, "R": R, "pf_const": tables.hess_entries(0.5 * np.eye(3)),
-        **{k: getattr(lay, k) for k in ("scale_Ax", "scale_hess", "scale_q", "scale_bounds",
-                                         "scale_x", "scale_y", "unscale_x", "unscale_y")},
-    }  # fmt: skip
-    for t, n, _ in decl:
-        c.append(_array(t, f"{prefix}_{n}", arrays[n]))
-
-    def twist_table(name: str, tab: tables.TwistTable, vname: str) -> None:
-        c.append(f"const int {prefix}_n_{name} = {len(tab.keys)};")
-        keys = ",\n    ".join(f"{{{int(a)}, {int(b)}}}" for a, b in tab.keys)
-        c.append(f"const int {prefix}_{name}_key[][2] = {{\n    {keys}\n}};")
-        vals = ",\n    ".join("{" + ", ".join(_num(x) for x in row) + "}" for row in tab.values)
-        c.append(f"const double {prefix}_{vname}[][6] = {{\n    {vals}\n}};\n")
-
-    twist_table("flqr", fl, "flqr_K")
-    twist_table("dare", dare, "dare_pf")
-    if cells is not None:
-        ck = cells.keys if len(cells.keys) else np.array([[-1, 0, 0]])
-        ce = cells.entry if len(cells.entry) else np.array([tables.NO_SET])
-        c.append(f"const int {prefix}_n_cells = {len(cells.keys)};")
-        keys = ",\n    ".join(f"{{{a}L, {b}L, {d}L}}" for a, b, d in ck)
-        c.append(f"const long {prefix}_cell_key[][3] = {{\n    {keys}\n}};")
-        c.append(_array("int", f"{prefix}_cell_entry", ce).replace(f"[{len(ce)}]", "[]"))
-
-        def rows2(name: str, arr: np.ndarray, ctype: str = "double", width: int = 0) -> None:
-            arr = arr.reshape(arr.shape[0], -1)
-            body = ",\n    ".join("{" + ", ".join(_num(x) for x in row) + "}" for row in arr)
-            c.append(
-                f"const {ctype} {prefix}_{name}[][{width or arr.shape[1]}] = {{\n    {body}\n}};"
-            )
-
-        rows2("set_H", cells.H)
-        rows2("set_h", cells.h)
-        rows2("set_Hh", cells.Hh)
-        c.append(_array("int", f"{prefix}_set_m", cells.rows).replace(f"[{len(cells.rows)}]", "[]"))
-        rows2("set_pf", cells.pf)
-    return "\n".join(c) + "\n"
+                held0=held0, Ax0=qp.Ax.copy(), grid=grid)  # fmt: skip
 
 
 def _digest(directory: Path) -> str:
@@ -362,6 +273,8 @@ def terminal_rows(mpc, duration: float | None) -> int:
     built with ``terminal_rows=`` this number solves the same QP."""
     if mpc.config.terminal_set != "lqr":
         return mpc.qp.m
+    if mpc.config.terminal_twists == "grid":
+        return max(mpc.qp.m, mpc.terminal.max_set_rows)
     cells = tables.cell_tables(
         mpc.terminal, tables.twist_grid(mpc, duration), mpc.config.terminal_cost
     )
@@ -444,7 +357,7 @@ def generate(
     cfg = mpc.config
     qp = _osqp_solver(mpc, path, prefix, mode, fixed, terminal_rows(mpc, duration), single)
     lay = qp.layout
-    data_h, data_c, tab_info = _data_files(mpc, qp, prefix, duration, fixed)
+    data_h, data_c, tab_info = _data_files(mpc, qp, prefix, duration, fixed, single)
     subs = {
         "prefix": prefix, "PREFIX": prefix.upper(), "N": str(lay.N), "NVAR": str(lay.n),
         "NCON": str(lay.n_con), "NNZA": str(lay.Ax0.size), "NNZP": str(lay.hess_x0.size),

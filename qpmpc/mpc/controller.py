@@ -125,7 +125,8 @@ class TrackingMPC:
         self.qp_rebuilds = 0
         self.rescue = RescueSolver(config.solver.rescue) if config.solver.rescue else None
         self.plan = Plan(N)
-        self.safe = SafeCommand(config, self.plan)
+        # A grid provider's LQR grid is also the fallback law's table (as in the generated C).
+        self.safe = SafeCommand(config, self.plan, getattr(self.terminal, "fallback_lqr", None))
         self.stage = StageData(N, config.dt, config.v_max, config.w_max)
         self._ref = np.empty((N + 1, 5))
         self._p0 = np.empty(3)

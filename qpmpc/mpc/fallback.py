@@ -20,10 +20,13 @@ from .plan import Plan
 class SafeCommand:
     """The fallback chain of one controller (its config and its :class:`~qpmpc.mpc.plan.Plan`)."""
 
-    def __init__(self, config: MPCConfig, plan: Plan) -> None:
+    def __init__(self, config: MPCConfig, plan: Plan, lqr=None) -> None:
+        """``lqr``: the gains' table (an object with ``get(v_r, w_r).K``), e.g. the
+        :class:`~qpmpc.model.lqr.LQRGrid` of a grid terminal provider, so that the law is the one
+        the generated C tabulates; default an :class:`LQRCache` at 1e-3 resolution."""
         self.config = config
         self.plan = plan
-        self.lqr = LQRCache(
+        self.lqr = lqr or LQRCache(
             config.dt, config.Q, config.P, resolution=1e-3, v_floor=0.05 * config.v_max
         )
 
