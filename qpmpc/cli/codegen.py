@@ -44,8 +44,8 @@ def add_parser(subparsers):
         "--terminal-twists",
         default=None,
         help="where the tables have certified terminal sets: 'grid' (every twist of the input "
-        "box, any path at run time; the default once the generator emits it) or 'reference' "
-        "(the twists of this reference)",
+        "box, any path at run time) or 'reference' (the twists of this reference; smaller "
+        "tables for a path known at generation) (default grid)",
     )
     p.add_argument("--horizon", type=int_arg("--horizon"), help=config_help("--horizon"))
     p.add_argument("--dt", type=float_arg("--dt"), help=config_help("--dt"))

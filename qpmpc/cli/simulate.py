@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import sys
 
+from . import generated as prebuilt
 from .bullet import add_arguments as add_bullet_arguments
 from .bullet import bullet_options, resolve_inner_alias
 from .common import (
@@ -55,6 +56,7 @@ def add_parser(subparsers):
     p.add_argument(
         "--plant", default="kinematic", help=f"one of: {', '.join(PLANTS)} (default kinematic)"
     )
+    prebuilt.add_argument(p)
     _add_controller_arguments(p)
     p.add_argument(
         "--json", metavar="OUT.json", help="write the run as JSON (docs/cli.md; default: none)"
@@ -195,7 +197,7 @@ def _config(args, cfg_kw: dict):
     return MPCConfig(**cfg_kw)
 
 
-def _build(args, config, reference, options: dict, t0: float, duration: float):
+def _build(args, config, reference, options: dict, t0: float, duration: float, project=None):
     """The plant, then the controller on the reference it must track on that plant (the
     Husky's tracked point for a reference of its base; terminal sets prepared with a progress
     bar)."""
@@ -207,6 +209,9 @@ def _build(args, config, reference, options: dict, t0: float, duration: float):
     reference = controller_reference(reference, plant, config, t0, duration)
     if args.controller == "mpc":
         options["mpc"]["prepare_terminal"] = False  # done below, with a progress bar
+    if project is not None:
+        with Phase("loading the generated controller", enabled=not args.no_progress):
+            return prebuilt.load_build(project, config, reference), plant
     controller = build_controller(args.controller, config, reference, options)
     use_store = getattr(getattr(controller, "terminal", None), "use_store", None)
     if args.no_terminal_cache and use_store is not None:
@@ -248,9 +253,12 @@ def run(args) -> int:
     from ..run.simulation import simulate
 
     _check_flags(args)
+    project = prebuilt.open_build(args)
     options = builder_options(args)
     reference, cfg_kw, pose0, duration, label = _source(args)
     config = _config(args, cfg_kw)
+    if project is not None:
+        config = prebuilt.check_build(project, config, args)
     if args.initial_pose is not None:
         pose0 = args.initial_pose
     if args.duration is not None:
@@ -260,7 +268,7 @@ def run(args) -> int:
         inner_rate = args.inner_rate or DEFAULT_INNER_RATE
     check_run_size(duration, config.dt, config.horizon, inner_rate)
     t_start = getattr(reference, "t_start", 0.0) if args.scenario is None else 0.0
-    controller, plant = _build(args, config, reference, options, t_start, duration)
+    controller, plant = _build(args, config, reference, options, t_start, duration, project)
     controller = recording(controller, animate_requested(args))
 
     prog = Progress(f"{args.controller}", enabled=not args.no_progress)

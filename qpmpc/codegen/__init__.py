@@ -21,7 +21,7 @@ from .binding import GeneratedController
 from .build import build
 from .cache import cache_dir, cached_controller
 from .errors import CodegenError
-from .generate import GeneratedProject, generate
+from .generate import GeneratedProject, generate, open_project
 
 
 def load(
@@ -40,4 +40,5 @@ __all__ = [
     "cached_controller",
     "generate",
     "load",
+    "open_project",
 ]

@@ -76,6 +76,16 @@ class CInfoSingle(ctypes.Structure):
     _fields_ = _info_fields(ctypes.c_float)
 
 
+class TablesTerminal:
+    """What a run report needs of the terminal ingredients of a build opened without its Python
+    provider: ``n_rows`` (the QP's terminal rows), ``cells`` (certified twist cells the tables
+    hold; the manifest's ``certified_cells``)."""
+
+    def __init__(self, manifest: dict) -> None:
+        self.n_rows = int(manifest.get("terminal_rows", 0))
+        self.cells = int(manifest.get("certified_cells", manifest.get("terminal_sets", 0)))
+
+
 def _private_copy(lib_path: Path) -> ctypes.CDLL:
     """Open a private copy of the library: the generated solver's workspace is a global, and
     the dynamic loader shares one instance per path, so every controller loads its own file
@@ -169,8 +179,9 @@ class GeneratedController:
         getattr(lib, f"{p}_set_timing")(self._work, int(bool(timing)))
         self._c_reset = getattr(lib, f"{p}_reset")
         self.timing = bool(timing)
-        #: The terminal ingredients live in the C tables (no Python provider).
-        self.terminal = terminal
+        #: The terminal ingredients live in the C tables; without the Python provider they came
+        #: from, a description of the tables (for the run's ``terminal`` report).
+        self.terminal = terminal if terminal is not None else TablesTerminal(project.manifest)
         #: :meth:`set_max_iter` bounds OSQP's work in C.
         self.iteration_cap = True
 

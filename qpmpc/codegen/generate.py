@@ -388,12 +388,28 @@ def generate(
         "sqp_iterations": mpc.settings.sqp_iterations,
         "cold_start_iterations": mpc.settings.cold_start_iterations, **tab_info,
         "precision": precision,
+        "config": cfg.to_dict(),
+        "certified_cells": int(getattr(mpc.terminal, "cells", 0)),
         "osqp_symbols_prefixed": len(renamed),
         "osqp_const_arrays": len(constant),
     }  # fmt: skip
     digest = _digest(path)
     manifest["digest"] = digest
     (path / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+    return GeneratedProject(path, prefix, digest, manifest)
+
+
+def open_project(directory: str | os.PathLike) -> GeneratedProject:
+    """The generated project in ``directory`` (from its ``qpmpc_codegen.json``); raises
+    :class:`CodegenError` when there is none or it cannot be read."""
+    path = Path(directory).absolute()
+    try:
+        manifest = json.loads((path / MANIFEST).read_text())
+        prefix, digest = check_prefix(manifest["prefix"]), str(manifest["digest"])
+    except FileNotFoundError:
+        raise CodegenError(f"{str(path)!r} is not a generated project (no {MANIFEST})") from None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CodegenError(f"cannot read {str(path / MANIFEST)!r}: {exc}") from None
     return GeneratedProject(path, prefix, digest, manifest)
 
 
