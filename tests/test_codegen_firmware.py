@@ -35,7 +35,8 @@ STEPS = 300
 
 @pytest.fixture(scope="module")
 def figure8(tmp_path_factory):
-    cfg = MPCConfig()
+    # The codegen default: the terminal grid (certified sets for any path at run time).
+    cfg = MPCConfig(terminal_twists="grid")
     mpc = TrackingMPC(cfg, REF, prepare_terminal=False)
     project = generate(mpc, tmp_path_factory.mktemp("fw"), prefix="robot", duration=30.0)
     fw = write_firmware(project, REF, STEPS, POSE0)
@@ -76,6 +77,23 @@ def test_firmware_has_no_heap_and_a_small_stack(figure8):
     assert (
         size["flash"] == size["text"] + size["data"] and size["ram"] == size["data"] + size["bss"]
     )
+
+
+def test_firmware_meets_the_flash_target_and_reports_ram(figure8):
+    """Issue 18's size targets for this build (figure8, N 20, dt 0.1, default terminal, grid
+    coverage), from arm-none-eabi-size: <= 160 KB flash in double. RAM (data + bss) is not
+    bounded here: OSQP's generated workspace alone takes ~56 KB in double (docs/codegen.md,
+    "Size on a Cortex-M7"); what we add is bounded instead: our workspace (bss symbol `work` of
+    the firmware) below 17 KB, and the tables as the manifest counts them."""
+    cfg, project, fw = figure8
+    size = firmware_size(fw.elf)
+    assert size["flash"] <= 160 * 1024, size
+    nm = subprocess.run(["arm-none-eabi-nm", "-S", "-t", "d", str(fw.elf)], capture_output=True,
+                        text=True, check=True).stdout  # fmt: skip
+    work = [int(ln.split()[1]) for ln in nm.splitlines() if ln.split()[-1] == "work"]
+    assert work and work[0] < 17 * 1024, work
+    tb = project.manifest["table_bytes"]
+    assert project.manifest["terminal_twists"] == "grid" and tb["total"] < 64 * 1024
 
 
 def test_firmware_under_faults_keeps_every_command_in_U(figure8, tmp_path):

@@ -26,7 +26,7 @@ def s_curve() -> SampledReference:
 
 
 def wavy_csv(path, seed: int = 5, duration: float = 30.0) -> SampledReference:
-    """A random smooth reference (v 0.17-0.43, |w| <= 0.8), written to CSV and read back."""
+    """A random smooth reference (v about 0.2-0.4, |w| <= 0.8), written to CSV and read back."""
     rng = np.random.default_rng(seed)
     t = np.arange(0.0, duration, 0.05)
     v = 0.3 + sum(0.045 * np.sin(rng.uniform(0.1, 0.5) * t + rng.uniform(0, 6)) for _ in range(3))

@@ -286,19 +286,11 @@ def test_terminal_twists_flag_is_validated_before_any_work(argv, match, capsys, 
     assert not (tmp_path / "out").exists()
 
 
-def test_codegen_refuses_grid_until_the_generator_emits_it(capsys, tmp_path):
-    """``qpmpc codegen --terminal-twists grid`` says the C side does not emit the grid (the
-    generator's ``TERMINAL_TWISTS`` lists what it emits) instead of writing reference tables."""
-    import sys
+def test_codegen_emits_the_grid_by_default():
+    """The C generator lists the grid among what it emits, and ``qpmpc codegen`` defaults to it
+    (the generated builds are tested in tests/test_codegen_grid.py, test_cli_generated.py)."""
+    from qpmpc.cli.codegen import _terminal_twists
+    from qpmpc.codegen.generate import TERMINAL_TWISTS
 
-    from qpmpc.cli.main import main
-    from qpmpc.codegen import generate as _  # noqa: F401  (the module attribute is read)
-
-    gen = sys.modules["qpmpc.codegen.generate"]
-    if "grid" in getattr(gen, "TERMINAL_TWISTS", ("reference",)):
-        pytest.skip("the C generator emits the grid: covered by the codegen tests")
-    out = tmp_path / "out"
-    argv = ["codegen", "--scenario", "circle", "--out", str(out), "--terminal-twists", "grid"]
-    assert main(argv) == 2
-    assert "not supported by the C generator yet" in capsys.readouterr().err
-    assert not out.exists()
+    assert "grid" in TERMINAL_TWISTS
+    assert _terminal_twists(None) == "grid" and _terminal_twists("reference") == "reference"

@@ -3,8 +3,6 @@ CSV reference. Takes the controller flags of ``simulate``; bad arguments exit wi
 
 from __future__ import annotations
 
-import sys
-
 from .common import (
     CLIError,
     add_strict_argument,
@@ -125,8 +123,7 @@ def _add_embedded_args(p) -> None:
 
 def _terminal_twists(flag: str | None) -> str:
     """``--terminal-twists``, validated; the default is ``grid`` when the C generator emits the
-    grid (``qpmpc.codegen.generate.TERMINAL_TWISTS``), else ``reference`` (a note on stderr says
-    so after a successful generation)."""
+    grid (``qpmpc.codegen.generate.TERMINAL_TWISTS``, it does), else ``reference``."""
     import importlib
 
     from ..core.config import TERMINAL_TWISTS
@@ -191,12 +188,6 @@ def run(args) -> int:
         f"generated {project.directory} (prefix {project.prefix}, OSQP "
         f"{project.manifest['osqp_parameters']}, digest {project.digest[:12]})"
     )
-    if args.terminal_twists is None and twists == "reference":
-        print(
-            "note: the C generator does not emit the terminal grid yet; --terminal-twists "
-            "reference",
-            file=sys.stderr,
-        )
     if args.build:
         with Phase("compiling (library and driver)", enabled=not args.no_progress):
             lib = build(project, driver=True)

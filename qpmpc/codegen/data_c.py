@@ -16,10 +16,15 @@ from .cformat import num as _num
 INDEX_TABLES = ("idx_A", "idx_B", "idx_H", "idx_Pf", "shift_x", "shift_y")
 
 
+#: The fixed scaling's factors: emitted only for a scaled build (the step reads them only then).
+SCALING_TABLES = ("scale_Ax", "scale_hess", "scale_q", "scale_bounds", "scale_x", "scale_y",
+                  "unscale_x", "unscale_y")  # fmt: skip
+
+
 def declarations(lay) -> list[tuple[str, str, int]]:
     """``(C type, name, length)`` of the layout tables, in file order (index tables typed
-    ``index``: the typedef ``PREFIX_index_t``)."""
-    return [
+    ``index``: the typedef ``PREFIX_index_t``; no scaling factors in an unscaled build)."""
+    out = [
         ("index", "idx_A", lay.N * 7), ("index", "idx_B", lay.N * 5),
         ("index", "idx_H", lay.m * 3), ("index", "idx_Pf", 6), ("index", "shift_x", lay.n),
         ("index", "shift_y", lay.n_con),
@@ -32,6 +37,7 @@ def declarations(lay) -> list[tuple[str, str, int]]:
         ("double", "scale_x", lay.n), ("double", "scale_y", lay.n_con),
         ("double", "unscale_x", lay.n), ("double", "unscale_y", lay.n_con),
     ]  # fmt: skip
+    return out if lay.scaled else [d for d in out if d[1] not in SCALING_TABLES]
 
 
 def index_dtype(lay) -> np.dtype:

@@ -309,6 +309,15 @@ def _osqp_solver(
     return qp
 
 
+def _scratch(lay) -> int:
+    """Reals of the workspace's scratch buffer: the warm start's x, y; in a scaled build also
+    the scaled q, l, u (one call) and the scaled P, A (one call)."""
+    n = lay.n + lay.n_con
+    if lay.scaled:
+        n = max(n, lay.n + 2 * lay.n_con, lay.hess_x0.size + lay.Ax0.size)
+    return n
+
+
 def generate(
     mpc,
     out: str | os.PathLike,
@@ -362,7 +371,7 @@ def generate(
         "prefix": prefix, "PREFIX": prefix.upper(), "N": str(lay.N), "NVAR": str(lay.n),
         "NCON": str(lay.n_con), "NNZA": str(lay.Ax0.size), "NNZP": str(lay.hess_x0.size),
         "M": str(lay.m), "DT": _num(cfg.dt), "VMAX": _num(cfg.v_max), "WMAX": _num(cfg.w_max),
-        "SINGLE": str(int(single)),
+        "SINGLE": str(int(single)), "SCRATCH": str(_scratch(lay)),
     }  # fmt: skip
     tdir = template_dir() / "templates"
     files = {

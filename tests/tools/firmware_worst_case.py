@@ -5,9 +5,10 @@ step's timer ticks x 40), over a long closed loop with injected faults.
         [--json out.json]
 
 figure8 (period 30 s: the firmware's table holds one period, windows wrap), N 20, dt 0.1, the
-default terminal set; faults in turn every FAULT_EVERY steps: NaN pose, infinite pose, teleport
-(2 m, a quarter turn), NaN/inf in the window, a solve capped at one iteration. Prints p50, p99,
-max instructions per step, the max / p50 ratio, the iteration distribution and the worst steps.
+default terminal set (the terminal grid unless --terminal-twists reference); faults in turn
+every FAULT_EVERY steps: NaN pose, infinite pose, teleport (2 m, a quarter turn), NaN/inf in the
+window, a solve capped at one iteration. Prints p50, p99, max instructions per step, the max /
+p50 ratio, the iteration distribution and the worst steps.
 Not part of the test run (a 10^5-step run takes ~15 min of QEMU).
 """
 
@@ -31,10 +32,16 @@ def main(argv=None) -> int:
     ap.add_argument("--fault-every", type=int, default=50)
     ap.add_argument("--max-iter", type=int, default=0, help="0: the generated default")
     ap.add_argument("--linearization", default="reference")
+    ap.add_argument(
+        "--terminal-twists",
+        default="grid",
+        choices=("grid", "reference"),
+        help="the tables' terminal sets (default grid, the codegen default)",
+    )
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     ref = Lemniscate(period=30.0, peak_speed=0.4)
-    cfg = MPCConfig()
+    cfg = MPCConfig(terminal_twists=args.terminal_twists)
     mpc = TrackingMPC(cfg, ref, prepare_terminal=False, linearization=args.linearization)
     with tempfile.TemporaryDirectory() as d:
         project = generate(mpc, d, prefix="robot", duration=30.0)
@@ -65,6 +72,7 @@ def main(argv=None) -> int:
         "fault_every": args.fault_every,
         "max_iter": args.max_iter,
         "linearization": args.linearization,
+        "terminal_twists": args.terminal_twists,
         "instructions": {"p50": p50, "p99": p99, "max": mx, "max_over_p50": mx / p50},
         "iterations": {
             "p50": float(np.percentile(it, 50)),
