@@ -142,3 +142,20 @@ def simulate_unicycle(pose, u, dt: float) -> np.ndarray:
     th1 = th + w * dt
     return np.array([x + v / w * (np.sin(th1) - np.sin(th)), y - v / w * (np.cos(th1) - np.cos(th)),
                      th1])  # fmt: skip
+
+
+def test_single_precision_grid_build_tracks_like_double(project, tmp_path):
+    """``--precision single`` with the grid (issue 18 item 4 on the new default): on the S-curve
+    the float build's commands are within 1e-3 of the double build's (measured 1.2e-6), with no
+    more fallbacks, the certified set on the same steps and a final error under 2 mm."""
+    mpc = TrackingMPC(CFG, Lemniscate(period=30.0, peak_speed=0.4), prepare_terminal=False)
+    single = generate(mpc, tmp_path / "single", prefix="gsmpc", duration=20.0, precision="single")
+    build(single)
+    ref = s_curve()
+    runs = {k: simulate(load(p, CFG, ref), pose0=(0.05, -0.05, 0.1), duration=20.0)
+            for k, p in (("double", project), ("single", single))}  # fmt: skip
+    d, s = runs["double"], runs["single"]
+    np.testing.assert_allclose(s.command, d.command, rtol=0, atol=1e-3)
+    assert s.fallback.sum() <= d.fallback.sum()
+    assert s.terminal["steps_certified"] == d.terminal["steps_certified"] == 200
+    assert np.hypot(*(s.pose[-1, :2] - ref.at([20.0])[0, :2])) < 2e-3
