@@ -309,6 +309,23 @@ def _osqp_solver(
     return qp
 
 
+def _manifest(mpc, lay, prefix: str, mode: str, tab_info: dict, precision: str) -> dict:
+    """The manifest's sizes and options (``qpmpc_codegen.json``; the digest comes last)."""
+    cfg = mpc.config
+    return {
+        "prefix": prefix, "horizon": lay.N, "dt": cfg.dt, "n_var": lay.n, "n_con": lay.n_con,
+        "nnz_A": int(lay.Ax0.size), "nnz_hess": int(lay.hess_x0.size),
+        "terminal_rows": lay.m, "scaled": lay.scaled, "osqp_parameters": mode,
+        "v_max": cfg.v_max,
+        "w_max": cfg.w_max, "linearization": mpc.settings.linearization,
+        "sqp_iterations": mpc.settings.sqp_iterations,
+        "cold_start_iterations": mpc.settings.cold_start_iterations, **tab_info,
+        "precision": precision,
+        "config": cfg.to_dict(),
+        "certified_cells": int(getattr(mpc.terminal, "cells", 0)),
+    }  # fmt: skip
+
+
 def _scratch(lay) -> int:
     """Reals of the workspace's scratch buffer: the warm start's x, y; in a scaled build also
     the scaled q, l, u (one call) and the scaled P, A (one call)."""
@@ -388,20 +405,8 @@ def generate(
         convert_project(path, [n for n in ours if n.endswith((".c", ".h"))])
     renamed = prefix_osqp_symbols(path, prefix)
     constant = constant_arrays(path, prefix, mode)
-    manifest = {
-        "prefix": prefix, "horizon": lay.N, "dt": cfg.dt, "n_var": lay.n, "n_con": lay.n_con,
-        "nnz_A": int(lay.Ax0.size), "nnz_hess": int(lay.hess_x0.size),
-        "terminal_rows": lay.m, "scaled": lay.scaled, "osqp_parameters": mode,
-        "v_max": cfg.v_max,
-        "w_max": cfg.w_max, "linearization": mpc.settings.linearization,
-        "sqp_iterations": mpc.settings.sqp_iterations,
-        "cold_start_iterations": mpc.settings.cold_start_iterations, **tab_info,
-        "precision": precision,
-        "config": cfg.to_dict(),
-        "certified_cells": int(getattr(mpc.terminal, "cells", 0)),
-        "osqp_symbols_prefixed": len(renamed),
-        "osqp_const_arrays": len(constant),
-    }  # fmt: skip
+    manifest = _manifest(mpc, lay, prefix, mode, tab_info, precision)
+    manifest.update(osqp_symbols_prefixed=len(renamed), osqp_const_arrays=len(constant))
     digest = _digest(path)
     manifest["digest"] = digest
     (path / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
