@@ -9,8 +9,6 @@ runs on the command's reference, whatever the reference the build was generated 
 
 from __future__ import annotations
 
-import numpy as np
-
 from .common import CLIError
 
 #: Config fields that make the generated QP; they must be the command's.
@@ -51,6 +49,8 @@ def open_build(args):
 
 
 def _text(v) -> str:
+    import numpy as np  # not at import time: `qpmpc --help` loads no numerical package
+
     if isinstance(v, np.ndarray):
         return np.array2string(v, separator=",").replace("\n", "").replace(" ", "")
     return repr(v) if isinstance(v, str) else f"{v:g}" if isinstance(v, float) else str(v)
@@ -59,6 +59,8 @@ def _text(v) -> str:
 def check_build(project, config, args) -> object:
     """The build's :class:`~qpmpc.core.config.MPCConfig` if it makes the command's QP, else a
     :class:`CLIError` naming every difference."""
+    import numpy as np
+
     from ..core.config import MPCConfig
     from ..core.errors import ConfigError
 
