@@ -3,8 +3,6 @@ CSV reference. Takes the controller flags of ``simulate``; bad arguments exit wi
 
 from __future__ import annotations
 
-import sys
-
 from .common import (
     CLIError,
     add_strict_argument,
@@ -44,8 +42,8 @@ def add_parser(subparsers):
         "--terminal-twists",
         default=None,
         help="where the tables have certified terminal sets: 'grid' (every twist of the input "
-        "box, any path at run time; the default once the generator emits it) or 'reference' "
-        "(the twists of this reference)",
+        "box, any path at run time) or 'reference' (the twists of this reference; smaller "
+        "tables for a path known at generation) (default grid)",
     )
     p.add_argument("--horizon", type=int_arg("--horizon"), help=config_help("--horizon"))
     p.add_argument("--dt", type=float_arg("--dt"), help=config_help("--dt"))
@@ -125,8 +123,7 @@ def _add_embedded_args(p) -> None:
 
 def _terminal_twists(flag: str | None) -> str:
     """``--terminal-twists``, validated; the default is ``grid`` when the C generator emits the
-    grid (``qpmpc.codegen.generate.TERMINAL_TWISTS``), else ``reference`` (a note on stderr says
-    so after a successful generation)."""
+    grid (``qpmpc.codegen.generate.TERMINAL_TWISTS``, it does), else ``reference``."""
     import importlib
 
     from ..core.config import TERMINAL_TWISTS
@@ -192,12 +189,6 @@ def run(args) -> int:
         f"generated {project.directory} (prefix {project.prefix}, OSQP "
         f"{project.manifest['osqp_parameters']}, digest {project.digest[:12]})"
     )
-    if args.terminal_twists is None and twists == "reference":
-        print(
-            "note: the C generator does not emit the terminal grid yet; --terminal-twists "
-            "reference",
-            file=sys.stderr,
-        )
     if args.build:
         with Phase("compiling (library and driver)", enabled=not args.no_progress):
             lib = build(project, driver=True)
