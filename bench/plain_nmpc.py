@@ -1,7 +1,7 @@
 """The NMPC baseline: a straightforward CasADi + IPOPT tracking NMPC on the problem of
 :class:`qpmpc.NonlinearMPC`, written the way a competent CasADi user writes it.
 
-Same problem (design.md §2): errors ``p_k`` and commands ``u_k = (v, w)`` by direct multiple
+Same problem (docs/design.md §2): errors ``p_k`` and commands ``u_k = (v, w)`` by direct multiple
 shooting; cost ``sum_{k<N} dt (p_k' Q p_k + u_e' P u_e) + p_N' P_f p_N (+ penalty * sum(s))`` with
 ``u_e = (v_r cos(the) - v, w_r - w)`` at the twist sampled at each stage start; the exact
 sampled-data error map (the robot holds ``u_k`` over the stage, the reference moves by its own

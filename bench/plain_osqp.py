@@ -1,6 +1,6 @@
 """The baseline: the OSQP tracking loop a competent user writes for the QP of ``mpc``.
 
-Same QP content as :class:`qpmpc.TrackingMPC` with ``--terminal none`` (design.md §3), written
+Same QP content as :class:`qpmpc.TrackingMPC` with ``--terminal none`` (docs/design.md §3), written
 here from the math with numpy and scipy only (none of qpmpc's QP, stage or linearization
 classes), so that ``mpc`` and ``mpc-default`` are compared with an independent loop that solves
 the same problems with the same iterations:

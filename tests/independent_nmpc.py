@@ -1,7 +1,7 @@
-"""An independent nonlinear tracking MPC, written from design.md §2 alone, to check the project's
-controllers against.
+"""An independent nonlinear tracking MPC, written from docs/design.md §2 alone, to check the
+project's controllers against.
 
-It shares none of the project's model code: its own error ODE (design.md §2, eq. 7), integrated
+It shares none of the project's model code: its own error ODE (docs/design.md §2, eq. 7), integrated
 by RK4 over a fine substep grid on which the reference twist ``(v_r(t), w_r(t))`` is sampled with
 ``reference.at`` (only the twist: never the poses the project derives the stage motion from), and
 its own error and cost. The substep grid of each stage is split at the instants where the
@@ -45,7 +45,7 @@ def robot_frame_error(pose: np.ndarray, ref_pose: np.ndarray) -> np.ndarray:
 
 
 def error_ode(p, u, vr, wr):
-    """Right-hand side of the error dynamics (design.md §2) for CasADi or NumPy scalars."""
+    """Right-hand side of the error dynamics (docs/design.md §2) for CasADi or NumPy scalars."""
     cos, sin = (ca.cos, ca.sin) if isinstance(p, (ca.SX, ca.MX)) else (np.cos, np.sin)
     return [
         u[1] * p[1] - u[0] + vr * cos(p[2]),
@@ -335,7 +335,7 @@ def run_closed_loop(controller, pose0, duration: float, dt: float) -> ClosedLoop
 def closed_loop_cost(
     poses: np.ndarray, commands: np.ndarray, reference, t: np.ndarray, Q, P, dt: float
 ) -> float:
-    """The closed-loop metric of design.md §2 computed here from scratch: ``poses (K+1, 3)``,
+    """The closed-loop metric of docs/design.md §2 computed here from scratch: ``poses (K+1, 3)``,
     applied ``commands (K, 2)`` at times ``t (K,)``, reference twist sampled at ``t``."""
     ref = reference.at(t)
     J = 0.0

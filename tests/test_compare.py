@@ -1,13 +1,13 @@
 """Closed-loop comparison of the linearized MPC with the full NMPC.
 
-Closed-loop cost is ``metrics["cost"]`` of :func:`qpmpc.simulate` (design.md §2: applied commands,
-exact ``u_e``). Ratios are taken to the CasADi NMPC on ``circle``, ``figure8`` and a CSV reference,
-from gentle (0.1 m off, 0.2 rad turned) and hard (0.5 m off, 1.2 rad turned) starts, each from two
-mirrored directions (behind-left turned left, behind-right turned right). 10 s runs: the
+Closed-loop cost is ``metrics["cost"]`` of :func:`qpmpc.simulate` (docs/design.md §2: applied
+commands, exact ``u_e``). Ratios are taken to the CasADi NMPC on ``circle``, ``figure8`` and a CSV
+reference, from gentle (0.1 m off, 0.2 rad turned) and hard (0.5 m off, 1.2 rad turned) starts, each
+from two mirrored directions (behind-left turned left, behind-right turned right). 10 s runs: the
 transient, where the controllers differ, is over after ~6 s. ``bench/bench_nmpc.py`` sweeps eight
-directions and prints the table of docs/nmpc.md, where the measured ratios are; the bounds here
-are a few times those. ``tests/test_compare_exact.py`` checks the NMPC itself against an
-independent one.
+directions and prints the table of docs/nmpc.md, where the measured ratios are; the bounds here are
+a few times those. ``tests/test_compare_exact.py`` checks the NMPC itself against an independent
+one.
 
 Terminal options are pinned (the ``--terminal`` presets ``none``: the paper's ``V_f = 0.5|p|^2``,
 and ``lqr-cost``: the LQR ``V_f``, both without a terminal set) so that these figures do not move

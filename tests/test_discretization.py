@@ -72,7 +72,7 @@ def test_zoh_expm_batched():
 
 
 def test_controllability_of_reference_linearization():
-    """rank [B, AB, A^2B] = 3 for every (v_r, w_r) != (0, 0) and 2 at rest (design.md §5)."""
+    """rank [B, AB, A^2B] = 3 for every (v_r, w_r) != (0, 0) and 2 at rest (docs/design.md §5)."""
     for vr, wr, rank in [
         (0.015, 0.0, 3),
         (0.015, 0.04, 3),

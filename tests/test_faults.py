@@ -1,7 +1,7 @@
 """Faults injected while running: the solver raises, returns NaN, returns garbage with a "solved"
 status, hits max_iter; poses that are not finite or jump; a reference window with a NaN; a
 terminal set the plan cannot reach. Every command stays in U, each case is counted by kind, and
-neither the controller nor the fixed-rate loop dies (design.md §7)."""
+neither the controller nor the fixed-rate loop dies (docs/design.md §7)."""
 
 from __future__ import annotations
 

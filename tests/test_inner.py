@@ -1,4 +1,4 @@
-"""Inner velocity loops alone, against the true dynamics, at 1 kHz (design.md §6).
+"""Inner velocity loops alone, against the true dynamics, at 1 kHz (docs/design.md §6).
 
 The command is a smooth velocity profile with a known derivative (the MPC's held commands are
 tested through the cascade in ``test_cascade.py``); the robot starts at the first command, so

@@ -147,7 +147,7 @@ def test_jacobians_match_central_finite_differences():
 
 def test_at_the_reference_all_linearizations_coincide():
     """On the reference (p = 0, u = u_r) the error stays 0 over the sample, so the Jacobian of the
-    exact map, the closed-form ZOH of design.md §3 and the expm ZOH are the same matrices."""
+    exact map, the closed-form ZOH of docs/design.md §3 and the expm ZOH are the same matrices."""
     n = 30
     v_r = rng.uniform(0, 0.5, n)
     w_r = rng.uniform(-1, 1, n)
@@ -207,7 +207,7 @@ def test_state_dependent_jacobians_fit_the_qp_sparsity(method):
 
 # ---------------------------------------------------------------------- QP data
 def _exact_cost_of_z(z, N, st, Q, P, Pf):
-    """J of design.md §2 as a function of the QP variables (p_0..p_N, du) taken as independent:
+    """J of docs/design.md §2 as a function of the QP variables (p_0..p_N, du) taken as independent:
     inputs ``held + du``, stage cost at the cost twist."""
     p = z[: 3 * (N + 1)].reshape(N + 1, 3)
     du = z[3 * (N + 1) :].reshape(N, 2)
@@ -264,7 +264,7 @@ def test_converged_sqp_reaches_the_nmpc_optimum_and_zoh_does_not(ref):
     """SQP with the exact-map linearization and the exact cost gradient has the NMPC's KKT point
     as fixed point: from a hard start (0.5 m, 1.2 rad) the converged plan equals the NMPC's
     (SciPy backend, SLSQP ftol 1e-15) to the solvers' accuracy. The ZOH of the frozen continuous
-    linearization (design.md §3's "exact ZOH computed numerically") converges elsewhere."""
+    linearization (docs/design.md §3's "exact ZOH computed numerically") converges elsewhere."""
     cfg = tight_config()
     t = 3.0
     pose = hard_pose(ref.at([t])[0])

@@ -158,8 +158,8 @@ def test_provider_rows_padding_and_activation():
 
 
 def test_scaling_the_plain_invariant_polytope_never_makes_it_invariant():
-    """design.md §5's recipe needs a *contractive* polytope: the plain maximal admissible set of
-    the linear loop (lam = 1) has vertices mapped onto its boundary, so the O(s^2) terms of the
+    """docs/design.md §5's recipe needs a *contractive* polytope: the plain maximal admissible set
+    of the linear loop (lam = 1) has vertices mapped onto its boundary, so the O(s^2) terms of the
     exact map push some out at every scale s (the overshoot shrinks only like s). With
     lam = (1 + rho)/2 the margin (1 - lam) s wins once s is small."""
     from qpmpc.model.models import error_step

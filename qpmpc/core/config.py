@@ -128,7 +128,7 @@ class SolverSettings:
     (:class:`~qpmpc.mpc.osqp_calls.TerminationSchedule`); ``adaptive_rho_interval`` the
     iterations between rho updates (0: OSQP's choice, 4 x ``check_termination``), used when
     ``adaptive_rho``. ``max_iter`` bounds the work
-    per solve (``time_limit`` is not honoured by every OSQP build, see design.md §4).
+    per solve (``time_limit`` is not honoured by every OSQP build, see docs/design.md §4).
     ``accept_inaccurate`` accepts OSQP's "solved inaccurate" status; ``accept_max_iter`` accepts a
     max-iteration result if its primal residual is below ``10 * eps_abs``. ``rescue``: a
     qpsolvers solver name (e.g. ``"clarabel"``) that re-solves a QP whose OSQP result is

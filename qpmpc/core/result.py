@@ -81,7 +81,8 @@ class StepResult:
     predicted_inputs : ndarray (N, 2)
         Predicted commands ``(v, w)`` (NaN where unavailable).
     cost : float
-        Optimal value of the QP objective (``J`` of design.md §2 in the linear model); NaN if none.
+        Optimal value of the QP objective (``J`` of docs/design.md §2 in the linear model); NaN
+        if none.
     timings_us : dict
         Wall time per stage [µs] (keys from ``STAGES`` that were run) and ``"total"``.
     fallback : bool

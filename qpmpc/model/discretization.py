@@ -1,4 +1,4 @@
-"""Linearization of the error dynamics around the reference and its exact ZOH (design.md §3).
+"""Linearization of the error dynamics around the reference and its exact ZOH (docs/design.md §3).
 
 Decision variable ``du = (v - v_r, w - w_r)``; at ``p = 0`` the error dynamics linearize to
 ``A_c = [[0, w_r, 0], [-w_r, 0, v_r], [0, 0, 0]]``, ``B_c = [[-1, 0], [0, 0], [0, -1]]``.

@@ -1,4 +1,5 @@
-"""Discrete LQR on the reference linearization: gain ``K`` and cost matrix ``P_f`` (design.md §5).
+"""Discrete LQR on the reference linearization: gain ``K`` and cost matrix ``P_f``
+(docs/design.md §5).
 
 Convention: the LQR law is ``du = -K p``, i.e. ``u_e = K p`` (``v = v_r cos(the) - (Kp)_1``,
 ``w = w_r - (Kp)_2``); ``P_f`` solves the DARE with ``Qd = Q dt``, ``Rd = P dt`` so that

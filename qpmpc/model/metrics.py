@@ -1,4 +1,4 @@
-"""Closed-loop metrics shared by every controller and report (design.md §2)."""
+"""Closed-loop metrics shared by every controller and report (docs/design.md §2)."""
 
 from __future__ import annotations
 

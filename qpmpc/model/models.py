@@ -1,4 +1,4 @@
-"""Unicycle kinematics, the robot-frame tracking error and its exact dynamics (design.md §2).
+"""Unicycle kinematics, the robot-frame tracking error and its exact dynamics (docs/design.md §2).
 
 Conventions: pose ``q = (x, y, theta)`` [m, m, rad]; input ``u = (v, w)`` [m/s, rad/s];
 error ``p = (xe, ye, the) = R(theta) (q_r - q)`` with ``the`` wrapped to ``(-pi, pi]``.
@@ -155,7 +155,8 @@ def error_jacobians(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Jacobians of :func:`error_rhs` w.r.t. ``p`` and ``u``: ``(..., 3, 3)``, ``(..., 3, 2)``.
 
-    At the reference (``p = 0``, ``u = (v_r, w_r)``) they reduce to design.md §3's ``A_c``, ``B_c``.
+    At the reference (``p = 0``, ``u = (v_r, w_r)``) they reduce to docs/design.md §3's ``A_c``,
+    ``B_c``.
     """
     p = np.asarray(p, dtype=float)
     u = np.asarray(u, dtype=float)

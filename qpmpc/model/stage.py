@@ -1,5 +1,5 @@
 """Stage data of the horizon: how the reference moves over each stage, and which twist stands in
-for that motion in the linear model (design.md §3).
+for that motion in the linear model (docs/design.md §3).
 
 For a reference window ``ref (N+1, 5)`` sampled at ``t_k + i dt``:
 

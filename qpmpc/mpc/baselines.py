@@ -59,7 +59,7 @@ class _LawController:
 
 
 class PaperTerminalLaw(_LawController):
-    """The paper's terminal controller, corrected (design.md §5), saturated to ``U``:
+    """The paper's terminal controller, corrected (docs/design.md §5), saturated to ``U``:
     ``v = v_r cos(the) + k1 xe``, ``w = w_r + k2 the`` (gains ``config.k1``, ``config.k2``),
     tracking ``reference``."""
 

@@ -1,4 +1,4 @@
-"""The kinematic tracking MPC: one warm-started OSQP solve per sample (design.md §3-4)."""
+"""The kinematic tracking MPC: one warm-started OSQP solve per sample (docs/design.md §3-4)."""
 
 from __future__ import annotations
 

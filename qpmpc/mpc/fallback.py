@@ -1,4 +1,4 @@
-"""The safe command of a controller when its optimum is unusable (design.md §7).
+"""The safe command of a controller when its optimum is unusable (docs/design.md §7).
 
 In order: the next input of the previous plan while it lasts (``shifted``), the LQR law at the
 current reference twist on the measured error (``lqr_law``; needs a finite pose), the reference

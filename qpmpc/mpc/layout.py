@@ -1,4 +1,4 @@
-"""Solver-independent layout of the sparse tracking QP (design.md §4).
+"""Solver-independent layout of the sparse tracking QP (docs/design.md §4).
 
 :class:`QPLayout` owns everything about the QP that does not depend on the solver: dimensions,
 variable and row offsets, the CSC structure of the constraint matrix and of the cost Hessian,

@@ -1,4 +1,4 @@
-"""The QP data of one linearization, and the linearization around the reference (design.md §3).
+"""The QP data of one linearization, and the linearization around the reference (docs/design.md §3).
 
 Both linearizations (around the reference, here, and around the shifted previous plan,
 :mod:`qpmpc.mpc.relinearize`) return a :class:`LinearModel`; only the controller writes it into the

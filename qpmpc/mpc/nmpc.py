@@ -1,6 +1,6 @@
 """Full nonlinear tracking MPC: the reference that the linearized controller is measured against.
 
-Same problem as :class:`~qpmpc.TrackingMPC` (design.md §2), without linearization::
+Same problem as :class:`~qpmpc.TrackingMPC` (docs/design.md §2), without linearization::
 
     min  sum_{k<N} dt (p_k' Q p_k + u_e,k' P u_e,k) + p_N' P_f p_N  (+ rho * sum(s))
     s.t. p_0 = p_e(t),  p_{k+1} = F(p_k, u_k; v_r,k, w_r,k),  u_k in U,  H p_N <= h (+ s), s >= 0

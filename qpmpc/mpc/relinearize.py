@@ -1,4 +1,4 @@
-"""Re-linearization of the tracking problem around a trajectory (RTI-style SQP, design.md §3).
+"""Re-linearization of the tracking problem around a trajectory (RTI-style SQP, docs/design.md §3).
 
 :class:`Relinearizer` linearizes the exact sampled-data error map
 (:func:`qpmpc.model.models.error_map_jacobians`, the reference moving by its own relative pose over
@@ -58,7 +58,7 @@ class Relinearizer:
     dt : float
         Sample time [s].
     Q, P : ndarray (3, 3), (2, 2)
-        Stage weights of design.md §2.
+        Stage weights of docs/design.md §2.
     method : {"exact", "zoh"}
         ``"exact"``: Jacobians of the exact sampled-data map (consistent with the NMPC);
         ``"zoh"``: ZOH of the frozen continuous linearization (:func:`zoh_linearization`, at the
@@ -137,7 +137,7 @@ class Relinearizer:
         np.einsum("nij,nj->ni", mdl.A, pb, out=mdl.c)
         np.subtract(self.F, mdl.c, out=mdl.c)
         mdl.c -= np.einsum("nij,nj->ni", mdl.B, du)
-        # Exact cost gradient through the linear term (design.md §2 u_e, sample-time twist):
+        # Exact cost gradient through the linear term (docs/design.md §2 u_e, sample-time twist):
         # u_e = g(the) - du with g = (v_r cos the - v_held, w_r - w_held).
         cth, sth = np.cos(pb[:, 2]), np.sin(pb[:, 2])
         g = self._g

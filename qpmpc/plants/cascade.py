@@ -13,7 +13,7 @@ times, ``torque (K, 2)`` = mean ``(tau_R, tau_L)`` over each hold [N m], ``torqu
 the largest ``|tau|`` per wheel in each hold. Metrics (after ``settle_time`` s from the start):
 ``max_velocity_tracking_error`` = max over holds of ``|sigma(t_{k+1}) - u_k|_2`` (the velocity
 reached at the end of each hold against the command held during it, mixed units m/s and rad/s as
-in design.md §6), its components ``max_v_tracking_error``, ``max_w_tracking_error``, and
+in docs/design.md §6), its components ``max_v_tracking_error``, ``max_w_tracking_error``, and
 ``max_velocity_tracking_error_inner`` (the same norm at every inner step, which includes the jump
 right after each new command).
 """

@@ -1,7 +1,7 @@
-"""Reduced Euler–Lagrange model of a differential-drive robot (paper eq. 1-4, design.md §6).
+"""Reduced Euler–Lagrange model of a differential-drive robot (paper eq. 1-4, docs/design.md §6).
 
 State ``(x, y, theta, v, w)`` [m, m, rad, m/s, rad/s]; velocities ``sigma = (v, w)``; wheel
-torques ``tau = (tau_R, tau_L)`` [N m] (right wheel first, as in design.md §6; the paper writes
+torques ``tau = (tau_R, tau_L)`` [N m] (right wheel first, as in docs/design.md §6; the paper writes
 ``(tau_l, tau_r)``). The velocity dynamics are
 
 ``Mbar sigma' + Cbar(sigma) sigma + F(sigma) + tau_d(t) = Bbar tau``,
@@ -63,7 +63,7 @@ class RobotParameters:
     coulomb_speed : float
         Wheel speed [rad/s] over which the Coulomb term is smoothed by ``tanh(phi'/coulomb_speed)``.
 
-    Defaults are design.md §6's plausible values (a ~11 kg indoor robot) with light friction.
+    Defaults are docs/design.md §6's plausible values (a ~11 kg indoor robot) with light friction.
     """
 
     b: float = 0.2
@@ -163,7 +163,7 @@ class NoDisturbance(Disturbance):
 class SinusoidalDisturbance(Disturbance):
     """The paper's disturbance ``tau_d = a sin(omega t + phase)`` (section 4: ``sin(0.1 t)``).
 
-    ``amplitude = a = (a_v [N], a_w [N m])`` (default ``(2, 0.5)`` as in design.md §6),
+    ``amplitude = a = (a_v [N], a_w [N m])`` (default ``(2, 0.5)`` as in docs/design.md §6),
     ``omega`` [rad/s], ``phase`` [rad].
     """
 

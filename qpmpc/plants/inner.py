@@ -1,7 +1,7 @@
 """Inner (velocity) controllers: wheel torques that make ``sigma = (v, w)`` follow a command.
 
 Both laws are computed torque on a *nominal* model ``(Mhat, Chat)`` that is deliberately
-different from the plant (design.md §6: 0.8 m, 1.2 I, no COM offset, no friction), with the
+different from the plant (docs/design.md §6: 0.8 m, 1.2 I, no COM offset, no friction), with the
 plant's geometry ``(b, r)`` assumed known. With ``e = sigma - sigma_c``:
 
 * :class:`SlidingModeInner` (integral sliding mode, boundary layer ``phi``; the default):
@@ -52,7 +52,7 @@ class NominalModel:
         inertia_scale: float = 1.2,
         include_offset: bool = False,
     ) -> NominalModel:
-        """Nominal model from the true parameters with scaled ``Mbar`` entries (design.md §6's
+        """Nominal model from the true parameters with scaled ``Mbar`` entries (docs/design.md §6's
         default: ``0.8 m``, ``1.2 I``, ``d = 0`` so ``Chat = 0``; friction is never modelled)."""
         M = params.mass_matrix()
         ms = _positive("mass_scale", mass_scale)
@@ -142,7 +142,7 @@ class _InnerBase:
 
 
 class SlidingModeInner(_InnerBase):
-    """Computed torque + integral sliding mode with a boundary layer (design.md §6).
+    """Computed torque + integral sliding mode with a boundary layer (docs/design.md §6).
 
     Parameters
     ----------
@@ -155,7 +155,7 @@ class SlidingModeInner(_InnerBase):
     K_S : (2,) float
         Switching gains [N, N m]; must exceed the lumped unmodelled forces (disturbance,
         friction, model error times acceleration) for sliding. Default ``(6, 1.5)``, above
-        design.md §6's ``(4, 1)``: with the default friction and the ``(2, 0.5)`` disturbance
+        docs/design.md §6's ``(4, 1)``: with the default friction and the ``(2, 0.5)`` disturbance
         the v-channel bound at 0.5 m/s is 2 + 0.8 + 0.8 = 3.6 N (disturbance, Coulomb,
         viscous) plus ``0.2 m |v'|``, too close to 4.
     phi : float
@@ -276,7 +276,7 @@ def make_inner(
     tau_max: float = 1.5,
 ) -> _InnerBase:
     """Inner controller by name (``"smc"`` or ``"pd"``) on a nominal model built from ``params``
-    with the given scale errors (default: design.md §6's 0.8 m, 1.2 I, d = 0, no friction)."""
+    with the given scale errors (default: docs/design.md §6's 0.8 m, 1.2 I, d = 0, no friction)."""
     params = params if params is not None else RobotParameters()
     nominal = NominalModel.from_parameters(params, mass_scale, inertia_scale)
     if kind == "smc":

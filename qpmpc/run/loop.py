@@ -1,4 +1,4 @@
-"""Fixed-rate control loop with a per-step time budget (design.md §7).
+"""Fixed-rate control loop with a per-step time budget (docs/design.md §7).
 
 Each tick ``k`` (time ``t_k = t0 + k T``) the loop
 

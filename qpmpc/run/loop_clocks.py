@@ -1,4 +1,4 @@
-"""Clocks and the iteration budget of the fixed-rate loop (design.md §7).
+"""Clocks and the iteration budget of the fixed-rate loop (docs/design.md §7).
 
 :class:`SimulatedClock` charges a *modelled* compute time ``overhead_us + per_iter_us *
 iterations + extra_us(k)`` and never sleeps, so runs are deterministic and late solves can be

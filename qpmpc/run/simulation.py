@@ -1,4 +1,4 @@
-"""Closed-loop simulation of a controller against a plant, with the metrics of design.md §2."""
+"""Closed-loop simulation of a controller against a plant, with the metrics of docs/design.md §2."""
 
 from __future__ import annotations
 

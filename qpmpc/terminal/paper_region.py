@@ -1,4 +1,5 @@
-"""The paper's terminal region Omega (eq. 13) and terminal law (eq. 14), corrected (design.md §5).
+"""The paper's terminal region Omega (eq. 13) and terminal law (eq. 14), corrected
+(docs/design.md §5).
 
 **Not certified.** Omega is kept so that the paper's construction can be run faithfully and its
 failure seen (see :mod:`qpmpc.terminal.verify`): it is open, non-convex, contains the origin only

@@ -1,8 +1,8 @@
 """Construction of one certified terminal set: LQR ingredients, shape polytope, box search.
 
-Owns the optimizer that turns a cell of reference twists into a :class:`CertifiedSet` (design.md
-§5). The terminal law is ``u_e = K p`` and the terminal cost ``V_f(p) = p' P_f p``; a set
-``X = {p : H p <= h}`` is *certified* for a cell ``C = [v_lo, v_hi] x [w_lo, w_hi]`` when, for
+Owns the optimizer that turns a cell of reference twists into a :class:`CertifiedSet`
+(docs/design.md §5). The terminal law is ``u_e = K p`` and the terminal cost ``V_f(p) = p' P_f p``;
+a set ``X = {p : H p <= h}`` is *certified* for a cell ``C = [v_lo, v_hi] x [w_lo, w_hi]`` when, for
 every twist of the cell, every ``p`` in ``X`` satisfies, for the **nonlinear** sampled-data map,
 ``u in U``, ``p+ in X`` and ``V_f(p+) - V_f(p) + dt (p'Qp + u_e'P u_e) <= 0``, and the same three
 hold for the QP's linear model (:mod:`qpmpc.terminal.certify`).

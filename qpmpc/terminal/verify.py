@@ -428,7 +428,7 @@ def _verify_paper(
     )
     u, ue = terminal_law(X, K, v_r, w_r)
     xe, ye, th = X.T
-    pdot = np.column_stack(  # design.md §2
+    pdot = np.column_stack(  # docs/design.md §2
         [u[:, 1] * ye - u[:, 0] + v_r * np.cos(th), -u[:, 1] * xe + v_r * np.sin(th), w_r - u[:, 1]]
     )
     gdot_L = (X * pdot).sum(-1) + ((X @ cfg.Q) * X).sum(-1) + ((ue @ cfg.P) * ue).sum(-1)

@@ -3,8 +3,8 @@
 Owns what :mod:`qpmpc.terminal.verify` needs and deliberately does not import from the construction
 (:mod:`qpmpc.terminal.geometry`, :mod:`qpmpc.terminal.certify`) or from :mod:`qpmpc.model.models`:
 the
-terminal law of design.md §5, the sampled-data error map obtained by integrating the §2 error ODE
-with RK4 on fine substeps, the vertices of ``{H p <= h}`` by enumerating triples of rows,
+terminal law of docs/design.md §5, the sampled-data error map obtained by integrating the §2 error
+ODE with RK4 on fine substeps, the vertices of ``{H p <= h}`` by enumerating triples of rows,
 membership with its own tolerance, and uniform sampling by rejection from the bounding box (the
 boundary by radial projection). A bug in the construction's shared helpers therefore cannot hide
 itself from the verifier.
@@ -36,7 +36,7 @@ RK4_MAX_STEP = 0.01
 
 
 def terminal_law(p: np.ndarray, K: np.ndarray, v_r, w_r) -> tuple[np.ndarray, np.ndarray]:
-    """design.md §5: ``u_e = K p``, ``v = v_r cos(the) - (Kp)_1``, ``w = w_r - (Kp)_2``.
+    """docs/design.md §5: ``u_e = K p``, ``v = v_r cos(the) - (Kp)_1``, ``w = w_r - (Kp)_2``.
 
     ``p (n, 3)``; returns commands ``u (n, 2)`` [m/s, rad/s] and ``u_e (n, 2)``.
     """
@@ -52,7 +52,7 @@ def error_flow(
     max_step: float = RK4_MAX_STEP,
 ) -> np.ndarray:  # fmt: skip
     """Error after holding ``u (n, 2)`` and the twist ``(v_r, w_r)`` for ``dt`` s from
-    ``p (n, 3)``: RK4 of design.md §2, ``xe' = w ye - v + v_r cos(the)``,
+    ``p (n, 3)``: RK4 of docs/design.md §2, ``xe' = w ye - v + v_r cos(the)``,
     ``ye' = -w xe + v_r sin(the)``, ``the' = w_r - w``, with ``ceil(dt / max_step)`` substeps.
     ``the`` is linear in time (exact); the result's heading is wrapped to ``(-pi, pi]``."""
     n = max(1, math.ceil(dt / max_step - 1e-9))
