@@ -207,7 +207,15 @@ def test_a_start_from_rest_does_not_overshoot_the_command(inner):
 
 @pytest.mark.parametrize(
     ("q_v", "q_w"),
-    [(3.0, -2.5), (-4.0, 0.5), (0.4, 6.0), (-0.7, -0.3), (1.5, 1.0 - 1e-9)],
+    [
+        (3.0, -2.5),
+        (-4.0, 0.5),
+        (0.4, 6.0),
+        (-0.7, -0.3),
+        (1.5, 1.0 - 1e-9),
+        (-1.5, 1.5),
+        (1.2, -1.7),
+    ],  # fmt: skip
 )
 def test_sliding_mode_torque_is_the_formula_inside_and_outside_the_boundary_layer(q_v, q_w):
     """``Bbar tau = Mhat (sigma_c' - Lambda e) + Chat sigma - K_D s - K_S sat(s / phi)`` with
@@ -233,3 +241,120 @@ def test_sliding_mode_torque_is_the_formula_inside_and_outside_the_boundary_laye
     # unsaturated, first step after reset: the nominal response starts at this error, so the
     # integral (of e - e_n) has not moved
     np.testing.assert_allclose([law.int_v, law.int_w], (s - e) / lam, rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("int_vw", [(0.0, 0.0), (0.013, -0.021), (-0.04, 0.006)])
+def test_pd_torque_is_the_formula_with_a_com_offset(int_vw):
+    """``Bbar tau = Mhat sigma_c' + Chat sigma - K_d e - K_p int(e)`` from the class docstring,
+    mapped through the plant's own ``Bbar``, with ``Chat != 0`` (a COM offset) and unequal
+    gains on the two channels."""
+    nominal = NominalModel.from_parameters(PARAMS, 0.8, 1.2, include_offset=True)
+    assert nominal.c != 0.0
+    law = ComputedTorquePD(nominal, K_d=(30.0, 4.0), K_p=(50.0, 7.0), tau_max=1e3)
+    v, w, vc, wc, dvc, dwc, h = 0.31, -0.42, 0.28, -0.40, 0.12, -0.3, 1e-3
+    law.reset()
+    law.int_v, law.int_w = int_vw
+    tau = np.array(law.torque(v, w, vc, wc, dvc, dwc, h))
+    e = np.array([v - vc, w - wc])
+    f = np.diag([nominal.m_v, nominal.m_w]) @ np.array([dvc, dwc])
+    f += np.array([-nominal.c * w * w, nominal.c * w * v])
+    f -= np.array([30.0, 4.0]) * e + np.array([50.0, 7.0]) * np.array(int_vw)
+    np.testing.assert_allclose(PARAMS.input_matrix() @ tau, f, rtol=1e-12, atol=1e-12)
+
+
+def test_pd_gains_and_limit_are_validated_and_reach_the_law():
+    nominal = NominalModel.from_parameters(PARAMS)
+    zero = ComputedTorquePD(nominal, K_d=(0.0, 0.0), K_p=0.0)  # >= 0: zero gains are allowed
+    assert zero.kd == (0.0, 0.0) and zero.kp == (0.0, 0.0)
+    for kw in ({"K_d": (-1e-9, 1.0)}, {"K_p": (1.0, -2.0)}):
+        with pytest.raises(ConfigError, match=r"^K_d and K_p must be >= 0$"):
+            ComputedTorquePD(nominal, **kw)
+    with pytest.raises(ConfigError, match=r"^K_d must be two numbers"):
+        ComputedTorquePD(nominal, K_d="ab")
+    with pytest.raises(ConfigError, match=r"^K_p must be two finite numbers"):
+        ComputedTorquePD(nominal, K_p=(1.0, 2.0, 3.0))
+    with pytest.raises(ConfigError, match=r"^Lambda, K_D and K_S must be >= 0$"):
+        SlidingModeInner(nominal, K_S=(1.0, -1.0))
+    for name in ("Lambda", "K_D", "K_S"):
+        with pytest.raises(ConfigError, match=rf"^{name} must be two numbers"):
+            SlidingModeInner(nominal, **{name: "ab"})
+    assert SlidingModeInner(nominal).tau_max == 1.5 and ComputedTorquePD(nominal).tau_max == 1.5
+    law = ComputedTorquePD(nominal, tau_max=0.2)
+    assert law.tau_max == 0.2
+    law.reset()
+    tau = law.torque(0.0, 0.0, 0.5, 1.0, 0.0, 0.0, 1e-3)  # a step at the bounds of U
+    assert max(abs(t) for t in tau) == 0.2  # clipped to this law's limit, not the default
+
+
+def test_make_inner_defaults_are_design_s_nominal_model_and_the_sliding_mode_law():
+    """No argument: the sliding-mode law on design.md §6's nominal model of the default robot
+    (0.8 m, 1.2 I, d = 0) with a 1.5 N m limit; given parameters and scales reach the model."""
+    law = make_inner()
+    M = RobotParameters().mass_matrix()
+    assert isinstance(law, SlidingModeInner) and law.tau_max == 1.5
+    assert law.nominal == NominalModel(0.8 * M[0, 0], 1.2 * M[1, 1], 0.0, PARAMS.b, PARAMS.r)
+    other = RobotParameters().with_changes(m_r=17.0, I_rz=0.9, b=0.3)
+    pd = make_inner("pd", other, 0.7, 1.4, tau_max=2.0)
+    Mo = other.mass_matrix()
+    assert isinstance(pd, ComputedTorquePD) and pd.tau_max == 2.0
+    assert pd.nominal == NominalModel(0.7 * Mo[0, 0], 1.4 * Mo[1, 1], 0.0, 0.3, other.r)
+
+
+def test_describe_reports_the_law_s_own_settings():
+    nominal = NominalModel.from_parameters(PARAMS)
+    smc = SlidingModeInner(nominal, Lambda=(1.0, 3.0), K_D=(5.0, 6.0), K_S=(7.0, 8.0),
+                           phi=0.02, tau_max=2.5)  # fmt: skip
+    assert smc.describe() == {"kind": "smc", "Lambda": [1.0, 3.0], "K_D": [5.0, 6.0],
+                              "K_S": [7.0, 8.0], "phi": 0.02, "tau_max": 2.5}  # fmt: skip
+    pd = ComputedTorquePD(nominal, K_d=(9.0, 1.0), K_p=(4.0, 2.0), tau_max=0.7)
+    assert pd.describe() == {"kind": "pd", "K_d": [9.0, 1.0], "K_p": [4.0, 2.0], "tau_max": 0.7}
+
+
+def _nominal_ode(e0: float, law, m: float, duration: float) -> float:
+    """The nominal error of the v channel after ``duration`` s: ``m e' = -(m lam + k_D) e -
+    k_S sat(e / phi)`` solved by scipy (the law's own closed loop without the integral)."""
+    from scipy.integrate import solve_ivp
+
+    lam, kd, ks, phi = law.lam[0], law.kd[0], law.ks[0], law.phi
+
+    def rhs(t, e):
+        return [-(lam + kd / m) * e[0] - ks / m * np.clip(e[0] / phi, -1.0, 1.0)]
+
+    return float(solve_ivp(rhs, (0.0, duration), [e0], rtol=1e-10, atol=1e-13).y[0, -1])
+
+
+@pytest.mark.parametrize("e0", [0.3, -0.05, 0.012, -0.008])
+def test_sliding_mode_nominal_response_follows_its_ode(e0):
+    """The nominal response (what the integral is measured against) is the law's own closed loop
+    on its nominal model: stepped at 10 kHz for 0.2 s it ends where scipy's solution of the ODE
+    does (first-order steps: measured error <= 1.1e-4 of ``e0``; bound 1e-3), starting outside and
+    inside the boundary layer."""
+    nominal = NominalModel.from_parameters(PARAMS)
+    law = SlidingModeInner(nominal, Lambda=(2.0, 3.0), K_D=(20.0, 2.0), K_S=(6.0, 1.5), phi=0.01)
+    e, h = e0, 1e-4
+    for _ in range(2000):
+        e = law._nominal(0, e, h)
+    assert e == pytest.approx(_nominal_ode(e0, law, nominal.m_v, 0.2), abs=1e-3 * abs(e0))
+
+
+def test_sliding_mode_nominal_step_is_semi_implicit_and_never_overshoots():
+    """One step of ``m (e1 - e0) / h = -(m lam + k_D) e1 - k_S sat``: with ``sat = e1 / phi``
+    (implicit) on the closed layer ``|e0| <= phi``, ``sign(e0)`` outside; a step that would
+    jump past the layer's far side ends at 0 (any ``h``: the response never overshoots)."""
+    nominal = NominalModel.from_parameters(PARAMS)
+    law = SlidingModeInner(nominal, Lambda=(2.0, 3.0), K_D=(20.0, 2.0), K_S=(6.0, 1.5), phi=0.01)
+    for i, m in ((0, nominal.m_v), (1, nominal.m_w)):
+        lam, kd, ks, phi = law.lam[i], law.kd[i], law.ks[i], law.phi
+        for e0 in (phi, -phi, 0.3 * phi, 0.0):
+            e1 = law._nominal(i, e0, 1e-2)
+            assert m * (e1 - e0) / 1e-2 + (m * lam + kd) * e1 + ks * e1 / phi == pytest.approx(
+                0.0, abs=1e-12
+            )
+        for e0 in (1.01 * phi, -3 * phi, 0.4, -0.9):
+            e1 = law._nominal(i, e0, 1e-3)
+            assert m * (e1 - e0) / 1e-3 + (m * lam + kd) * e1 + ks * math.copysign(
+                1.0, e0
+            ) == pytest.approx(0.0, abs=1e-9)
+            for h in (0.05, 0.5, 5.0):  # large steps: monotone, no overshoot past the layer
+                e1 = law._nominal(i, e0, h)
+                assert abs(e1) <= abs(e0) and (e1 * e0 > 0 or abs(e1) <= phi)

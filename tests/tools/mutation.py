@@ -128,6 +128,25 @@ CORE_MODULES: dict[str, list[str]] = {
         "test_codegen.py::test_vectors_build_refuses_a_window_it_was_not_generated_for",
         "test_codegen.py::test_twist_outside_the_tables_gets_cost_only_ingredients",
     ],
+    # issue 20's second pass: the plants, the campaign, the providers and the generator
+    "plants.inner": ["test_inner.py"],
+    "plants.cascade": ["test_cascade.py", "test_inner.py"],
+    "plants.bullet": ["test_bullet_plant.py"],
+    "plants.bullet_calibration": ["test_bullet_plant.py"],
+    "run.sweep": ["test_sweep_outputs.py", "test_sweep.py", "test_sweep_checks.py"],
+    "run.sweep_run": ["test_sweep_run.py", "test_sweep.py", "test_sweep_checks.py"],
+    # the format alone (no campaign is run by these)
+    "run.sweep_config": [
+        "test_sweep_config.py",
+        "test_sweep.py::test_toml_and_json_give_the_same_campaign",
+        "test_sweep.py::test_random_mode_is_seeded_and_in_range",
+        "test_sweep.py::test_bad_campaigns_raise",
+        "test_sweep_checks.py::test_bad_robustness_axes_raise",
+        "test_sweep_checks.py::test_the_new_axes_expand_and_leave_old_digests_alone",
+    ],
+    "terminal.providers": ["test_terminal_lqr.py", "test_terminal_soft.py", "test_terminal_grid.py"],
+    "codegen.tables": ["test_terminal_grid.py"],
+    "codegen.generate": ["test_codegen.py"],
 }
 #: The flat names used before the subpackages, still accepted on the command line.
 ALIASES = {"models": "model.models", "discretization": "model.discretization"}
