@@ -5,6 +5,7 @@ is simulated here (the campaigns themselves are in ``test_sweep.py``)."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import re
@@ -12,6 +13,8 @@ import re
 import pytest
 
 from qpmpc.core.errors import ConfigError
+from qpmpc.run.sweep import _prepare_dir
+from qpmpc.run.sweep_checks import check_campaign
 from qpmpc.run.sweep_config import (
     AXES,
     DEFAULTS,
@@ -286,3 +289,20 @@ def test_random_runs_draw_each_axis_within_its_values():
     assert fewer == runs[:10]
     # each axis's draws are not another axis's in disguise
     assert len({(r["plant"], r["model_error"] > 1.0) for r in runs}) == 6
+
+
+def test_axes_in_another_order_are_another_campaign(tmp_path):
+    """The order of the axes orders the grid (and the random draws), so it decides which run an
+    id is: two files listing the same axes in another order must not share a campaign directory
+    (a resume would take the first file's rows for the second's runs). Axes in the order of
+    ``AXES`` keep the digest they had before the order counted (sorted keys, no order entry)."""
+    a = parse_config({"axes": {"plant": ["kinematic", "dynamic"], "noise": [0.0, 0.01]}})
+    b = parse_config({"axes": {"noise": [0.0, 0.01], "plant": ["kinematic", "dynamic"]}})
+    assert [r["plant"] for r in expand_runs(a)] != [r["plant"] for r in expand_runs(b)]
+    assert a.digest() != b.digest()
+    blob = json.dumps(a.to_dict(), sort_keys=True).encode()
+    assert a.digest() == hashlib.sha256(blob).hexdigest()[:16]
+    _prepare_dir(a, tmp_path / "out")
+    with pytest.raises(ConfigError, match="holds another campaign"):
+        check_campaign(b, tmp_path / "out")
+    check_campaign(a, tmp_path / "out")  # the same campaign resumes

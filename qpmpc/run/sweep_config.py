@@ -104,8 +104,14 @@ class CampaignConfig:
         return d
 
     def digest(self) -> str:
-        """A short hash of everything that decides the runs and their results."""
-        blob = json.dumps(self.to_dict(), sort_keys=True, default=str).encode()
+        """A short hash of everything that decides the runs and their results, the order of the
+        axes included (it orders the grid and the random draws, so it decides which run an id
+        is; axes in the order of :data:`AXES` hash as before the order counted)."""
+        d = self.to_dict()
+        order = list(self.axes)
+        if order != sorted(order, key=AXES.index):
+            d["axes_order"] = order
+        blob = json.dumps(d, sort_keys=True, default=str).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
     def varied(self) -> list[str]:
