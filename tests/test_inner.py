@@ -358,3 +358,52 @@ def test_sliding_mode_nominal_step_is_semi_implicit_and_never_overshoots():
             for h in (0.05, 0.5, 5.0):  # large steps: monotone, no overshoot past the layer
                 e1 = law._nominal(i, e0, h)
                 assert abs(e1) <= abs(e0) and (e1 * e0 > 0 or abs(e1) <= phi)
+
+
+@pytest.mark.parametrize("law_kind", ["smc", "pd"])
+def test_the_integral_measures_the_error_against_the_nominal_response_across_a_command_step(
+    law_kind,
+):
+    """First call: the nominal response starts at the error (the integral does not move). Next
+    call after a command step: the nominal response has advanced one step on its own and jumped
+    by minus the unannounced part of the step (``Delta - h sigma_c'``), per channel, and the
+    integral grows by ``h (e - e_n)``."""
+    law = make_inner(law_kind, PARAMS, tau_max=1e3)
+    h = 1e-3
+    law.reset()
+    v, w, vc, wc = 0.30, 0.10, 0.32, 0.05
+    law.torque(v, w, vc, wc, 0.0, 0.0, h)
+    assert (law.int_v, law.int_w) == (0.0, 0.0)
+    e1 = (v - vc, w - wc)
+    en = [law._nominal(0, e1[0], h), law._nominal(1, e1[1], h)]
+    dv, dw, dvc, dwc = 0.04, -0.07, 1.5, -2.0  # the step; the derivative announces part of it
+    v2, w2 = 0.31, 0.11
+    law.torque(v2, w2, vc + dv, wc + dw, dvc, dwc, h)
+    en[0] -= dv - h * dvc
+    en[1] -= dw - h * dwc
+    e2 = (v2 - vc - dv, w2 - wc - dw)
+    assert law.int_v == pytest.approx(h * (e2[0] - en[0]), rel=1e-12)
+    assert law.int_w == pytest.approx(h * (e2[1] - en[1]), rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("fv", "fw"), [(50.0, 0.0), (-50.0, 0.0), (0.0, 20.0), (0.0, -20.0), (30.0, -9.0), (0.3, 0.1)]
+)
+def test_wheel_torques_are_clipped_on_both_sides_and_freeze_the_integral(fv, fw):
+    """``tau = Bbar^-1 (f_v, f_w)`` clipped to ``+-tau_max`` per wheel (each wheel, each side);
+    while a wheel saturates the integral does not move and the nominal response restarts from
+    the error; unsaturated, the integral advances by ``h (e - e_n)``."""
+    law = make_inner("pd", PARAMS, tau_max=1.0)
+    law.reset()
+    law.int_v, law.int_w = 0.01, -0.02
+    law._en[:] = [0.004, -0.003]
+    ev, ew, h = 0.002, -0.001, 1e-3
+    tau = np.array(law._wheels(fv, fw, ev, ew, h))
+    raw = np.linalg.solve(PARAMS.input_matrix(), [fv, fw])
+    np.testing.assert_allclose(tau, np.clip(raw, -1.0, 1.0), rtol=1e-12, atol=1e-15)
+    if np.abs(raw).max() > 1.0:
+        assert (law.int_v, law.int_w) == (0.01, -0.02)
+        assert law._en == [law._nominal(0, ev, h), law._nominal(1, ew, h)]
+    else:
+        assert law.int_v == pytest.approx(0.01 + h * (ev - 0.004), rel=1e-12)
+        assert law.int_w == pytest.approx(-0.02 + h * (ew + 0.003), rel=1e-12)

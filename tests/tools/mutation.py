@@ -144,7 +144,12 @@ CORE_MODULES: dict[str, list[str]] = {
         "test_sweep_checks.py::test_bad_robustness_axes_raise",
         "test_sweep_checks.py::test_the_new_axes_expand_and_leave_old_digests_alone",
     ],
-    "terminal.providers": ["test_terminal_lqr.py", "test_terminal_soft.py", "test_terminal_grid.py"],
+    "terminal.providers": [
+        "test_terminal_lqr.py",
+        "test_terminal_soft.py",
+        "test_terminal_grid.py",
+        "test_paper_region.py",
+    ],
     "codegen.tables": ["test_terminal_grid.py"],
     "codegen.generate": ["test_codegen.py"],
 }
