@@ -145,6 +145,7 @@ CORE_MODULES: dict[str, list[str]] = {
         "test_sweep_checks.py::test_the_new_axes_expand_and_leave_old_digests_alone",
     ],
     "terminal.providers": [
+        "test_terminal_providers.py",
         "test_terminal_lqr.py",
         "test_terminal_soft.py",
         "test_terminal_grid.py",

@@ -1,0 +1,190 @@
+"""The terminal providers' wiring (:mod:`qpmpc.terminal.providers`): which provider a config
+gets, the cost-only provider's ingredients against the LQR of the (floored) twist, the certified
+provider's checks, counters, uncertified path, paper cost, preparation and store, the paper
+region provider's settings and cache. The sets themselves are checked in
+``test_terminal_lqr.py`` (sampling, vertices) and ``test_terminal_verify.py``; one set is built
+here (the default config at ``(0.3, 0.3)``, shared with those tests in one session)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from qpmpc import MPCConfig
+from qpmpc.core.errors import ConfigError
+from qpmpc.model.lqr import lqr_for_twist
+from qpmpc.model.references import PiecewiseTwist
+from qpmpc.terminal.grid_provider import GridTerminalProvider
+from qpmpc.terminal.paper_region import PIECES, paper_gain_matrix, piece_polyhedron
+from qpmpc.terminal.providers import (
+    CertifiedTerminalProvider,
+    PaperRegionProvider,
+    TerminalProvider,
+    make_terminal_provider,
+)
+
+
+def _floored_lqr(cfg: MPCConfig, v: float, w: float):
+    """The LQR of the twist with ``v`` floored at 5 % of ``v_max`` (the providers' rule)."""
+    return lqr_for_twist(max(v, 0.05 * cfg.v_max), w, cfg.dt, cfg.Q, cfg.P)
+
+
+def test_each_terminal_set_gets_its_provider():
+    assert type(make_terminal_provider(MPCConfig(terminal_set="none"))) is TerminalProvider
+    assert type(make_terminal_provider(MPCConfig(terminal_set="lqr"))) is CertifiedTerminalProvider
+    grid = make_terminal_provider(MPCConfig(terminal_set="lqr", terminal_twists="grid"))
+    assert type(grid) is GridTerminalProvider
+    assert type(make_terminal_provider(MPCConfig(terminal_set="paper"))) is PaperRegionProvider
+
+
+@pytest.mark.parametrize("v", [0.3, 0.01, 0.0])
+def test_the_cost_only_provider_hands_out_the_lqr_of_the_floored_twist(v):
+    cfg = MPCConfig(terminal_set="none", terminal_cost="lqr")
+    prov = TerminalProvider(cfg)
+    ing = prov.ingredients(v, -0.2)
+    sol = _floored_lqr(cfg, v, -0.2)
+    np.testing.assert_allclose(ing.P_f, sol.P_f, rtol=1e-12)
+    np.testing.assert_allclose(ing.K, sol.K, rtol=1e-12)
+    assert ing.H.shape == (0, 3) and ing.h.shape == (0,)
+    assert not ing.certified and ing.source is None and ing.imposed and ing.rows is None
+    assert prov.ingredients(v, -0.2) is ing  # memoized while the twist stays
+    assert prov.ingredients(v, 0.2) is not ing
+    assert prov.n_rows == prov.max_set_rows == prov.cells == 0
+    paper = TerminalProvider(MPCConfig(terminal_set="none", terminal_cost="paper"))
+    ing = paper.ingredients(v, -0.2)
+    np.testing.assert_array_equal(ing.P_f, 0.5 * np.eye(3))
+    assert ing.K is None and ing.H.shape == (0, 3)
+
+
+def test_activation_settings_are_checked():
+    cfg = MPCConfig()
+    for a, d in ((0.0, 2.0), (1.2, 2.0), (0.5, 0.9), (-0.1, 2.0)):
+        with pytest.raises(
+            ConfigError,
+            match=rf"^need 0 < activate_below <= 1 <= deactivate_above, got {a!r}, {d!r}$",
+        ):
+            CertifiedTerminalProvider(cfg, activate_below=a, deactivate_above=d, store=None)
+    edge = CertifiedTerminalProvider(cfg, activate_below=1.0, deactivate_above=1.0, store=None)
+    assert (edge.activate_below, edge.deactivate_above) == (1.0, 1.0)
+    assert edge.n_rows == 64
+
+
+@pytest.fixture(scope="module")
+def provider():
+    prov = CertifiedTerminalProvider(MPCConfig())
+    prov.prepare(np.array([[0.3, 0.3]]))
+    return prov
+
+
+def test_the_counters_and_the_store_of_the_certified_provider(provider):
+    cs = provider.cache.lookup(0.3, 0.3)
+    assert cs is not None and provider.max_set_rows >= len(cs.h) > 0
+    assert provider.cells == len(provider.cache.certified_sets()) >= 1
+    assert provider.cell_stats is provider.cache.stats
+    fresh = CertifiedTerminalProvider(MPCConfig(), store=None)
+    assert fresh.max_set_rows == 0  # nothing looked up yet
+    assert fresh.cache.store is None  # memory only
+    calls = []
+    fresh.prepare(np.array([0.3, 0.3, 0.3, 0.3]), progress=lambda k, n: calls.append((k, n)))
+    assert calls == [(1, 2), (2, 2)] and fresh.max_set_rows == len(fresh.cache.lookup(0.3, 0.3).h)
+    # a run's counters start from zero again after reset
+    inside = 0.1 * cs.vertices[0]
+    provider.reset()
+    assert provider.ingredients(0.3, 0.3, inside).imposed and provider.activations == 1
+    provider.solve_failed()
+    provider.solve_failed()
+    assert provider.failed_solves == 2
+    assert not provider.ingredients(0.3, 0.3, inside).imposed  # dropped once after a failure
+    assert provider.ingredients(0.3, 0.3, inside).imposed and provider.activations == 2
+    provider.reset()
+    assert (provider.active, provider.activations, provider.failed_solves) == (False, 0, 0)
+    assert not provider.ingredients(0.3, 0.3, None).imposed
+
+
+def test_where_no_set_exists_the_rows_are_inactive_and_the_cost_is_the_floored_lqr(provider):
+    cfg = provider.config
+    before = provider.uncertified_calls
+    for v, w in ((0.0, 0.0), (0.0005, 0.2)):  # below v_min: no set
+        ing = provider.ingredients(v, w, np.zeros(3))
+        sol = _floored_lqr(cfg, v, w)
+        np.testing.assert_allclose(ing.P_f, sol.P_f, rtol=1e-12)
+        np.testing.assert_allclose(ing.K, sol.K, rtol=1e-12)
+        assert ing.H.shape == (64, 3) and not ing.H.any() and np.all(ing.h == 1.0)
+        assert (ing.certified, ing.source, ing.imposed) == (False, None, False)
+    assert provider.uncertified_calls == before + 2
+    paper = CertifiedTerminalProvider(MPCConfig(terminal_cost="paper"))
+    np.testing.assert_array_equal(paper.ingredients(0.0, 0.0).P_f, 0.5 * np.eye(3))
+
+
+def test_the_paper_cost_with_a_certified_set_is_not_certified(provider):
+    paper = CertifiedTerminalProvider(MPCConfig(terminal_cost="paper"))
+    cs = provider.cache.lookup(0.3, 0.3)
+    ing = paper.ingredients(0.3, 0.3, 0.1 * cs.vertices[0])
+    assert ing.source is not None and ing.imposed and not ing.certified
+    np.testing.assert_array_equal(ing.P_f, 0.5 * np.eye(3))
+    own = provider.ingredients(0.3, 0.3, None)
+    assert own.certified and np.array_equal(own.P_f, own.source.P_f)
+    m = len(own.source.h)
+    on = provider.ingredients(0.3, 0.3, 0.05 * own.source.vertices[0])
+    assert on.rows == m and on.imposed
+    np.testing.assert_array_equal(on.h[:m], own.source.h)
+    np.testing.assert_array_equal(on.K, own.source.K)
+
+
+def test_prepare_reference_looks_up_every_horizon_end_twist_of_the_run():
+    class Recording(CertifiedTerminalProvider):
+        def prepare(self, twists, progress=None):
+            self.seen = np.array(twists)
+
+    cfg = MPCConfig()
+    # the twist switches between the run's 3rd and 4th horizon-end times
+    switch = 0.3 + cfg.horizon * cfg.dt + 2.5 * cfg.dt
+    ref = PiecewiseTwist([switch, 10.0], [0.1, 0.35], [0.0, -0.2])
+    prov = Recording(cfg, store=None)
+    prov.prepare_reference(ref, duration=0.45, t0=0.3)
+    k = int(np.ceil(0.45 / cfg.dt)) + 1
+    t = 0.3 + cfg.horizon * cfg.dt + cfg.dt * np.arange(k)
+    np.testing.assert_array_equal(prov.seen, ref.at(t)[:, 3:5])
+    assert len(prov.seen) == k == 6
+    np.testing.assert_array_equal(prov.seen[:, 0], [0.1, 0.1, 0.1, 0.35, 0.35, 0.35])
+
+
+def test_the_paper_region_provider_settings_and_cache():
+    cfg = MPCConfig(terminal_set="paper")
+    for hy in (-0.01, 1.0):
+        with pytest.raises(ConfigError, match=rf"^hysteresis must be in \[0, 1\), got {hy!r}$"):
+            PaperRegionProvider(cfg, hysteresis=hy)
+    prov = PaperRegionProvider(cfg, hysteresis=0.0)
+    assert prov.hysteresis == 0.0 and prov.n_rows == 5
+    np.testing.assert_array_equal(prov.K, paper_gain_matrix(cfg.k1, cfg.k2))
+    ing = prov.ingredients(0.3, 0.2, None)
+    assert ing.source == PIECES[0] == prov.piece and not ing.certified
+    H, h = piece_polyhedron(PIECES[0], 0.3, 0.2, cfg.v_max, cfg.w_max, cfg.k1, cfg.k2)
+    np.testing.assert_array_equal(ing.H, H)
+    np.testing.assert_array_equal(ing.h, h)
+    expected_pf = (
+        0.5 * np.eye(3) if cfg.terminal_cost == "paper" else _floored_lqr(cfg, 0.3, 0.2).P_f
+    )
+    np.testing.assert_allclose(ing.P_f, expected_pf, rtol=1e-12)
+    assert prov.ingredients(0.3, 0.2, np.full(3, np.nan)) is ing  # no usable hint: same piece
+    lqr = PaperRegionProvider(MPCConfig(terminal_set="paper", terminal_cost="lqr"))
+    np.testing.assert_allclose(lqr.ingredients(0.3, 0.2).P_f, _floored_lqr(cfg, 0.3, 0.2).P_f,
+                               rtol=1e-12)  # fmt: skip
+    # a hint well past both zeros switches both signs once; reset goes back to (+, +)
+    prov.ingredients(0.3, 0.2, np.array([-0.5, 0.0, -0.5]))
+    assert prov.piece == (-1, -1) and prov.switches == 1
+    prov.reset()
+    assert prov.piece == PIECES[0] and prov.switches == 0
+    assert make_terminal_provider(cfg).hysteresis == 0.05  # the documented default
+    with pytest.raises(ConfigError, match="unknown terminal_set 'box'"):
+        make_terminal_provider(_Config(cfg, "box"))
+
+
+class _Config:
+    """A config whose ``terminal_set`` is outside what :class:`MPCConfig` accepts (the
+    provider's own last check is reached only so)."""
+
+    def __init__(self, cfg, terminal_set):
+        self.__dict__.update(vars(cfg) if hasattr(cfg, "__dict__") else {})
+        self.terminal_set = terminal_set
+        self.terminal_twists = "reference"
