@@ -133,8 +133,28 @@ CORE_MODULES: dict[str, list[str]] = {
     "plants.cascade": ["test_cascade.py", "test_inner.py"],
     "plants.bullet": ["test_bullet_plant.py"],
     "plants.bullet_calibration": ["test_bullet_plant.py"],
-    "run.sweep": ["test_sweep_outputs.py", "test_sweep.py", "test_sweep_checks.py"],
-    "run.sweep_run": ["test_sweep_run.py", "test_sweep.py", "test_sweep_checks.py"],
+    # serial campaigns only: a Dask campaign stalled under mutmut's forked workers (the Dask
+    # paths of run.sweep are then reached by no test of the map; test_sweep.py runs them)
+    "run.sweep": [
+        "test_sweep_outputs.py",
+        "test_sweep.py::test_rows_are_in_run_order_whatever_order_the_log_holds",
+        "test_sweep.py::test_cli_sweep",
+        "test_sweep.py::test_missing_dask_says_how_to_install",
+        "test_sweep.py::test_unknown_controller_is_refused_before_running",
+        "test_sweep.py::test_terminal_builds_count_the_sets_built",
+        "test_sweep_checks.py::test_a_missing_reference_file_stops_the_campaign_before_any_run",
+        "test_sweep_checks.py::test_a_bad_reference_file_and_a_bad_output_are_refused_up_front",
+        "test_sweep_checks.py::test_the_summary_records_the_code_revision",
+    ],
+    "run.sweep_run": [
+        "test_sweep_run.py",
+        "test_sweep.py::test_a_run_row_matches_a_direct_simulation",
+        "test_sweep.py::test_csv_reference_and_start_offset",
+        "test_sweep.py::test_terminal_builds_count_the_sets_built",
+        "test_sweep.py::test_unknown_controller_is_refused_before_running",
+        "test_sweep_checks.py::test_mass_scale_changes_the_dynamic_robot_not_its_inner_model",
+        "test_sweep_checks.py::test_a_husky_row_runs_in_the_changed_world",
+    ],
     # the format alone (no campaign is run by these)
     "run.sweep_config": [
         "test_sweep_config.py",
