@@ -192,3 +192,22 @@ def test_a_run_that_cannot_start_is_a_row_with_its_error():
     assert row["error"] == "unknown reference 'moon': a scenario name or a .csv file"
     assert all(math.isnan(row[k]) for k in METRIC_KEYS)
     assert out["wall_s"] >= 0.0
+
+
+def test_the_base_metrics_reference_takes_the_tracked_heading_and_twist():
+    """A Husky result carries the reference of its tracked point: the base error is against the
+    given positions with that reference's heading and twist; without one, the reference as is
+    (and the result's own array is never written)."""
+    from types import SimpleNamespace
+
+    from qpmpc.run.sweep_run import _metrics_reference
+
+    given = np.arange(15.0).reshape(3, 5)
+    tracked = -np.arange(15.0).reshape(3, 5)
+    res = SimpleNamespace(reference=given.copy(), extras={"tracked_reference": tracked})
+    got = _metrics_reference(res)
+    np.testing.assert_array_equal(got[:, :2], given[:, :2])
+    np.testing.assert_array_equal(got[:, 2:], tracked[:, 2:])
+    np.testing.assert_array_equal(res.reference, given)
+    plain = _metrics_reference(SimpleNamespace(reference=given.copy(), extras={}))
+    np.testing.assert_array_equal(plain, given)
