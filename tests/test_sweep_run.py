@@ -6,6 +6,7 @@ kinematic plant); the rows against an independent recomputation are in ``test_sw
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -153,11 +154,13 @@ def test_the_plants_the_axes_build():
     assert dyn.inner.nominal.m_w == pytest.approx(0.7 * M[1, 1])
     calm = _plant(_spec(plant="dynamic", disturbance=0.0))
     assert isinstance(calm.dynamics.disturbance, NoDisturbance)
-    heavy = _plant(_spec(plant="dynamic", disturbance=2.0, model_error=1.2, mass_scale=1.5))
+    light = _plant(_spec(plant="dynamic", disturbance=0.5))
+    assert light.dynamics.disturbance.amplitude == pytest.approx((1.0, 0.25))
+    heavy = _plant(_spec(plant="dynamic", disturbance=2.0, model_error=0.7, mass_scale=1.5))
     assert heavy.params.m_r == pytest.approx(1.5 * RobotParameters().m_r)
     assert heavy.dynamics.disturbance.amplitude == pytest.approx((4.0, 1.0))
-    assert heavy.inner.nominal.m_v == pytest.approx(1.2 * M[0, 0])  # the default robot's model
-    assert heavy.inner.nominal.m_w == pytest.approx(1.2 * M[1, 1])
+    assert heavy.inner.nominal.m_v == pytest.approx(0.7 * M[0, 0])  # the default robot's model
+    assert heavy.inner.nominal.m_w == pytest.approx(0.7 * M[1, 1])
     with pytest.raises(QpmpcError, match=r"^unknown plant 'tank'$"):
         _plant(dict(_spec(), plant="tank"))
 
@@ -186,12 +189,14 @@ def test_success_needs_the_final_error_below_the_bound_and_few_fallbacks():
 
 def test_a_run_that_cannot_start_is_a_row_with_its_error():
     spec = dict(_spec(), reference="moon")
+    t = time.perf_counter()
     out = execute_run(spec, 1.0, 0.05, 5)
+    elapsed = time.perf_counter() - t
     row = out["row"]
     assert row["success"] is False and out["terminal_builds"] == 0
     assert row["error"] == "unknown reference 'moon': a scenario name or a .csv file"
     assert all(math.isnan(row[k]) for k in METRIC_KEYS)
-    assert out["wall_s"] >= 0.0
+    assert 0.0 <= out["wall_s"] <= elapsed
 
 
 def test_the_base_metrics_reference_takes_the_tracked_heading_and_twist():
@@ -211,3 +216,13 @@ def test_the_base_metrics_reference_takes_the_tracked_heading_and_twist():
     np.testing.assert_array_equal(res.reference, given)
     plain = _metrics_reference(SimpleNamespace(reference=given.copy(), extras={}))
     np.testing.assert_array_equal(plain, given)
+
+
+def test_the_noisy_plant_passes_the_start_time_to_the_plant():
+    from qpmpc.plants.cascade import DynamicPlant
+
+    noisy = NoisyPlant(DynamicPlant(), 0.0, 0)
+    noisy.reset(np.zeros(3), 2.5)
+    assert noisy.plant.t0 == 2.5
+    noisy.reset(np.zeros(3))
+    assert noisy.plant.t0 == 0.0
