@@ -177,11 +177,11 @@ def test_nominal_model_and_validation():
     assert nm.m_v == pytest.approx(0.8 * M[0, 0])
     assert nm.m_w == pytest.approx(1.2 * M[1, 1])
     assert nm.c == 0.0
-    with pytest.raises(ConfigError, match="phi"):
+    with pytest.raises(ConfigError, match=r"^phi "):
         SlidingModeInner(nm, phi=0.0)
     with pytest.raises(ConfigError, match="tau_max"):
         SlidingModeInner(nm, tau_max=-1.0)
-    with pytest.raises(ConfigError, match="unknown inner"):
+    with pytest.raises(ConfigError, match=r"^unknown inner controller 'pid'; choose from smc, pd$"):
         make_inner("pid")
     with pytest.raises(ConfigError, match="mass_scale"):
         NominalModel.from_parameters(PARAMS, mass_scale=0.0)
@@ -387,10 +387,21 @@ def test_the_integral_measures_the_error_against_the_nominal_response_across_a_c
 
 
 @pytest.mark.parametrize(
-    ("fv", "fw"), [(50.0, 0.0), (-50.0, 0.0), (0.0, 20.0), (0.0, -20.0), (30.0, -9.0), (0.3, 0.1)]
+    ("fv", "fw"),
+    [
+        (50.0, 0.0),
+        (-50.0, 0.0),
+        (0.0, 20.0),
+        (0.0, -20.0),
+        (30.0, -9.0),
+        (0.3, 0.1),
+        (20.0, 20.0 * PARAMS.b),
+        (-20.0, 20.0 * PARAMS.b),
+    ],  # fmt: skip
 )
 def test_wheel_torques_are_clipped_on_both_sides_and_freeze_the_integral(fv, fw):
-    """``tau = Bbar^-1 (f_v, f_w)`` clipped to ``+-tau_max`` per wheel (each wheel, each side);
+    """``tau = Bbar^-1 (f_v, f_w)`` clipped to ``+-tau_max`` per wheel (each wheel, each side,
+    and each wheel alone: the last two cases leave the other wheel at zero torque);
     while a wheel saturates the integral does not move and the nominal response restarts from
     the error; unsaturated, the integral advances by ``h (e - e_n)``."""
     law = make_inner("pd", PARAMS, tau_max=1.0)
