@@ -395,8 +395,8 @@ def test_the_integral_measures_the_error_against_the_nominal_response_across_a_c
         (0.0, -20.0),
         (30.0, -9.0),
         (0.3, 0.1),
-        (20.0, 20.0 * PARAMS.b),
-        (-20.0, 20.0 * PARAMS.b),
+        (50.0, 50.0 * PARAMS.b),
+        (-50.0, 50.0 * PARAMS.b),
     ],  # fmt: skip
 )
 def test_wheel_torques_are_clipped_on_both_sides_and_freeze_the_integral(fv, fw):
