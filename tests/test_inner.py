@@ -287,6 +287,9 @@ def test_pd_gains_and_limit_are_validated_and_reach_the_law():
 
 
 def test_make_inner_defaults_are_design_s_nominal_model_and_the_sliding_mode_law():
+    assert NominalModel.from_parameters(PARAMS) == NominalModel.from_parameters(PARAMS, 0.8, 1.2)
+    with pytest.raises(ConfigError, match=r"^nominal must be a NominalModel, got str$"):
+        SlidingModeInner("smc")
     """No argument: the sliding-mode law on design.md §6's nominal model of the default robot
     (0.8 m, 1.2 I, d = 0) with a 1.5 N m limit; given parameters and scales reach the model."""
     law = make_inner()
@@ -397,6 +400,7 @@ def test_the_integral_measures_the_error_against_the_nominal_response_across_a_c
         (0.3, 0.1),
         (50.0, 50.0 * PARAMS.b),
         (-50.0, 50.0 * PARAMS.b),
+        (30.0, 0.0),  # 0.75 N m: beyond the 0.5 limit, below 1
     ],  # fmt: skip
 )
 def test_wheel_torques_are_clipped_on_both_sides_and_freeze_the_integral(fv, fw):
@@ -404,15 +408,15 @@ def test_wheel_torques_are_clipped_on_both_sides_and_freeze_the_integral(fv, fw)
     and each wheel alone: the last two cases leave the other wheel at zero torque);
     while a wheel saturates the integral does not move and the nominal response restarts from
     the error; unsaturated, the integral advances by ``h (e - e_n)``."""
-    law = make_inner("pd", PARAMS, tau_max=1.0)
+    law = make_inner("pd", PARAMS, tau_max=0.5)
     law.reset()
     law.int_v, law.int_w = 0.01, -0.02
     law._en[:] = [0.004, -0.003]
     ev, ew, h = 0.002, -0.001, 1e-3
     tau = np.array(law._wheels(fv, fw, ev, ew, h))
     raw = np.linalg.solve(PARAMS.input_matrix(), [fv, fw])
-    np.testing.assert_allclose(tau, np.clip(raw, -1.0, 1.0), rtol=1e-12, atol=1e-15)
-    if np.abs(raw).max() > 1.0:
+    np.testing.assert_allclose(tau, np.clip(raw, -0.5, 0.5), rtol=1e-12, atol=1e-15)
+    if np.abs(raw).max() > 0.5:
         assert (law.int_v, law.int_w) == (0.01, -0.02)
         assert law._en == [law._nominal(0, ev, h), law._nominal(1, ew, h)]
     else:
