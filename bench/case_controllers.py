@@ -1,15 +1,15 @@
 """Controllers on the same reference and start, interleaved in one process.
 
 ``mpc`` (reference linearization, ``--terminal none``), ``mpc-default`` (the certified terminal
-set), ``mpc-previous`` (RTI), ``nmpc`` (CasADi/IPOPT, else SciPy; fewer steps), ``generated``
-(the C controller of ``mpc-default``'s settings, timed from Python through its binding) and
-``generated-c`` (the same steps, timed inside C), ``plain-osqp`` (the baseline of
-:mod:`bench.plain_osqp`: the QP of ``mpc``, same iterations), ``plain-osqp-precomputed`` (the same
-loop with the run's reference sampled before the loop), ``nmpc-plain`` (the CasADi+IPOPT baseline
-of :mod:`bench.plain_nmpc`, the problem of ``nmpc``). Every row has its p50 as a ratio to
-``plain-osqp``'s (``p50_over_plain_osqp``, same process, interleaved); ``plain-osqp`` and
-``nmpc-plain`` carry their agreement with ``mpc`` and ``nmpc`` (``agreement``). Controllers that
-cannot be built here are reported as skipped.
+set, reference linearization), ``mpc-previous`` (RTI with the certified set), ``nmpc``
+(CasADi/IPOPT, else SciPy; fewer steps), ``generated`` (the C controller of ``mpc-default``'s
+settings, timed from Python through its binding) and ``generated-c`` (the same steps, timed inside
+C), ``plain-osqp`` (the baseline of :mod:`bench.plain_osqp`: the QP of ``mpc``, same iterations),
+``plain-osqp-precomputed`` (the same loop with the run's reference sampled before the loop),
+``nmpc-plain`` (the CasADi+IPOPT baseline of :mod:`bench.plain_nmpc`, the problem of ``nmpc``).
+Every row has its p50 as a ratio to ``plain-osqp``'s (``p50_over_plain_osqp``, same process,
+interleaved); ``plain-osqp`` and ``nmpc-plain`` carry their agreement with ``mpc`` and ``nmpc``
+(``agreement``). Controllers that cannot be built here are reported as skipped.
 """
 
 from __future__ import annotations
@@ -25,6 +25,10 @@ from .options import CONTROLLER_NAMES
 from .plain_osqp import PlainOSQPController
 from .stats import summary
 
+#: The linearization of ``mpc``, ``mpc-default`` and ``generated``, named rather than taken from
+#: the project's default (which may become ``"previous"``, issue 17 item 6): ``mpc`` solves the QP
+#: of ``plain-osqp``, and the figures stay comparable across runs.
+REF = "reference"
 #: Every controller key of the JSON contract, in report order.
 CONTROLLERS = CONTROLLER_NAMES
 STAGES = ("reference", "linearize", "qp_update", "solve", "post", "total")
@@ -61,9 +65,11 @@ def _factories(
     cfg_none = MPCConfig.from_terminal("none", **cfg_kw)
     cfg_default = MPCConfig(**cfg_kw)
     make = {
-        "mpc": lambda: TrackingMPC(cfg_none, reference),
-        "mpc-default": lambda: TrackingMPC(cfg_default, reference),
-        "mpc-previous": lambda: TrackingMPC(cfg_default, reference, linearization="previous"),
+        "mpc": lambda: TrackingMPC(cfg_none.replace(linearization=REF), reference),
+        "mpc-default": lambda: TrackingMPC(cfg_default.replace(linearization=REF), reference),
+        "mpc-previous": lambda: TrackingMPC(
+            cfg_default.replace(linearization="previous"), reference
+        ),
         "plain-osqp": lambda: PlainOSQPController(cfg_none, reference),
         "plain-osqp-precomputed": lambda: PlainOSQPController(
             cfg_none, reference, precomputed=run_steps + 1
@@ -89,7 +95,7 @@ def _factories(
             def gen():
                 from qpmpc import codegen
 
-                mpc = TrackingMPC(cfg_default, reference)
+                mpc = TrackingMPC(cfg_default, reference, linearization=REF)
                 # Generated, built (or found in the build cache) and loaded.
                 return codegen.cached_controller(mpc, prefix="benchgen", timing=True)
 

@@ -86,14 +86,16 @@ def _driver_split(exe: Path, ref_bin: Path, steps: int, pose0, out: Path, src: s
         f"--separate-callers={cg.SEPARATE_CALLERS}",
     ]
     res = run_driver(exe, ref_bin, steps, pose0, wrapper=wrapper)
-    s = cg.split(cg.parse(out), osqp_sources=src)
+    s = cg.split(cg.parse(out), osqp_sources=src, prefix=PREFIX)
     s["iterations"], s["fallbacks"] = res["iterations"], res["fallbacks"]
     s["final"] = res.get("final")
     return s
 
 
-def c_step(scenario: str, terminal: str, steps: int, warmup: int, work: Path) -> dict:
-    """The generated C step (see the module docstring)."""
+def c_step(
+    scenario: str, terminal: str, steps: int, warmup: int, work: Path, lin: str = "reference"
+) -> dict:
+    """The generated C step (see the module docstring); ``lin``: its linearization."""
     from qpmpc import TrackingMPC
     from qpmpc.codegen import build, generate
     from qpmpc.codegen.driver import run_driver, write_reference_bin
@@ -101,8 +103,13 @@ def c_step(scenario: str, terminal: str, steps: int, warmup: int, work: Path) ->
     sc, cfg = _config(scenario, terminal)
     ref = sc.reference()
     total = warmup + steps
-    d = work / f"c-{scenario}-{terminal}"
-    proj = generate(TrackingMPC(cfg, ref), d, prefix=PREFIX, duration=(total + 1) * cfg.dt)
+    d = work / (f"c-{scenario}-{terminal}" + ("" if lin == "reference" else f"-{lin}"))
+    proj = generate(
+        TrackingMPC(cfg, ref, linearization=lin),
+        d,
+        prefix=PREFIX,
+        duration=(total + 1) * cfg.dt,
+    )
     build(proj, driver=True)
     exe = build(proj, driver=True, extra_flags=("-g",), output=d / f"{PREFIX}_driver_g")
     ref_bin = write_reference_bin(ref, cfg.dt, total + cfg.horizon + 2, d / "ref.bin")

@@ -59,7 +59,7 @@ def test_step_result_contents():
 def test_prediction_obeys_the_linear_model():
     cfg = MPCConfig(horizon=10, solver=SolverSettings(eps_abs=1e-9, eps_rel=1e-9, max_iter=5000))
     ref = Lemniscate()
-    ctl = TrackingMPC(cfg, ref)
+    ctl = TrackingMPC(cfg.replace(linearization="reference"), ref)  # its model is checked
     res = ctl.step((0.1, -0.1, 0.5), 3.0)
     r = ref.horizon(3.0, cfg.dt, cfg.horizon)
     st = StageData(cfg.horizon, cfg.dt, cfg.v_max, cfg.w_max).update(r)
@@ -191,8 +191,9 @@ def test_constructor_type_errors_name_the_argument():
     with pytest.raises(TypeError, match=r"^settings must be a LinearizationSettings, got dict$"):
         TrackingMPC(MPCConfig(), ref, settings={"linearization": "previous"})
     st = LinearizationSettings("previous", 2, "zoh", 3)
-    ctl = TrackingMPC(MPCConfig(), ref, settings=st)
-    assert ctl.settings is st and ctl.linearization == "previous"
+    with pytest.warns(DeprecationWarning, match="deprecated"):
+        ctl = TrackingMPC(MPCConfig(), ref, settings=st)
+    assert ctl.settings == st and ctl.linearization == "previous"
     assert (ctl.sqp_iterations, ctl.cold_start_iterations) == (2, 3)
 
 

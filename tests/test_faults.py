@@ -157,7 +157,7 @@ def test_unreachable_terminal_rows_only_activate_the_slack():
     H, h = np.zeros_like(term.H), np.ones_like(term.h)
     H[0, 0], h[0] = 1.0, -1.0
     H[1, 0], h[1] = -1.0, -1.0
-    empty = dataclasses.replace(term, H=H, h=h, imposed=True)
+    empty = dataclasses.replace(term, H=H, h=h, imposed=True, rows=2)
     ctl.terminal.ingredients = lambda v, w, hint=None: empty
     for k in range(5):
         r = ctl.step(POSE0, 0.1 * k)
@@ -324,7 +324,7 @@ def _counted(solve, calls):
 
 def test_sqp_iterations_solve_that_often_and_report_the_iterations_of_all():
     calls = []
-    ctl = TrackingMPC(MPCConfig(), REF, sqp_iterations=2)
+    ctl = TrackingMPC(MPCConfig(sqp_iterations=2), REF)
     real = ctl.qp.solve
     ctl.qp.solve = lambda: _counted(real, calls)
     r = ctl.step(POSE0, 0.0)
@@ -333,7 +333,7 @@ def test_sqp_iterations_solve_that_often_and_report_the_iterations_of_all():
     # With more iterations allowed, SQP stops once the iterate no longer moves (from a pose
     # near the reference: well before 12 solves).
     calls.clear()
-    ctl = TrackingMPC(MPCConfig(), REF, sqp_iterations=12)
+    ctl = TrackingMPC(MPCConfig(sqp_iterations=12), REF)
     real = ctl.qp.solve
     ctl.qp.solve = lambda: _counted(real, calls)
     r = ctl.step(POSE0, 0.0)
@@ -342,7 +342,7 @@ def test_sqp_iterations_solve_that_often_and_report_the_iterations_of_all():
 
 
 def test_a_fault_inside_the_sqp_iterations_falls_back_with_its_reason():
-    ctl = TrackingMPC(MPCConfig(), REF, sqp_iterations=3)
+    ctl = TrackingMPC(MPCConfig(sqp_iterations=3), REF)
     ctl.qp.solve = FaultySolver(ctl.qp, {1: "nan"})  # the second QP of the first step
     r = ctl.step(POSE0, 0.0)
     assert r.fallback and r.fallback_reason == FallbackReason.NON_FINITE
@@ -396,11 +396,13 @@ def test_the_gate_box_is_the_configured_input_bounds(v, w, inside):
     ctl = TrackingMPC(cfg, REF)
     ctl.qp.solve = _ShiftedInputs(ctl.qp, plan, (v, w))
     r = ctl.step(POSE0, 0.0)
-    if inside:  # (the reference plan is projected onto U: entries move by OSQP's tolerance)
+    if inside:  # (the reference plan is projected onto U: entries move by OSQP's tolerance,
+        # measured 3e-6 with the default termination schedule)
+        tol = cfg.solver.eps_abs
         assert not r.fallback
-        np.testing.assert_allclose(r.u, (v, w), atol=1e-6)
+        np.testing.assert_allclose(r.u, (v, w), atol=tol)
         np.testing.assert_allclose(r.predicted_inputs, np.tile((v, w), (cfg.horizon, 1)),
-                                   atol=1e-6)  # fmt: skip
+                                   atol=tol)  # fmt: skip
     else:
         assert r.fallback and r.fallback_reason == FallbackReason.INPUT_BOX
         assert _in_U(r.u, cfg)

@@ -8,7 +8,7 @@ the warm-start shift maps, the constant bounds and the input-box rows. The OSQP 
 Python solver and the generated C index the same arrays the same way.
 
 Variables ``z = (p_0..p_N, du_0..du_{N-1}, sigma)``: errors ``(N+1, 3)``, input deviations
-``du = u - h`` ``(N, 2)`` from the twist ``h_k`` held over each stage, and (soft terminal set
+``du = u - held`` ``(N, 2)`` from the twist ``held_k`` held over each stage, and (soft terminal set
 only) ONE scaled slack ``sigma = penalty * s`` shared by every terminal row.
 
 Rows, in order:
@@ -21,8 +21,8 @@ problem's terminal multipliers). A set with fewer rows than the QP's ``m`` repea
 (:meth:`QPLayout.padded_rows`): the same constraint again, so no row is there only to be
 inactive.
 Cost ``1/2 z' Hess z + qvec' z`` with ``Hess`` block-diagonal: ``2 dt Q`` per state stage
-``k < N``, ``2 P_f`` for ``p_N``, ``2 dt R`` per input stage (``R``: the input weight, called
-``P`` in the paper and in :class:`~qpmpc.core.config.MPCConfig`); the slack cost is linear (1 per
+``k < N``, ``2 P_f`` for ``p_N``, ``2 dt P`` per input stage (``P``: the input weight, as in
+the paper and :class:`~qpmpc.core.config.MPCConfig`); the slack cost is linear (1 per
 unit of ``sigma``). Only the upper triangle of ``Hess`` is stored (OSQP's convention).
 
 Scaling (:mod:`qpmpc.mpc.scaling`): the layout carries the fixed diagonal scaling the solver
@@ -53,6 +53,12 @@ A_ROWS, A_COLS = (np.array(x) for x in zip(*A_PATTERN, strict=True))
 B_ROWS, B_COLS = (np.array(x) for x in zip(*B_PATTERN, strict=True))
 TRIU3 = np.triu_indices(3)
 TRIU2 = np.triu_indices(2)
+
+
+def terminal_cost_entries(P_f: np.ndarray) -> np.ndarray:
+    """The 6 Hessian entries ``2 P_f[triu]`` of the terminal cost ``p' P_f p`` (row-major upper
+    triangle; the Python QP and the C tables both take them from here)."""
+    return 2.0 * np.asarray(P_f, float)[TRIU3]
 
 
 def fill_rows(rows: int, m: int) -> np.ndarray:
@@ -91,7 +97,7 @@ class QPLayout:
         Sample time [s].
     Q : ndarray (3, 3)
         State weight.
-    R : ndarray (2, 2)
+    P : ndarray (2, 2)
         Input weight (``MPCConfig.P``).
     n_terminal_rows : int
         Number ``m`` of terminal rows ``H p_N <= h`` (fixed, so the sparsity never changes).
@@ -118,7 +124,7 @@ class QPLayout:
         N: int,
         dt: float,
         Q: np.ndarray,
-        R: np.ndarray,
+        P: np.ndarray,
         n_terminal_rows: int = 0,
         soft_terminal: bool = True,
         terminal_penalty: float = 1e3,
@@ -126,7 +132,7 @@ class QPLayout:
     ) -> None:
         self.N, self.dt, self.m = int(N), float(dt), int(n_terminal_rows)
         self.Q = np.asarray(Q, float)
-        self.R = np.asarray(R, float)
+        self.P = np.asarray(P, float)
         self.soft_requested = bool(soft_terminal)
         self.soft = self.soft_requested and self.m > 0
         self.penalty = float(terminal_penalty)
@@ -144,11 +150,15 @@ class QPLayout:
         self._build_shift_maps()
         self._build_bounds()
         self._build_scaling(scaling)
+        self._box_key: tuple[float, float] = (np.nan, np.nan)
+        self._box_shift = (np.zeros(2), np.zeros(2))
 
     # ------------------------------------------------------------------ construction
     def _build_constraints(self) -> None:
         N, m = self.N, self.m
-        rows, cols, vals = [], [], []
+        rows: list[np.ndarray] = []
+        cols: list[np.ndarray] = []
+        vals: list[np.ndarray] = []
 
         def add(r, c, v) -> int:
             start = sum(x.size for x in rows)
@@ -196,7 +206,7 @@ class QPLayout:
         for k in range(N):
             rows.append(self.ix_u + 2 * k + TRIU2[0])
             cols.append(self.ix_u + 2 * k + TRIU2[1])
-            vals.append(2 * dt * self.R[TRIU2])
+            vals.append(2 * dt * self.P[TRIU2])
         r, c, v = (np.concatenate(x) for x in (rows, cols, vals))
         self.hess_indices, self.hess_indptr, self.hess_x0, pos = _coo_to_csc(
             r, c, v, (self.n, self.n)
@@ -310,7 +320,7 @@ class QPLayout:
 
     def terminal_cost_data(self, P_f: np.ndarray) -> np.ndarray:
         """Hessian entries ``(6,)`` of the terminal cost ``p' P_f p`` (at :attr:`idx_Pf`)."""
-        return 2.0 * np.asarray(P_f, float)[TRIU3]
+        return terminal_cost_entries(P_f)
 
     def box_bounds(
         self,
@@ -319,14 +329,16 @@ class QPLayout:
         w_max: float,
         out: tuple[np.ndarray, np.ndarray],
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Exact box on ``du = u - h`` for ``u in U``: ``lo = (-v_h, -w_max - w_h)``, ``hi =
+        """Exact box on ``du = u - held`` for ``u in U``: ``lo = (-v_h, -w_h - w_max)``, ``hi =
         (v_max - v_h, w_max - w_h)``; ``held_twist (N, 2)`` [m/s, rad/s], written into ``out =
         (lo (N, 2), hi (N, 2))``."""
         lo, hi = out
+        if (v_max, w_max) != self._box_key:  # the bounds as arrays, made once per U
+            self._box_key = (v_max, w_max)
+            self._box_shift = (np.array([0.0, w_max]), np.array([v_max, w_max]))
         np.negative(held_twist, out=lo)
-        lo[:, 1] -= w_max
-        hi[:, 0] = v_max - held_twist[:, 0]
-        hi[:, 1] = w_max - held_twist[:, 1]
+        np.subtract(lo, self._box_shift[0], out=lo)  # (-v_h - 0, -w_h - w_max)
+        np.subtract(self._box_shift[1], held_twist, out=hi)
         return lo, hi
 
     @staticmethod

@@ -56,7 +56,7 @@ class TrackingQP:
     Update the numbers with :meth:`set_initial_error`, :meth:`set_dynamics`, :meth:`set_affine`,
     :meth:`set_input_box`, :meth:`set_terminal`, :meth:`set_linear_cost`; call :meth:`solve`.
     Only what changed is sent to OSQP. ``layout_args`` are those of
-    :class:`~qpmpc.mpc.layout.QPLayout` (``N``, ``dt``, ``Q``, ``R`` = the input weight
+    :class:`~qpmpc.mpc.layout.QPLayout` (``N``, ``dt``, ``Q``, ``P`` = the input weight
     ``MPCConfig.P``, ``n_terminal_rows``, ``soft_terminal``, ``terminal_penalty``);
     ``settings``: the OSQP settings (their ``check_termination``, ``first_check`` and
     ``max_iter`` make the :class:`~qpmpc.mpc.osqp_calls.TerminationSchedule`; change the cap with
@@ -78,11 +78,11 @@ class TrackingQP:
         if scaling is None:
             probe = QPLayout(*layout_args, **layout_kw)
             scaling = representative_scaling(
-                probe.N, probe.dt, probe.Q, probe.R, settings.scaling,
+                probe.N, probe.dt, probe.Q, probe.P, settings.scaling,
                 terminal_rows=probe.m > 0, soft_terminal=probe.soft,
                 terminal_penalty=probe.penalty,
             )  # fmt: skip
-        self.layout = lay = QPLayout(*layout_args, scaling=scaling, **layout_kw)
+        self.layout = lay = QPLayout(*layout_args, **{**layout_kw, "scaling": scaling})
         self.Ax = lay.Ax0.copy()
         self.hess_x = lay.hess_x0.copy()
         self.qvec = lay.qvec0.copy()
@@ -220,6 +220,8 @@ class TrackingQP:
         if not lay.m:
             return
         if imposed:
+            if H is None or h is None:
+                raise ValueError("an imposed terminal set needs H and h")
             r = H.shape[0] if rows is None else int(rows)
             fill = lay.padded_rows(r)
             H_fill = H[fill]
@@ -294,7 +296,10 @@ class TrackingQP:
         self.push()
         ext = self.solver._solver
         ext.update_rho(float(self.settings.rho))
-        ext.warm_start(np.zeros(lay.n), np.zeros(lay.n_con))  # OSQP's cold start: x, y, z = 0
+        if self.settings.warm_start:
+            # OSQP's cold start (x, y, z = 0). Not without warm starting: OSQP's warm_start
+            # switches it on, and a solve without it starts from zero anyway.
+            ext.warm_start(np.zeros(lay.n), np.zeros(lay.n_con))
         self._warm_pending = False
 
     # ------------------------------------------------------------------ more terminal rows
@@ -304,7 +309,7 @@ class TrackingQP:
         :meth:`set_terminal` is called again."""
         lay = self.layout
         new = TrackingQP(
-            lay.N, lay.dt, lay.Q, lay.R, n_terminal_rows=int(m),
+            lay.N, lay.dt, lay.Q, lay.P, n_terminal_rows=int(m),
             soft_terminal=lay.soft_requested, terminal_penalty=lay.penalty,
             settings=self.settings, direct=self.direct is not None,
             scaling=lay.scaling if lay.scaling is not None else QPScaling(),
@@ -317,7 +322,7 @@ class TrackingQP:
         new.lower[: nl.ir_term] = self.lower[: lay.ir_term]
         new.upper[: nl.ir_term] = self.upper[: lay.ir_term]
         new._dirty_A = new._dirty_hess = new._dirty_q = new._dirty_bounds = True
-        if getattr(self, "max_iter", None) is not None:
+        if self.max_iter is not None:
             new.set_max_iter(self.max_iter)
         return new
 
