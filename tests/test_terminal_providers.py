@@ -1,9 +1,10 @@
-"""The terminal providers' wiring (:mod:`qpmpc.terminal.providers`): which provider a config
-gets, the cost-only provider's ingredients against the LQR of the (floored) twist, the certified
-provider's checks, counters, uncertified path, paper cost, preparation and store, the paper
-region provider's settings and cache. The sets themselves are checked in
-``test_terminal_lqr.py`` (sampling, vertices) and ``test_terminal_verify.py``; one set is built
-here (the default config at ``(0.3, 0.3)``, shared with those tests in one session)."""
+"""The terminal providers' wiring (:mod:`qpmpc.terminal.providers`, :mod:`qpmpc.terminal.choose`):
+which provider a config gets, the cost-only provider's ingredients against the LQR of the
+(floored) twist, the certified provider's checks, counters, uncertified path, paper cost,
+preparation and store, the paper region provider's settings and cache. The sets themselves are
+checked in ``test_terminal_lqr.py`` (sampling, vertices) and ``test_terminal_verify.py``; one
+set is built here (the default config at ``(0.3, 0.3)``, shared with those tests in one
+session)."""
 
 from __future__ import annotations
 
@@ -14,13 +15,13 @@ from qpmpc import MPCConfig
 from qpmpc.core.errors import ConfigError
 from qpmpc.model.lqr import lqr_for_twist
 from qpmpc.model.references import PiecewiseTwist
+from qpmpc.terminal.choose import make_terminal_provider
 from qpmpc.terminal.grid_provider import GridTerminalProvider
 from qpmpc.terminal.paper_region import PIECES, paper_gain_matrix, piece_polyhedron
 from qpmpc.terminal.providers import (
     CertifiedTerminalProvider,
     PaperRegionProvider,
     TerminalProvider,
-    make_terminal_provider,
 )
 
 
