@@ -116,10 +116,10 @@ BUGS = [
         ["tests/test_faults.py::test_the_gate_box_is_the_configured_input_bounds"],
     ),
     (
-        "gate lower w bound shifted by v_max",
+        "gate lower w bound from v_max",
         "qpmpc/mpc/controller.py",
-        "self._lo_shift = np.array([0.0, config.w_max])",
-        "self._lo_shift = np.array([0.0, config.v_max])",
+        "self._u_lo = np.array([0.0, -config.w_max])",
+        "self._u_lo = np.array([0.0, -config.v_max])",
         ["tests/test_faults.py::test_the_gate_box_is_the_configured_input_bounds"],
     ),
     (
