@@ -128,6 +128,51 @@ CORE_MODULES: dict[str, list[str]] = {
         "test_codegen.py::test_vectors_build_refuses_a_window_it_was_not_generated_for",
         "test_codegen.py::test_twist_outside_the_tables_gets_cost_only_ingredients",
     ],
+    # issue 20's second pass: the plants, the campaign, the providers and the generator
+    "plants.inner": ["test_inner.py"],
+    "plants.cascade": ["test_cascade.py", "test_inner.py"],
+    "plants.bullet": ["test_bullet_plant.py"],
+    "plants.bullet_calibration": ["test_bullet_plant.py"],
+    # serial campaigns only: a Dask campaign stalled under mutmut's forked workers (the Dask
+    # paths of run.sweep are then reached by no test of the map; test_sweep.py runs them)
+    "run.sweep": [
+        "test_sweep_outputs.py",
+        "test_sweep.py::test_rows_are_in_run_order_whatever_order_the_log_holds",
+        "test_sweep.py::test_cli_sweep",
+        "test_sweep.py::test_missing_dask_says_how_to_install",
+        "test_sweep.py::test_unknown_controller_is_refused_before_running",
+        "test_sweep.py::test_terminal_builds_count_the_sets_built",
+        "test_sweep_checks.py::test_a_missing_reference_file_stops_the_campaign_before_any_run",
+        "test_sweep_checks.py::test_a_bad_reference_file_and_a_bad_output_are_refused_up_front",
+        "test_sweep_checks.py::test_the_summary_records_the_code_revision",
+    ],
+    "run.sweep_run": [
+        "test_sweep_run.py",
+        "test_sweep.py::test_a_run_row_matches_a_direct_simulation",
+        "test_sweep.py::test_csv_reference_and_start_offset",
+        "test_sweep.py::test_terminal_builds_count_the_sets_built",
+        "test_sweep.py::test_unknown_controller_is_refused_before_running",
+        "test_sweep_checks.py::test_mass_scale_changes_the_dynamic_robot_not_its_inner_model",
+        "test_sweep_checks.py::test_a_husky_row_runs_in_the_changed_world",
+    ],
+    # the format alone (no campaign is run by these)
+    "run.sweep_config": [
+        "test_sweep_config.py",
+        "test_sweep.py::test_toml_and_json_give_the_same_campaign",
+        "test_sweep.py::test_random_mode_is_seeded_and_in_range",
+        "test_sweep.py::test_bad_campaigns_raise",
+        "test_sweep_checks.py::test_bad_robustness_axes_raise",
+        "test_sweep_checks.py::test_the_new_axes_expand_and_leave_old_digests_alone",
+    ],
+    "terminal.providers": [
+        "test_terminal_providers.py",
+        "test_terminal_lqr.py",
+        "test_terminal_soft.py",
+        "test_terminal_grid.py",
+        "test_paper_region.py",
+    ],
+    "codegen.tables": ["test_terminal_grid.py"],
+    "codegen.generate": ["test_codegen.py"],
 }
 #: The flat names used before the subpackages, still accepted on the command line.
 ALIASES = {"models": "model.models", "discretization": "model.discretization"}
