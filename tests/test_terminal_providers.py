@@ -189,3 +189,12 @@ class _Config:
         self.__dict__.update(vars(cfg) if hasattr(cfg, "__dict__") else {})
         self.terminal_set = terminal_set
         self.terminal_twists = "reference"
+
+
+def test_make_terminal_provider_keeps_its_old_import_path():
+    """Moved to qpmpc.terminal.choose; the name stays importable from providers (API contract)."""
+    from qpmpc.terminal import choose, providers
+
+    assert providers.make_terminal_provider is choose.make_terminal_provider
+    with pytest.raises(AttributeError):
+        providers.no_such_name  # noqa: B018

@@ -373,3 +373,14 @@ class PaperRegionProvider(TerminalProvider):
                 self._cache.clear()
             self._cache[key] = ing
         return ing
+
+
+def __getattr__(name: str):
+    """``make_terminal_provider`` moved to :mod:`qpmpc.terminal.choose` (above this module and
+    :mod:`~qpmpc.terminal.grid_provider`); the old import path still works, resolved on use so
+    that no import runs back up."""
+    if name == "make_terminal_provider":
+        from .choose import make_terminal_provider
+
+        return make_terminal_provider
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
