@@ -9,14 +9,12 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
-import tempfile
 import warnings
 from pathlib import Path
 
 from ..core.errors import QpmpcError
-from ..core.io_utils import check_output_dir, check_output_file
+from ..core.io_utils import check_output_dir, check_output_file, probe_writable
 from .progress import Progress
 
 #: Largest number of control samples (``duration / dt``) one run may have: the run's arrays
@@ -149,10 +147,7 @@ def prove_writable(flag: str, directory: str | Path) -> None:
         made.append(probe)
         probe = probe.parent
     try:
-        path.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path, prefix=".qpmpc-write-test-")
-        os.close(fd)
-        os.unlink(tmp)
+        probe_writable(path)
     except OSError as exc:
         raise CLIError(
             f"{flag}: cannot create or write into {str(path)!r}: {exc.strerror or exc}"

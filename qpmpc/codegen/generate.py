@@ -15,13 +15,13 @@ import keyword
 import os
 import re
 import shutil
-import tempfile
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
+from ..core.io_utils import probe_writable
 from ..model.models import SERIES_BELOW
 from ..mpc.linearization import TWIST_REUSE_TOL
 from ..mpc.qp import TrackingQP
@@ -100,10 +100,7 @@ def check_output_dir(out: str | os.PathLike) -> Path:
     absolute path."""
     path = Path(out).absolute()
     try:
-        path.mkdir(parents=True, exist_ok=True)
-        fd, probe = tempfile.mkstemp(dir=path, prefix=".qpmpc-write-test-")
-        os.close(fd)
-        os.unlink(probe)
+        probe_writable(path)
     except OSError as exc:
         raise CodegenError(f"cannot write into output directory {str(path)!r}: {exc}") from None
     if not path.is_dir():

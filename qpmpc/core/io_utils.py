@@ -63,6 +63,16 @@ def atomic_save(path: str | Path, save: Callable[[Path], object]) -> Path:
     return path
 
 
+def probe_writable(path: Path) -> None:
+    """Create the directory ``path`` (and its parents) and write and remove a temporary file in
+    it: the proof that files can be written there (permission bits are not trusted). Raises
+    ``OSError`` if not."""
+    path.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path, prefix=".qpmpc-write-test-")
+    os.close(fd)
+    os.unlink(tmp)
+
+
 def check_output_file(
     path: str | Path, suffixes: tuple[str, ...], what: str = "output", error=InputError
 ) -> Path:
