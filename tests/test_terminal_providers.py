@@ -192,9 +192,11 @@ class _Config:
 
 
 def test_make_terminal_provider_keeps_its_old_import_path():
-    """Moved to qpmpc.terminal.choose; the name stays importable from providers (API contract)."""
+    """Moved to qpmpc.terminal.choose; the name stays importable from providers (API contract),
+    with a deprecation warning."""
     from qpmpc.terminal import choose, providers
 
-    assert providers.make_terminal_provider is choose.make_terminal_provider
+    with pytest.warns(DeprecationWarning, match="qpmpc.terminal.choose"):
+        assert providers.make_terminal_provider is choose.make_terminal_provider
     with pytest.raises(AttributeError):
         providers.no_such_name  # noqa: B018

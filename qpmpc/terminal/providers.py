@@ -377,10 +377,19 @@ class PaperRegionProvider(TerminalProvider):
 
 def __getattr__(name: str):
     """``make_terminal_provider`` moved to :mod:`qpmpc.terminal.choose` (above this module and
-    :mod:`~qpmpc.terminal.grid_provider`); the old import path still works, resolved on use so
-    that no import runs back up."""
+    :mod:`~qpmpc.terminal.grid_provider`); the old import path still works until the next
+    release, with a ``DeprecationWarning``, resolved on use so that no import runs back up."""
     if name == "make_terminal_provider":
+        import warnings
+
         from .choose import make_terminal_provider
+
+        warnings.warn(
+            "qpmpc.terminal.providers.make_terminal_provider moved to qpmpc.terminal.choose "
+            "(also qpmpc.make_terminal_provider); the old path goes in the next release",
+            DeprecationWarning,
+            stacklevel=2,
+        )
 
         return make_terminal_provider
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
