@@ -49,9 +49,14 @@ def baseline_package(baseline: Path, tmp: Path):
 
 def _makers(pkg, tag: str) -> dict:
     ref = pkg.Lemniscate(period=30.0, peak_speed=0.4)
+    # The reference linearization, named (the project's default is RTI since issue 17 item 6):
+    # the rows keep their meaning, and a baseline tree without the field is left as it was.
+    pin = {"linearization": "reference"} if hasattr(pkg.MPCConfig(), "linearization") else {}
     return {
-        f"mpc{tag}": lambda: pkg.TrackingMPC(pkg.MPCConfig.from_terminal("none", horizon=20), ref),
-        f"mpc-default{tag}": lambda: pkg.TrackingMPC(pkg.MPCConfig(horizon=20), ref),
+        f"mpc{tag}": lambda: pkg.TrackingMPC(
+            pkg.MPCConfig.from_terminal("none", horizon=20, **pin), ref
+        ),
+        f"mpc-default{tag}": lambda: pkg.TrackingMPC(pkg.MPCConfig(horizon=20, **pin), ref),
     }
 
 

@@ -9,6 +9,7 @@ import pytest
 
 from qpmpc import ConstantTwist
 from qpmpc.cli.main import main
+from qpmpc.core.config import DEFAULT_LINEARIZATION
 
 JSON_KEYS = {
     "scenario",
@@ -78,7 +79,7 @@ def test_simulate_circle_writes_json_and_plot(tmp_path, capsys):
     assert set(doc["timing_us"]["step"]) == {"p50", "p99", "max"}
     assert doc["metrics"]["final_position_error"] < 0.02
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
-    assert doc["linearization"] == "reference"  # the default, echoed
+    assert doc["linearization"] == DEFAULT_LINEARIZATION  # the default, echoed
 
 
 def test_simulate_json_echoes_the_linearization_asked_for(tmp_path):

@@ -401,8 +401,18 @@ def test_vectors_build_refuses_a_window_it_was_not_generated_for(built):
 @pytest.mark.parametrize(
     "make, why",
     [
-        (lambda: TrackingMPC(MPCConfig.from_terminal("lqr"), ConstantTwist(0.3, 0.3)), "rows"),
-        (lambda: TrackingMPC(MPCConfig.from_terminal("none"), Lemniscate(30.0, 0.4)), "twist"),
+        (
+            lambda: TrackingMPC(
+                MPCConfig.from_terminal("lqr", linearization="reference"), ConstantTwist(0.3, 0.3)
+            ),
+            "rows",
+        ),
+        (
+            lambda: TrackingMPC(
+                MPCConfig.from_terminal("none", linearization="reference"), Lemniscate(30.0, 0.4)
+            ),
+            "twist",
+        ),
         (
             lambda: TrackingMPC(
                 MPCConfig.from_terminal("none").replace(linearization="previous"),
@@ -411,7 +421,10 @@ def test_vectors_build_refuses_a_window_it_was_not_generated_for(built):
             "every step",
         ),
         (
-            lambda: TrackingMPC(MPCConfig.from_terminal("lqr-cost"), ConstantTwist(0.3, 0.3)),
+            lambda: TrackingMPC(
+                MPCConfig.from_terminal("lqr-cost", linearization="reference"),
+                ConstantTwist(0.3, 0.3),
+            ),
             "terminal cost",
         ),
     ],

@@ -31,7 +31,7 @@ POSE_C, POSE_F = (-0.3, -0.3, -0.5), (-0.2, 0.2, 0.3)
 
 
 def _project(tmp_path_factory, name, terminal, reference, lin="reference"):
-    cfg = MPCConfig.from_terminal(terminal, horizon=N)
+    cfg = MPCConfig.from_terminal(terminal, horizon=N, linearization=lin)
     mpc = TrackingMPC(cfg.replace(linearization=lin), reference, prepare_terminal=False)
     proj = generate(mpc, tmp_path_factory.mktemp(name), prefix=name, duration=20.0)
     build(proj, driver=True)

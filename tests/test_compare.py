@@ -116,7 +116,10 @@ def test_nmpc_is_at_least_as_good_as_the_linearized_mpc_in_open_loop(references)
 
     cfg = MPCConfig(terminal_cost="paper", terminal_set="none")
     ref = references["figure8"]
-    nl, qp = NonlinearMPC(cfg, ref), TrackingMPC(cfg, ref)
+    # The reference-linearized QP (RTI's cold start converges to the NMPC's optimum, equal to
+    # it within OSQP's tolerance, measured 2e-8 relative, not below it).
+    nl = NonlinearMPC(cfg, ref)
+    qp = TrackingMPC(cfg.replace(linearization="reference"), ref)
     for t in (0.0, 5.0, 11.0):
         r = ref.horizon(t, cfg.dt, cfg.horizon)
         a = r[0, 2] + np.deg2rad(135.0)

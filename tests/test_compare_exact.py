@@ -99,7 +99,7 @@ def project_run(name: str, start: str, direction: str, variant: str, duration: f
     cfg = MPCConfig.from_terminal("none")
     ctl = {
         "nmpc": lambda: NonlinearMPC(cfg, ref),
-        "reference": lambda: TrackingMPC(cfg, ref),
+        "reference": lambda: TrackingMPC(cfg.replace(linearization="reference"), ref),
         "previous": lambda: TrackingMPC(cfg.replace(linearization="previous"), ref),
     }[variant]()
     pose = start_pose(ref, start, direction) if start else get_scenario(name).pose0
@@ -183,7 +183,7 @@ def test_both_sides_are_measured_with_the_reported_metric():
     the same commands, and a from-scratch evaluation agrees with ``stage_costs``."""
     ref, _ = reference("piecewise")
     res = project_run("piecewise", "gentle", "left", "reference")
-    ctl = TrackingMPC(MPCConfig.from_terminal("none"), ref)
+    ctl = TrackingMPC(MPCConfig.from_terminal("none", linearization="reference"), ref)
     loop = run_closed_loop(ctl, start_pose(ref, "gentle", "left"), DURATION, DT)
     assert np.array_equal(loop.commands, res.command)
     assert metric(ref, loop).sum() == pytest.approx(res.metrics["cost"], rel=1e-14)

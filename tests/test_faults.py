@@ -57,7 +57,9 @@ class FaultySolver:
 
 
 def _mpc(faults, **cfg_kw):
-    cfg = MPCConfig(**cfg_kw)
+    # Faults are indexed by QP solve: the reference linearization makes one per step (RTI's
+    # cold start makes cold_start_iterations on the first).
+    cfg = MPCConfig(**{"linearization": "reference", **cfg_kw})
     ctl = TrackingMPC(cfg, REF)
     ctl.qp.solve = FaultySolver(ctl.qp, faults)
     return ctl, cfg
@@ -233,7 +235,7 @@ def test_a_rejected_step_reports_its_own_solve_error_and_terminal_state(kind, wh
     from qpmpc.mpc.qp import OSQP_MAX_ITER
 
     ref = ConstantTwist(0.3, 0.1)  # v_r != w_r, and the reference moves between samples
-    cfg = MPCConfig()
+    cfg = MPCConfig(linearization="reference")  # one QP solve per step: faults indexed by step
     # Closed loop from a start off the reference (the exact unicycle, deterministic).
     poses, probe = [np.array([-0.05, 0.03, 0.04])], TrackingMPC(cfg, ref)
     imposed = []
@@ -324,7 +326,8 @@ def _counted(solve, calls):
 
 def test_sqp_iterations_solve_that_often_and_report_the_iterations_of_all():
     calls = []
-    ctl = TrackingMPC(MPCConfig(sqp_iterations=2), REF)
+    # SQP from the reference linearization (RTI's first step makes cold_start_iterations).
+    ctl = TrackingMPC(MPCConfig(sqp_iterations=2, linearization="reference"), REF)
     real = ctl.qp.solve
     ctl.qp.solve = lambda: _counted(real, calls)
     r = ctl.step(POSE0, 0.0)
@@ -333,7 +336,7 @@ def test_sqp_iterations_solve_that_often_and_report_the_iterations_of_all():
     # With more iterations allowed, SQP stops once the iterate no longer moves (from a pose
     # near the reference: well before 12 solves).
     calls.clear()
-    ctl = TrackingMPC(MPCConfig(sqp_iterations=12), REF)
+    ctl = TrackingMPC(MPCConfig(sqp_iterations=12, linearization="reference"), REF)
     real = ctl.qp.solve
     ctl.qp.solve = lambda: _counted(real, calls)
     r = ctl.step(POSE0, 0.0)
@@ -391,7 +394,8 @@ def test_the_gate_box_is_the_configured_input_bounds(v, w, inside):
     refuses one outside it by more than the solver's tolerance (here by 0.02, ten times the
     gate's ``100 (eps_abs + eps_rel)``), with bounds ``v_max != w_max`` so that one bound used
     for the other is seen."""
-    cfg = MPCConfig(v_max=0.4, w_max=0.9)
+    # One QP solve per step (the solve is replaced by a fixed plan: no SQP to converge).
+    cfg = MPCConfig(v_max=0.4, w_max=0.9, linearization="reference")
     plan = TrackingMPC(cfg, REF).step(POSE0, 0.0).predicted_inputs
     ctl = TrackingMPC(cfg, REF)
     ctl.qp.solve = _ShiftedInputs(ctl.qp, plan, (v, w))

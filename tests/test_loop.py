@@ -157,7 +157,10 @@ def test_accounting_with_the_default_controller():
 
 def test_iteration_cap_from_budget():
     clock = SimulatedClock(overhead_us=100.0, per_iter_us=10.0)
-    loop = FixedRateLoop(_mpc(), clock=clock, budget=400e-6, margin=1.0)
+    # One QP solve per step: the cap is per solve (RTI's cold start makes up to
+    # cold_start_iterations solves on its first step, each capped).
+    ctl = _mpc(linearization="reference")
+    loop = FixedRateLoop(ctl, clock=clock, budget=400e-6, margin=1.0)
     assert loop.iteration_budget.max_iter() == 30  # floor((400 - 100) / 10)
     res = loop.run(SCEN.pose0, 5.0)
     _check_accounting(res, 50)

@@ -169,7 +169,9 @@ def test_near_the_reference_the_qp_and_nmpc_first_inputs_agree(ref):
     differ by O(|p|^2). At |p| ~ (2 cm, 2 cm, 0.04 rad) they agree to < 1e-3 (the feedback is
     ~2e-2) and halving the error divides the gap by ~4."""
     cfg = MPCConfig.from_terminal(
-        "none", solver=SolverSettings(eps_abs=1e-10, eps_rel=1e-10, max_iter=50000)
+        "none",
+        solver=SolverSettings(eps_abs=1e-10, eps_rel=1e-10, max_iter=50000),
+        linearization="reference",  # the local model (RTI's cold start converges to the NMPC)
     )
     t = 3.0
     r = ref.at([t])[0]

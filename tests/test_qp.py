@@ -143,7 +143,7 @@ def _count_calls(obj, name):
 
 
 def test_dynamics_sent_only_when_the_twists_change():
-    cfg = MPCConfig()
+    cfg = MPCConfig(linearization="reference")  # RTI relinearizes about its plan every step
     ctl = TrackingMPC(cfg, ConstantTwist(0.3, 0.3))
     calls = _count_calls(ctl.qp, "set_dynamics")
     for k in range(10):

@@ -22,8 +22,10 @@ def test_phases_of_the_schedule():
 
 
 def _loaded_controller(solver: SolverSettings, steps: int = 8) -> TrackingMPC:
-    """A controller on the circle after ``steps`` steps (plan warm)."""
-    ctl = TrackingMPC(MPCConfig(solver=solver), ConstantTwist(0.3, 0.3))
+    """A controller on the circle after ``steps`` steps (plan warm), linearized about the
+    reference (one QP solve per step: the phases below are of that one solve)."""
+    cfg = MPCConfig(solver=solver, linearization="reference")
+    ctl = TrackingMPC(cfg, ConstantTwist(0.3, 0.3))
     q = np.array([-0.1, 0.05, 0.1])
     for k in range(steps):
         r = ctl.step(q, 0.1 * k)
@@ -84,7 +86,7 @@ def test_steady_state_warm_starts_finish_at_the_first_test():
     runs = {}
     for fc, solver in ((0, SolverSettings(check_termination=5, first_check=0)),
                        (1, SolverSettings())):  # fmt: skip
-        cfg = MPCConfig(solver=solver)
+        cfg = MPCConfig(solver=solver, linearization="reference")  # the measured figures'
         runs[fc] = simulate(TrackingMPC(cfg, ConstantTwist(0.3, 0.3)), pose0=(-0.3, -0.3, -0.5),
                             duration=60.0)  # fmt: skip
     it0, it1 = runs[0].iterations, runs[1].iterations
@@ -116,7 +118,8 @@ def closed_loops(references):
     out = {}
     for name, pose0 in starts.items():
         for tag, s in settings.items():
-            ctl = TrackingMPC(MPCConfig(solver=s), references[name])
+            # The reference linearization: the schedule was chosen (and measured) on it.
+            ctl = TrackingMPC(MPCConfig(solver=s, linearization="reference"), references[name])
             out[name, tag] = simulate(ctl, pose0=pose0, duration=durations[name])
     return out
 

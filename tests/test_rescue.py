@@ -16,7 +16,9 @@ from qpmpc.mpc.rescue import RescueSolver  # noqa: E402
 def test_rescue_solves_the_problem_osqp_holds():
     tight = SolverSettings(eps_abs=1e-10, eps_rel=1e-10, max_iter=100_000, polish=True)
     sc = get_scenario("circle")  # input bounds active on the first steps
-    ctl = TrackingMPC(MPCConfig(**sc.config, solver=tight), sc.reference())
+    # The QP of the reference linearization (the tolerances below were measured on it).
+    cfg = MPCConfig(**sc.config, solver=tight, linearization="reference")
+    ctl = TrackingMPC(cfg, sc.reference())
     pose = np.array(sc.pose0)
     for k in range(3):  # a few steps so that the QP holds a real warm model
         r = ctl.step(pose, 0.1 * k)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import sys
 
+from ..core.config import DEFAULT_LINEARIZATION
 from .common import (
     CLIError,
     add_strict_argument,
@@ -62,7 +63,8 @@ def add_parser(subparsers):
         choices=("reference", "previous"),
         default="reference",
         help="where the MPC linearizes: the reference, or RTI around the shifted previous plan "
-        "(default reference)",
+        f"(default reference; the Python default is {DEFAULT_LINEARIZATION}, which the "
+        "generated C supports too: RTI costs the C step about +47 %% instructions on the circle)",
     )
     p.add_argument(
         "--osqp-parameters",

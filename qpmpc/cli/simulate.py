@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import sys
 
+from ..core.config import DEFAULT_LINEARIZATION
 from .bullet import add_arguments as add_bullet_arguments
 from .bullet import bullet_options, resolve_inner_alias
 from .common import (
@@ -113,7 +114,7 @@ def _add_controller_arguments(p) -> None:
         choices=("reference", "previous"),
         help="where the MPC linearizes: the reference, or RTI around the shifted previous plan "
         "(cold start: the reference; within 0.05 %% of the NMPC's cost from large initial errors) "
-        "(default: reference)",
+        f"(default: {DEFAULT_LINEARIZATION})",
     )
     p.add_argument(
         "--nmpc-backend",

@@ -60,7 +60,7 @@ LINEARIZATIONS = ("reference", "previous")
 #: ``"previous"`` (RTI, cold-started by SQP from the reference linearization) is within 0.05 % of
 #: the full NMPC's closed-loop cost from every start measured, where ``"reference"`` loses up to
 #: 47 % from large initial errors (docs/nmpc.md, issue 17 item 6).
-DEFAULT_LINEARIZATION = "reference"
+DEFAULT_LINEARIZATION = "previous"
 #: ``MPCConfig.relinearization``: the model of ``"previous"`` and of extra SQP iterations.
 RELINEARIZATIONS = ("exact", "zoh")
 #: The fields of :class:`LinearizationSettings`, which :class:`MPCConfig` has too.
