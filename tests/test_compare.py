@@ -50,7 +50,7 @@ def costs(references):
         pose = (r0[0] + dist * np.cos(a), r0[1] + dist * np.sin(a), r0[2] + sgn * dth)
         ctls = {
             "nmpc": NonlinearMPC(cfg, ref),
-            "reference": TrackingMPC(cfg, ref),
+            "reference": TrackingMPC(cfg.replace(linearization="reference"), ref),
             "previous": TrackingMPC(cfg.replace(linearization="previous"), ref),
         }
         out = {}

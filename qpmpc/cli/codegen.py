@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import sys
 
-from ..core.config import DEFAULT_LINEARIZATION
 from .common import (
     CLIError,
     add_strict_argument,
@@ -23,6 +22,8 @@ HELP = "generate the embedded-C controller (OSQP's solver + our step)"
 
 def add_parser(subparsers):
     """Register ``codegen``."""
+    # Imported here: `qpmpc --help` builds no subcommand parser and loads no numpy.
+    from ..core.config import DEFAULT_LINEARIZATION
     from ..run.scenarios import SCENARIOS
     from .flags import config_help, terminal_help
 

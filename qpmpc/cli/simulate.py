@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import sys
 
-from ..core.config import DEFAULT_LINEARIZATION
 from .bullet import add_arguments as add_bullet_arguments
 from .bullet import bullet_options, resolve_inner_alias
 from .common import (
@@ -73,6 +72,8 @@ def add_parser(subparsers):
 
 def _add_controller_arguments(p) -> None:
     """The flags of the controller, its horizon, bounds and terminal ingredients."""
+    # Imported here: `qpmpc --help` builds no subcommand parser and loads no numpy.
+    from ..core.config import DEFAULT_LINEARIZATION
     from .flags import config_help, terminal_help
 
     p.add_argument("--terminal", default=None, help=terminal_help())
