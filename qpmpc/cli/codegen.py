@@ -20,6 +20,8 @@ HELP = "generate the embedded-C controller (OSQP's solver + our step)"
 
 def add_parser(subparsers):
     """Register ``codegen``."""
+    # Imported here: `qpmpc --help` builds no subcommand parser and loads no numpy.
+    from ..core.config import DEFAULT_LINEARIZATION
     from ..run.scenarios import SCENARIOS
     from .flags import config_help, terminal_help
 
@@ -60,7 +62,8 @@ def add_parser(subparsers):
         choices=("reference", "previous"),
         default="reference",
         help="where the MPC linearizes: the reference, or RTI around the shifted previous plan "
-        "(default reference)",
+        f"(default reference; the Python default is {DEFAULT_LINEARIZATION}, which the "
+        "generated C supports too: RTI costs the C step about +47 %% instructions on the circle)",
     )
     p.add_argument(
         "--osqp-parameters",

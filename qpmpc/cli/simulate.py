@@ -74,6 +74,8 @@ def add_parser(subparsers):
 
 def _add_controller_arguments(p) -> None:
     """The flags of the controller, its horizon, bounds and terminal ingredients."""
+    # Imported here: `qpmpc --help` builds no subcommand parser and loads no numpy.
+    from ..core.config import DEFAULT_LINEARIZATION
     from .flags import config_help, terminal_help
 
     p.add_argument("--terminal", default=None, help=terminal_help())
@@ -115,7 +117,7 @@ def _add_controller_arguments(p) -> None:
         choices=("reference", "previous"),
         help="where the MPC linearizes: the reference, or RTI around the shifted previous plan "
         "(cold start: the reference; within 0.05 %% of the NMPC's cost from large initial errors) "
-        "(default: reference)",
+        f"(default: {DEFAULT_LINEARIZATION})",
     )
     p.add_argument(
         "--nmpc-backend",
