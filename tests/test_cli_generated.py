@@ -49,8 +49,9 @@ def test_prebuilt_controller_runs_another_path_as_the_python_grid_controller(
                          *common, "--json", str(c_json)], capsys)  # fmt: skip
     assert rc == 0, err
     assert (build_dir / "libqpmpc.so").is_file()
-    rc, _, err = _run(["simulate", "--terminal-twists", "grid", *common, "--json", str(py_json)],
-                      capsys)  # fmt: skip
+    # the build's linearization (codegen's default, reference), not simulate's (RTI)
+    rc, _, err = _run(["simulate", "--terminal-twists", "grid", "--linearization", "reference",
+                       *common, "--json", str(py_json)], capsys)  # fmt: skip
     assert rc == 0, err
     c, py = json.loads(c_json.read_text()), json.loads(py_json.read_text())
     np.testing.assert_allclose(c["command"], py["command"], rtol=0, atol=1e-6)

@@ -170,9 +170,12 @@ def test_mpc_previous_is_the_rti_controller():
 
     s = get_scenario("circle")
     cfg = MPCConfig.from_terminal("none", **s.config)
-    rti = _controller({"controller": "mpc-previous"}, cfg, s.reference())
-    plain = _controller({"controller": "mpc"}, cfg, s.reference())
-    assert rti.linearization == "previous" and plain.linearization != "previous"
+    ref = s.reference()
+    for lin in ("reference", "previous"):  # whatever the config's linearization
+        c = cfg.replace(linearization=lin)
+        assert _controller({"controller": "mpc-previous"}, c, ref).linearization == "previous"
+        assert _controller({"controller": "mpc-reference"}, c, ref).linearization == "reference"
+        assert _controller({"controller": "mpc"}, c, ref).linearization == lin  # the config's
 
 
 def test_success_needs_the_final_error_below_the_bound_and_few_fallbacks():

@@ -12,10 +12,10 @@ from .sweep_config import CampaignConfig
 
 
 def check_controllers(cfg: CampaignConfig) -> None:
-    """Every controller of the campaign is registered (or ``mpc-previous``)."""
+    """Every controller of the campaign is registered (or ``mpc-previous``, ``mpc-reference``)."""
     from .factory import CONTROLLERS
 
-    known = [*CONTROLLERS, "mpc-previous"]
+    known = [*CONTROLLERS, "mpc-previous", "mpc-reference"]
     for name in cfg.axes.get("controller", []):
         if name not in known:
             raise ConfigError(f"axes.controller: unknown controller {name!r}; choose from "

@@ -14,7 +14,7 @@ A campaign file (TOML or JSON, same keys) names the axes to vary and how to comb
     [axes]
     reference = ["circle", "figure8"]         # scenario names or CSV paths
     plant = ["kinematic", "dynamic"]          # + "bullet", "bullet-torque"
-    controller = ["mpc", "mpc-previous"]      # any registered controller
+    controller = ["mpc", "mpc-previous"]      # any registered controller, mpc-reference
     terminal = ["lqr"]
     start_distance = [0.0, 0.3]               # m, to the left of the reference start
     start_heading = [0.0, 0.5]                # rad, added to the reference start heading

@@ -190,11 +190,16 @@ def _plant(spec: dict, recalibrate: bool = False):
     raise QpmpcError(f"unknown plant {kind!r}")
 
 
+#: Campaign controller names that fix the MPC's linearization (``mpc`` is the default one).
+LINEARIZATION_ALIASES = {"mpc-previous": "previous", "mpc-reference": "reference"}
+
+
 def _controller(spec: dict, cfg: MPCConfig, ref):
     """The spec's controller on ``ref`` (the reference it must track)."""
     name = spec["controller"]
-    if name == "mpc-previous":
-        return build_controller("mpc", cfg, ref, {"mpc": {"linearization": "previous"}})
+    if name in LINEARIZATION_ALIASES:  # the MPC with its linearization named, whatever the default
+        lin = LINEARIZATION_ALIASES[name]
+        return build_controller("mpc", cfg, ref, {"mpc": {"linearization": lin}})
     return build_controller(name, cfg, ref, {})
 
 
