@@ -107,8 +107,11 @@ def _instruction_settings(s: dict, args) -> None:
     s["instr_kinds"] = args.instr_kinds or ["c", "python"]
     from qpmpc.run.scenarios import SCENARIOS as KNOWN
 
-    for key, known in (("instr_scenarios", KNOWN), ("instr_terminals", TERMINALS),
-                       ("instr_kinds", ("c", "python"))):  # fmt: skip
+    for key, known in (
+        ("instr_scenarios", KNOWN),
+        ("instr_terminals", TERMINALS),
+        ("instr_kinds", ("c", "python")),
+    ):
         bad = [x for x in s[key] if x not in known]
         if bad:
             raise BenchError(

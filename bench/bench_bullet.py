@@ -81,8 +81,9 @@ def _stop_turn_go(turn_deg: float, rate: float):
 
 
 def _s_curve():
-    ref = PiecewiseTwist([3.0, 6.0, 6.0, 6.0, 3.0], [0.3] * 5, [0.0, 0.5, -0.5, 0.5, 0.0],
-                         name="s-curve")  # fmt: skip
+    ref = PiecewiseTwist(
+        [3.0, 6.0, 6.0, 6.0, 3.0], [0.3] * 5, [0.0, 0.5, -0.5, 0.5, 0.0], name="s-curve"
+    )
     return ref, (0.0, 0.0, 0.0), 24.0
 
 
@@ -134,8 +135,13 @@ def run(ref, cfg_kw, pose0, duration, plant=None) -> tuple[object, dict]:
         "fallbacks": m["fallbacks"],
         "wall_s": time.perf_counter() - t0,
     }
-    for key in ("torque_limit_fraction", "max_rim_speed", "wheel_spin_fraction",
-                "max_wheel_torque", "max_slip"):  # fmt: skip
+    for key in (
+        "torque_limit_fraction",
+        "max_rim_speed",
+        "wheel_spin_fraction",
+        "max_wheel_torque",
+        "max_slip",
+    ):
         if key in m:
             out[key] = m[key]
     if plant is not None:
@@ -145,9 +151,11 @@ def run(ref, cfg_kw, pose0, duration, plant=None) -> tuple[object, dict]:
 
 
 def _line(label: str, m: dict) -> str:
-    s = (f"{label:<44} rms after 5 s {m['rms_after_5s_cm']:6.2f} cm  cross-track "
-         f"{m['cross_track_rms_cm']:5.2f}/{m['cross_track_max_cm']:5.2f} cm  final "
-         f"{m['final_cm']:5.2f} cm")  # fmt: skip
+    s = (
+        f"{label:<44} rms after 5 s {m['rms_after_5s_cm']:6.2f} cm  cross-track "
+        f"{m['cross_track_rms_cm']:5.2f}/{m['cross_track_max_cm']:5.2f} cm  final "
+        f"{m['final_cm']:5.2f} cm"
+    )
     if "cost_ratio" in m:
         s += f"  cost x{m['cost_ratio']:.2f}"
     if "torque_limit_fraction" in m:
@@ -156,8 +164,10 @@ def _line(label: str, m: dict) -> str:
             f"{m['max_rim_speed']:.2f} m/s  spin {100 * m['wheel_spin_fraction']:4.1f} %"
         )
     if "corner_overshoot_cm" in m:
-        s += (f"  corner overshoot {m['corner_overshoot_cm']:.1f} cm, off path "
-              f"{m['corner_cross_track_max_cm']:.1f} cm")  # fmt: skip
+        s += (
+            f"  corner overshoot {m['corner_overshoot_cm']:.1f} cm, off path "
+            f"{m['corner_cross_track_max_cm']:.1f} cm"
+        )
     return s + f"  ({m['wall_s']:.1f} s)"
 
 
@@ -178,8 +188,10 @@ def _husky(out: dict, key: str, label: str, ref_case, kin_cost: float | None, **
         m["push_peak_cm"] = 100 * float(err[end - 5 :].max())
         m["push_error_5s_after_cm"] = 100 * float(err[end + 50])
         m["push_max_after_5s_cm"] = 100 * float(err[end + 50 :].max())
-        label += (f" [peak {m['push_peak_cm']:.1f} cm, 5 s after {m['push_error_5s_after_cm']:.1f}"
-                  f" cm, worst later {m['push_max_after_5s_cm']:.1f} cm]")  # fmt: skip
+        label += (
+            f" [peak {m['push_peak_cm']:.1f} cm, 5 s after {m['push_error_5s_after_cm']:.1f}"
+            f" cm, worst later {m['push_max_after_5s_cm']:.1f} cm]"
+        )
     out[key] = m
     print(_line(label, m), flush=True)
     return m
@@ -196,9 +208,19 @@ def main(argv=None) -> int:
     BulletPlant(actuation="torque").close()
     out["calibration_s"] = time.perf_counter() - t0
     runs = out["runs"]
-    base_cases = ["figure8", "stop-turn-go-left"] if args.quick else [
-        "figure8", "circle", "smooth-csv", "stop-turn-go-left", "stop-turn-go-right", "s-curve",
-        "random-csv"]  # fmt: skip
+    base_cases = (
+        ["figure8", "stop-turn-go-left"]
+        if args.quick
+        else [
+            "figure8",
+            "circle",
+            "smooth-csv",
+            "stop-turn-go-left",
+            "stop-turn-go-right",
+            "s-curve",
+            "random-csv",
+        ]
+    )
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         for name in base_cases:
@@ -212,23 +234,35 @@ def main(argv=None) -> int:
         f8 = case("figure8", tmp)
         kin = out["kinematic"]["figure8"]["cost"]
         for act in ("velocity", "torque"):
-            for label, kw in (("friction 0.5, uncalibrated", {"friction": 0.5}),
-                              ("mass x1.5, uncalibrated", {"mass_scale": 1.5}),
-                              ("reference of the tracked point", {"reference_point": "tracked"}),
-                              ("physics at 480 Hz", {"physics_rate": 480.0})):  # fmt: skip
+            for label, kw in (
+                ("friction 0.5, uncalibrated", {"friction": 0.5}),
+                ("mass x1.5, uncalibrated", {"mass_scale": 1.5}),
+                ("reference of the tracked point", {"reference_point": "tracked"}),
+                ("physics at 480 Hz", {"physics_rate": 480.0}),
+            ):
                 key = f"figure8/{act}/{label}"
                 _husky(runs, key, f"figure8 {act}, {label}", f8, kin, actuation=act, **kw)
         circle = case("circle", tmp)
         for act in ("velocity", "torque"):
-            _husky(runs, f"circle/{act}/push", f"circle {act}, 400 N push at 10 s", circle,
-                   out["kinematic"]["circle"]["cost"], actuation=act, push=PUSH)  # fmt: skip
+            _husky(
+                runs,
+                f"circle/{act}/push",
+                f"circle {act}, 400 N push at 10 s",
+                circle,
+                out["kinematic"]["circle"]["cost"],
+                actuation=act,
+                push=PUSH,
+            )
         variants = {
             "naive differential-drive mapping, base tracked": {
-                "feedforward": False, "bandwidth": 0.0, "ref_offset": 0.0},
+                "feedforward": False,
+                "bandwidth": 0.0,
+                "ref_offset": 0.0,
+            },
             "calibrated feed-forward only, base tracked": {"bandwidth": 0.0, "ref_offset": 0.0},
             "feed-forward + PI, base tracked": {"ref_offset": 0.0},
             "feed-forward + PI + tracked point (default)": {},
-        }  # fmt: skip
+        }
         for label, kw in variants.items():
             _husky(runs, f"ablation/{label}", f"figure8 velocity, {label}", f8, kin, **kw)
     return _finish(out, args)

@@ -199,9 +199,12 @@ def run_one(
     # OSQP's own generated solver on the Python controller's QP sequence.
     lay = rec_ctl.qp.layout
     src = (
-        REPLAY_C.replace("@P@", "bmpc").replace("@NV@", str(lay.n)).replace("@NC@", str(lay.n_con))
-        .replace("@NP@", str(lay.hess_x0.size)).replace("@NA@", str(lay.Ax0.size))
-    )  # fmt: skip
+        REPLAY_C.replace("@P@", "bmpc")
+        .replace("@NV@", str(lay.n))
+        .replace("@NC@", str(lay.n_con))
+        .replace("@NP@", str(lay.hess_x0.size))
+        .replace("@NA@", str(lay.Ax0.size))
+    )
     replay_c = project.directory / "replay.c"
     replay_c.write_text(src)
     objdir = project.directory / "build"
@@ -237,7 +240,7 @@ def run_one(
             "generated": int(g["iterations"]),
             "c_driver": int(drv["iterations"]),
             "osqp_replay": int(replay["iterations"]),
-        },  # fmt: skip
+        },
         "max_command_difference": float(np.abs(g["command"] - py["command"]).max()),
         "fallbacks": {"python": int(py["fallbacks"]), "generated": int(g["fallbacks"])},
     }
@@ -315,8 +318,10 @@ def main() -> None:
                 f"Python / binding {r['python_over_binding']:.1f}x; "
                 f"Python / C step {r['python_over_c_step']:.1f}x"
             )
-        print(f"    max |du| vs Python {row['max_command_difference']:.1e}; iterations "
-              f"{row['iterations']}")  # fmt: skip
+        print(
+            f"    max |du| vs Python {row['max_command_difference']:.1e}; iterations "
+            f"{row['iterations']}"
+        )
     ab = res["osqp_call_path_python_step_us"]
     print(
         f"  Python step p50, figure8: OSQP called directly {ab['direct']:.1f} us (solve stage "

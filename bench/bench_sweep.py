@@ -42,17 +42,28 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     cfg = parse_config(CAMPAIGN)
     distributed = import_distributed()
-    out: dict = {"runs": None, "workers": args.workers, "cpus": os.cpu_count(),
-                 "load_average_1min": os.getloadavg()[0]}  # fmt: skip
+    out: dict = {
+        "runs": None,
+        "workers": args.workers,
+        "cpus": os.cpu_count(),
+        "load_average_1min": os.getloadavg()[0],
+    }
     with tempfile.TemporaryDirectory() as d:
         serial = run_campaign(cfg, Path(d) / "serial", workers=0, plots=False)
         out["runs"] = len(serial.rows)
         out["serial_s"] = serial.wall_s
         t0 = time.perf_counter()
-        with distributed.LocalCluster(
-            n_workers=args.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-            dashboard_address=None, silence_logs=40,
-        ) as cluster, distributed.Client(cluster) as client:  # fmt: skip
+        with (
+            distributed.LocalCluster(
+                n_workers=args.workers,
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                dashboard_address=None,
+                silence_logs=40,
+            ) as cluster,
+            distributed.Client(cluster) as client,
+        ):
             out["cluster_start_s"] = time.perf_counter() - t0
             par = run_campaign(cfg, Path(d) / "dask", client=client, plots=False)
         out["cluster_s"] = time.perf_counter() - t0
@@ -64,10 +75,12 @@ def main(argv=None) -> int:
     n = out["runs"]
     out["serial_runs_per_s"] = n / out["serial_s"]
     out["cluster_runs_per_s"] = n / out["cluster_runs_s"]
-    print(f"{n} runs: serial {out['serial_s']:.1f} s ({out['serial_runs_per_s']:.2f} runs/s); "
-          f"LocalCluster {args.workers} workers {out['cluster_runs_s']:.1f} s "
-          f"({out['cluster_runs_per_s']:.2f} runs/s) + start-up {out['cluster_start_s']:.1f} s; "
-          f"tables identical: {same}")  # fmt: skip
+    print(
+        f"{n} runs: serial {out['serial_s']:.1f} s ({out['serial_runs_per_s']:.2f} runs/s); "
+        f"LocalCluster {args.workers} workers {out['cluster_runs_s']:.1f} s "
+        f"({out['cluster_runs_per_s']:.2f} runs/s) + start-up {out['cluster_start_s']:.1f} s; "
+        f"tables identical: {same}"
+    )
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
     return 0

@@ -42,8 +42,14 @@ def coverage(dts: list[float]) -> dict:
                 t0, c0 = time.perf_counter(), time.process_time()
                 cs = cache.lookup(v, w)
                 wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-                row = {"dt": dt, "v": v, "w": w, "certified": cs is not None, "wall_s": wall,
-                       "cpu_s": cpu}  # fmt: skip
+                row = {
+                    "dt": dt,
+                    "v": v,
+                    "w": w,
+                    "certified": cs is not None,
+                    "wall_s": wall,
+                    "cpu_s": cpu,
+                }
                 out["build_s"].append(cpu)
                 if cs is not None:
                     row.update(rows=len(cs.h), extent=cs.extent.tolist(), lam=cs.lam)
@@ -51,10 +57,14 @@ def coverage(dts: list[float]) -> dict:
                 out["cells"].append(row)
                 print(row, flush=True)
         out.setdefault("per_dt", []).append(
-            {"dt": dt, "builds": cache.stats.builds, "total_s": cache.stats.build_time_s,
-             "max_s": cache.stats.max_build_time_s,
-             "mean_s": cache.stats.build_time_s / max(1, cache.stats.builds)}
-        )  # fmt: skip
+            {
+                "dt": dt,
+                "builds": cache.stats.builds,
+                "total_s": cache.stats.build_time_s,
+                "max_s": cache.stats.max_build_time_s,
+                "mean_s": cache.stats.build_time_s / max(1, cache.stats.builds),
+            }
+        )
         print(out["per_dt"][-1], flush=True)
     for row in out["cells"]:
         ref = ext.get((0.1, row["v"], row["w"]))
@@ -63,8 +73,11 @@ def coverage(dts: list[float]) -> dict:
     cpu = np.array(out["build_s"])
     out["cell_cpu_s"] = {"max": float(cpu.max()), "mean": float(cpu.mean())}
     for dt in dts:
-        r = [min(c["ratio_to_dt_0.1"]) for c in out["cells"] if c["dt"] == dt and
-             "ratio_to_dt_0.1" in c]  # fmt: skip
+        r = [
+            min(c["ratio_to_dt_0.1"])
+            for c in out["cells"]
+            if c["dt"] == dt and "ratio_to_dt_0.1" in c
+        ]
         out.setdefault("min_extent_ratio", {})[str(dt)] = min(r) if r else None
     print("cell cpu", out["cell_cpu_s"], "min ratio", out["min_extent_ratio"], flush=True)
     return out
@@ -83,9 +96,12 @@ def startup() -> dict:
             tc._SHARED.clear()  # a new process: no in-memory sets
             t0 = time.perf_counter()
             ctl = TrackingMPC(cfg, ref)
-            res[label] = {"constructor_s": time.perf_counter() - t0,
-                          "cells": ctl.terminal.cells, "builds": ctl.terminal.cell_stats.builds,
-                          "disk_loaded": ctl.terminal.cell_stats.disk_loaded}  # fmt: skip
+            res[label] = {
+                "constructor_s": time.perf_counter() - t0,
+                "cells": ctl.terminal.cells,
+                "builds": ctl.terminal.cell_stats.builds,
+                "disk_loaded": ctl.terminal.cell_stats.disk_loaded,
+            }
             print(label, res[label], flush=True)
         store = TerminalSetStore(d)
         res["files"] = sum(1 for _ in store.root.rglob("*.npz"))

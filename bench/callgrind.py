@@ -61,8 +61,14 @@ def run(cmd: list[str], out_file: Path, extra: list[str] = (), env=None, timeout
     vg = callgrind()
     if vg is None:
         raise RuntimeError("valgrind is not installed")
-    full = [vg, "--tool=callgrind", f"--callgrind-out-file={out_file}",
-            f"--separate-callers={SEPARATE_CALLERS}", *extra, *cmd]  # fmt: skip
+    full = [
+        vg,
+        "--tool=callgrind",
+        f"--callgrind-out-file={out_file}",
+        f"--separate-callers={SEPARATE_CALLERS}",
+        *extra,
+        *cmd,
+    ]
     return subprocess.run(
         full, capture_output=True, text=True, check=False, env=env, timeout=timeout
     )
@@ -87,8 +93,17 @@ def parse(path: Path) -> Profile:
     """Read a callgrind output file (name compression, ``positions: line`` or ``instr line``)."""
     prof = Profile()
     tables: dict[str, dict[str, str]] = {"ob": {}, "fl": {}, "fn": {}}
-    kind_of = {"ob": "ob", "cob": "ob", "fl": "fl", "fi": "fl", "fe": "fl", "cfi": "fl",
-               "cfl": "fl", "fn": "fn", "cfn": "fn"}  # fmt: skip
+    kind_of = {
+        "ob": "ob",
+        "cob": "ob",
+        "fl": "fl",
+        "fi": "fl",
+        "fe": "fl",
+        "cfi": "fl",
+        "cfl": "fl",
+        "fn": "fn",
+        "cfn": "fn",
+    }
     npos = 1
     ob = fl = fn = ""
     in_call = False

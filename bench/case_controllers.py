@@ -129,8 +129,11 @@ def _ratios_and_agreement(rows: dict, by_name: dict, warmup: int) -> None:
         row["p50_over_plain_osqp"] = p50 / base if p50 and base else None
         if cpu and base_cpu:
             row["cpu_p50_over_plain_osqp"] = cpu / base_cpu
-    for mine, theirs in (("plain-osqp", "mpc"), ("plain-osqp-precomputed", "mpc"),
-                         ("nmpc-plain", "nmpc")):  # fmt: skip
+    for mine, theirs in (
+        ("plain-osqp", "mpc"),
+        ("plain-osqp-precomputed", "mpc"),
+        ("nmpc-plain", "nmpc"),
+    ):
         if mine in by_name and theirs in by_name:
             rows[mine]["agreement"] = agreement(by_name[mine], by_name[theirs])
     if "nmpc" in rows and "nmpc-plain" in rows and rows["nmpc-plain"].get("p50_us"):

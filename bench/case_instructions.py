@@ -142,8 +142,12 @@ def build_shim(work: Path) -> Path | str:
         return f"no C compiler for the client-request shim: {exc}"
     src, lib = work / "shim.c", work / "qpmpc_bench_shim.so"
     src.write_text(SHIM_C)
-    res = subprocess.run([cc, "-O1", "-shared", "-fPIC", str(src), "-o", str(lib)],
-                         capture_output=True, text=True, check=False)  # fmt: skip
+    res = subprocess.run(
+        [cc, "-O1", "-shared", "-fPIC", str(src), "-o", str(lib)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     return lib if res.returncode == 0 else f"shim did not compile: {res.stderr.strip()[-300:]}"
 
 
@@ -172,22 +176,39 @@ def _python_run(args: list[str], wrapper: list[str], timeout: float) -> dict:
 
 
 def python_step(
-    name: str, scenario: str, terminal: str, steps: int, warmup: int, shim: Path, work: Path,
+    name: str,
+    scenario: str,
+    terminal: str,
+    steps: int,
+    warmup: int,
+    shim: Path,
+    work: Path,
     timeout: float = 1800.0,
-) -> dict:  # fmt: skip
+) -> dict:
     """A Python controller's step (see the module docstring)."""
     out = work / f"py-{name}-{scenario}-{terminal}.cg"
     for f in out.parent.glob(out.name + "*"):
         f.unlink()
     args = [name, scenario, terminal, str(steps), str(warmup)]
-    wrapper = [cg.callgrind(), "--tool=callgrind", f"--callgrind-out-file={out}",
-               "--instr-atstart=no", "--collect-atstart=no",
-               f"--separate-callers={cg.SEPARATE_CALLERS}"]  # fmt: skip
+    wrapper = [
+        cg.callgrind(),
+        "--tool=callgrind",
+        f"--callgrind-out-file={out}",
+        "--instr-atstart=no",
+        "--collect-atstart=no",
+        f"--separate-callers={cg.SEPARATE_CALLERS}",
+    ]
     res = _python_run([*args, str(shim)], wrapper, timeout)
     parts = {}
     for f in out.parent.glob(out.name + "*"):
-        trigger = next((x for x in f.read_text(errors="replace").splitlines()[:30]
-                        if x.startswith("desc: Trigger")), "")  # fmt: skip
+        trigger = next(
+            (
+                x
+                for x in f.read_text(errors="replace").splitlines()[:30]
+                if x.startswith("desc: Trigger")
+            ),
+            "",
+        )
         parts["steps" if "steps" in trigger else "switching"] = cg.split(cg.parse(f))
     row = _per_step(parts["switching"], parts["steps"], steps)
     row["switching_per_step"] = parts["switching"]["total"] / steps

@@ -113,10 +113,12 @@ class PlainCasadiNMPC:
         nx, nu = 3 * (N + 1), 2 * N
         self.nx, self.nu = nx, nu
         inf = np.inf
-        self.lbx = np.concatenate([np.full(nx, -inf), np.tile([0.0, -config.w_max], N),
-                                   np.zeros(ns)])  # fmt: skip
-        self.ubx = np.concatenate([np.full(nx, inf), np.tile([config.v_max, config.w_max], N),
-                                   np.full(ns, inf)])  # fmt: skip
+        self.lbx = np.concatenate(
+            [np.full(nx, -inf), np.tile([0.0, -config.w_max], N), np.zeros(ns)]
+        )
+        self.ubx = np.concatenate(
+            [np.full(nx, inf), np.tile([config.v_max, config.w_max], N), np.full(ns, inf)]
+        )
         self.lbg = np.concatenate([np.zeros(nx), np.full(m, -inf)])
         self.ubg = np.zeros(nx + m)
         # Shift maps: stage k+1 -> k, the last stage repeated (states, inputs; slacks kept).
@@ -142,8 +144,9 @@ class PlainCasadiNMPC:
         ref = self.reference.horizon(t, dt, N, out=self._ref)
         c, s = math.cos(pose[2]), math.sin(pose[2])
         ex, ey = ref[0, 0] - pose[0], ref[0, 1] - pose[1]
-        p0 = np.array([c * ex + s * ey, c * ey - s * ex, math.remainder(ref[0, 2] - pose[2],
-                                                                         2 * math.pi)])  # fmt: skip
+        p0 = np.array(
+            [c * ex + s * ey, c * ey - s * ex, math.remainder(ref[0, 2] - pose[2], 2 * math.pi)]
+        )
         th = ref[:-1, 2]
         dx, dy = ref[1:, 0] - ref[:-1, 0], ref[1:, 1] - ref[:-1, 1]
         c, s = np.cos(th), np.sin(th)

@@ -144,8 +144,10 @@ def _own_imports(node: ast.AST) -> list[str]:
         elif isinstance(n, ast.Import) and any(a.name.startswith("qpmpc") for a in n.names):
             out.append(ast.unparse(n))
         elif isinstance(n, ast.Call) and ast.unparse(n.func) in (
-            "importlib.import_module", "import_module", "__import__",
-        ):  # fmt: skip
+            "importlib.import_module",
+            "import_module",
+            "__import__",
+        ):
             arg = n.args[0] if n.args else None
             if isinstance(arg, ast.Constant) and str(arg.value).startswith(("qpmpc", ".")):
                 out.append(ast.unparse(n))

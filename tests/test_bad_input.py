@@ -234,8 +234,9 @@ UNWRITABLE = [
 
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs /proc (Linux)")
-@pytest.mark.parametrize(("argv", "match"), UNWRITABLE, ids=[f"{a[0]}-{i}" for i, (a, _) in
-                                                             enumerate(UNWRITABLE)])  # fmt: skip
+@pytest.mark.parametrize(
+    ("argv", "match"), UNWRITABLE, ids=[f"{a[0]}-{i}" for i, (a, _) in enumerate(UNWRITABLE)]
+)
 def test_an_output_that_cannot_be_written_fails_before_any_work(argv, match, capsys, tmp_path):
     """Permission bits say yes to root under /proc; the check proves the directory takes a
     file, so the refusal comes before any run (nothing printed on stdout)."""

@@ -121,8 +121,10 @@ def test_consistent_references_give_no_warning(tmp_path, recwarn):
     SampledReference.from_csv(_csv(tmp_path, data), strict=True)
     for h in (0.1, 1.0):  # an analytic figure-eight, even sampled once a second
         t = np.arange(0.0, 30.0 + 1e-9, h)
-        SampledReference.from_csv(_csv(tmp_path, np.column_stack([t, Lemniscate(30.0, 0.4).at(t)]),
-                                       f"fig8_{h}.csv"), strict=True)  # fmt: skip
+        SampledReference.from_csv(
+            _csv(tmp_path, np.column_stack([t, Lemniscate(30.0, 0.4).at(t)]), f"fig8_{h}.csv"),
+            strict=True,
+        )
     # written with 3 decimals (rounding moves the ends by up to ~1.5 mm / 1 mrad)
     text = "\n".join([HEADER, *(",".join(f"{x:.3f}" for x in r) for r in data)])
     SampledReference.from_csv(_write(tmp_path, text, "coarse.csv"), strict=True)
@@ -132,8 +134,12 @@ def test_consistent_references_give_no_warning(tmp_path, recwarn):
 def _contradictions(data):
     """Common mistakes, each from row index 20 on: ``{name: data}``."""
     out = {}
-    for name, col, f in (("omega negated", 5, -1.0), ("omega in deg/s", 5, 180 / np.pi),
-                         ("v in cm/s", 4, 100.0), ("v zero", 4, 0.0)):  # fmt: skip
+    for name, col, f in (
+        ("omega negated", 5, -1.0),
+        ("omega in deg/s", 5, 180 / np.pi),
+        ("v in cm/s", 4, 100.0),
+        ("v zero", 4, 0.0),
+    ):
         d = data.copy()
         d[20:, col] *= f
         out[name] = d
@@ -206,22 +212,31 @@ def test_simulate_warns_in_one_line_and_strict_refuses_before_any_work(tmp_path,
     ("data", "message"),
     [
         ("", "{p}: empty file; expected header t,x,y,theta,v,omega"),
-        ("t,x,y,v\n0,0,0,0\n", "{p}: missing column(s) theta, omega; header must contain "
-         "t,x,y,theta,v,omega (got t,x,y,v)"),
+        (
+            "t,x,y,v\n0,0,0,0\n",
+            "{p}: missing column(s) theta, omega; header must contain "
+            "t,x,y,theta,v,omega (got t,x,y,v)",
+        ),
         (f"{HEADER}\n", "{p}: no data rows after the header"),
         (f"{HEADER}\n0,0,0\n", "{p}: row 2: 3 fields, expected 6"),
         (f"{HEADER}\n0,0,0,0,0.1,0\n\n1,0,zz,0,0.1,0\n", "{p}: row 4: y='zz' is not a number"),
         (f"{HEADER}\n0,0,0,0,0.1,0\n1,0,0,0,nan,0\n", "{p}: row 3: v='nan' is not finite"),
-        (f"{HEADER}\n0,0,0,0,0,0\n1,0,0,0,0,0\n\n1,0,0,0,0,0\n",
-         "{p}: row 5: t repeats (1.0 -> 1.0, row 3); t must be increasing"),
-        (f"{HEADER}\n0,0,0,0,0,0\n2,0,0,0,0,0\n1.5,0,0,0,0,0\n",
-         "{p}: row 4: t decreases (2.0 -> 1.5, row 3); t must be increasing"),
+        (
+            f"{HEADER}\n0,0,0,0,0,0\n1,0,0,0,0,0\n\n1,0,0,0,0,0\n",
+            "{p}: row 5: t repeats (1.0 -> 1.0, row 3); t must be increasing",
+        ),
+        (
+            f"{HEADER}\n0,0,0,0,0,0\n2,0,0,0,0,0\n1.5,0,0,0,0,0\n",
+            "{p}: row 4: t decreases (2.0 -> 1.5, row 3); t must be increasing",
+        ),
         (b"t,x\n0,1\n\xff\n", "{p}: not a text CSV file (not UTF-8: byte 8 on line 3)"),
         (b"t,x\n\x00", "{p}: not a text CSV file (binary data, NUL bytes)"),
-        (f"{HEADER}\n" + "1" * 140_000 + ",0,0,0,0,0\n",
-         "{p}: row 2: malformed CSV: field larger than field limit (131072)"),
+        (
+            f"{HEADER}\n" + "1" * 140_000 + ",0,0,0,0,0\n",
+            "{p}: row 2: malformed CSV: field larger than field limit (131072)",
+        ),
     ],
-)  # fmt: skip
+)
 def test_every_refusal_names_the_file_and_line_in_full(tmp_path, data, message):
     path = _write(tmp_path, data)
     with pytest.raises(ReferenceDataError) as exc:

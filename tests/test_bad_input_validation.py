@@ -366,9 +366,16 @@ def test_lemniscate_refuses_a_period_or_speed_that_is_not_finite_and_positive(ba
         (dict(center="origin"), "^lemniscate center must be numeric"),
         (dict(heading=float("inf")), "^lemniscate heading must be a finite number, got inf$"),
     ],
-    ids=["period-text", "speed-none", "period-bool", "center-nan", "center-3", "center-text",
-         "heading-inf"],
-)  # fmt: skip
+    ids=[
+        "period-text",
+        "speed-none",
+        "period-bool",
+        "center-nan",
+        "center-3",
+        "center-text",
+        "heading-inf",
+    ],
+)
 def test_lemniscate_refuses_a_center_or_heading_or_a_non_number_with_our_error(kw, msg):
     """Every field of the dataclass is checked at construction (a NaN centre used to pass and
     put NaN into every reference sample)."""

@@ -193,8 +193,9 @@ def test_an_installed_package_without_the_checkout_says_what_it_needs(tmp_path):
     import shutil
 
     site = tmp_path / "site"
-    shutil.copytree(ROOT / "qpmpc", site / "qpmpc", symlinks=True,
-                    ignore=shutil.ignore_patterns("__pycache__"))  # fmt: skip
+    shutil.copytree(
+        ROOT / "qpmpc", site / "qpmpc", symlinks=True, ignore=shutil.ignore_patterns("__pycache__")
+    )
     work = tmp_path / "work"
     (work / "bench").mkdir(parents=True)
     (work / "bench" / "__init__.py").write_text("")
@@ -202,8 +203,14 @@ def test_an_installed_package_without_the_checkout_says_what_it_needs(tmp_path):
     (work / "bench" / "options.py").write_text("raise SystemExit('foreign suite ran')\n")
     code = "import sys; from qpmpc.cli.main import main; sys.exit(main(sys.argv[1:]))"
     env = {**__import__("os").environ, "PYTHONPATH": str(site)}
-    proc = subprocess.run([sys.executable, "-c", code, "bench", "--quick"], cwd=work, env=env,
-                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-c", code, "bench", "--quick"],
+        cwd=work,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2, proc.stderr
     err = proc.stderr.strip()
     assert err.count("\n") == 0 and "source checkout" in err and "foreign" not in err
@@ -211,8 +218,13 @@ def test_an_installed_package_without_the_checkout_says_what_it_needs(tmp_path):
 
 def _git_state() -> str | None:
     try:
-        out = subprocess.run(["git", "status", "--porcelain", "--untracked-files=all"],
-                             cwd=ROOT, capture_output=True, text=True, timeout=60)  # fmt: skip
+        out = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=all"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     except OSError:
         return None
     return out.stdout if out.returncode == 0 else None
@@ -232,9 +244,21 @@ def test_qpmpc_bench_writes_outside_the_tracked_tree(tmp_path):
     try:
         for cwd in (tmp_path, ROOT):
             proc = subprocess.run(
-                [sys.executable, "-c", code, "bench", "--quick", "--cases", "reference",
-                 "--no-plots"], cwd=cwd, capture_output=True, text=True, timeout=300,
-            )  # fmt: skip
+                [
+                    sys.executable,
+                    "-c",
+                    code,
+                    "bench",
+                    "--quick",
+                    "--cases",
+                    "reference",
+                    "--no-plots",
+                ],
+                cwd=cwd,
+                capture_output=True,
+                text=True,
+                timeout=300,
+            )
             assert proc.returncode == 0, proc.stderr[-2000:]
             doc = json.loads((cwd / "bench-results" / "quick.json").read_text())
             assert doc["reference_window"]

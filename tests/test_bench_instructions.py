@@ -45,9 +45,26 @@ def suite(tmp_path_factory):
     if shutil.which("cc") is None and shutil.which("gcc") is None:
         pytest.skip("no C compiler")
     out, work = tmp_path_factory.mktemp("out"), tmp_path_factory.mktemp("work")
-    cmd = [sys.executable, "-m", "bench", "--instructions", "--instr-steps", str(STEPS),
-           "--instr-warmup", str(WARMUP), "--instr-scenarios", "circle", "--instr-terminals",
-           "default", "--instr-work", str(work), "--name", "instr", "--out", str(out)]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "bench",
+        "--instructions",
+        "--instr-steps",
+        str(STEPS),
+        "--instr-warmup",
+        str(WARMUP),
+        "--instr-scenarios",
+        "circle",
+        "--instr-terminals",
+        "default",
+        "--instr-work",
+        str(work),
+        "--name",
+        "instr",
+        "--out",
+        str(out),
+    ]
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-2000:]
     return json.loads((out / "instr.json").read_text()), out, work
@@ -79,7 +96,7 @@ def test_c_step_split_sums_and_is_deterministic(suite):
             CIRCLE_START,
             d / f"again{i}",
             str(d / "src"),
-        )  # fmt: skip
+        )
         for i in range(2)
     ]
     assert runs[0]["total"] == runs[1]["total"] > 0  # exact counts

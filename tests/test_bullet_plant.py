@@ -197,8 +197,13 @@ def test_a_controller_on_the_base_reference_is_refused():
     plant = BulletPlant()
     try:
         with pytest.raises(InputError, match="controller_reference"):
-            simulate(build_controller("mpc", MPCConfig(**s.config), ref, {}), ref, s.pose0, 1.0,
-                     plant=plant)  # fmt: skip
+            simulate(
+                build_controller("mpc", MPCConfig(**s.config), ref, {}),
+                ref,
+                s.pose0,
+                1.0,
+                plant=plant,
+            )
     finally:
         plant.close()
 
@@ -286,10 +291,30 @@ def test_cli_simulate_bullet_json(tmp_path, capsys):
     from qpmpc.cli.main import main
 
     out = tmp_path / "run.json"
-    rc = main(["simulate", "--scenario", "circle", "--plant", "bullet", "--duration", "2",
-               "--bullet-actuation", "torque", "--json", str(out), "--no-progress",
-               "--bullet-friction", "0.8", "--bullet-mass-scale", "1.2", "--model-error", "0.9",
-               "--plot", str(tmp_path / "run.png")])  # fmt: skip
+    rc = main(
+        [
+            "simulate",
+            "--scenario",
+            "circle",
+            "--plant",
+            "bullet",
+            "--duration",
+            "2",
+            "--bullet-actuation",
+            "torque",
+            "--json",
+            str(out),
+            "--no-progress",
+            "--bullet-friction",
+            "0.8",
+            "--bullet-mass-scale",
+            "1.2",
+            "--model-error",
+            "0.9",
+            "--plot",
+            str(tmp_path / "run.png"),
+        ]
+    )
     assert rc == 0
     assert (tmp_path / "run_wheels.png").stat().st_size > 0
     printed = capsys.readouterr().out
@@ -308,7 +333,7 @@ def test_cli_simulate_bullet_json(tmp_path, capsys):
         "wheel_torque_peak",
         "torque_at_limit",
     ):
-        assert key in doc, key  # fmt: skip
+        assert key in doc, key
     assert doc["metrics_point"] == "base"
     assert len(doc["base_pose"]) == len(doc["pose"]) == doc["steps"] + 1
     bp = doc["bullet_plant"]
@@ -325,7 +350,7 @@ def test_cli_simulate_bullet_json(tmp_path, capsys):
         "max_rim_speed",
         "wheel_spin_fraction",
     ):
-        assert key in doc["metrics"], key  # fmt: skip
+        assert key in doc["metrics"], key
 
 
 @pytest.mark.parametrize(
@@ -369,8 +394,9 @@ def test_reset_forgets_the_inner_loop_integral(actuation):
         return np.array([plant.advance(np.array(u), 0.1 * k, 0.1) for k in range(steps)])
 
     used = BulletPlant(actuation=actuation)
-    fresh = BulletPlant(actuation=actuation, calibration=used.calibration,
-                        ref_offset=used.ref_offset)  # fmt: skip
+    fresh = BulletPlant(
+        actuation=actuation, calibration=used.calibration, ref_offset=used.ref_offset
+    )
     try:
         drive(used, (0.4, -0.8), 20)  # winds the integral up
         again, new = drive(used, (0.2, 0.3), 10), drive(fresh, (0.2, 0.3), 10)

@@ -88,8 +88,18 @@ def test_simulate_json_echoes_the_linearization_asked_for(tmp_path):
     docs = {}
     for lin in ("reference", "previous"):
         out = tmp_path / f"{lin}.json"
-        argv = ["simulate", "--scenario", "circle", "--duration", "2", "--linearization", lin,
-                "--json", str(out), "--no-progress"]  # fmt: skip
+        argv = [
+            "simulate",
+            "--scenario",
+            "circle",
+            "--duration",
+            "2",
+            "--linearization",
+            lin,
+            "--json",
+            str(out),
+            "--no-progress",
+        ]
         assert main(argv) == 0
         docs[lin] = json.loads(out.read_text())
     assert [docs[k]["linearization"] for k in docs] == ["reference", "previous"]

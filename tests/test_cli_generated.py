@@ -45,13 +45,35 @@ def test_prebuilt_controller_runs_another_path_as_the_python_grid_controller(
     ``terminal`` object counts the certified steps (all of them here) and the uncertified."""
     c_json, py_json = tmp_path / "c.json", tmp_path / "py.json"
     common = ["--reference", str(s_curve_csv), "--no-progress", "--duration", "20"]
-    rc, out, err = _run(["simulate", "--controller", "generated", "--generated", str(build_dir),
-                         *common, "--json", str(c_json)], capsys)  # fmt: skip
+    rc, out, err = _run(
+        [
+            "simulate",
+            "--controller",
+            "generated",
+            "--generated",
+            str(build_dir),
+            *common,
+            "--json",
+            str(c_json),
+        ],
+        capsys,
+    )
     assert rc == 0, err
     assert (build_dir / "libqpmpc.so").is_file()
     # the build's linearization (codegen's default, reference), not simulate's (RTI)
-    rc, _, err = _run(["simulate", "--terminal-twists", "grid", "--linearization", "reference",
-                       *common, "--json", str(py_json)], capsys)  # fmt: skip
+    rc, _, err = _run(
+        [
+            "simulate",
+            "--terminal-twists",
+            "grid",
+            "--linearization",
+            "reference",
+            *common,
+            "--json",
+            str(py_json),
+        ],
+        capsys,
+    )
     assert rc == 0, err
     c, py = json.loads(c_json.read_text()), json.loads(py_json.read_text())
     np.testing.assert_allclose(c["command"], py["command"], rtol=0, atol=1e-6)
@@ -70,8 +92,18 @@ def test_prebuilt_controller_counts_uncertified_steps(build_dir, tmp_path, capsy
     ref = SampledReference.from_twists(t, np.where(t < 6.0, 0.3, 0.03), 0.2 * np.ones_like(t))
     csv, js = tmp_path / "slow.csv", tmp_path / "slow.json"
     ref.to_csv(csv)
-    argv = ["simulate", "--controller", "generated", "--generated", str(build_dir),
-            "--reference", str(csv), "--no-progress", "--json", str(js)]  # fmt: skip
+    argv = [
+        "simulate",
+        "--controller",
+        "generated",
+        "--generated",
+        str(build_dir),
+        "--reference",
+        str(csv),
+        "--no-progress",
+        "--json",
+        str(js),
+    ]
     rc, _, err = _run(argv, capsys)
     assert rc == 0, err
     term = json.loads(js.read_text())["terminal"]
@@ -92,11 +124,22 @@ def test_prebuilt_controller_counts_uncertified_steps(build_dir, tmp_path, capsy
         (["--linearization", "previous"], ["linearization 'reference'"]),
     ],
 )
-def test_a_build_that_differs_from_the_command_is_refused(build_dir, flags, words, tmp_path,
-                                                          capsys):  # fmt: skip
+def test_a_build_that_differs_from_the_command_is_refused(
+    build_dir, flags, words, tmp_path, capsys
+):
     js = tmp_path / "x.json"
-    argv = ["simulate", "--controller", "generated", "--generated", str(build_dir),
-            "--scenario", "circle", "--json", str(js), *flags]  # fmt: skip
+    argv = [
+        "simulate",
+        "--controller",
+        "generated",
+        "--generated",
+        str(build_dir),
+        "--scenario",
+        "circle",
+        "--json",
+        str(js),
+        *flags,
+    ]
     rc, out, err = _run(argv, capsys)
     assert rc == 2 and out == ""
     line = err.strip()
@@ -113,8 +156,18 @@ def test_weights_that_differ_are_refused(build_dir, tmp_path, capsys):
     man = json.loads((other / "qpmpc_codegen.json").read_text())
     man["config"]["Q"][0][0] *= 2.0
     (other / "qpmpc_codegen.json").write_text(json.dumps(man))
-    rc, _, err = _run(["simulate", "--controller", "generated", "--generated", str(other),
-                       "--scenario", "figure8"], capsys)  # fmt: skip
+    rc, _, err = _run(
+        [
+            "simulate",
+            "--controller",
+            "generated",
+            "--generated",
+            str(other),
+            "--scenario",
+            "figure8",
+        ],
+        capsys,
+    )
     assert rc == 2 and "Q [[" in err and err.count("\n") == 1
 
 
@@ -124,11 +177,19 @@ def test_bad_generated_flag_is_one_line(case, build_dir, tmp_path, capsys):
     d.mkdir()
     if case == "not-json":
         (d / "qpmpc_codegen.json").write_text("{not json")
-    argv = ["simulate", "--scenario", "circle", "--generated",
-            str(build_dir if case == "no-controller" else d)]  # fmt: skip
+    argv = [
+        "simulate",
+        "--scenario",
+        "circle",
+        "--generated",
+        str(build_dir if case == "no-controller" else d),
+    ]
     if case != "no-controller":
         argv += ["--controller", "generated"]
     rc, _, err = _run(argv, capsys)
-    want = {"no-controller": "--generated needs --controller generated",
-            "missing": "is not a generated project", "not-json": "cannot read"}[case]  # fmt: skip
+    want = {
+        "no-controller": "--generated needs --controller generated",
+        "missing": "is not a generated project",
+        "not-json": "cannot read",
+    }[case]
     assert rc == 2 and want in err and err.count("\n") == 1

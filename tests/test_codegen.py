@@ -104,8 +104,9 @@ def test_generated_commands_equal_python_controller(built):
     np.testing.assert_allclose(c2.command, py2.command, rtol=0, atol=1e-6)
 
 
-@pytest.mark.parametrize("built", [("circle", "lqr", "reference")], indirect=True,
-                         ids=["circle-lqr"])  # fmt: skip
+@pytest.mark.parametrize(
+    "built", [("circle", "lqr", "reference")], indirect=True, ids=["circle-lqr"]
+)
 def test_generated_step_result_fields(built):
     import time
 
@@ -260,8 +261,9 @@ def test_generate_and_build_use_no_network_and_no_shell(small_mpc, tmp_path, mon
         assert not names & {"malloc", "calloc", "realloc", "free", "aligned_alloc"}
 
 
-@pytest.mark.parametrize("built", [("circle", "lqr", "reference")], indirect=True,
-                         ids=["circle-lqr"])  # fmt: skip
+@pytest.mark.parametrize(
+    "built", [("circle", "lqr", "reference")], indirect=True, ids=["circle-lqr"]
+)
 def test_twist_outside_the_tables_gets_cost_only_ingredients(built):
     """A reference the tables were not generated for: the C controller says so, imposes no
     terminal rows, and still tracks within U."""
@@ -330,16 +332,44 @@ def test_rti_is_generated_from_both_cli_commands(tmp_path, monkeypatch):
 
     monkeypatch.setenv("QPMPC_CACHE_DIR", str(tmp_path / "cache"))
     out = tmp_path / "c"
-    assert cli_main(["codegen", "--scenario", "circle", "--linearization", "previous",
-                     "--horizon", "8", "--out", str(out), "--prefix", "rti"]) == 0  # fmt: skip
+    assert (
+        cli_main(
+            [
+                "codegen",
+                "--scenario",
+                "circle",
+                "--linearization",
+                "previous",
+                "--horizon",
+                "8",
+                "--out",
+                str(out),
+                "--prefix",
+                "rti",
+            ]
+        )
+        == 0
+    )
     manifest = json.loads((out / "qpmpc_codegen.json").read_text())
     assert manifest["linearization"] == "previous" and manifest["horizon"] == 8
     assert "#define RTI_LIN_PREVIOUS 1" in (out / "rti_data.h").read_text()
     runs = {}
     for ctl in ("generated", "mpc"):
         path = tmp_path / f"{ctl}.json"
-        args = ["simulate", "--scenario", "circle", "--controller", ctl, "--duration", "3",
-                "--linearization", "previous", "--no-progress", "--json", str(path)]  # fmt: skip
+        args = [
+            "simulate",
+            "--scenario",
+            "circle",
+            "--controller",
+            ctl,
+            "--duration",
+            "3",
+            "--linearization",
+            "previous",
+            "--no-progress",
+            "--json",
+            str(path),
+        ]
         assert cli_main(args) == 0
         runs[ctl] = json.loads(path.read_text())
     assert runs["generated"]["controller"] == "generated"
@@ -361,23 +391,41 @@ def test_readme_c_example_compiles_against_a_generated_project(tmp_path):
     assert "--prefix robot" in readme
     project = generate(
         TrackingMPC(MPCConfig.from_terminal("none", horizon=5), ConstantTwist(0.3, 0.3)),
-        tmp_path / "robot_c", prefix="robot",
-    )  # fmt: skip
+        tmp_path / "robot_c",
+        prefix="robot",
+    )
     head = [ln for ln in block.splitlines() if ln.startswith("#include")]
     body = [ln for ln in block.splitlines() if not ln.startswith("#include")]
     src = "\n".join(
-        [*head, "int main(void) {", "double t = 0.0, pose[3] = {0.0, 0.0, 0.0};", *body,
-         "return 0;", "}", ""]
-    )  # fmt: skip
+        [
+            *head,
+            "int main(void) {",
+            "double t = 0.0, pose[3] = {0.0, 0.0, 0.0};",
+            *body,
+            "return 0;",
+            "}",
+            "",
+        ]
+    )
     (tmp_path / "robot_main.c").write_text(src)
-    cmd = [compiler(), "-std=c99", "-Wall", "-Wextra", "-Werror", "-fsyntax-only",
-           "-I", str(project.directory), str(tmp_path / "robot_main.c")]  # fmt: skip
+    cmd = [
+        compiler(),
+        "-std=c99",
+        "-Wall",
+        "-Wextra",
+        "-Werror",
+        "-fsyntax-only",
+        "-I",
+        str(project.directory),
+        str(tmp_path / "robot_main.c"),
+    ]
     res = subprocess.run(cmd, capture_output=True, text=True)
     assert res.returncode == 0, res.stderr[-2000:]
 
 
-@pytest.mark.parametrize("built", [("circle", "none", "reference")], indirect=True,
-                         ids=["circle-none"])  # fmt: skip
+@pytest.mark.parametrize(
+    "built", [("circle", "none", "reference")], indirect=True, ids=["circle-none"]
+)
 def test_vectors_build_refuses_a_window_it_was_not_generated_for(built):
     """The fixed-matrix ("vectors") controller on another twist: every step is refused with a
     precise error (the binding) and a safe command in U (the C step's fallback), never a solve

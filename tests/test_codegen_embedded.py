@@ -55,8 +55,9 @@ def mat(tmp_path_factory):
 
 
 def _defined_globals(objs) -> set[str]:
-    res = subprocess.run(["nm", "-g", "--defined-only", *map(str, objs)], capture_output=True,
-                         text=True, check=True)  # fmt: skip
+    res = subprocess.run(
+        ["nm", "-g", "--defined-only", *map(str, objs)], capture_output=True, text=True, check=True
+    )
     return {ln.split()[-1] for ln in res.stdout.splitlines() if len(ln.split()) == 3}
 
 
@@ -178,23 +179,46 @@ def test_a_vectors_and_a_matrices_build_link_into_one_program_and_both_run(vec, 
     src.write_text(_TWO)
     objs = [str(o) for p in (pv, pm) for o in sorted((p.directory / "build").glob("*.o"))]
     exe = tmp_path / "two"
-    cmd = [compiler(), "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror",
-           "-I", str(pv.directory), "-I", str(pm.directory), str(src), *objs, "-o", str(exe),
-           "-lm"]  # fmt: skip
+    cmd = [
+        compiler(),
+        "-std=c99",
+        "-O2",
+        "-Wall",
+        "-Wextra",
+        "-Werror",
+        "-I",
+        str(pv.directory),
+        "-I",
+        str(pm.directory),
+        str(src),
+        *objs,
+        "-o",
+        str(exe),
+        "-lm",
+    ]
     res = subprocess.run(cmd, capture_output=True, text=True)
     assert res.returncode == 0, res.stderr[-3000:]
     rv = write_reference_bin(CIRCLE, cfg_v.dt, steps + N + 1, tmp_path / "v.bin")
     rm = write_reference_bin(FIG8, cfg_m.dt, steps + N + 1, tmp_path / "m.bin")
     lv, lm = tmp_path / "v.log", tmp_path / "m.log"
-    run = subprocess.run([str(exe), str(rv), str(rm), str(steps), str(lv), str(lm)],
-                         capture_output=True, text=True)  # fmt: skip
+    run = subprocess.run(
+        [str(exe), str(rv), str(rm), str(steps), str(lv), str(lm)], capture_output=True, text=True
+    )
     assert run.returncode == 0, run.stderr
     for cfg, proj, ref_bin, log in ((cfg_v, pv, rv, lv), (cfg_m, pm, rm, lm)):
         rec = read_log(np.fromfile(log, dtype="<f8").reshape(-1, 11))
         assert len(rec["t"]) == steps and not rec["fallback"].any()  # a clean run
         rows = np.fromfile(ref_bin, dtype="<f8", offset=4).reshape(-1, 5)
-        replay(cfg, rows, rec["t"], rec["pose"], rec["command"], rec["iterations"], atol=1e-9,
-               terminal_rows=proj.manifest["terminal_rows"])  # fmt: skip
+        replay(
+            cfg,
+            rows,
+            rec["t"],
+            rec["pose"],
+            rec["command"],
+            rec["iterations"],
+            atol=1e-9,
+            terminal_rows=proj.manifest["terminal_rows"],
+        )
 
 
 # ---------------------------------------------------------------- -ffast-math
@@ -294,8 +318,9 @@ def test_plan_reports_no_plan_before_the_first_optimum(mat):
     cfg, proj = mat
     gen = load(proj, cfg, FIG8)
     assert _plan(gen) == 1  # after init
-    gen._c_step(gen._work, 0.0, (ctypes.c_double * 3)(np.nan, 0, 0), gen._ref_p, gen._cmd_p,
-                gen._info_p)  # fmt: skip
+    gen._c_step(
+        gen._work, 0.0, (ctypes.c_double * 3)(np.nan, 0, 0), gen._ref_p, gen._cmd_p, gen._info_p
+    )
     assert gen._info.fallback_reason == 4 and _plan(gen) == 1  # a bad pose makes no plan
     res = gen.step(POSE_F, 0.0)
     assert not res.fallback and _plan(gen) == 0

@@ -51,8 +51,16 @@ def test_firmware_in_qemu_equals_the_python_controller(figure8):
     # Under -icount shift=0 the 25 MHz timer ticks once per 40 instructions.
     assert run["instructions_per_tick"] == pytest.approx(40.0, rel=1e-3)
     rows = REF.at(cfg.dt * np.arange(STEPS + cfg.horizon + 1))
-    worst = replay(cfg, rows, run["t"], run["pose"], run["command"], run["iterations"], 1e-9,
-                   terminal_rows=project.manifest["terminal_rows"])  # fmt: skip
+    worst = replay(
+        cfg,
+        rows,
+        run["t"],
+        run["pose"],
+        run["command"],
+        run["iterations"],
+        1e-9,
+        terminal_rows=project.manifest["terminal_rows"],
+    )
     assert worst <= 1e-9
     # The firmware's own plant (the exact unicycle in C) moved the robot as Python's would.
     from qpmpc.model.models import unicycle_step
@@ -88,8 +96,12 @@ def test_firmware_meets_the_flash_target_and_reports_ram(figure8):
     cfg, project, fw = figure8
     size = firmware_size(fw.elf)
     assert size["flash"] <= 160 * 1024, size
-    nm = subprocess.run(["arm-none-eabi-nm", "-S", "-t", "d", str(fw.elf)], capture_output=True,
-                        text=True, check=True).stdout  # fmt: skip
+    nm = subprocess.run(
+        ["arm-none-eabi-nm", "-S", "-t", "d", str(fw.elf)],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     work = [int(ln.split()[1]) for ln in nm.splitlines() if ln.split()[-1] == "work"]
     assert work and work[0] < 17 * 1024, work
     tb = project.manifest["table_bytes"]
@@ -116,9 +128,24 @@ def test_firmware_under_faults_keeps_every_command_in_U(figure8, tmp_path):
 
 def test_cli_builds_the_firmware_and_prints_its_size(tmp_path, capsys):
     out = tmp_path / "c"
-    args = ["codegen", "--scenario", "circle", "--terminal", "none", "--horizon", "8",
-            "--out", str(out), "--prefix", "cfw", "--firmware", "mps2-an500",
-            "--firmware-steps", "20", "--no-progress"]  # fmt: skip
+    args = [
+        "codegen",
+        "--scenario",
+        "circle",
+        "--terminal",
+        "none",
+        "--horizon",
+        "8",
+        "--out",
+        str(out),
+        "--prefix",
+        "cfw",
+        "--firmware",
+        "mps2-an500",
+        "--firmware-steps",
+        "20",
+        "--no-progress",
+    ]
     assert cli_main(args) == 0
     text = capsys.readouterr().out
     assert "flash" in text and "qemu-system-arm -M mps2-an500" in text

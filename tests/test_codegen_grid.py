@@ -113,8 +113,11 @@ def test_certified_set_on_every_step_of_paths_in_the_box(project, tmp_path):
     stays in the covered box (v_r >= 0.1 v_max), counted from the C step's info; a path below
     the minimum speed is reported uncertified, with the cost-only ingredients."""
     lay_v_lo = GridParams().v_min_frac * CFG.v_max
-    for ref, duration in ((s_curve(), 39.0), (wavy_csv(tmp_path / "w.csv", 9, 60.0), 58.0),
-                          (sweep(), 88.0)):  # fmt: skip
+    for ref, duration in (
+        (s_curve(), 39.0),
+        (wavy_csv(tmp_path / "w.csv", 9, 60.0), 58.0),
+        (sweep(), 88.0),
+    ):
         twists = ref.at(np.arange(0.0, duration + 3.0, CFG.dt))[:, 3:5]
         assert twists[:, 0].min() >= lay_v_lo
         gen = load(project, CFG, ref, timing=False)
@@ -127,8 +130,9 @@ def test_certified_set_on_every_step_of_paths_in_the_box(project, tmp_path):
             pose = simulate_unicycle(pose, res.u, CFG.dt)
         share = kinds.count("certified_set") / n
         assert share >= 0.99, (ref.name, share, {s: kinds.count(s) for s in set(kinds)})
-    slow = SampledReference.from_twists(np.arange(0.0, 10.0, 0.05), 0.03 * np.ones(200),
-                                        0.1 * np.ones(200))  # fmt: skip
+    slow = SampledReference.from_twists(
+        np.arange(0.0, 10.0, 0.05), 0.03 * np.ones(200), 0.1 * np.ones(200)
+    )
     gen = load(project, CFG, slow, timing=False)
     assert gen.step(slow.at([0.0])[0, :3], 0.0).terminal == "uncertified"
 
@@ -140,8 +144,9 @@ def simulate_unicycle(pose, u, dt: float) -> np.ndarray:
     if abs(w) < 1e-9:
         return np.array([x + v * dt * np.cos(th), y + v * dt * np.sin(th), th])
     th1 = th + w * dt
-    return np.array([x + v / w * (np.sin(th1) - np.sin(th)), y - v / w * (np.cos(th1) - np.cos(th)),
-                     th1])  # fmt: skip
+    return np.array(
+        [x + v / w * (np.sin(th1) - np.sin(th)), y - v / w * (np.cos(th1) - np.cos(th)), th1]
+    )
 
 
 def test_single_precision_grid_build_tracks_like_double(project, tmp_path):
@@ -152,8 +157,10 @@ def test_single_precision_grid_build_tracks_like_double(project, tmp_path):
     single = generate(mpc, tmp_path / "single", prefix="gsmpc", duration=20.0, precision="single")
     build(single)
     ref = s_curve()
-    runs = {k: simulate(load(p, CFG, ref), pose0=(0.05, -0.05, 0.1), duration=20.0)
-            for k, p in (("double", project), ("single", single))}  # fmt: skip
+    runs = {
+        k: simulate(load(p, CFG, ref), pose0=(0.05, -0.05, 0.1), duration=20.0)
+        for k, p in (("double", project), ("single", single))
+    }
     d, s = runs["double"], runs["single"]
     np.testing.assert_allclose(s.command, d.command, rtol=0, atol=1e-3)
     assert s.fallback.sum() <= d.fallback.sum()

@@ -89,8 +89,20 @@ def test_cli_linearization_flag_reaches_the_config_and_the_json(tmp_path):
     from qpmpc.cli.main import main
 
     out = tmp_path / "run.json"
-    argv = ["simulate", "--scenario", "circle", "--duration", "1", "--terminal", "none",
-            "--linearization", "previous", "--no-progress", "--json", str(out)]  # fmt: skip
+    argv = [
+        "simulate",
+        "--scenario",
+        "circle",
+        "--duration",
+        "1",
+        "--terminal",
+        "none",
+        "--linearization",
+        "previous",
+        "--no-progress",
+        "--json",
+        str(out),
+    ]
     assert main(argv) == 0
     doc = json.loads(out.read_text())
     assert {k: doc["config"][k] for k in LINEARIZATION_FIELDS} == {

@@ -284,8 +284,9 @@ def test_the_qp_has_the_most_rows_of_the_prepared_sets_and_grows_for_a_bigger_on
         ing = real(v, w, hint)
         if ing.source is None or not ing.imposed:
             return ing
-        return dataclasses.replace(ing, H=np.vstack([ing.H[:rows]] * 2),
-                                   h=np.tile(ing.h[:rows], 2), rows=2 * rows)  # fmt: skip
+        return dataclasses.replace(
+            ing, H=np.vstack([ing.H[:rows]] * 2), h=np.tile(ing.h[:rows], 2), rows=2 * rows
+        )
 
     lazy.terminal.ingredients = doubled
     lazy.terminal._max_set_rows = 2 * rows  # what the provider reports having handed out

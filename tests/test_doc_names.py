@@ -166,11 +166,21 @@ def test_every_name_and_path_in_the_docs_exists(path):
 
 def test_the_checks_fail_on_stale_names_and_not_on_prose():
     # renamed or misplaced modules, a missing attribute, a missing method
-    for name in ("qpmpc.qp_layout", "qpmpc.terminal_cache", "qpmpc.terminal.providers.verify",
-                 "qpmpc.mpc.layout.QPLayot", "qpmpc.mpc.qp.no_such_method"):  # fmt: skip
+    for name in (
+        "qpmpc.qp_layout",
+        "qpmpc.terminal_cache",
+        "qpmpc.terminal.providers.verify",
+        "qpmpc.mpc.layout.QPLayot",
+        "qpmpc.mpc.qp.no_such_method",
+    ):
         assert resolve(name) is not None, name
-    for name in ("qpmpc.mpc.layout.QPLayout", "qpmpc.mpc.qp.solve", "qpmpc.simulate",
-                 "qpmpc.terminal.verify", "qpmpc.model.models.SERIES_BELOW"):  # fmt: skip
+    for name in (
+        "qpmpc.mpc.layout.QPLayout",
+        "qpmpc.mpc.qp.solve",
+        "qpmpc.simulate",
+        "qpmpc.terminal.verify",
+        "qpmpc.model.models.SERIES_BELOW",
+    ):
         assert resolve(name) is None, name
     assert not path_exists("codegen/binding.py") and path_exists("qpmpc/codegen/binding.py")
     assert path_exists("tests/test_*.py") and not path_exists("tests/test_nothing_*.py")
@@ -184,7 +194,10 @@ def test_the_checks_fail_on_stale_names_and_not_on_prose():
     )
     bad = stale_references(ROOT / "docs" / "probe.md", probe)  # links relative to docs/
     assert [b.split(": ", 1)[1].split(" (")[0] for b in bad] == [
-        "qpmpc.qp_layout", "mpc.qp_layout", "no file tests/test_gone.py",
-        "no file named gone_module.py", "broken link gone.md",
-    ]  # fmt: skip
+        "qpmpc.qp_layout",
+        "mpc.qp_layout",
+        "no file tests/test_gone.py",
+        "no file named gone_module.py",
+        "broken link gone.md",
+    ]
     assert all(b.startswith("docs/probe.md:2:") for b in bad)

@@ -26,8 +26,12 @@ def _docs(obj) -> str:
     parts = []
     for klass in obj.__mro__:
         if klass.__module__.startswith("qpmpc"):
-            parts += [klass.__doc__ or "", klass.__dict__.get("__init__", None).__doc__ or ""
-                      if "__init__" in klass.__dict__ else ""]  # fmt: skip
+            parts += [
+                klass.__doc__ or "",
+                klass.__dict__.get("__init__", None).__doc__ or ""
+                if "__init__" in klass.__dict__
+                else "",
+            ]
     return "\n".join(parts)
 
 

@@ -405,8 +405,7 @@ def test_the_gate_box_is_the_configured_input_bounds(v, w, inside):
         tol = cfg.solver.eps_abs
         assert not r.fallback
         np.testing.assert_allclose(r.u, (v, w), atol=tol)
-        np.testing.assert_allclose(r.predicted_inputs, np.tile((v, w), (cfg.horizon, 1)),
-                                   atol=tol)  # fmt: skip
+        np.testing.assert_allclose(r.predicted_inputs, np.tile((v, w), (cfg.horizon, 1)), atol=tol)
     else:
         assert r.fallback and r.fallback_reason == FallbackReason.INPUT_BOX
         assert _in_U(r.u, cfg)

@@ -215,7 +215,7 @@ def test_a_start_from_rest_does_not_overshoot_the_command(inner):
         (1.5, 1.0 - 1e-9),
         (-1.5, 1.5),
         (1.2, -1.7),
-    ],  # fmt: skip
+    ],
 )
 def test_sliding_mode_torque_is_the_formula_inside_and_outside_the_boundary_layer(q_v, q_w):
     """``Bbar tau = Mhat (sigma_c' - Lambda e) + Chat sigma - K_D s - K_S sat(s / phi)`` with
@@ -224,8 +224,9 @@ def test_sliding_mode_torque_is_the_formula_inside_and_outside_the_boundary_laye
     (``|q| > 1``: the switching term is ``K_S sign(s)``), with a COM offset (``Chat != 0``)."""
     nominal = NominalModel.from_parameters(PARAMS, 0.8, 1.2, include_offset=True)
     assert nominal.c != 0.0
-    law = SlidingModeInner(nominal, Lambda=(2.0, 3.0), K_D=(20.0, 2.0), K_S=(6.0, 1.5),
-                           phi=0.02, tau_max=1e3)  # fmt: skip
+    law = SlidingModeInner(
+        nominal, Lambda=(2.0, 3.0), K_D=(20.0, 2.0), K_S=(6.0, 1.5), phi=0.02, tau_max=1e3
+    )
     v, w, vc, wc, dvc, dwc, h = 0.31, -0.42, 0.28, -0.40, 0.12, -0.3, 1e-3
     e = np.array([v - vc, w - wc])
     lam, kd, ks = np.array(law.lam), np.array(law.kd), np.array(law.ks)
@@ -305,10 +306,17 @@ def test_make_inner_defaults_are_design_s_nominal_model_and_the_sliding_mode_law
 
 def test_describe_reports_the_law_s_own_settings():
     nominal = NominalModel.from_parameters(PARAMS)
-    smc = SlidingModeInner(nominal, Lambda=(1.0, 3.0), K_D=(5.0, 6.0), K_S=(7.0, 8.0),
-                           phi=0.02, tau_max=2.5)  # fmt: skip
-    assert smc.describe() == {"kind": "smc", "Lambda": [1.0, 3.0], "K_D": [5.0, 6.0],
-                              "K_S": [7.0, 8.0], "phi": 0.02, "tau_max": 2.5}  # fmt: skip
+    smc = SlidingModeInner(
+        nominal, Lambda=(1.0, 3.0), K_D=(5.0, 6.0), K_S=(7.0, 8.0), phi=0.02, tau_max=2.5
+    )
+    assert smc.describe() == {
+        "kind": "smc",
+        "Lambda": [1.0, 3.0],
+        "K_D": [5.0, 6.0],
+        "K_S": [7.0, 8.0],
+        "phi": 0.02,
+        "tau_max": 2.5,
+    }
     pd = ComputedTorquePD(nominal, K_d=(9.0, 1.0), K_p=(4.0, 2.0), tau_max=0.7)
     assert pd.describe() == {"kind": "pd", "K_d": [9.0, 1.0], "K_p": [4.0, 2.0], "tau_max": 0.7}
 
@@ -401,7 +409,7 @@ def test_the_integral_measures_the_error_against_the_nominal_response_across_a_c
         (50.0, 50.0 * PARAMS.b),
         (-50.0, 50.0 * PARAMS.b),
         (30.0, 0.0),  # 0.75 N m: beyond the 0.5 limit, below 1
-    ],  # fmt: skip
+    ],
 )
 def test_wheel_torques_are_clipped_on_both_sides_and_freeze_the_integral(fv, fw):
     """``tau = Bbar^-1 (f_v, f_w)`` clipped to ``+-tau_max`` per wheel (each wheel, each side,

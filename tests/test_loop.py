@@ -332,14 +332,26 @@ class TimedController(ScriptedController):
         i, self.calls = self.calls, self.calls + 1
         total, solve, iters = self.timings[min(i, len(self.timings) - 1)]
         kw = self.script.get(i, {})
-        return StepResult(u=np.array([0.2, 0.1]), status="solved", iterations=iters,
-                          timings_us={"total": total, "solve": solve}, **kw)  # fmt: skip
+        return StepResult(
+            u=np.array([0.2, 0.1]),
+            status="solved",
+            iterations=iters,
+            timings_us={"total": total, "solve": solve},
+            **kw,
+        )
 
 
 def test_calibrate_keeps_the_largest_figures_after_a_discarded_warm_up():
     cfg = MPCConfig(**SCEN.config)
-    timings = [(9e6, 9e6, 1), (300.0, 100.0, 10), (500.0, 150.0, 30), (250.0, 200.0, 8),
-               (260.0, 0.0, 0), (280.0, 90.0, 9), (300.0, 120.0, 40)]  # fmt: skip
+    timings = [
+        (9e6, 9e6, 1),
+        (300.0, 100.0, 10),
+        (500.0, 150.0, 30),
+        (250.0, 200.0, 8),
+        (260.0, 0.0, 0),
+        (280.0, 90.0, 9),
+        (300.0, 120.0, 40),
+    ]
     ctrl = TimedController(cfg, SCEN.reference(), timings)
     loop = FixedRateLoop(ctrl, clock=WallClock(), budget=0.01)
     over, per = loop.calibrate(SCEN.pose0, repeats=5)
@@ -412,10 +424,14 @@ def test_defaults_and_bad_settings_of_the_loop():
     assert loop.iteration_budget.margin == 0.8
     assert FixedRateLoop(_mpc(), clock="wall").adapt
     assert not FixedRateLoop(_mpc(), clock="wall", adapt=False).adapt
-    for kw, match in (({"measurement": 3}, r"^measurement must be a callable \(k, t, pose\)"),
-                      ({"margin": 0.0}, "^margin"), ({"budget": -1.0}, "^budget"),
-                      ({"period": 0.0}, "^period"), ({"clock": object()}, "^clock must be"),
-                      ({"plant": object()}, r"^plant \(object\) is not a qpmpc")):  # fmt: skip
+    for kw, match in (
+        ({"measurement": 3}, r"^measurement must be a callable \(k, t, pose\)"),
+        ({"margin": 0.0}, "^margin"),
+        ({"budget": -1.0}, "^budget"),
+        ({"period": 0.0}, "^period"),
+        ({"clock": object()}, "^clock must be"),
+        ({"plant": object()}, r"^plant \(object\) is not a qpmpc"),
+    ):
         with pytest.raises(ConfigError, match=match):
             FixedRateLoop(_mpc(), **kw)
     with pytest.raises(ConfigError, match=r"^controller \(object\) is not a qpmpc Controller"):
@@ -511,8 +527,11 @@ def test_every_record_of_the_loop_result_is_the_run_s():
     assert res.metrics["overruns"] == 1 == res.events["overruns"]  # the 1 s tick
     ex = res.extras
     assert ex["loop_events"] == res.events and ex["outcome"] == res.outcome_names()
-    for key, arr in (("jitter_us", res.jitter_us), ("compute_us", res.compute_us),
-                     ("max_iter", res.max_iter)):  # fmt: skip
+    for key, arr in (
+        ("jitter_us", res.jitter_us),
+        ("compute_us", res.compute_us),
+        ("max_iter", res.max_iter),
+    ):
         np.testing.assert_array_equal(ex[key], arr)
     assert ex["fallback_source"] == res.source and res.source[3] == "shifted"
 
@@ -531,13 +550,17 @@ def test_the_measurement_hook_sees_each_tick_and_a_copy_of_the_pose():
 
 
 def test_a_bad_measurement_tick_is_charged_its_modelled_time_and_an_exact_period_is_no_overrun():
-    bad = FixedRateLoop(_mpc(), clock=SimulatedClock(150.0, 5.0, extra_us={0: 5e3}),
-                        measurement=lambda k, t, p: p * np.nan if k == 0 else p)  # fmt: skip
+    bad = FixedRateLoop(
+        _mpc(),
+        clock=SimulatedClock(150.0, 5.0, extra_us={0: 5e3}),
+        measurement=lambda k, t, p: p * np.nan if k == 0 else p,
+    )
     res = bad.run(SCEN.pose0, steps=2)
     assert res.outcome_names()[0] == "bad_measurement" and res.compute_us[0] == 5150.0
     edge = SimulatedClock(0.0, 1.0, extra_us={1: 1e5})  # tick 1: no solve, 0.1 s = the period
-    loop = FixedRateLoop(_mpc(), clock=edge, budget=0.2,
-                         measurement=lambda k, t, p: p * np.nan if k == 1 else p)  # fmt: skip
+    loop = FixedRateLoop(
+        _mpc(), clock=edge, budget=0.2, measurement=lambda k, t, p: p * np.nan if k == 1 else p
+    )
     res = loop.run(SCEN.pose0, steps=3)
     assert res.compute_us[1] == 1e5 == 1e6 * loop.period and res.events["overruns"] == 0
 
@@ -606,8 +629,12 @@ def test_saturation_and_late_starts_are_counted_one_by_one():
 
     def step(pose, t):
         k = int(round(t / cfg.dt))
-        return StepResult(u=np.array(u[k]), status="solved", iterations=5,
-                          timings_us={"total": 50.0, "solve": 20.0})  # fmt: skip
+        return StepResult(
+            u=np.array(u[k]),
+            status="solved",
+            iterations=5,
+            timings_us={"total": 50.0, "solve": 20.0},
+        )
 
     ctrl.step = step
     clock = LateClock({1: 9950.0, 3: 9950.0})
@@ -645,10 +672,16 @@ def test_a_wall_clock_run_calibrates_at_its_start_and_measures_its_ticks():
             seen.append(t0)
             super().reset(pose0, t0)
 
-    ctrl = Calibrated(MPCConfig(**SCEN.config), SCEN.reference(),
-                      [({"total": 40.0, "solve": 10.0}, 4)])  # fmt: skip
-    loop = FixedRateLoop(ctrl, plant=Plant(), clock=WallClock(spin_us=0.0), period=0.01,
-                         measurement=lambda k, t, p: p * np.nan if k == 1 else p)  # fmt: skip
+    ctrl = Calibrated(
+        MPCConfig(**SCEN.config), SCEN.reference(), [({"total": 40.0, "solve": 10.0}, 4)]
+    )
+    loop = FixedRateLoop(
+        ctrl,
+        plant=Plant(),
+        clock=WallClock(spin_us=0.0),
+        period=0.01,
+        measurement=lambda k, t, p: p * np.nan if k == 1 else p,
+    )
     t_wall = time.perf_counter()
     res = loop.run(SCEN.pose0, steps=3, t0=3.0)
     elapsed_us = (time.perf_counter() - t_wall) * 1e6

@@ -100,8 +100,9 @@ def test_backends_agree_with_soft_terminal_sets(terminal_set):
     interior point leaves the near-active rows ~1e-13 inside, which moves the inputs by up to
     ~3e-6 (measured) on the 64-row certified set, hence 2e-5."""
     pytest.importorskip("casadi")
-    cfg = MPCConfig(terminal_cost="lqr" if terminal_set == "lqr" else "paper",
-                    terminal_set=terminal_set)  # fmt: skip
+    cfg = MPCConfig(
+        terminal_cost="lqr" if terminal_set == "lqr" else "paper", terminal_set=terminal_set
+    )
     _assert_backends_agree(cfg, Lemniscate(30.0, 0.4), ["gentle", "hard"], (0.0,), u_tol=2e-5)
 
 
@@ -330,8 +331,19 @@ def test_cli_runs_nmpc_and_previous_linearization(flags, capsys):
 
 
 def test_cli_rejects_unknown_nmpc_backend(capsys):
-    code = main(["simulate", "--scenario", "circle", "--controller", "nmpc",
-                 "--nmpc-backend", "ipopt", "--duration", "0.5"])  # fmt: skip
+    code = main(
+        [
+            "simulate",
+            "--scenario",
+            "circle",
+            "--controller",
+            "nmpc",
+            "--nmpc-backend",
+            "ipopt",
+            "--duration",
+            "0.5",
+        ]
+    )
     assert code == 2
     assert "--nmpc-backend" in capsys.readouterr().err
 

@@ -145,13 +145,17 @@ def test_error_map_jacobians_match_central_differences(p, u, twist, dt):
     F, A, B = error_map_jacobians(p, u, motion, dt)
     np.testing.assert_allclose(F, error_map(p, u, motion, dt), rtol=0, atol=1e-15)
     An = np.column_stack(
-        [(error_map(p + e, u, motion, dt) - error_map(p - e, u, motion, dt)) / (2 * H)
-         for e in np.eye(3) * H]
-    )  # fmt: skip
+        [
+            (error_map(p + e, u, motion, dt) - error_map(p - e, u, motion, dt)) / (2 * H)
+            for e in np.eye(3) * H
+        ]
+    )
     Bn = np.column_stack(
-        [(error_map(p, u + e, motion, dt) - error_map(p, u - e, motion, dt)) / (2 * H)
-         for e in np.eye(2) * H]
-    )  # fmt: skip
+        [
+            (error_map(p, u + e, motion, dt) - error_map(p, u - e, motion, dt)) / (2 * H)
+            for e in np.eye(2) * H
+        ]
+    )
     np.testing.assert_allclose(A, An, rtol=0, atol=FD_TOL)
     np.testing.assert_allclose(B, Bn, rtol=0, atol=FD_TOL)
 

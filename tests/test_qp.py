@@ -292,9 +292,15 @@ def test_changing_only_one_term_between_solves_reaches_osqp(what, direct):
     rng = np.random.default_rng(5)
     d = _df_data(21)
     qp = TrackingQP(
-        N_DF, 0.1, np.diag([0.5, 0.7, 0.3]), np.diag([0.2, 0.3]), n_terminal_rows=M_DF,
-        soft_terminal=True, settings=TIGHT, direct=direct,
-    )  # fmt: skip
+        N_DF,
+        0.1,
+        np.diag([0.5, 0.7, 0.3]),
+        np.diag([0.2, 0.3]),
+        n_terminal_rows=M_DF,
+        soft_terminal=True,
+        settings=TIGHT,
+        direct=direct,
+    )
     _df_load(qp, d)
     first = qp.solve()
     _assert_same_qp_and_solution(qp, first, d)
@@ -312,9 +318,17 @@ def _dense_solution(qp, d, imposed=True):
     second solver: ``(states (N+1, 3), inputs (N, 2), slack (1,))``."""
     N, nx = N_DF, 3 * (N_DF + 1)
     H, Aeq, beq, lb, ub = _dense_qp(
-        N, 0.1, np.diag([0.5, 0.7, 0.3]), np.diag([0.2, 0.3]), d["Pf"], d["A"], d["B"],
-        d["p0"], d["lo"], d["hi"],
-    )  # fmt: skip
+        N,
+        0.1,
+        np.diag([0.5, 0.7, 0.3]),
+        np.diag([0.2, 0.3]),
+        d["Pf"],
+        d["A"],
+        d["B"],
+        d["p0"],
+        d["lo"],
+        d["hi"],
+    )
     n0 = H.shape[0]
     Hs = np.zeros((qp.n, qp.n))
     Hs[:n0, :n0] = H
@@ -329,9 +343,16 @@ def _dense_solution(qp, d, imposed=True):
     ub = np.concatenate([ub, np.full(1, np.inf if imposed else 0.0)])
     h = d["h"] if imposed else np.full(M_DF, 1e30)
     x = qpsolvers.solve_qp(
-        sp.csc_matrix(Hs), q, G=sp.csc_matrix(G), h=h, A=sp.csc_matrix(Aeq), b=beq,
-        lb=lb, ub=ub, solver=OTHER[0],
-    )  # fmt: skip
+        sp.csc_matrix(Hs),
+        q,
+        G=sp.csc_matrix(G),
+        h=h,
+        A=sp.csc_matrix(Aeq),
+        b=beq,
+        lb=lb,
+        ub=ub,
+        solver=OTHER[0],
+    )
     assert x is not None
     return x[:nx].reshape(N + 1, 3), x[nx:n0].reshape(N, 2), x[n0:] / qp.penalty
 
@@ -371,10 +392,14 @@ def test_set_up_data_reaches_osqp_without_the_optional_setters():
     into them, which only the slack penalty makes cheaper than a slack."""
     d = _df_data(9)
     d.update(
-        p0=np.zeros(3), c=np.zeros((N_DF, 3)), q_p=np.zeros((N_DF + 1, 3)),
-        q_du=np.zeros((N_DF, 2)), h=np.full(M_DF, -0.05),
-        lo=np.full((N_DF, 2), -1.0), hi=np.full((N_DF, 2), 1.0),  # the layout's placeholder box
-    )  # fmt: skip
+        p0=np.zeros(3),
+        c=np.zeros((N_DF, 3)),
+        q_p=np.zeros((N_DF + 1, 3)),
+        q_du=np.zeros((N_DF, 2)),
+        h=np.full(M_DF, -0.05),
+        lo=np.full((N_DF, 2), -1.0),
+        hi=np.full((N_DF, 2), 1.0),  # the layout's placeholder box
+    )
     qp = _df_qp()
     qp.set_dynamics(d["A"], d["B"])  # bounds not touched: the set-up ones
     sol = qp.solve()
@@ -427,11 +452,13 @@ def test_only_what_changed_is_pushed_to_osqp():
     # The same terminal data again: only the bounds (h) are rewritten, no refactorization.
     assert pushed(set_terminal=(d["Pf"], d["H"], d["h"])) == ([(False, True, True)], [])
     assert pushed(set_terminal=(2.0 * d["Pf"], d["H"], d["h"])) == (
-        [(False, True, True)], [(True, False)],
-    )  # fmt: skip
+        [(False, True, True)],
+        [(True, False)],
+    )
     assert pushed(set_terminal=(2.0 * d["Pf"], 1.5 * d["H"], d["h"])) == (
-        [(False, True, True)], [(False, True)],
-    )  # fmt: skip
+        [(False, True, True)],
+        [(False, True)],
+    )
 
 
 def test_matrices_report_absent_bounds_as_infinite():

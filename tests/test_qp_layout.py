@@ -170,9 +170,14 @@ def test_problem_osqp_holds_matches_clarabel_after_ingredients_change():
     full = hess + sp.triu(hess, 1).T
     eq = np.isclose(lo, hi)
     x = qpsolvers.solve_qp(
-        sp.csc_matrix(full), qvec, G=sp.vstack([A[~eq], -A[~eq]]).tocsc(),
-        h=np.concatenate([hi[~eq], -lo[~eq]]), A=A[eq], b=lo[eq], solver="clarabel",
-    )  # fmt: skip
+        sp.csc_matrix(full),
+        qvec,
+        G=sp.vstack([A[~eq], -A[~eq]]).tocsc(),
+        h=np.concatenate([hi[~eq], -lo[~eq]]),
+        A=A[eq],
+        b=lo[eq],
+        solver="clarabel",
+    )
     assert x is not None
     # Objective at tight tolerances agrees to 1e-8 relative; du is unique (cost strongly
     # convex in du), |du - du*| <= sqrt(2 gap / mu) with mu = 2 dt min eig(P) = 0.04.

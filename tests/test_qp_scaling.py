@@ -39,10 +39,19 @@ def _osqp(P, q, A, lo, hi, scaling, iters):
 
     s = osqp.OSQP()
     s.setup(
-        P=P, q=q, A=A, l=np.clip(lo, -INFTY, INFTY), u=np.clip(hi, -INFTY, INFTY),
-        scaling=scaling, max_iter=iters, check_termination=0, adaptive_rho=False,
-        polishing=False, verbose=False, rho=0.1,
-    )  # fmt: skip
+        P=P,
+        q=q,
+        A=A,
+        l=np.clip(lo, -INFTY, INFTY),
+        u=np.clip(hi, -INFTY, INFTY),
+        scaling=scaling,
+        max_iter=iters,
+        check_termination=0,
+        adaptive_rho=False,
+        polishing=False,
+        verbose=False,
+        rho=0.1,
+    )
     return s.solve(raise_error=False)
 
 
@@ -82,9 +91,19 @@ def test_layout_factors_scale_the_problem_osqp_holds_entry_by_entry():
     """``scale_Ax``, ``scale_hess``, ``scale_q``, ``scale_bounds`` against ``diag(E) A
     diag(D)``, ``c diag(D) P diag(D)``, ``c D q``, ``E l`` built by scipy; infinite bounds stay
     infinite; solution factors are the inverses."""
-    sc = QPScaling(p=(0.5, 2.0, 1.5), p_N=(0.3, 0.7, 1.1), du=(1.7, 0.6), sigma=2.5,
-                   init=(1.2, 0.8, 0.9), dyn=(1.3, 0.4, 2.2), box=(0.5, 3.0), term=1.8,
-                   slack=0.7, cost=4.0, passes=1)  # fmt: skip
+    sc = QPScaling(
+        p=(0.5, 2.0, 1.5),
+        p_N=(0.3, 0.7, 1.1),
+        du=(1.7, 0.6),
+        sigma=2.5,
+        init=(1.2, 0.8, 0.9),
+        dyn=(1.3, 0.4, 2.2),
+        box=(0.5, 3.0),
+        term=1.8,
+        slack=0.7,
+        cost=4.0,
+        passes=1,
+    )
     qp = _loaded(TrackingQP(N, DT, Q, R, n_terminal_rows=5, scaling=sc), np.random.default_rng(2))
     qp.push()
     lay = qp.layout
@@ -113,8 +132,10 @@ def test_a_scaled_qp_returns_the_original_problems_solution(passes):
     tight = SolverSettings(eps_abs=1e-10, eps_rel=1e-10, max_iter=100_000, scaling=passes)
     uneven = QPScaling(p=(0.5, 2.0, 1.5), p_N=(0.3, 0.7, 1.1), du=(1.7, 0.6), term=1.8, cost=4.0)
     for scaling in (None, uneven):
-        qp = _loaded(TrackingQP(N, DT, Q, R, n_terminal_rows=5, settings=tight, scaling=scaling),
-                     np.random.default_rng(3))  # fmt: skip
+        qp = _loaded(
+            TrackingQP(N, DT, Q, R, n_terminal_rows=5, settings=tight, scaling=scaling),
+            np.random.default_rng(3),
+        )
         sol = qp.solve()
         assert sol.status == "solved"
         P, q, A, lo, hi = qp.matrices()
@@ -122,9 +143,14 @@ def test_a_scaled_qp_returns_the_original_problems_solution(passes):
         eq = lo == hi
         up, dn = ~eq & np.isfinite(hi), ~eq & np.isfinite(lo)
         x = qpsolvers.solve_qp(
-            full, q, G=sp.vstack([A[up], -A[dn]]).tocsc(), h=np.r_[hi[up], -lo[dn]],
-            A=A[eq].tocsc(), b=lo[eq], solver="clarabel",
-        )  # fmt: skip
+            full,
+            q,
+            G=sp.vstack([A[up], -A[dn]]).tocsc(),
+            h=np.r_[hi[up], -lo[dn]],
+            A=A[eq].tocsc(),
+            b=lo[eq],
+            solver="clarabel",
+        )
 
         def f(z, full=full, q=q):
             return 0.5 * z @ full @ z + q @ z

@@ -44,9 +44,13 @@ def test_a_phased_solve_continues_admm_exactly(direct):
     phased, the other plain with its only test at that iteration count (tolerance 1e-7, so
     that the first phase does not finish)."""
     solver = SolverSettings(
-        adaptive_rho=False, eps_abs=1e-7, eps_rel=1e-7, max_iter=4000, check_termination=5,
+        adaptive_rho=False,
+        eps_abs=1e-7,
+        eps_rel=1e-7,
+        max_iter=4000,
+        check_termination=5,
         first_check=0,
-    )  # fmt: skip
+    )
     A, B = _loaded_controller(solver, 40), _loaded_controller(solver, 40)
     for ctl in (A, B):
         if not direct:
@@ -84,11 +88,14 @@ def test_steady_state_warm_starts_finish_at_the_first_test():
     takes 5 (measured: 57 % of the 600 steps, all but one of the last 300, at 1 iteration;
     mean 6.5 against 8.6; closed-loop cost -5e-8 relative)."""
     runs = {}
-    for fc, solver in ((0, SolverSettings(check_termination=5, first_check=0)),
-                       (1, SolverSettings())):  # fmt: skip
+    for fc, solver in (
+        (0, SolverSettings(check_termination=5, first_check=0)),
+        (1, SolverSettings()),
+    ):
         cfg = MPCConfig(solver=solver, linearization="reference")  # the measured figures'
-        runs[fc] = simulate(TrackingMPC(cfg, ConstantTwist(0.3, 0.3)), pose0=(-0.3, -0.3, -0.5),
-                            duration=60.0)  # fmt: skip
+        runs[fc] = simulate(
+            TrackingMPC(cfg, ConstantTwist(0.3, 0.3)), pose0=(-0.3, -0.3, -0.5), duration=60.0
+        )
     it0, it1 = runs[0].iterations, runs[1].iterations
     assert np.mean(it1[300:] == 1) > 0.5 and not np.any(it0 == 1)
     assert it1.mean() < 0.85 * it0.mean()

@@ -42,8 +42,9 @@ def test_the_centre_of_the_tracked_reference_is_the_given_one_on_a_figure8():
         r = base.at([tt])[0]
         return [r[3] * math.sin(r[2] - th[0]) / L]
 
-    sol = solve_ivp(rhs, (0.0, T), [base.at([0.0])[0][2]], rtol=1e-11, atol=1e-12,
-                    dense_output=True)  # fmt: skip
+    sol = solve_ivp(
+        rhs, (0.0, T), [base.at([0.0])[0][2]], rtol=1e-11, atol=1e-12, dense_output=True
+    )
     s = ref.at(t)
     assert np.abs(s[:, 2] - sol.sol(t)[0]).max() < 1e-8  # measured 9e-11
 

@@ -82,8 +82,9 @@ def test_codegen_refuses_a_horizon_too_large(tmp_path, capsys):
 
 def _capped_with_rescue(rescue_solve=None):
     sc = get_scenario("circle")
-    ctl = TrackingMPC(MPCConfig(**sc.config, solver=SolverSettings(rescue="clarabel")),
-                      sc.reference())  # fmt: skip
+    ctl = TrackingMPC(
+        MPCConfig(**sc.config, solver=SolverSettings(rescue="clarabel")), sc.reference()
+    )
     ctl.set_max_iter(1)  # OSQP gives up (max_iter): the rescue is asked
     if rescue_solve is not None:
         ctl.rescue.solve = rescue_solve

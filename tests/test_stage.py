@@ -206,8 +206,9 @@ def test_reused_dynamics_still_get_the_residual_of_the_new_motion():
         stage.update(ref)
         np.testing.assert_array_equal(stage.held, 0.0)
         mdl = lin.linearize(stage)
-        np.testing.assert_allclose(mdl.c, stage_residual(stage.motion, stage.held, DT),
-                                   rtol=0.0, atol=1e-15)  # fmt: skip
+        np.testing.assert_allclose(
+            mdl.c, stage_residual(stage.motion, stage.held, DT), rtol=0.0, atol=1e-15
+        )
         np.testing.assert_allclose(mdl.c[:, 0], -back, rtol=1e-12)  # the robot frame's xe
         models.append((mdl.dynamics_changed, mdl.c.copy()))
     assert models[0][0] and not models[1][0]  # second window: A, B reused

@@ -109,8 +109,13 @@ def _metrics_by_hand(res, cfg) -> dict:
         x, y, th = res.pose[k]
         xr, yr, thr, vr, wr = res.reference[k]
         dx, dy = xr - x, yr - y
-        e = np.array([math.cos(th) * dx + math.sin(th) * dy, -math.sin(th) * dx + math.cos(th) * dy,
-                      math.atan2(math.sin(thr - th), math.cos(thr - th))])  # fmt: skip
+        e = np.array(
+            [
+                math.cos(th) * dx + math.sin(th) * dy,
+                -math.sin(th) * dx + math.cos(th) * dy,
+                math.atan2(math.sin(thr - th), math.cos(thr - th)),
+            ]
+        )
         pos.append(math.hypot(e[0], e[1]))
         last = e
         if k < res.steps:
@@ -225,8 +230,19 @@ def test_cli_sweep(tmp_path, capsys):
     conf = tmp_path / "c.json"
     conf.write_text(json.dumps({**SMALL, "axes": {"plant": ["kinematic"], "noise": [0.0, 0.01]}}))
     out = tmp_path / "out"
-    rc = main(["sweep", "--config", str(conf), "--out", str(out), "--workers", "0",
-               "--no-progress", "--no-plots"])  # fmt: skip
+    rc = main(
+        [
+            "sweep",
+            "--config",
+            str(conf),
+            "--out",
+            str(out),
+            "--workers",
+            "0",
+            "--no-progress",
+            "--no-plots",
+        ]
+    )
     assert rc == 0
     text = capsys.readouterr().out
     assert "2 runs executed" in text and "success" in text
@@ -255,8 +271,11 @@ def test_csv_reference_and_start_offset(tmp_path):
         tmp_path / "ref.csv"
     )
     conf = tmp_path / "c.json"
-    conf.write_text(json.dumps({"axes": {"reference": ["ref.csv"], "start_distance": [0.3],
-                                         "start_heading": [0.2]}}))  # fmt: skip
+    conf.write_text(
+        json.dumps(
+            {"axes": {"reference": ["ref.csv"], "start_distance": [0.3], "start_heading": [0.2]}}
+        )
+    )
     spec = expand_runs(load_config(conf))[0]
     assert spec["reference"] == str(tmp_path / "ref.csv")
     ref, _, pose0, dur, t0 = _reference(spec)

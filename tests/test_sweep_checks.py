@@ -24,8 +24,9 @@ def _write(path, doc) -> str:
 def test_a_missing_reference_file_stops_the_campaign_before_any_run(tmp_path, capsys):
     from qpmpc.cli.main import main
 
-    conf = _write(tmp_path / "c.json", {"duration": 2.0,
-                                        "axes": {"reference": ["circle", "gone.csv"]}})  # fmt: skip
+    conf = _write(
+        tmp_path / "c.json", {"duration": 2.0, "axes": {"reference": ["circle", "gone.csv"]}}
+    )
     out = tmp_path / "out"
     with pytest.raises(ConfigError, match="no such file .*gone.csv"):
         run_campaign(load_config(conf), out, workers=0)
@@ -75,7 +76,9 @@ def test_the_new_axes_expand_and_leave_old_digests_alone():
     assert parse_config(old).digest() != parse_config({**old, "recalibrate": True}).digest()
     runs = expand_runs(parse_config({"axes": {"friction": [1.0, 0.5], "mass_scale": [1.5]}}))
     assert [(r["friction"], r["mass_scale"], r["reference_point"]) for r in runs] == [
-        (1.0, 1.5, "base"), (0.5, 1.5, "base")]  # fmt: skip
+        (1.0, 1.5, "base"),
+        (0.5, 1.5, "base"),
+    ]
 
 
 def test_mass_scale_changes_the_dynamic_robot_not_its_inner_model():

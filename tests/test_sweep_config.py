@@ -117,7 +117,12 @@ def test_the_edges_of_each_setting_are_accepted():
         }
     )
     assert (cfg.seed, cfg.samples, cfg.duration, cfg.success_bound, cfg.max_fallbacks) == (
-        0, 1, 1e-9, 0.0, 0)  # fmt: skip
+        0,
+        1,
+        1e-9,
+        0.0,
+        0,
+    )
     assert type(cfg.seed) is int and type(cfg.samples) is int and type(cfg.max_fallbacks) is int
     assert cfg.axes["noise"] == [0.0] and type(cfg.axes["noise"][0]) is float
     assert cfg.axes["start_distance"] == [None, 0.0]
@@ -143,7 +148,12 @@ def test_the_defaults_of_a_campaign():
         None,
     )
     assert (cfg.success_bound, cfg.max_fallbacks, cfg.heatmap, cfg.axes, cfg.recalibrate) == (
-        0.05, 5, None, {}, False)  # fmt: skip
+        0.05,
+        5,
+        None,
+        {},
+        False,
+    )
     assert parse_config({"name": 7}).name == "7"
     h = parse_config({"heatmap": ["noise", "model_error"], "recalibrate": True})
     assert h.heatmap == ("noise", "model_error") and h.recalibrate is True
@@ -224,7 +234,7 @@ def test_varied_names_the_axes_with_more_than_one_value():
                 "model_error": [0.7, 1.3],
                 "controller": "mpc",
             },
-        }  # fmt: skip
+        }
     )
     assert cfg.varied() == ["noise", "model_error"]
     assert parse_config({}).varied() == []

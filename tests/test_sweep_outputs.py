@@ -59,20 +59,32 @@ def test_the_log_appends_plain_json_and_mends_a_torn_last_line(tmp_path):
     log = _Log(path)
     back = log.write(
         {
-            "row": {"run_id": np.int64(1), "cost": np.float64(0.25), "bad": float("nan"),
-                    "ok": np.bool_(True), "pair": (np.float32(0.5), math.inf), "name": "x"},
+            "row": {
+                "run_id": np.int64(1),
+                "cost": np.float64(0.25),
+                "bad": float("nan"),
+                "ok": np.bool_(True),
+                "pair": (np.float32(0.5), math.inf),
+                "name": "x",
+            },
             "wall_s": 2.0,
             "terminal_builds": 3,
             "ignored": "not logged",
         }
-    )  # fmt: skip
+    )
     log.close()
     expected = {
-        "row": {"run_id": 1, "cost": 0.25, "bad": None, "ok": True, "pair": [0.5, None],
-                "name": "x"},
+        "row": {
+            "run_id": 1,
+            "cost": 0.25,
+            "bad": None,
+            "ok": True,
+            "pair": [0.5, None],
+            "name": "x",
+        },
         "wall_s": 2.0,
         "terminal_builds": 3,
-    }  # fmt: skip
+    }
     assert back == expected
     assert type(back["row"]["run_id"]) is int and type(back["row"]["ok"]) is bool
     lines = path.read_text().split("\n")
@@ -98,14 +110,37 @@ def test_plain_values():
 
 def test_the_results_table_holds_every_row_at_full_precision(tmp_path):
     rows = [
-        {"run_id": 0, "seed": 11, **DEFAULTS, "success": True, "cost": 0.1 + 0.2,
-         "max_slip": 0.125, "error": ""},
-        {"run_id": 1, "seed": 12, **DEFAULTS, "start_distance": 0.3, "success": False,
-         "cost": float("nan"), "base_cross_track_max": 2.0, "error": "boom"},
-    ]  # fmt: skip
+        {
+            "run_id": 0,
+            "seed": 11,
+            **DEFAULTS,
+            "success": True,
+            "cost": 0.1 + 0.2,
+            "max_slip": 0.125,
+            "error": "",
+        },
+        {
+            "run_id": 1,
+            "seed": 12,
+            **DEFAULTS,
+            "start_distance": 0.3,
+            "success": False,
+            "cost": float("nan"),
+            "base_cross_track_max": 2.0,
+            "error": "boom",
+        },
+    ]
     cols = columns(rows)
-    assert cols == ["run_id", "seed", *AXES, "success", *METRIC_KEYS, "base_cross_track_max",
-                    "max_slip", "error"]  # fmt: skip
+    assert cols == [
+        "run_id",
+        "seed",
+        *AXES,
+        "success",
+        *METRIC_KEYS,
+        "base_cross_track_max",
+        "max_slip",
+        "error",
+    ]
     path = write_table(rows, tmp_path / "results.csv")
     with open(path, newline="") as f:
         table = list(csv.reader(f))
@@ -118,7 +153,14 @@ def test_the_results_table_holds_every_row_at_full_precision(tmp_path):
     assert got[1]["error"] == "boom" and got[0]["max_slip"] == "0.125"
     assert got[0]["seed"] == "11" and got[1]["reference"] == "circle"
     assert [_cell(x) for x in (None, True, False, 1.5, math.inf, 3, "a")] == [
-        "", "true", "false", "1.5", "", "3", "a"]  # fmt: skip
+        "",
+        "true",
+        "false",
+        "1.5",
+        "",
+        "3",
+        "a",
+    ]
 
 
 def test_heatmap_axes_are_the_configured_or_the_first_two_varied():
@@ -142,17 +184,39 @@ def test_quantiles_ignore_missing_and_non_finite_values():
 
 
 def test_the_summary_counts_rates_by_group_and_axis():
-    cfg = parse_config({"name": "s", "success_bound": 0.2, "max_fallbacks": 3,
-                        "axes": {"noise": [0.0, 0.01], "plant": ["kinematic", "dynamic"],
-                                 "controller": ["mpc"]}})  # fmt: skip
-    spec = [("kinematic", 0.0, True, ""), ("kinematic", 0.01, False, ""),
-            ("dynamic", 0.0, True, ""), ("dynamic", 0.01, False, "solver died")]  # fmt: skip
+    cfg = parse_config(
+        {
+            "name": "s",
+            "success_bound": 0.2,
+            "max_fallbacks": 3,
+            "axes": {
+                "noise": [0.0, 0.01],
+                "plant": ["kinematic", "dynamic"],
+                "controller": ["mpc"],
+            },
+        }
+    )
+    spec = [
+        ("kinematic", 0.0, True, ""),
+        ("kinematic", 0.01, False, ""),
+        ("dynamic", 0.0, True, ""),
+        ("dynamic", 0.01, False, "solver died"),
+    ]
     rows = []
     for i, (plant, noise, ok, err) in enumerate(spec):
-        rows.append({"run_id": i, "controller": "mpc", "plant": plant, "noise": noise,
-                     "success": ok, "error": err, "cost": 1.0 + i,
-                     "final_position_error": 0.01 * (i + 1),
-                     "rms_position_error_settled": None if i == 3 else 0.1 * i})  # fmt: skip
+        rows.append(
+            {
+                "run_id": i,
+                "controller": "mpc",
+                "plant": plant,
+                "noise": noise,
+                "success": ok,
+                "error": err,
+                "cost": 1.0 + i,
+                "final_position_error": 0.01 * (i + 1),
+                "rms_position_error_settled": None if i == 3 else 0.1 * i,
+            }
+        )
     records = [_rec(i) for i in range(4)]
     s = summarize(cfg, rows, records)
     assert (s["name"], s["digest"], s["runs"]) == ("s", cfg.digest(), 4)

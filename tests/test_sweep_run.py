@@ -60,8 +60,9 @@ def test_the_noisy_plant_adds_seeded_gaussian_noise_and_keeps_the_true_poses():
         for k in range(3):
             u = np.array([0.2 + 0.1 * k, 0.3])
             q = plain.advance(u, 0.1 * k, 0.1).copy()
-            np.testing.assert_allclose(noisy.advance(u, 0.1 * k, 0.1), q + std * draws[k],
-                                       rtol=0, atol=1e-15)  # fmt: skip
+            np.testing.assert_allclose(
+                noisy.advance(u, 0.1 * k, 0.1), q + std * draws[k], rtol=0, atol=1e-15
+            )
             true.append(q)
         np.testing.assert_array_equal(noisy.log()["true_pose"], np.array(true))
     quiet = NoisyPlant(KinematicPlant(), 0.0, seed)
@@ -110,8 +111,13 @@ def test_the_reference_of_a_scenario_and_of_a_csv_file(tmp_path):
     t = np.arange(5) * 0.1 + 2.0  # a straight line at 0.4 m/s, heading 0.3 rad
     x, y = 5.0 + 0.4 * math.cos(0.3) * (t - 2.0), -1.0 + 0.4 * math.sin(0.3) * (t - 2.0)
     path = tmp_path / "r.csv"
-    np.savetxt(path, np.c_[t, x, y, np.full(5, 0.3), np.full(5, 0.4), np.zeros(5)],
-               delimiter=",", header="t,x,y,theta,v,omega", comments="")  # fmt: skip
+    np.savetxt(
+        path,
+        np.c_[t, x, y, np.full(5, 0.3), np.full(5, 0.4), np.zeros(5)],
+        delimiter=",",
+        header="t,x,y,theta,v,omega",
+        comments="",
+    )
     ref, cfg_kw, pose0, dur, t0 = _reference({"reference": str(path)})
     first = ref.at([2.0])[0]
     assert cfg_kw == {} and t0 == 2.0 and dur == 1.0  # the 0.4 s span is floored at 1 s

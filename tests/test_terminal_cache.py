@@ -25,8 +25,14 @@ Q = np.diag([0.5, 0.5, 0.5])
 P = np.diag([0.2, 0.2])
 TWISTS = ((0.3, 0.3), (0.32, 0.3))  # two neighbouring cells (the second warm-started)
 # A cheap construction (smaller sets, fewer samples): the store does not depend on the tuning.
-FAST = SetParams(search_interior=60, search_boundary=60, search_evals=8, polish_evals=0,
-                 final_interior=300, final_boundary=200)  # fmt: skip
+FAST = SetParams(
+    search_interior=60,
+    search_boundary=60,
+    search_evals=8,
+    polish_evals=0,
+    final_interior=300,
+    final_boundary=200,
+)
 
 
 def _cache(store):
@@ -92,8 +98,9 @@ def test_a_corrupt_file_is_rebuilt(cold, tmp_path, damage):
     root = _copy(root, tmp_path)
     f = _file(root, TWISTS[0])
     data = f.read_bytes()
-    f.write_bytes({"truncate": data[: len(data) // 2], "garbage": b"\x00junk" * 50,
-                   "empty": b""}[damage])  # fmt: skip
+    f.write_bytes(
+        {"truncate": data[: len(data) // 2], "garbage": b"\x00junk" * 50, "empty": b""}[damage]
+    )
     cache = _cache(TerminalSetStore(root))
     _same(cache.lookup(*TWISTS[0]), sets[TWISTS[0]])
     assert cache.stats.disk_rejected == {"corrupt": 1} and cache.stats.builds == 1
@@ -181,8 +188,17 @@ def test_provider_uses_the_environment_store(monkeypatch, tmp_path):
 def test_simulate_no_terminal_cache_writes_nothing(monkeypatch, tmp_path, capsys):
     monkeypatch.setenv("QPMPC_CACHE_DIR", str(tmp_path))
     monkeypatch.delenv("QPMPC_TERMINAL_CACHE", raising=False)
-    argv = ["simulate", "--scenario", "circle", "--duration", "0.5", "--no-progress",
-            "--no-terminal-cache", "--dt", "0.09"]  # fmt: skip
+    argv = [
+        "simulate",
+        "--scenario",
+        "circle",
+        "--duration",
+        "0.5",
+        "--no-progress",
+        "--no-terminal-cache",
+        "--dt",
+        "0.09",
+    ]
     assert main(argv) == 0
     assert list(tmp_path.rglob("*.npz")) == []
     assert main(argv[:-3] + ["--dt", "0.09"]) == 0  # the default writes its cells
@@ -296,8 +312,12 @@ def test_the_shared_cache_is_shared_only_by_identical_configurations(monkeypatch
         c = tc.shared_cache(**kw)
         assert c is not first, name
         assert c._config == TerminalSetStore.config_key(**kw), name
-        assert (c.dt, c.v_max, c.w_max, c.params) == (kw["dt"], kw["v_max"], kw["w_max"],
-                                                      kw["params"]), name  # fmt: skip
+        assert (c.dt, c.v_max, c.w_max, c.params) == (
+            kw["dt"],
+            kw["v_max"],
+            kw["w_max"],
+            kw["params"],
+        ), name
         np.testing.assert_array_equal(c.Q, kw["Q"], err_msg=name)
         np.testing.assert_array_equal(c.P, kw["P"], err_msg=name)
         caches.add(id(c))
@@ -332,8 +352,12 @@ def test_file_layout_and_keys_are_the_documented_ones(tmp_path):
     digest = hashlib.sha256(config.encode()).hexdigest()[:24]
     assert store.path(config, (2, -3, 4)) == tmp_path / "terminal-sets" / digest / "L2_I-3_J4.npz"
     key = json.loads(store.file_key(config, (2, -3, 4)))
-    assert key == {"config": config, "cell": [2, -3, 4], "version": __version__,
-                   "format": FORMAT_VERSION}  # fmt: skip
+    assert key == {
+        "config": config,
+        "cell": [2, -3, 4],
+        "version": __version__,
+        "format": FORMAT_VERSION,
+    }
     assert TerminalSetStore(tmp_path, version="9.9").file_key(config, (0, 0, 0)) != store.file_key(
         config, (0, 0, 0)
     )
@@ -386,9 +410,20 @@ def test_keys_that_cannot_be_read_or_come_from_another_format(cold, tmp_path, mo
 
 @pytest.mark.parametrize(
     "damage",
-    ["h not positive", "rows not unit", "vertex outside", "too many rows", "too few rows",
-     "vertices 2-D of 2", "too few vertices", "scalars", "missing field", "text field", "box"],
-)  # fmt: skip
+    [
+        "h not positive",
+        "rows not unit",
+        "vertex outside",
+        "too many rows",
+        "too few rows",
+        "vertices 2-D of 2",
+        "too few vertices",
+        "scalars",
+        "missing field",
+        "text field",
+        "box",
+    ],
+)
 def test_every_validation_of_a_stored_set_rejects_its_damage(cold, tmp_path, damage):
     root, sets = cold
     root = _copy(root, tmp_path)
@@ -466,8 +501,14 @@ def test_cells_tile_the_twist_plane_level_by_level():
 
 def test_no_set_outside_the_speeds_and_turns_the_cache_covers():
     c = _cache(None)
-    for v, w in ((0.5 * FAST.v_min, 0.0), (VMAX, 0.0), (0.6, 0.0), (0.3, WMAX), (0.3, -WMAX),
-                 (0.3, 1.5)):  # fmt: skip
+    for v, w in (
+        (0.5 * FAST.v_min, 0.0),
+        (VMAX, 0.0),
+        (0.6, 0.0),
+        (0.3, WMAX),
+        (0.3, -WMAX),
+        (0.3, 1.5),
+    ):
         assert c.lookup(v, w) is None, (v, w)
     assert c.stats.lookups == 6 and c.stats.builds == 0 and c.cells() == {}
 

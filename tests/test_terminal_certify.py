@@ -90,14 +90,14 @@ def test_law_checks_at_the_origin_and_on_the_edges_of_u():
     K = np.array([[1.0, 0.2, 0.0], [0.1, 1.5, 0.8]])
     edges = np.array([[0.0, 0.0], [VMAX, 0.0], [0.2, WMAX], [0.2, -WMAX], [0.0, -WMAX]])
     H = np.vstack([np.eye(3), -np.eye(3)])
-    chk = law_checks(np.zeros((1, 3)), edges, K, np.eye(3), H, np.full(6, 0.1), Q, P, VMAX,
-                     WMAX, DT)  # fmt: skip
+    chk = law_checks(
+        np.zeros((1, 3)), edges, K, np.eye(3), H, np.full(6, 0.1), Q, P, VMAX, WMAX, DT
+    )
     np.testing.assert_array_equal(chk.p_next, 0.0)
     assert not chk.any_violation
     # Just outside U: each edge crossed by one unit of rounding is a violation.
     out = np.array([[-1e-12, 0.0], [VMAX + 1e-12, 0.0], [0.2, WMAX + 1e-12], [0.2, -WMAX - 1e-12]])
-    chk = law_checks(np.zeros((1, 3)), out, K, np.eye(3), H, np.full(6, 0.1), Q, P, VMAX, WMAX,
-                     DT)  # fmt: skip
+    chk = law_checks(np.zeros((1, 3)), out, K, np.eye(3), H, np.full(6, 0.1), Q, P, VMAX, WMAX, DT)
     assert chk.inputs.all() and chk.any_violation
 
 
@@ -240,8 +240,9 @@ def test_linear_checks_input_box_edges_with_a_turning_reference(side):
     for extra, ok in ((0.0, True), (3e-9, False)):
         du = edge[0] + extra * edge[1]
         x = -np.linalg.pinv(K) @ du  # -K x = du (to rounding)
-        got = linear_checks(x[None], [[v_r, w_r]], K, np.eye(3), np.eye(3)[:1], np.ones(1), Q,
-                            P, VMAX, WMAX, DT)  # fmt: skip
+        got = linear_checks(
+            x[None], [[v_r, w_r]], K, np.eye(3), np.eye(3)[:1], np.ones(1), Q, P, VMAX, WMAX, DT
+        )
         assert got["inputs"] is ok, (side, extra)
 
 

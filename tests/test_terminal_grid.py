@@ -33,9 +33,14 @@ CHEAP_GRID = GridParams(
     v_min_frac=0.3, row_step=1.6, col_step=2.0, max_level=1, lqr_v_nodes=6, lqr_w_nodes=6
 )
 CHEAP_SETS = dataclasses.replace(
-    GRID_SET_PARAMS, search_interior=100, search_boundary=100, search_evals=20, polish_evals=10,
-    final_interior=800, final_boundary=500,
-)  # fmt: skip
+    GRID_SET_PARAMS,
+    search_interior=100,
+    search_boundary=100,
+    search_evals=20,
+    polish_evals=10,
+    final_interior=800,
+    final_boundary=500,
+)
 
 
 @pytest.fixture(scope="module")
@@ -86,10 +91,17 @@ def test_layout_cells_tile_the_box_and_mirror_exactly():
 
 def test_grid_params_are_validated():
     for bad in (
-        dict(v_min_frac=0.0), dict(v_top=1.0), dict(w_top=1.2), dict(row_step=-1.0),
-        dict(col_step=math.nan), dict(max_level=-1), dict(max_level=1.5), dict(mirror=1),
-        dict(lqr_v_nodes=1), dict(v_min_frac=0.99, v_top=0.98),
-    ):  # fmt: skip
+        dict(v_min_frac=0.0),
+        dict(v_top=1.0),
+        dict(w_top=1.2),
+        dict(row_step=-1.0),
+        dict(col_step=math.nan),
+        dict(max_level=-1),
+        dict(max_level=1.5),
+        dict(mirror=1),
+        dict(lqr_v_nodes=1),
+        dict(v_min_frac=0.99, v_top=0.98),
+    ):
         with pytest.raises(ConfigError):
             GridParams(**bad)
 
@@ -120,12 +132,25 @@ def test_every_grid_set_is_certified_for_its_whole_cell(built):
         tw = np.column_stack(
             [rng.uniform(cell.v_lo, cell.v_hi, 20), rng.uniform(cell.w_lo, cell.w_hi, 20)]
         )
-        lin = linear_checks(cs.vertices, tw, cs.K, cs.P_f, cs.H, cs.h, c.Q, c.P, c.v_max,
-                            c.w_max, c.dt)  # fmt: skip
+        lin = linear_checks(
+            cs.vertices, tw, cs.K, cs.P_f, cs.H, cs.h, c.Q, c.P, c.v_max, c.w_max, c.dt
+        )
         assert all(lin.values()), (cell, lin)
         for v, w in cell.twists()[[1, 4]]:
-            rep = verify_polytope(cs.H, cs.h, cs.K, cs.P_f, v, w, c.v_max, c.w_max, c.dt,
-                                  samples=250, horizon_s=2.0, seed=7)  # fmt: skip
+            rep = verify_polytope(
+                cs.H,
+                cs.h,
+                cs.K,
+                cs.P_f,
+                v,
+                w,
+                c.v_max,
+                c.w_max,
+                c.dt,
+                samples=250,
+                horizon_s=2.0,
+                seed=7,
+            )
             assert rep.certified, (cell, v, w, rep.summary())
 
 
@@ -145,16 +170,21 @@ def test_mirrored_sets_are_the_images_of_their_twins(built):
 
 def test_store_gives_back_the_same_grid_without_building(built):
     prov, root, _ = built
-    again = TerminalGrid(CFG.dt, CFG.Q, CFG.P, CFG.v_max, CFG.w_max, CHEAP_SETS, CHEAP_GRID,
-                         TerminalSetStore(root)).build()  # fmt: skip
+    again = TerminalGrid(
+        CFG.dt, CFG.Q, CFG.P, CFG.v_max, CFG.w_max, CHEAP_SETS, CHEAP_GRID, TerminalSetStore(root)
+    ).build()
     assert again.stats.builds == 0 and again.stats.disk_loaded == prov.grid.stats.builds
     assert again.layout.levels == prov.grid.layout.levels
     for key, cs in prov.grid.entries.items():
         np.testing.assert_array_equal(again.entries[key].H, cs.H)
         np.testing.assert_array_equal(again.entries[key].h, cs.h)
     other = dataclasses.replace(CHEAP_GRID, col_step=2.1)  # another grid: another key
-    assert TerminalGrid(CFG.dt, CFG.Q, CFG.P, CFG.v_max, CFG.w_max, CHEAP_SETS, other,
-                        TerminalSetStore(root))._config != again._config  # fmt: skip
+    assert (
+        TerminalGrid(
+            CFG.dt, CFG.Q, CFG.P, CFG.v_max, CFG.w_max, CHEAP_SETS, other, TerminalSetStore(root)
+        )._config
+        != again._config
+    )
 
 
 # ---------------------------------------------------------------------------- tables
@@ -270,12 +300,16 @@ def test_terminal_twists_is_validated_and_picks_the_provider():
 @pytest.mark.parametrize(
     "argv,match",
     [
-        (["simulate", "--scenario", "circle", "--terminal-twists", "all"],
-         "--terminal-twists must be one of reference, grid"),
-        (["codegen", "--scenario", "circle", "--out", "OUT", "--terminal-twists", "x"],
-         "--terminal-twists must be one of reference, grid"),
+        (
+            ["simulate", "--scenario", "circle", "--terminal-twists", "all"],
+            "--terminal-twists must be one of reference, grid",
+        ),
+        (
+            ["codegen", "--scenario", "circle", "--out", "OUT", "--terminal-twists", "x"],
+            "--terminal-twists must be one of reference, grid",
+        ),
     ],
-)  # fmt: skip
+)
 def test_terminal_twists_flag_is_validated_before_any_work(argv, match, capsys, tmp_path):
     from qpmpc.cli.main import main
 

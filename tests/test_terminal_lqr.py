@@ -71,8 +71,12 @@ def _inscribed_box_in_lqr_ellipsoid(v_r, w_r):
         b = np.exp(x)
         return c - np.einsum("ki,ij,kj->k", corners * b, S, corners * b)
 
-    r = minimize(lambda x: -x.sum(), np.log([1e-2] * 3), method="SLSQP",
-                 constraints=[{"type": "ineq", "fun": room}])  # fmt: skip
+    r = minimize(
+        lambda x: -x.sum(),
+        np.log([1e-2] * 3),
+        method="SLSQP",
+        constraints=[{"type": "ineq", "fun": room}],
+    )
     assert r.success and room(r.x).min() > -1e-9
     b = np.exp(r.x)
     return np.vstack([np.eye(3), -np.eye(3)]), np.concatenate([b, b]), K, S

@@ -169,8 +169,9 @@ def test_the_paper_region_provider_settings_and_cache():
     np.testing.assert_allclose(ing.P_f, expected_pf, rtol=1e-12)
     assert prov.ingredients(0.3, 0.2, np.full(3, np.nan)) is ing  # no usable hint: same piece
     lqr = PaperRegionProvider(MPCConfig(terminal_set="paper", terminal_cost="lqr"))
-    np.testing.assert_allclose(lqr.ingredients(0.3, 0.2).P_f, _floored_lqr(cfg, 0.3, 0.2).P_f,
-                               rtol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(
+        lqr.ingredients(0.3, 0.2).P_f, _floored_lqr(cfg, 0.3, 0.2).P_f, rtol=1e-12
+    )
     # a hint well past both zeros switches both signs once; reset goes back to (+, +)
     prov.ingredients(0.3, 0.2, np.array([-0.5, 0.0, -0.5]))
     assert prov.piece == (-1, -1) and prov.switches == 1

@@ -24,8 +24,14 @@ from qpmpc.terminal.verify import verify_polytope
 VMAX, WMAX = 0.5, 1.0
 Q = np.diag([0.5, 0.5, 0.5])
 P = np.diag([0.2, 0.2])
-FAST = SetParams(search_interior=60, search_boundary=60, search_evals=8, polish_evals=6,
-                 final_interior=300, final_boundary=200)  # fmt: skip
+FAST = SetParams(
+    search_interior=60,
+    search_boundary=60,
+    search_evals=8,
+    polish_evals=6,
+    final_interior=300,
+    final_boundary=200,
+)
 CELL = TwistCell(0.3, 0.33, 0.24, 0.3)
 
 
@@ -74,8 +80,22 @@ def test_the_set_is_the_documented_construction(built):
 def test_the_set_passes_the_independent_verifier_at_the_corners_of_its_cell(built):
     dt, cs = built
     for v, w in ((CELL.v_lo, CELL.w_lo), (CELL.v_hi, CELL.w_hi), CELL.center):
-        rep = verify_polytope(cs.H, cs.h, cs.K, cs.P_f, v, w, VMAX, WMAX, dt, samples=400,
-                              horizon_s=1.0, Q=Q, P=P, seed=3)  # fmt: skip
+        rep = verify_polytope(
+            cs.H,
+            cs.h,
+            cs.K,
+            cs.P_f,
+            v,
+            w,
+            VMAX,
+            WMAX,
+            dt,
+            samples=400,
+            horizon_s=1.0,
+            Q=Q,
+            P=P,
+            seed=3,
+        )
         assert rep.certified, (v, w, rep)
 
 
@@ -102,8 +122,21 @@ def test_refusals_of_the_construction():
 
 
 def _certified(cs, dt, cell) -> bool:
-    rep = verify_polytope(cs.H, cs.h, cs.K, cs.P_f, *cell.center, VMAX, WMAX, dt, samples=400,
-                          horizon_s=1.0, Q=Q, P=P, seed=4)  # fmt: skip
+    rep = verify_polytope(
+        cs.H,
+        cs.h,
+        cs.K,
+        cs.P_f,
+        *cell.center,
+        VMAX,
+        WMAX,
+        dt,
+        samples=400,
+        horizon_s=1.0,
+        Q=Q,
+        P=P,
+        seed=4,
+    )
     return bool(rep.certified)
 
 
@@ -165,8 +198,10 @@ def test_largest_scale_brackets_the_limit_to_its_tolerance(limit):
     assert b.calls == [1.5 * limit]
     # the upper end passing is returned as it is
     assert _CellBuilder.largest_scale(b, None, None, None, s_hi=0.5 * limit) == 0.5 * limit
-    assert _CellBuilder.largest_scale(b, None, None, None, s_hi=0.5 * limit,
-                                      s_lo=0.1 * limit) == 0.5 * limit  # fmt: skip
+    assert (
+        _CellBuilder.largest_scale(b, None, None, None, s_hi=0.5 * limit, s_lo=0.1 * limit)
+        == 0.5 * limit
+    )
 
 
 def test_largest_scale_gives_up_below_1e_minus_7():

@@ -26,13 +26,26 @@ P = np.diag([0.2, 0.2])
 DTS = (0.01, 0.02, 0.05, 0.1, 0.25)
 # Spread over 0.02 <= v_r <= 0.9 v_max, |w_r| <= 0.9 w_max (the six of the report included).
 TWISTS = (
-    (0.3, 0.3), (0.35, 0.5), (0.2, -0.25), (0.1, 0.0), (0.45, 0.1), (0.05, 0.2),
-    (0.02, 0.0), (0.45, -0.9), (0.02, 0.9),
-)  # fmt: skip
+    (0.3, 0.3),
+    (0.35, 0.5),
+    (0.2, -0.25),
+    (0.1, 0.0),
+    (0.45, 0.1),
+    (0.05, 0.2),
+    (0.02, 0.0),
+    (0.45, -0.9),
+    (0.02, 0.9),
+)
 
 
-GRID = SetParams(search_interior=150, search_boundary=150, search_evals=30, polish_evals=12,
-                 final_interior=1000, final_boundary=800)  # fmt: skip
+GRID = SetParams(
+    search_interior=150,
+    search_boundary=150,
+    search_evals=30,
+    polish_evals=12,
+    final_interior=1000,
+    final_boundary=800,
+)
 
 
 @pytest.fixture(scope="module")
@@ -57,9 +70,19 @@ def test_a_certified_set_exists_and_passes_the_independent_check(sets, dt, twist
     other = (rng.uniform(c.v_lo, c.v_hi), rng.uniform(c.w_lo, c.w_hi))
     for k, (v, w) in enumerate((twist, other)):
         rep = verify_polytope(
-            cs.H, cs.h, cs.K, cs.P_f, v, w, VMAX, WMAX, dt, samples=800, horizon_s=1.0,
+            cs.H,
+            cs.h,
+            cs.K,
+            cs.P_f,
+            v,
+            w,
+            VMAX,
+            WMAX,
+            dt,
+            samples=800,
+            horizon_s=1.0,
             seed=1000 + k,
-        )  # fmt: skip
+        )
         assert rep.certified, (dt, (v, w), rep.one_step, rep.left_set, rep.decrease_violations)
 
 

@@ -8,9 +8,24 @@ import pytest
 from qpmpc.cli.main import EXTRA_COMMANDS, main
 
 ISSUE_KEYS = {
-    "mode", "v_r", "w_r", "v_max", "w_max", "dt", "Q", "P", "K", "P_f", "H", "h", "samples",
-    "left_set", "input_violations", "decrease_violations", "certified",
-}  # fmt: skip
+    "mode",
+    "v_r",
+    "w_r",
+    "v_max",
+    "w_max",
+    "dt",
+    "Q",
+    "P",
+    "K",
+    "P_f",
+    "H",
+    "h",
+    "samples",
+    "left_set",
+    "input_violations",
+    "decrease_violations",
+    "certified",
+}
 
 
 def test_registered():
@@ -19,8 +34,25 @@ def test_registered():
 
 def test_lqr_mode_certifies_and_writes_the_issue_keys(tmp_path, capsys):
     out = tmp_path / "lqr.json"
-    argv = ["verify-terminal", "--mode", "lqr", "--v-r", "0.3", "--w-r", "0.3", "--v-max", "0.5",
-            "--w-max", "1", "--dt", "0.1", "--samples", "2000", "--json", str(out)]  # fmt: skip
+    argv = [
+        "verify-terminal",
+        "--mode",
+        "lqr",
+        "--v-r",
+        "0.3",
+        "--w-r",
+        "0.3",
+        "--v-max",
+        "0.5",
+        "--w-max",
+        "1",
+        "--dt",
+        "0.1",
+        "--samples",
+        "2000",
+        "--json",
+        str(out),
+    ]
     assert main(argv) == 0
     text = capsys.readouterr().out
     assert "certified: yes" in text and "within 10 s" in text
@@ -37,8 +69,19 @@ def test_lqr_mode_certifies_and_writes_the_issue_keys(tmp_path, capsys):
 
 def test_paper_mode_is_not_certified(tmp_path, capsys):
     out = tmp_path / "paper.json"
-    argv = ["verify-terminal", "--mode", "paper", "--v-r", "0.015", "--w-r", "0",
-            "--samples", "2000", "--json", str(out)]  # fmt: skip
+    argv = [
+        "verify-terminal",
+        "--mode",
+        "paper",
+        "--v-r",
+        "0.015",
+        "--w-r",
+        "0",
+        "--samples",
+        "2000",
+        "--json",
+        str(out),
+    ]
     assert main(argv) == 1  # a completed check that fails
     assert "certified: NO" in capsys.readouterr().out
     doc = json.loads(out.read_text())
@@ -72,7 +115,16 @@ def test_bad_input_is_one_line_exit_2(argv, match, capsys):
 @pytest.mark.parametrize("dt,v_r,w_r", [(0.02, 0.35, 0.5), (0.01, 0.1, 0.0)])
 def test_small_sample_times_certify(dt, v_r, w_r, capsys):
     """At 50 and 100 Hz a certified set exists (it used to be missing below dt 0.05)."""
-    argv = ["verify-terminal", "--v-r", str(v_r), "--w-r", str(w_r), "--dt", str(dt),
-            "--samples", "1000"]  # fmt: skip
+    argv = [
+        "verify-terminal",
+        "--v-r",
+        str(v_r),
+        "--w-r",
+        str(w_r),
+        "--dt",
+        str(dt),
+        "--samples",
+        "1000",
+    ]
     assert main(argv) == 0
     assert "certified: yes" in capsys.readouterr().out

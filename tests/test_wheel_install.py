@@ -32,8 +32,18 @@ DATA = REPO / "codegen"
 #: Where ``codegen/`` lands inside the installed package.
 INSTALLED = "qpmpc/_codegen_data"
 #: Top-level entries of the working tree that are not part of a build.
-NOT_SOURCE = {".git", ".venv", "venv", "build", "dist", "out", ".pytest_cache", ".ruff_cache",
-              ".hypothesis", ".mypy_cache"}  # fmt: skip
+NOT_SOURCE = {
+    ".git",
+    ".venv",
+    "venv",
+    "build",
+    "dist",
+    "out",
+    ".pytest_cache",
+    ".ruff_cache",
+    ".hypothesis",
+    ".mypy_cache",
+}
 
 
 def _missing_prerequisite() -> str | None:
@@ -130,8 +140,7 @@ print(json.dumps({
 def test_codegen_works_from_a_plain_wheel_install(tmp_path):
     src = _copy_tree(tmp_path / "src")
     dist = tmp_path / "dist"
-    _pip("wheel", ".", "--no-deps", "--no-build-isolation", "--no-index", "-w", str(dist),
-         cwd=src)  # fmt: skip
+    _pip("wheel", ".", "--no-deps", "--no-build-isolation", "--no-index", "-w", str(dist), cwd=src)
     (wheel,) = dist.glob("qpmpc-*.whl")
 
     # Every file of codegen/ is in the wheel as a regular file with the same bytes.
@@ -157,12 +166,20 @@ def test_codegen_works_from_a_plain_wheel_install(tmp_path):
     work = tmp_path / "elsewhere"
     work.mkdir()
     env = {k: v for k, v in os.environ.items() if not k.startswith("PYTHON")}
-    env.update(PYTHONPATH=str(target), PYTHONNOUSERSITE="1", OPENBLAS_NUM_THREADS="1",
-               QPMPC_CACHE_DIR=str(tmp_path / "cache"))  # fmt: skip
+    env.update(
+        PYTHONPATH=str(target),
+        PYTHONNOUSERSITE="1",
+        OPENBLAS_NUM_THREADS="1",
+        QPMPC_CACHE_DIR=str(tmp_path / "cache"),
+    )
     res = subprocess.run(
         [sys.executable, "-c", _SCRIPT, str(work)],
-        cwd=work, env=env, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+        cwd=work,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert res.returncode == 0, res.stderr[-4000:]
     out = json.loads(res.stdout.strip().splitlines()[-1])
 
@@ -188,8 +205,13 @@ def test_sdist_holds_the_c_side_and_builds_the_same_wheel(tmp_path):
 
     src = _copy_tree(tmp_path / "src")
     code = "from setuptools import build_meta as b; import sys; print(b.build_sdist(sys.argv[1]))"
-    res = subprocess.run([sys.executable, "-c", code, str(tmp_path / "sdist")], cwd=src,
-                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    res = subprocess.run(
+        [sys.executable, "-c", code, str(tmp_path / "sdist")],
+        cwd=src,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     (sdist,) = (tmp_path / "sdist").glob("qpmpc-*.tar.gz")
     with tarfile.open(sdist) as tf:
@@ -203,8 +225,7 @@ def test_sdist_holds_the_c_side_and_builds_the_same_wheel(tmp_path):
     for name in ("LICENSE", "qpmpc/py.typed", "codegen/__init__.py"):
         assert (root / name).is_file(), f"{name} not in the sdist"
     dist = tmp_path / "dist"
-    _pip("wheel", ".", "--no-deps", "--no-build-isolation", "--no-index", "-w", str(dist),
-         cwd=root)  # fmt: skip
+    _pip("wheel", ".", "--no-deps", "--no-build-isolation", "--no-index", "-w", str(dist), cwd=root)
     (wheel,) = dist.glob("qpmpc-*.whl")
     with zipfile.ZipFile(wheel) as zf:
         names = set(zf.namelist())

@@ -58,19 +58,34 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..plants.inner import INNER_CONTROLLERS
 
     g = p.add_argument_group("bullet plant (only with --plant bullet; needs qpmpc[bullet])")
-    g.add_argument("--bullet-actuation", choices=ACTUATIONS,
-                   help="velocity (wheel-speed targets; default) or torque")  # fmt: skip
-    g.add_argument("--bullet-rate", type=float, metavar="HZ",
-                   help="physics rate (default 240; dt * rate must be an integer)")  # fmt: skip
+    g.add_argument(
+        "--bullet-actuation",
+        choices=ACTUATIONS,
+        help="velocity (wheel-speed targets; default) or torque",
+    )
+    g.add_argument(
+        "--bullet-rate",
+        type=float,
+        metavar="HZ",
+        help="physics rate (default 240; dt * rate must be an integer)",
+    )
     g.add_argument(
         "--bullet-inner",
         choices=INNER_CONTROLLERS,
         help="alias of --inner for --plant bullet: the torque-mode inner law, smc (default) or pd",
     )
-    g.add_argument("--bullet-tau-max", type=float, metavar="NM",
-                   help="torque limit of each wheel motor (default 50 N m)")  # fmt: skip
-    g.add_argument("--bullet-noise", type=_floats("--bullet-noise", 3), metavar="SX,SY,STH",
-                   help="pose measurement noise std [m, m, rad] (default none)")  # fmt: skip
+    g.add_argument(
+        "--bullet-tau-max",
+        type=float,
+        metavar="NM",
+        help="torque limit of each wheel motor (default 50 N m)",
+    )
+    g.add_argument(
+        "--bullet-noise",
+        type=_floats("--bullet-noise", 3),
+        metavar="SX,SY,STH",
+        help="pose measurement noise std [m, m, rad] (default none)",
+    )
     g.add_argument(
         "--bullet-push",
         type=_floats("--bullet-push", 3),
@@ -78,17 +93,32 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="lateral force F [N] on the body from T0 for DUR s (default: no push)",
     )
     g.add_argument("--bullet-seed", type=int, metavar="N", help="noise seed (default 0)")
-    g.add_argument("--bullet-friction", type=_positive("--bullet-friction"), metavar="MU",
-                   help="ground friction of the world the robot drives in (default 1.0); the "
-                   "drive keeps its nominal calibration")  # fmt: skip
-    g.add_argument("--bullet-mass-scale", type=_positive("--bullet-mass-scale"), metavar="S",
-                   help="scale every link's mass and inertia (default 1); the drive keeps "
-                   "its nominal calibration")  # fmt: skip
-    g.add_argument("--bullet-recalibrate", action="store_true", default=None,
-                   help="calibrate the drive in the changed world instead")  # fmt: skip
-    g.add_argument("--reference-point", choices=REFERENCE_POINTS,
-                   help="the point the reference describes: base (the robot's centre, "
-                   "default) or tracked (the point the controller measures)")  # fmt: skip
+    g.add_argument(
+        "--bullet-friction",
+        type=_positive("--bullet-friction"),
+        metavar="MU",
+        help="ground friction of the world the robot drives in (default 1.0); the "
+        "drive keeps its nominal calibration",
+    )
+    g.add_argument(
+        "--bullet-mass-scale",
+        type=_positive("--bullet-mass-scale"),
+        metavar="S",
+        help="scale every link's mass and inertia (default 1); the drive keeps "
+        "its nominal calibration",
+    )
+    g.add_argument(
+        "--bullet-recalibrate",
+        action="store_true",
+        default=None,
+        help="calibrate the drive in the changed world instead",
+    )
+    g.add_argument(
+        "--reference-point",
+        choices=REFERENCE_POINTS,
+        help="the point the reference describes: base (the robot's centre, "
+        "default) or tracked (the point the controller measures)",
+    )
 
 
 def resolve_inner_alias(args) -> None:

@@ -37,11 +37,18 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     )
     p.add_argument("--config", required=True, metavar="FILE", help="campaign .toml or .json")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
-    p.add_argument("--workers", type=_workers, metavar="N",
-                   help="LocalCluster workers (default: one per core; 0: serial)")  # fmt: skip
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786 (default: a "
-                   "LocalCluster of --workers)")  # fmt: skip
+    p.add_argument(
+        "--workers",
+        type=_workers,
+        metavar="N",
+        help="LocalCluster workers (default: one per core; 0: serial)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786 (default: a "
+        "LocalCluster of --workers)",
+    )
     p.add_argument("--no-plots", action="store_true", help="write no PNG")
     p.add_argument("--no-progress", action="store_true", help="never show progress on stderr")
     p.set_defaults(func=run)

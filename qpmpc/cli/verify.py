@@ -44,15 +44,24 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help=f"one of: {', '.join(MODES)} (default lqr: the certified polytope; paper: the "
         "paper's region, which fails)",
     )
-    p.add_argument("--v-r", type=num("--v-r", True, allow_zero=True), required=True,
-                   help="reference speed [m/s]")  # fmt: skip
-    p.add_argument("--w-r", type=num("--w-r", False), required=True,
-                   help="reference turn rate [rad/s]")  # fmt: skip
+    p.add_argument(
+        "--v-r",
+        type=num("--v-r", True, allow_zero=True),
+        required=True,
+        help="reference speed [m/s]",
+    )
+    p.add_argument(
+        "--w-r", type=num("--w-r", False), required=True, help="reference turn rate [rad/s]"
+    )
     p.add_argument("--v-max", type=num("--v-max", True), default=0.5, help="[m/s], default 0.5")
     p.add_argument("--w-max", type=num("--w-max", True), default=1.0, help="[rad/s], default 1")
     p.add_argument("--dt", type=num("--dt", True), default=0.1, help="[s], default 0.1")
-    p.add_argument("--samples", type=int_arg("--samples", 1, MAX_SAMPLES), default=10_000,
-                   help="uniform samples of the set (default 10000)")  # fmt: skip
+    p.add_argument(
+        "--samples",
+        type=int_arg("--samples", 1, MAX_SAMPLES),
+        default=10_000,
+        help="uniform samples of the set (default 10000)",
+    )
     p.add_argument(
         "--json", metavar="OUT.json", help="write the full report as JSON (default: none)"
     )

@@ -141,8 +141,9 @@ class GeneratedController:
         #: "double" or "single" (float tables, arithmetic and API reals).
         self.precision = project.manifest.get("precision", "double")
         single = self.precision == "single"
-        info_t, real, ptr = (CInfoSingle, ctypes.c_float, _fptr) if single else (
-            CInfo, ctypes.c_double, _dptr)  # fmt: skip
+        info_t, real, ptr = (
+            (CInfoSingle, ctypes.c_float, _fptr) if single else (CInfo, ctypes.c_double, _dptr)
+        )
         self._dtype = np.float32 if single else np.float64
         if sizes[2] != N or sizes[1] != ctypes.sizeof(info_t):
             raise CodegenError(

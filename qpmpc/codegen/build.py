@@ -133,10 +133,18 @@ def build(
     objs = sorted(str(x) for x in objdir.glob("*.o") if not x.name.endswith("_driver.o"))
     if not (driver and output is not None):
         _run(
-            [cc, *extra_flags, "-shared", "-Wl,-Bsymbolic", *objs, "-o", str(project.library),
-             "-lm"],
+            [
+                cc,
+                *extra_flags,
+                "-shared",
+                "-Wl,-Bsymbolic",
+                *objs,
+                "-o",
+                str(project.library),
+                "-lm",
+            ],
             objdir,
-        )  # fmt: skip
+        )
     if driver:
         exe = Path(output) if output is not None else project.driver
         drv = str(d / f"{project.prefix}_driver.c")

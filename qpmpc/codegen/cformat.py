@@ -10,9 +10,14 @@ from .errors import CodegenError
 #: C type of each integer dtype an index array may take (:func:`~qpmpc.terminal.grid_tables.
 #: smallest_int`); reals are ``double`` (``float`` after the single-precision rewrite).
 C_INT = {
-    "uint8": "uint8_t", "int8": "int8_t", "uint16": "uint16_t", "int16": "int16_t",
-    "uint32": "uint32_t", "int32": "int32_t", "int64": "int64_t",
-}  # fmt: skip
+    "uint8": "uint8_t",
+    "int8": "int8_t",
+    "uint16": "uint16_t",
+    "int16": "int16_t",
+    "uint32": "uint32_t",
+    "int32": "int32_t",
+    "int64": "int64_t",
+}
 _C_SIZE = {"double": 8, "int": 4, "long": 8, **{c: np.dtype(d).itemsize for d, c in C_INT.items()}}
 
 

@@ -79,8 +79,19 @@ def run_driver(
 
 
 #: Columns of the driver's per-step log (and of the firmware's).
-LOG_FIELDS = ("t", "x", "y", "theta", "v", "w", "status_val", "iterations", "fallback",
-              "fallback_reason", "fallback_source")  # fmt: skip
+LOG_FIELDS = (
+    "t",
+    "x",
+    "y",
+    "theta",
+    "v",
+    "w",
+    "status_val",
+    "iterations",
+    "fallback",
+    "fallback_reason",
+    "fallback_source",
+)
 
 
 def read_log(rows: np.ndarray) -> dict:

@@ -20,9 +20,14 @@ from .cformat import array, c_int_type, nbytes, num
 INDEX_TABLES = ("coarse_level", "coarse_first", "row_n_half", "row_cell0", "cell_set", "set_row0")
 #: Real tables of the grid: ``(name in C, GridTables attribute)``.
 REAL_TABLES = (
-    ("grid_row_scale", "row_scale"), ("grid_row_col_step", "row_col_step"),
-    ("set_H", "H"), ("set_h", "h"), ("set_P_f", "P_f"), ("lqr_K", "lqr_K"), ("lqr_P", "lqr_P"),
-)  # fmt: skip
+    ("grid_row_scale", "row_scale"),
+    ("grid_row_col_step", "row_col_step"),
+    ("set_H", "H"),
+    ("set_h", "h"),
+    ("set_P_f", "P_f"),
+    ("lqr_K", "lqr_K"),
+    ("lqr_P", "lqr_P"),
+)
 
 
 def tables_of(provider) -> GridTables:
@@ -34,14 +39,23 @@ def defs(gt: GridTables) -> dict[str, str | int]:
     """Macros of the grid (``PREFIX_GRID_*``, ``PREFIX_LQR_*``)."""
     n_v, n_w = gt.lqr_K.shape[:2]
     return {
-        "GRID_V_LO": num(gt.v_lo), "GRID_V_HI": num(gt.v_hi), "GRID_W_HI": num(gt.w_hi),
-        "GRID_G_LO": num(gt.g_lo), "GRID_ROW_STEP": num(gt.row_step),
-        "GRID_N_COARSE": int(gt.n_coarse), "GRID_MIRRORED": int(gt.mirrored),
+        "GRID_V_LO": num(gt.v_lo),
+        "GRID_V_HI": num(gt.v_hi),
+        "GRID_W_HI": num(gt.w_hi),
+        "GRID_G_LO": num(gt.g_lo),
+        "GRID_ROW_STEP": num(gt.row_step),
+        "GRID_N_COARSE": int(gt.n_coarse),
+        "GRID_MIRRORED": int(gt.mirrored),
         "GRID_N_SETS": int(gt.n_sets),
-        "LQR_X0": num(gt.lqr_x0), "LQR_DX": num(gt.lqr_dx), "LQR_Y0": num(gt.lqr_y0),
-        "LQR_DY": num(gt.lqr_dy), "LQR_V_FLOOR": num(gt.lqr_scale), "LQR_NV": int(n_v),
-        "LQR_NW": int(n_w), "LQR_MIRRORED": int(gt.lqr_mirrored),
-    }  # fmt: skip
+        "LQR_X0": num(gt.lqr_x0),
+        "LQR_DX": num(gt.lqr_dx),
+        "LQR_Y0": num(gt.lqr_y0),
+        "LQR_DY": num(gt.lqr_dy),
+        "LQR_V_FLOOR": num(gt.lqr_scale),
+        "LQR_NV": int(n_v),
+        "LQR_NW": int(n_w),
+        "LQR_MIRRORED": int(gt.lqr_mirrored),
+    }
 
 
 def _index_name(n: str) -> str:

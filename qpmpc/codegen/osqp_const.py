@@ -19,13 +19,34 @@ from pathlib import Path
 from .errors import CodegenError
 
 #: Read-only in both embedded modes (the structure of the problem and of its factorization).
-STRUCTURE = ("data_P_csc_p", "data_P_csc_i", "data_A_csc_p", "data_A_csc_i", "linsys_P",
-             "linsys_KKT_p", "linsys_KKT_i", "linsys_PtoKKT", "linsys_AtoKKT",
-             "linsys_rhotoKKT", "linsys_etree", "linsys_Lnz")  # fmt: skip
+STRUCTURE = (
+    "data_P_csc_p",
+    "data_P_csc_i",
+    "data_A_csc_p",
+    "data_A_csc_i",
+    "linsys_P",
+    "linsys_KKT_p",
+    "linsys_KKT_i",
+    "linsys_PtoKKT",
+    "linsys_AtoKKT",
+    "linsys_rhotoKKT",
+    "linsys_etree",
+    "linsys_Lnz",
+)
 #: Also read-only in mode 1: no matrix update, no refactorization, no rho update.
-FIXED_MODEL = ("data_P_csc_x", "data_A_csc_x", "linsys_L_p", "linsys_L_i", "linsys_L_x",
-               "linsys_D", "linsys_Dinv", "linsys_rho_inv_vec", "work_rho_vec_val",
-               "work_rho_inv_vec_val", "work_constr_type_val")  # fmt: skip
+FIXED_MODEL = (
+    "data_P_csc_x",
+    "data_A_csc_x",
+    "linsys_L_p",
+    "linsys_L_i",
+    "linsys_L_x",
+    "linsys_D",
+    "linsys_Dinv",
+    "linsys_rho_inv_vec",
+    "work_rho_vec_val",
+    "work_rho_inv_vec_val",
+    "work_constr_type_val",
+)
 
 
 def constant_arrays(project_dir: Path, prefix: str, mode: str) -> list[str]:

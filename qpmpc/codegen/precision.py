@@ -18,8 +18,25 @@ import re
 PRECISIONS = ("double", "single")
 _STRING = re.compile(r'"(?:\\.|[^"\\\n])*"')
 _LITERAL = re.compile(r"(?<![\w.])((?:\d+\.\d*|\.\d+)(?:[eE][+-]?\d+)?|\d+[eE][+-]?\d+)(?![\w.])")
-_MATH = ("sin", "cos", "tan", "atan2", "asinh", "fabs", "fmax", "fmin", "floor", "ceil", "log",
-         "exp", "remainder", "nearbyint", "fmod", "sqrt", "pow")  # fmt: skip
+_MATH = (
+    "sin",
+    "cos",
+    "tan",
+    "atan2",
+    "asinh",
+    "fabs",
+    "fmax",
+    "fmin",
+    "floor",
+    "ceil",
+    "log",
+    "exp",
+    "remainder",
+    "nearbyint",
+    "fmod",
+    "sqrt",
+    "pow",
+)
 _CALL = re.compile(r"\b(" + "|".join(_MATH) + r")\s*\(")
 
 

@@ -169,9 +169,12 @@ class SolverSettings:
                 "max_iter iterations on every solve"
             )
         minimum = {
-            "max_iter": 1, "check_termination": 1, "scaling": 0, "adaptive_rho_interval": 0,
+            "max_iter": 1,
+            "check_termination": 1,
+            "scaling": 0,
+            "adaptive_rho_interval": 0,
             "first_check": 0,
-        }  # fmt: skip
+        }
         for name, lo in minimum.items():
             object.__setattr__(self, name, integer(f"solver.{name}", getattr(self, name), lo))
         if 0 < self.first_check and self.first_check >= self.check_termination:

@@ -30,9 +30,17 @@ def entry_views(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, ...]:
     """Views of the entries of ``A_d (..., 3, 3)`` and ``B_d (..., 3, 2)`` that
     :func:`discretize_into` writes: ``A00 A01 A02 A10 A11 A12 B00 B01 B10 B11``."""
     return (
-        A[..., 0, 0], A[..., 0, 1], A[..., 0, 2], A[..., 1, 0], A[..., 1, 1], A[..., 1, 2],
-        B[..., 0, 0], B[..., 0, 1], B[..., 1, 0], B[..., 1, 1],
-    )  # fmt: skip
+        A[..., 0, 0],
+        A[..., 0, 1],
+        A[..., 0, 2],
+        A[..., 1, 0],
+        A[..., 1, 1],
+        A[..., 1, 2],
+        B[..., 0, 0],
+        B[..., 0, 1],
+        B[..., 1, 0],
+        B[..., 1, 1],
+    )
 
 
 def discretize_into(

@@ -139,9 +139,17 @@ class LQRGrid:
     """
 
     def __init__(
-        self, dt: float, Q: np.ndarray, P: np.ndarray, v_max: float, w_max: float,
-        n_v: int = 12, n_w: int = 12, v_floor: float | None = None, mirror: bool = True,
-    ) -> None:  # fmt: skip
+        self,
+        dt: float,
+        Q: np.ndarray,
+        P: np.ndarray,
+        v_max: float,
+        w_max: float,
+        n_v: int = 12,
+        n_w: int = 12,
+        v_floor: float | None = None,
+        mirror: bool = True,
+    ) -> None:
         self.dt, self.Q, self.P = float(dt), np.asarray(Q, float), np.asarray(P, float)
         self.v_max, self.w_max = float(v_max), float(w_max)
         self.v_floor = 0.05 * self.v_max if v_floor is None else float(v_floor)

@@ -114,8 +114,9 @@ def twist_pose_mismatch(data: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     d = arc_displacement(0.5 * (v[:-1] + v[1:]) * h, 0.5 * (w[:-1] + w[1:]) * h, 1.0)
     c, s = np.cos(th[:-1]), np.sin(th[:-1])
     dx, dy = np.diff(x), np.diff(y)
-    gap_p = np.hypot(x[:-1] + c * d[:, 0] - s * d[:, 1] - x[1:],
-                     y[:-1] + s * d[:, 0] + c * d[:, 1] - y[1:])  # fmt: skip
+    gap_p = np.hypot(
+        x[:-1] + c * d[:, 0] - s * d[:, 1] - x[1:], y[:-1] + s * d[:, 0] + c * d[:, 1] - y[1:]
+    )
     turn = wrap_angle(np.diff(th))
     gap_th = np.abs(wrap_angle(d[:, 2] - turn))
     step = np.maximum(np.hypot(d[:, 0], d[:, 1]), np.hypot(dx, dy))
@@ -195,6 +196,10 @@ def parse_reference_csv(path: str | Path, strict: bool = False) -> tuple[np.ndar
 
 
 __all__ = [
-    "CSV_COLUMNS", "MAX_CSV_BYTES", "POSE_ATOL", "POSE_RTOL", "parse_reference_csv",
+    "CSV_COLUMNS",
+    "MAX_CSV_BYTES",
+    "POSE_ATOL",
+    "POSE_RTOL",
+    "parse_reference_csv",
     "twist_pose_mismatch",
-]  # fmt: skip
+]

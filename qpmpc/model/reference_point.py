@@ -49,9 +49,15 @@ class TrackedPointReference(SampledReference):
     """
 
     def __init__(
-        self, t: np.ndarray, samples: np.ndarray, tau: np.ndarray, base_reference: Reference,
-        offset: float, limits: tuple[float, float], name: str,
-    ) -> None:  # fmt: skip
+        self,
+        t: np.ndarray,
+        samples: np.ndarray,
+        tau: np.ndarray,
+        base_reference: Reference,
+        offset: float,
+        limits: tuple[float, float],
+        name: str,
+    ) -> None:
         """``samples (M, 5)``: ``(x, y, theta, v, w)`` at ``t (M,)`` [s]; the rest as above."""
         x, y, th, v, w = (np.ascontiguousarray(samples[:, j]) for j in range(5))
         super().__init__(t, x, y, th, v, w, name=name)

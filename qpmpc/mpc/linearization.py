@@ -50,9 +50,12 @@ class LinearModel:
     def zeros(cls, N: int) -> LinearModel:
         """A model with every array preallocated (zeros) for horizon ``N``."""
         return cls(
-            np.zeros((N, 3, 3)), np.zeros((N, 3, 2)), np.zeros((N, 3)), np.zeros((N + 1, 3)),
+            np.zeros((N, 3, 3)),
+            np.zeros((N, 3, 2)),
+            np.zeros((N, 3)),
+            np.zeros((N + 1, 3)),
             np.zeros((N, 2)),
-        )  # fmt: skip
+        )
 
 
 class ReferenceLinearization:

@@ -78,10 +78,15 @@ class TrackingQP:
         if scaling is None:
             probe = QPLayout(*layout_args, **layout_kw)
             scaling = representative_scaling(
-                probe.N, probe.dt, probe.Q, probe.P, settings.scaling,
-                terminal_rows=probe.m > 0, soft_terminal=probe.soft,
+                probe.N,
+                probe.dt,
+                probe.Q,
+                probe.P,
+                settings.scaling,
+                terminal_rows=probe.m > 0,
+                soft_terminal=probe.soft,
                 terminal_penalty=probe.penalty,
-            )  # fmt: skip
+            )
         self.layout = lay = QPLayout(*layout_args, **{**layout_kw, "scaling": scaling})
         self.Ax = lay.Ax0.copy()
         self.hess_x = lay.hess_x0.copy()
@@ -309,11 +314,17 @@ class TrackingQP:
         :meth:`set_terminal` is called again."""
         lay = self.layout
         new = TrackingQP(
-            lay.N, lay.dt, lay.Q, lay.P, n_terminal_rows=int(m),
-            soft_terminal=lay.soft_requested, terminal_penalty=lay.penalty,
-            settings=self.settings, direct=self.direct is not None,
+            lay.N,
+            lay.dt,
+            lay.Q,
+            lay.P,
+            n_terminal_rows=int(m),
+            soft_terminal=lay.soft_requested,
+            terminal_penalty=lay.penalty,
+            settings=self.settings,
+            direct=self.direct is not None,
             scaling=lay.scaling if lay.scaling is not None else QPScaling(),
-        )  # fmt: skip
+        )
         nl = new.layout
         new.Ax[nl.idx_A] = self.Ax[lay.idx_A]
         new.Ax[nl.idx_B] = self.Ax[lay.idx_B]

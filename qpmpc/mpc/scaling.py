@@ -233,7 +233,14 @@ def controller_scaling(config) -> QPScaling:
     if config.terminal_cost == "lqr":
         P_f = lqr_for_twist(*twist, config.dt, config.Q, config.P).P_f
     return representative_scaling(
-        config.horizon, config.dt, config.Q, config.P, config.solver.scaling, P_f=P_f,
-        held_twist=twist, terminal_rows=config.terminal_set != "none",
-        soft_terminal=config.terminal_soft, terminal_penalty=config.terminal_penalty,
-    )  # fmt: skip
+        config.horizon,
+        config.dt,
+        config.Q,
+        config.P,
+        config.solver.scaling,
+        P_f=P_f,
+        held_twist=twist,
+        terminal_rows=config.terminal_set != "none",
+        soft_terminal=config.terminal_soft,
+        terminal_penalty=config.terminal_penalty,
+    )

@@ -30,19 +30,23 @@ from ..core.errors import ConfigError, InputError
 from ..core.validation import non_negative, positive
 from ..model.reference_point import tracked_point_reference
 from .bullet_calibration import BulletCalibration, calibrate
-from .bullet_drive import DriveLimits, TorqueDrive, VelocityDrive, side_ground_speeds
+from .bullet_drive import (
+    DriveLimits,
+    TorqueDrive,
+    VelocityDrive,
+    side_ground_speeds,
+    torque_law,
+)
 from .bullet_log import REFERENCE_POINTS, PlantLog
 from .bullet_world import BulletWorld, yaw_of
 from .cascade import whole_steps
-from .inner import INNER_CONTROLLERS, ComputedTorquePD, NominalModel, SlidingModeInner
+from .inner import INNER_CONTROLLERS, ComputedTorquePD, SlidingModeInner
 
 ACTUATIONS = ("velocity", "torque")
 #: Steady commands ``(v, w)`` [m/s, rad/s] held ``OFFSET_HOLD`` s to identify the tracked point.
 OFFSET_COMMANDS = ((0.3, 0.3), (0.3, -0.3), (0.2, 0.7), (0.45, 0.15))
 OFFSET_HOLD = 4.0
 _OFFSETS: dict = {}
-#: Torque-mode inner gains, scaled by the nominal inertia: ``Lambda`` [1/s] and ``K_D / Mhat``.
-_LAM, _KD = 10.0, 30.0
 
 
 class BulletPlant:
@@ -149,8 +153,9 @@ class BulletPlant:
         self._build_drive()
         self.ref_offset = 0.0
         self.log_data = PlantLog()
-        self.ref_offset = float(self._cached_offset(cal_world) if ref_offset is None
-                                else ref_offset)  # fmt: skip
+        self.ref_offset = float(
+            self._cached_offset(cal_world) if ref_offset is None else ref_offset
+        )
         self.world.perturb(self.friction, self.mass_scale)  # the world the robot drives in
         self.reset(np.zeros(3))
 
@@ -200,43 +205,56 @@ class BulletPlant:
         self.drive: VelocityDrive | TorqueDrive
         self.inner: SlidingModeInner | ComputedTorquePD | None
         if self.actuation == "velocity":
-            self.drive = VelocityDrive(self.calibration, g.half_track, g.wheel_radius, h,
-                                       self.bandwidth, self.feedforward, self.limits)  # fmt: skip
+            self.drive = VelocityDrive(
+                self.calibration,
+                g.half_track,
+                g.wheel_radius,
+                h,
+                self.bandwidth,
+                self.feedforward,
+                self.limits,
+            )
             self.inner = None
             return
-        ms, js = self.model_error
-        n = len(self.world.wheels)
-        nominal = NominalModel(
-            m_v=ms * (g.mass + n * g.wheel_inertia / g.wheel_radius**2),
-            m_w=js * (g.yaw_inertia + n * g.wheel_inertia * g.half_track**2 / g.wheel_radius**2),
-            c=0.0, b=g.half_track, r=g.wheel_radius,
-        )  # fmt: skip
-        side_max, m_v, m_w = self.tau_max * len(g.left), nominal.m_v, nominal.m_w
-        if self.inner_kind == "smc":  # gains scaled to the robot's inertia; switching 5 % of mg
-            ks = 0.05 * g.mass * 9.81
-            self.inner = SlidingModeInner(nominal, Lambda=(_LAM, _LAM), K_D=(_KD * m_v, _KD * m_w),
-                                          K_S=(ks, ks * g.half_track), phi=0.02,
-                                          tau_max=side_max)  # fmt: skip
-        else:
-            self.inner = ComputedTorquePD(nominal, K_d=(m_v * (_LAM + _KD), m_w * (_LAM + _KD)),
-                                          K_p=(_KD * _LAM * m_v, _KD * _LAM * m_w),
-                                          tau_max=side_max)  # fmt: skip
+        self.inner = torque_law(
+            g, len(self.world.wheels), self.model_error, self.inner_kind, self.tau_max
+        )
         self.drive = TorqueDrive(self.inner, g.half_track, g.wheel_radius, self.limits)
 
     def _cached_offset(self, world_kw) -> float:
         """:meth:`_identify_offset` on a throwaway twin in the calibration's world (so that every
         run starts from a fresh world), once per process and settings."""
-        key = (self._urdf, world_kw, self.actuation, self.inner_kind, self.physics_rate,
-               self.tau_max, self.bandwidth, self.feedforward, self.model_error,
-               self.calibration, self.limits)  # fmt: skip
+        key = (
+            self._urdf,
+            world_kw,
+            self.actuation,
+            self.inner_kind,
+            self.physics_rate,
+            self.tau_max,
+            self.bandwidth,
+            self.feedforward,
+            self.model_error,
+            self.calibration,
+            self.limits,
+        )
         if key not in _OFFSETS:
             twin = BulletPlant(
-                self.actuation, self.physics_rate, self.inner_kind, self.tau_max,
-                model_error=self.model_error, calibration=self.calibration, ref_offset=0.0,
-                bandwidth=self.bandwidth, feedforward=self.feedforward, urdf=self._urdf,
-                friction=world_kw[0], mass_scale=world_kw[1], recalibrate=True,
-                reference_point="tracked", limits=self.limits,
-            )  # fmt: skip
+                self.actuation,
+                self.physics_rate,
+                self.inner_kind,
+                self.tau_max,
+                model_error=self.model_error,
+                calibration=self.calibration,
+                ref_offset=0.0,
+                bandwidth=self.bandwidth,
+                feedforward=self.feedforward,
+                urdf=self._urdf,
+                friction=world_kw[0],
+                mass_scale=world_kw[1],
+                recalibrate=True,
+                reference_point="tracked",
+                limits=self.limits,
+            )
             try:
                 _OFFSETS[key] = twin._identify_offset()
             finally:
@@ -294,12 +312,21 @@ class BulletPlant:
         th = yaw_of(q)
         c, s = math.cos(th), math.sin(th)
         d, w = self.ref_offset, ang[2]
-        return (pos[0] + d * c, pos[1] + d * s, th, c * lin[0] + s * lin[1], w,
-                -s * lin[0] + c * lin[1] + d * w, pos[0], pos[1])  # fmt: skip
+        return (
+            pos[0] + d * c,
+            pos[1] + d * s,
+            th,
+            c * lin[0] + s * lin[1],
+            w,
+            -s * lin[0] + c * lin[1] + d * w,
+            pos[0],
+            pos[1],
+        )
 
     def _wheel_states(self) -> list:
-        return self.world.p.getJointStates(self.world.body, self.world.wheels,
-                                           physicsClientId=self.world.cid)  # fmt: skip
+        return self.world.p.getJointStates(
+            self.world.body, self.world.wheels, physicsClientId=self.world.cid
+        )
 
     def _record(self, state) -> None:
         x, y, th, v, w, vl, xb, yb = state
@@ -307,8 +334,9 @@ class BulletPlant:
         sign = self.world._sign
         right = [s[1] for s, sg in zip(st, sign, strict=True) if sg < 0]
         left = [s[1] for s, sg in zip(st, sign, strict=True) if sg > 0]
-        self.log_data.pose_row(x, y, th, v, w, vl, xb, yb,
-                               sum(right) / len(right), sum(left) / len(left))  # fmt: skip
+        self.log_data.pose_row(
+            x, y, th, v, w, vl, xb, yb, sum(right) / len(right), sum(left) / len(left)
+        )
 
     # ------------------------------------------------------------------ interface
     def reset(self, pose0: np.ndarray, t0: float = 0.0) -> None:
@@ -368,9 +396,14 @@ class BulletPlant:
             per = len(self.geometry.left)
             targets = [cL if sg > 0 else cR for sg in sign]
             forces = [abs(tL) / per if sg > 0 else abs(tR) / per for sg in sign]
-        p.setJointMotorControlArray(body, self.world.wheels, p.VELOCITY_CONTROL,
-                                    targetVelocities=targets, forces=forces,
-                                    physicsClientId=cid)  # fmt: skip
+        p.setJointMotorControlArray(
+            body,
+            self.world.wheels,
+            p.VELOCITY_CONTROL,
+            targetVelocities=targets,
+            forces=forces,
+            physicsClientId=cid,
+        )
 
     def _apply_external(self, ti: float, th: float) -> None:
         """The lateral push (while it lasts) and the ``sin(0.1 t)`` disturbance at time ``ti``."""
@@ -379,15 +412,28 @@ class BulletPlant:
         push = self.push
         if push is not None and push[0] <= ti < push[0] + push[1]:
             f = push[2]
-            p.applyExternalForce(body, -1, (-math.sin(th) * f, math.cos(th) * f, 0.0), at,
-                                 p.WORLD_FRAME, physicsClientId=cid)  # fmt: skip
+            p.applyExternalForce(
+                body,
+                -1,
+                (-math.sin(th) * f, math.cos(th) * f, 0.0),
+                at,
+                p.WORLD_FRAME,
+                physicsClientId=cid,
+            )
         if self.disturbance != (0.0, 0.0):
             sn = math.sin(0.1 * ti)
             fx = self.disturbance[0] * sn
-            p.applyExternalForce(body, -1, (math.cos(th) * fx, math.sin(th) * fx, 0.0), at,
-                                 p.WORLD_FRAME, physicsClientId=cid)  # fmt: skip
-            p.applyExternalTorque(body, -1, (0.0, 0.0, self.disturbance[1] * sn), p.WORLD_FRAME,
-                                  physicsClientId=cid)  # fmt: skip
+            p.applyExternalForce(
+                body,
+                -1,
+                (math.cos(th) * fx, math.sin(th) * fx, 0.0),
+                at,
+                p.WORLD_FRAME,
+                physicsClientId=cid,
+            )
+            p.applyExternalTorque(
+                body, -1, (0.0, 0.0, self.disturbance[1] * sn), p.WORLD_FRAME, physicsClientId=cid
+            )
 
     def log(self) -> dict:
         """Per-step arrays for the JSON (:meth:`~qpmpc.plants.bullet_log.PlantLog.arrays`)."""
@@ -431,11 +477,11 @@ class BulletPlant:
         self.world.close()
 
 
-_OPTION_KEYS = {
-    "actuation", "physics_rate", "inner", "tau_max", "noise", "seed", "push", "disturbance",
-    "model_error", "bandwidth", "feedforward", "settle_time", "friction", "calibration",
-    "ref_offset", "mass_scale", "recalibrate", "reference_point", "limits",
-}  # fmt: skip
+_OPTION_KEYS = frozenset(
+    "actuation physics_rate inner tau_max noise seed push disturbance model_error bandwidth "
+    "feedforward settle_time friction calibration ref_offset mass_scale recalibrate "
+    "reference_point limits".split()
+)
 
 
 def build_bullet_plant(options: dict | None = None) -> BulletPlant:

@@ -94,9 +94,13 @@ def _measure(world: BulletWorld, wl: float, wr: float, T: float, tau_max: float)
     g = world.geometry
     targets = [wl if j in g.left else wr for j in world.wheels]
     p.setJointMotorControlArray(
-        body, world.wheels, p.VELOCITY_CONTROL, targetVelocities=targets,
-        forces=[tau_max] * len(targets), physicsClientId=cid,
-    )  # fmt: skip
+        body,
+        world.wheels,
+        p.VELOCITY_CONTROL,
+        targetVelocities=targets,
+        forces=[tau_max] * len(targets),
+        physicsClientId=cid,
+    )
     rate = 1.0 / p.getPhysicsEngineParameters(physicsClientId=cid)["fixedTimeStep"]
     n = int(round(T * rate))
     out = np.empty((n, 3))

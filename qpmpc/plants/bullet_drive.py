@@ -25,6 +25,7 @@ import math
 from dataclasses import asdict, dataclass
 
 from ..core.validation import non_negative, positive
+from .inner import ComputedTorquePD, NominalModel, SlidingModeInner
 
 
 @dataclass(frozen=True)
@@ -70,8 +71,16 @@ class VelocityDrive:
     ``limits`` (:class:`DriveLimits`).
     """
 
-    def __init__(self, calibration, b: float, r: float, h: float, bandwidth: float,
-                 feedforward: bool, limits: DriveLimits) -> None:  # fmt: skip
+    def __init__(
+        self,
+        calibration,
+        b: float,
+        r: float,
+        h: float,
+        bandwidth: float,
+        feedforward: bool,
+        limits: DriveLimits,
+    ) -> None:
         self.cal, self.b, self.r, self.h = calibration, b, r, h
         self.bandwidth, self.feedforward, self.limits = bandwidth, feedforward, limits
         # PI tuned on first-order lags (IMC: kp = T * bw, ki = bw)
@@ -149,3 +158,40 @@ class TorqueDrive:
 
 
 __all__ = ["DriveLimits", "TorqueDrive", "VelocityDrive", "side_ground_speeds"]
+
+
+#: Torque-mode inner gains, scaled by the nominal inertia: ``Lambda`` [1/s] and ``K_D / Mhat``.
+_LAM, _KD = 10.0, 30.0
+
+
+def torque_law(
+    geometry, n_wheels: int, model_error: tuple[float, float], kind: str, tau_max: float
+) -> SlidingModeInner | ComputedTorquePD:
+    """The torque mode's inner law on the URDF's nominal model (``geometry``: the world's,
+    ``n_wheels`` wheels) with ``model_error = (mass, inertia)`` scales: ``"smc"`` (switching gain
+    5 % of m g) or the computed-torque PD with the same linear part; ``tau_max`` [N m] per wheel."""
+    g, (ms, js) = geometry, model_error
+    nominal = NominalModel(
+        m_v=ms * (g.mass + n_wheels * g.wheel_inertia / g.wheel_radius**2),
+        m_w=js * (g.yaw_inertia + n_wheels * g.wheel_inertia * g.half_track**2 / g.wheel_radius**2),
+        c=0.0,
+        b=g.half_track,
+        r=g.wheel_radius,
+    )
+    side_max, m_v, m_w = tau_max * len(g.left), nominal.m_v, nominal.m_w
+    if kind == "smc":
+        ks = 0.05 * g.mass * 9.81
+        return SlidingModeInner(
+            nominal,
+            Lambda=(_LAM, _LAM),
+            K_D=(_KD * m_v, _KD * m_w),
+            K_S=(ks, ks * g.half_track),
+            phi=0.02,
+            tau_max=side_max,
+        )
+    return ComputedTorquePD(
+        nominal,
+        K_d=(m_v * (_LAM + _KD), m_w * (_LAM + _KD)),
+        K_p=(_KD * _LAM * m_v, _KD * _LAM * m_w),
+        tau_max=side_max,
+    )

@@ -150,5 +150,10 @@ class PlantLog:
 
 
 __all__ = [
-    "LIMIT_FRACTION", "REFERENCE_POINTS", "SPIN_GAIN", "SPIN_SLACK", "HoldAccumulator", "PlantLog",
-]  # fmt: skip
+    "LIMIT_FRACTION",
+    "REFERENCE_POINTS",
+    "SPIN_GAIN",
+    "SPIN_SLACK",
+    "HoldAccumulator",
+    "PlantLog",
+]

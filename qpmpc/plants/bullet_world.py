@@ -230,8 +230,17 @@ class BulletWorld:
         p, cid, g = self.p, self.cid, self.geometry
         for side in (g.left, g.right):
             for j in side[1:]:
-                c = p.createConstraint(self.body, side[0], self.body, j, p.JOINT_GEAR, [0, 1, 0],
-                                       [0, 0, 0], [0, 0, 0], physicsClientId=cid)  # fmt: skip
+                c = p.createConstraint(
+                    self.body,
+                    side[0],
+                    self.body,
+                    j,
+                    p.JOINT_GEAR,
+                    [0, 1, 0],
+                    [0, 0, 0],
+                    [0, 0, 0],
+                    physicsClientId=cid,
+                )
                 p.changeConstraint(c, gearRatio=-1, maxForce=1e4, physicsClientId=cid)
 
     def perturb(self, friction: float | None = None, mass_scale: float = 1.0) -> None:
@@ -242,22 +251,28 @@ class BulletWorld:
             friction = positive("friction", friction)
             p.changeDynamics(self.plane, -1, lateralFriction=friction, physicsClientId=cid)
         elif self.friction is not None:
-            p.changeDynamics(self.plane, -1, lateralFriction=self._plane_friction,
-                             physicsClientId=cid)  # fmt: skip
+            p.changeDynamics(
+                self.plane, -1, lateralFriction=self._plane_friction, physicsClientId=cid
+            )
         s = positive("mass_scale", mass_scale)
         if s != self.mass_scale:
             for j, (m, inertia) in self._nominal.items():
-                p.changeDynamics(self.body, j, mass=m * s,
-                                 localInertiaDiagonal=[s * x for x in inertia],
-                                 physicsClientId=cid)  # fmt: skip
+                p.changeDynamics(
+                    self.body,
+                    j,
+                    mass=m * s,
+                    localInertiaDiagonal=[s * x for x in inertia],
+                    physicsClientId=cid,
+                )
         self.friction, self.mass_scale = friction, s
         self._rest_z = None  # the suspension-free body rests at the same height; re-measured
 
     def total_mass(self) -> float:
         """Sum of every link's mass as simulated now [kg]."""
         p, cid = self.p, self.cid
-        return float(sum(p.getDynamicsInfo(self.body, j, physicsClientId=cid)[0]
-                         for j in self._nominal))  # fmt: skip
+        return float(
+            sum(p.getDynamicsInfo(self.body, j, physicsClientId=cid)[0] for j in self._nominal)
+        )
 
     def place(self, x: float, y: float, yaw: float) -> None:
         """Put the robot at rest on the ground at ``(x, y)`` heading ``yaw`` [rad]."""
@@ -289,10 +304,13 @@ class BulletWorld:
         for j in range(p.getNumJoints(self.body, physicsClientId=cid)):
             p.resetJointState(self.body, j, 0.0, 0.0, physicsClientId=cid)
         p.setJointMotorControlArray(
-            self.body, self.wheels, p.VELOCITY_CONTROL,
-            targetVelocities=[0.0] * len(self.wheels), forces=[0.0] * len(self.wheels),
+            self.body,
+            self.wheels,
+            p.VELOCITY_CONTROL,
+            targetVelocities=[0.0] * len(self.wheels),
+            forces=[0.0] * len(self.wheels),
             physicsClientId=cid,
-        )  # fmt: skip
+        )
 
     def close(self) -> None:
         """Disconnect the physics client (idempotent)."""

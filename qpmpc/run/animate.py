@@ -31,8 +31,12 @@ def robot_points(result) -> dict:
     base = result.extras.get("base_pose")
     if base is None:
         return {"body": result.pose, "size": BODY_SIZE, "label": "robot", "tracked": None}
-    return {"body": np.asarray(base), "size": HUSKY_SIZE, "label": "base origin (centre)",
-            "tracked": result.pose}  # fmt: skip
+    return {
+        "body": np.asarray(base),
+        "size": HUSKY_SIZE,
+        "label": "base origin (centre)",
+        "tracked": result.pose,
+    }
 
 
 def add_animate_argument(p: argparse.ArgumentParser) -> None:

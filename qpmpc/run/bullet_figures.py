@@ -21,8 +21,13 @@ def wheels_path(plot_path: str | Path) -> Path:
 def _limit_marks(ax, t, hit, level, label) -> None:
     """Red crosses at ``level`` over the holds where ``hit (K,)`` is true."""
     if np.any(hit):
-        ax.plot(t[hit], np.full(int(np.count_nonzero(hit)), level), "rx", ms=4,
-                label=f"{label} ({np.count_nonzero(hit)} of {hit.size} holds)")  # fmt: skip
+        ax.plot(
+            t[hit],
+            np.full(int(np.count_nonzero(hit)), level),
+            "rx",
+            ms=4,
+            label=f"{label} ({np.count_nonzero(hit)} of {hit.size} holds)",
+        )
 
 
 def plot_wheels(result, plot_path: str | Path) -> Path:
@@ -40,8 +45,14 @@ def plot_wheels(result, plot_path: str | Path) -> Path:
     ws = ex["wheel_speed"] * r
     axs[0].plot(tp, ws[:, 0], "C0", label="right (mean)")
     axs[0].plot(tp, ws[:, 1], "C1", label="left (mean)")
-    axs[0].step(result.t, ex["rim_speed_peak"], where="post", color="C2", lw=0.8,
-                label="|rim| peak, any wheel")  # fmt: skip
+    axs[0].step(
+        result.t,
+        ex["rim_speed_peak"],
+        where="post",
+        color="C2",
+        lw=0.8,
+        label="|rim| peak, any wheel",
+    )
     for s in (1, -1):
         axs[0].axhline(s * top, color="r", lw=0.8, ls="--", label="top speed" if s > 0 else None)
     axs[0].set_ylabel("rim speed [m/s]")
@@ -49,13 +60,21 @@ def plot_wheels(result, plot_path: str | Path) -> Path:
     tau, wpeak = ex["torque"] / per, ex["wheel_torque_peak"]
     for j, (name, c) in enumerate((("right", "C0"), ("left", "C1"))):
         axs[1].step(result.t, tau[:, j], where="post", color=c, label=f"{name} (mean per wheel)")
-        axs[1].step(result.t, wpeak[:, j], where="post", color=c, ls=":", lw=0.8,
-                    label=f"{name} |peak| of one wheel")  # fmt: skip
+        axs[1].step(
+            result.t,
+            wpeak[:, j],
+            where="post",
+            color=c,
+            ls=":",
+            lw=0.8,
+            label=f"{name} |peak| of one wheel",
+        )
     lim = desc["tau_max"]
     axs[1].axhline(lim, color="r", lw=0.8, ls="--", label="motor limit")
     axs[1].axhline(-lim, color="r", lw=0.8, ls="--")
-    _limit_marks(axs[1], result.t, np.asarray(ex["torque_at_limit"], bool), 1.08 * lim,
-                 "at the limit")  # fmt: skip
+    _limit_marks(
+        axs[1], result.t, np.asarray(ex["torque_at_limit"], bool), 1.08 * lim, "at the limit"
+    )
     axs[1].set_ylim(-1.2 * lim, 1.2 * lim)
     axs[1].set_ylabel("wheel torque [N m]")
     axs[2].plot(tp, ex["slip"], "C2")

@@ -292,9 +292,19 @@ class FixedRateLoop:
         fallback = rec.outcome != _OK
         failures = np.isin(rec.outcome, (_ITER, _FAIL, _UNUSABLE))
         ref, error, metrics, timing = summarize_run(
-            ctrl.reference, cfg, self.plant, rec.t, T, rec.pose, rec.command, fallback,
-            failures, rec.counts["late"] + rec.late_start, rec.step_us, rec.stage_us,
-        )  # fmt: skip
+            ctrl.reference,
+            cfg,
+            self.plant,
+            rec.t,
+            T,
+            rec.pose,
+            rec.command,
+            fallback,
+            failures,
+            rec.counts["late"] + rec.late_start,
+            rec.step_us,
+            rec.stage_us,
+        )
         n_over = int(rec.overrun.sum())
         metrics["bad_measurements"] = rec.counts["bad_measurement"]
         metrics["overruns"] = n_over
@@ -307,21 +317,42 @@ class FixedRateLoop:
         timing["jitter"] = percentiles_us(rec.jitter)
         extras = dict(self.plant.log())
         extras.update(
-            loop_events=events, outcome=[OUTCOMES[i] for i in rec.outcome],
-            jitter_us=rec.jitter, compute_us=rec.compute, max_iter=rec.cap,
+            loop_events=events,
+            outcome=[OUTCOMES[i] for i in rec.outcome],
+            jitter_us=rec.jitter,
+            compute_us=rec.compute,
+            max_iter=rec.cap,
             fallback_source=rec.sources,
-        )  # fmt: skip
+        )
         return LoopResult(
-            t=rec.t, pose=rec.pose, reference=ref, command=rec.command, error=error,
-            fallback=fallback, solver_failure=failures, iterations=rec.iters,
-            slack_active=rec.slack, step_us=rec.step_us,
+            t=rec.t,
+            pose=rec.pose,
+            reference=ref,
+            command=rec.command,
+            error=error,
+            fallback=fallback,
+            solver_failure=failures,
+            iterations=rec.iters,
+            slack_active=rec.slack,
+            step_us=rec.step_us,
             stage_us={s: a for s, a in rec.stage_us.items() if np.any(np.isfinite(a))},
-            dt=T, v_max=cfg.v_max, w_max=cfg.w_max, metrics=metrics, timing_us=timing,
-            extras=extras, terminal=terminal_summary(ctrl, rec.certified, rec.imposed, rec.slack),
-            outcome=rec.outcome, events=events, jitter_us=rec.jitter, compute_us=rec.compute,
-            max_iter=rec.cap, source=rec.sources, clock=self.clock.kind, period=T,
+            dt=T,
+            v_max=cfg.v_max,
+            w_max=cfg.w_max,
+            metrics=metrics,
+            timing_us=timing,
+            extras=extras,
+            terminal=terminal_summary(ctrl, rec.certified, rec.imposed, rec.slack),
+            outcome=rec.outcome,
+            events=events,
+            jitter_us=rec.jitter,
+            compute_us=rec.compute,
+            max_iter=rec.cap,
+            source=rec.sources,
+            clock=self.clock.kind,
+            period=T,
             budget_us=self.budget * 1e6,
-        )  # fmt: skip
+        )
 
 
 class _Ticks:

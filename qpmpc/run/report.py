@@ -117,13 +117,21 @@ def _point_rows(result) -> list[tuple[str, str]]:
     rows = [("errors are of", _POINT_NAMES.get(point, point))]
     desc = ex.get("bullet_plant")
     if desc is not None:
-        rows.append(("tracked point", f"{desc['tracked_point_offset_m']:+.3f} m along the body x "
-                     "axis from the base (the pose the controller measures)"))  # fmt: skip
+        rows.append(
+            (
+                "tracked point",
+                f"{desc['tracked_point_offset_m']:+.3f} m along the body x "
+                "axis from the base (the pose the controller measures)",
+            )
+        )
     if desc is not None and "base_cross_track_max" in m:
         rows.append(("base rms error (whole run)", f"{m['base_position_error_rms'] * 100:.3f} cm"))
-        rows.append((f"base cross-track rms / max after {m['settle_s']:g} s",
-                     f"{m['base_cross_track_rms'] * 100:.3f} / "
-                     f"{m['base_cross_track_max'] * 100:.3f} cm"))  # fmt: skip
+        rows.append(
+            (
+                f"base cross-track rms / max after {m['settle_s']:g} s",
+                f"{m['base_cross_track_rms'] * 100:.3f} / {m['base_cross_track_max'] * 100:.3f} cm",
+            )
+        )
     return rows
 
 
@@ -157,8 +165,12 @@ def run_summary(result, label: str) -> str:
     ]
     if result.terminal:
         rows.append(("terminal", terminal_line(result.terminal)))
-    for key in ("max_velocity_tracking_error", "torque_limit_fraction", "max_rim_speed",
-                "wheel_spin_fraction"):  # fmt: skip
+    for key in (
+        "max_velocity_tracking_error",
+        "torque_limit_fraction",
+        "max_rim_speed",
+        "wheel_spin_fraction",
+    ):
         if key in m:
             rows.append((key.replace("_", " "), f"{m[key]:.3g}"))
     return summary_table(rows)

@@ -112,8 +112,11 @@ class _Log:
 
     def write(self, rec: dict) -> dict:
         """Append ``rec``; return it as it reads back (plain JSON values, NaN as None)."""
-        rec = {"row": {k: _plain(v) for k, v in rec["row"].items()},
-               "wall_s": rec["wall_s"], "terminal_builds": rec["terminal_builds"]}  # fmt: skip
+        rec = {
+            "row": {k: _plain(v) for k, v in rec["row"].items()},
+            "wall_s": rec["wall_s"],
+            "terminal_builds": rec["terminal_builds"],
+        }
         self.f.write(json.dumps(rec) + "\n")
         self.f.flush()
         os.fsync(self.f.fileno())
@@ -129,8 +132,7 @@ def _serial(specs, cfg, log, on_done, stop_after):
     for spec in specs:
         if stop_after is not None and n >= stop_after:
             break
-        rec = execute_run(spec, cfg.duration, cfg.success_bound, cfg.max_fallbacks,
-                          cfg.recalibrate)  # fmt: skip
+        rec = execute_run(spec, cfg.duration, cfg.success_bound, cfg.max_fallbacks, cfg.recalibrate)
         n += 1
         on_done(log.write(rec))
     return n
@@ -173,9 +175,13 @@ def _local_cluster(workers: int | None, processes: bool):
     # worker processes talk TCP on the loopback only; threads use the in-process transport
     net = {"host": "127.0.0.1"} if processes else {}
     return distributed.LocalCluster(
-        n_workers=n, threads_per_worker=1, processes=processes, dashboard_address=None,
-        silence_logs=40, **net,
-    )  # fmt: skip
+        n_workers=n,
+        threads_per_worker=1,
+        processes=processes,
+        dashboard_address=None,
+        silence_logs=40,
+        **net,
+    )
 
 
 def run_campaign(
@@ -231,8 +237,9 @@ def run_campaign(
 
     executed = 0
     if pending:
-        executed = _execute(pending, cfg, log_path, on_done, stop_after, client, scheduler,
-                            workers, processes)  # fmt: skip
+        executed = _execute(
+            pending, cfg, log_path, on_done, stop_after, client, scheduler, workers, processes
+        )
     rows = [done[i]["row"] for i in sorted(done)]
     paths = {"runs": log_path, "campaign": out / "campaign.json"}
     summary: dict = {}
@@ -376,13 +383,17 @@ def summarize(cfg: CampaignConfig, rows: list[dict], records: list[dict]) -> dic
 
 def summary_text(summary: dict) -> str:
     """A few lines for the terminal."""
-    lines = [f"  campaign {summary['name']}: {summary['runs']} runs, success rate "
-             f"{100 * summary['overall']['success_rate']:.0f} %"]  # fmt: skip
+    lines = [
+        f"  campaign {summary['name']}: {summary['runs']} runs, success rate "
+        f"{100 * summary['overall']['success_rate']:.0f} %"
+    ]
     for k, b in summary["by_controller_plant"].items():
         fe = b["final_position_error"]["median"]
         fe_s = f"{100 * fe:.2f} cm" if fe is not None else "n/a"
-        lines.append(f"    {k:<32} success {100 * b['success_rate']:5.1f} %  median final "
-                     f"error {fe_s}  runs {b['runs']}")  # fmt: skip
+        lines.append(
+            f"    {k:<32} success {100 * b['success_rate']:5.1f} %  median final "
+            f"error {fe_s}  runs {b['runs']}"
+        )
     return "\n".join(lines)
 
 

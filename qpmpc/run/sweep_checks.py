@@ -18,8 +18,9 @@ def check_controllers(cfg: CampaignConfig) -> None:
     known = [*CONTROLLERS, "mpc-previous", "mpc-reference"]
     for name in cfg.axes.get("controller", []):
         if name not in known:
-            raise ConfigError(f"axes.controller: unknown controller {name!r}; choose from "
-                              f"{', '.join(known)}")  # fmt: skip
+            raise ConfigError(
+                f"axes.controller: unknown controller {name!r}; choose from {', '.join(known)}"
+            )
 
 
 def check_references(cfg: CampaignConfig) -> None:
@@ -32,8 +33,10 @@ def check_references(cfg: CampaignConfig) -> None:
         if name in SCENARIOS:
             continue
         if not name.endswith(".csv"):
-            raise ConfigError(f"axes.reference: {name!r} is neither a scenario "
-                              f"({', '.join(SCENARIOS)}) nor a .csv file")  # fmt: skip
+            raise ConfigError(
+                f"axes.reference: {name!r} is neither a scenario "
+                f"({', '.join(SCENARIOS)}) nor a .csv file"
+            )
         if not Path(name).is_file():
             raise ConfigError(f"axes.reference: no such file {name!r}")
         try:
@@ -89,11 +92,20 @@ def code_revision() -> dict:
     root = Path(__file__).resolve().parents[2]
     info: dict = {"version": __version__, "commit": None, "dirty": None}
     try:
-        sha = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
-                             text=True, timeout=10, check=True).stdout.strip()  # fmt: skip
-        status = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--", "qpmpc"],
-                                capture_output=True, text=True, timeout=10,
-                                check=True).stdout  # fmt: skip
+        sha = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+        status = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--", "qpmpc"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout
     except (OSError, subprocess.SubprocessError):
         return info
     info["commit"], info["dirty"] = sha or None, bool(status.strip())

@@ -66,18 +66,31 @@ DEFAULTS: dict = {
 }
 AXES = tuple(DEFAULTS)
 NUMERIC_AXES = (
-    "start_distance", "start_heading", "model_error", "disturbance", "noise", "friction",
+    "start_distance",
+    "start_heading",
+    "model_error",
+    "disturbance",
+    "noise",
+    "friction",
     "mass_scale",
-)  # fmt: skip
+)
 #: Numeric axes whose values must be > 0 (the others: >= 0, ``start_heading`` any).
 POSITIVE_AXES = ("friction", "mass_scale")
 PLANT_KINDS = ("kinematic", "dynamic", "bullet", "bullet-torque")
 REFERENCE_POINTS = ("base", "tracked")
 MODES = ("grid", "random")
 _TOP_KEYS = {
-    "name", "mode", "seed", "samples", "duration", "success_bound", "max_fallbacks", "heatmap",
-    "axes", "recalibrate",
-}  # fmt: skip
+    "name",
+    "mode",
+    "seed",
+    "samples",
+    "duration",
+    "success_bound",
+    "max_fallbacks",
+    "heatmap",
+    "axes",
+    "recalibrate",
+}
 
 
 @dataclass(frozen=True)

@@ -91,8 +91,14 @@ def plot_heatmap(rows: list[dict], axes: tuple[str, str], path: Path, cfg=None) 
     for j in range(len(yl)):
         for i in range(len(xl)):
             if cnt[j, i] > 0:
-                ax.text(i, j, f"{100 * rate[j, i]:.0f}%\n(n={int(cnt[j, i])})",
-                        ha="center", va="center", fontsize=8)  # fmt: skip
+                ax.text(
+                    i,
+                    j,
+                    f"{100 * rate[j, i]:.0f}%\n(n={int(cnt[j, i])})",
+                    ha="center",
+                    va="center",
+                    fontsize=8,
+                )
     ax.set_xticks(range(len(xl)), xl)
     ax.set_yticks(range(len(yl)), yl)
     ax.set_xlabel(AXIS_LABELS.get(axes[0], axes[0]))

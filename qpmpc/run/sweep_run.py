@@ -156,8 +156,13 @@ def _scaled_robot(scale: float):
     from ..plants.dynamics import RobotParameters
 
     p = RobotParameters()
-    return p.with_changes(m_r=p.m_r * scale, m_w=p.m_w * scale, I_rz=p.I_rz * scale,
-                          I_wz=p.I_wz * scale, I_wy=p.I_wy * scale)  # fmt: skip
+    return p.with_changes(
+        m_r=p.m_r * scale,
+        m_w=p.m_w * scale,
+        I_rz=p.I_rz * scale,
+        I_wz=p.I_wz * scale,
+        I_wy=p.I_wy * scale,
+    )
 
 
 def _plant(spec: dict, recalibrate: bool = False):
@@ -181,9 +186,11 @@ def _plant(spec: dict, recalibrate: bool = False):
         opts = {
             "actuation": "torque" if kind == "bullet-torque" else "velocity",
             "disturbance": (BULLET_DISTURBANCE[0] * a, BULLET_DISTURBANCE[1] * a),
-            "friction": spec["friction"], "mass_scale": spec["mass_scale"],
-            "recalibrate": bool(recalibrate), "reference_point": spec["reference_point"],
-        }  # fmt: skip
+            "friction": spec["friction"],
+            "mass_scale": spec["mass_scale"],
+            "recalibrate": bool(recalibrate),
+            "reference_point": spec["reference_point"],
+        }
         if kind == "bullet-torque":
             opts["model_error"] = (s, s)
         return build_plant("bullet", {"bullet": opts})
@@ -218,9 +225,12 @@ def _metrics_reference(res) -> np.ndarray:
 
 
 def execute_run(
-    spec: dict, duration: float | None, success_bound: float, max_fallbacks: int,
+    spec: dict,
+    duration: float | None,
+    success_bound: float,
+    max_fallbacks: int,
     recalibrate: bool = False,
-):  # fmt: skip
+):
     """Run one campaign ``spec`` (a dict of :func:`~qpmpc.run.sweep_config.expand_runs`) for
     ``duration`` s (None: the reference's own); return ``{"row": {...}, "wall_s": float,
     "terminal_builds": int}``. ``success`` = final position error below ``success_bound`` [m]
@@ -252,9 +262,14 @@ def execute_run(
         else:
             err, mref = tracking_error(res.extras["true_pose"], res.reference), res.reference
         m = compute_metrics(
-            err, res.command, mref, cfg, res.dt,
-            fallbacks=int(res.fallback.sum()), solver_failures=int(res.solver_failure.sum()),
-        )  # fmt: skip
+            err,
+            res.command,
+            mref,
+            cfg,
+            res.dt,
+            fallbacks=int(res.fallback.sum()),
+            solver_failures=int(res.solver_failure.sum()),
+        )
         pos = np.hypot(err[:, 0], err[:, 1])
         k = int(round(min(SETTLE, 0.5 * res.steps * res.dt) / res.dt))
         m["rms_position_error_settled"] = float(np.sqrt(np.mean(pos[k:] ** 2)))

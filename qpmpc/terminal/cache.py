@@ -70,9 +70,15 @@ class CertifiedSetCache:
     """
 
     def __init__(
-        self, dt: float, Q: np.ndarray, P: np.ndarray, v_max: float, w_max: float,
-        params: SetParams | None = None, store: TerminalSetStore | None = None,
-    ) -> None:  # fmt: skip
+        self,
+        dt: float,
+        Q: np.ndarray,
+        P: np.ndarray,
+        v_max: float,
+        w_max: float,
+        params: SetParams | None = None,
+        store: TerminalSetStore | None = None,
+    ) -> None:
         self.dt, self.Q, self.P = float(dt), np.asarray(Q, float), np.asarray(P, float)
         self.v_max, self.w_max = float(v_max), float(w_max)
         self.params = params or SetParams()
@@ -158,9 +164,15 @@ class CertifiedSetCache:
     def _build(self, key: tuple[int, int, int], cell: TwistCell) -> object:
         t0 = time.perf_counter()
         cs = build_certified_set(
-            cell, self.dt, self.Q, self.P, self.v_max, self.w_max, self.params,
+            cell,
+            self.dt,
+            self.Q,
+            self.P,
+            self.v_max,
+            self.w_max,
+            self.params,
             box0=self._neighbour_box(key),
-        )  # fmt: skip
+        )
         dt_build = time.perf_counter() - t0
         st = self.stats
         st.builds += 1
@@ -191,17 +203,26 @@ _SHARED: dict[tuple, CertifiedSetCache] = {}
 
 
 def shared_cache(
-    dt: float, Q: np.ndarray, P: np.ndarray, v_max: float, w_max: float,
-    params: SetParams | None = None, store: TerminalSetStore | None = None,
-) -> CertifiedSetCache:  # fmt: skip
+    dt: float,
+    Q: np.ndarray,
+    P: np.ndarray,
+    v_max: float,
+    w_max: float,
+    params: SetParams | None = None,
+    store: TerminalSetStore | None = None,
+) -> CertifiedSetCache:
     """A process-wide :class:`CertifiedSetCache` for these settings and store (controllers with
     the same weights, bounds and sample time share their sets)."""
     prm = params or SetParams()
     key = (
-        float(dt), np.asarray(Q, float).tobytes(), np.asarray(P, float).tobytes(),
-        float(v_max), float(w_max), prm,
+        float(dt),
+        np.asarray(Q, float).tobytes(),
+        np.asarray(P, float).tobytes(),
+        float(v_max),
+        float(w_max),
+        prm,
         None if store is None else (str(store.root), store.version),
-    )  # fmt: skip
+    )
     c = _SHARED.get(key)
     if c is None:
         c = _SHARED[key] = CertifiedSetCache(dt, Q, P, v_max, w_max, prm, store)

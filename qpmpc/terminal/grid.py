@@ -54,11 +54,22 @@ def mirror_set(cs: CertifiedSet, cell: TwistCell) -> CertifiedSet:
     """The set of the mirrored twist cell ``cell`` (``w -> -w``): ``p -> S p``, ``K -> S_u K S``,
     ``P_f -> S P_f S``; volume, extent, scale and the rest unchanged."""
     return CertifiedSet(
-        H=cs.H @ S3, h=cs.h.copy(), K=S2 @ cs.K @ S3, P_f=S3 @ cs.P_f @ S3,
-        vertices=cs.vertices @ S3, cell=cell, scale=cs.scale, box=cs.box.copy(), lam=cs.lam,
-        rho=cs.rho, volume=cs.volume, extent=cs.extent.copy(), build_time_s=0.0,
-        checked=cs.checked, tau=cs.tau,
-    )  # fmt: skip
+        H=cs.H @ S3,
+        h=cs.h.copy(),
+        K=S2 @ cs.K @ S3,
+        P_f=S3 @ cs.P_f @ S3,
+        vertices=cs.vertices @ S3,
+        cell=cell,
+        scale=cs.scale,
+        box=cs.box.copy(),
+        lam=cs.lam,
+        rho=cs.rho,
+        volume=cs.volume,
+        extent=cs.extent.copy(),
+        build_time_s=0.0,
+        checked=cs.checked,
+        tau=cs.tau,
+    )
 
 
 Progress = Callable[[int, int], None]
@@ -78,10 +89,16 @@ class TerminalGrid:
     """
 
     def __init__(
-        self, dt: float, Q: np.ndarray, P: np.ndarray, v_max: float, w_max: float,
-        params: SetParams | None = None, grid: GridParams | None = None,
+        self,
+        dt: float,
+        Q: np.ndarray,
+        P: np.ndarray,
+        v_max: float,
+        w_max: float,
+        params: SetParams | None = None,
+        grid: GridParams | None = None,
         store: TerminalSetStore | None = None,
-    ) -> None:  # fmt: skip
+    ) -> None:
         self.dt, self.Q, self.P = float(dt), np.asarray(Q, float), np.asarray(P, float)
         self.v_max, self.w_max = float(v_max), float(w_max)
         self.params = params or SetParams()
@@ -91,8 +108,9 @@ class TerminalGrid:
         base = TerminalSetStore.config_key(dt, Q, P, v_max, w_max, self.params)
         self._config = json.dumps(
             {"sets": json.loads(base), "grid": self.grid.key(), "mirrored": self.mirrored},
-            sort_keys=True, separators=(",", ":"),
-        )  # fmt: skip
+            sort_keys=True,
+            separators=(",", ":"),
+        )
         self.layout = GridLayout(v_max, w_max, self.grid)
         self.entries: dict[tuple[int, int, int], CertifiedSet | None] = {}
         self.stats = CacheStats()

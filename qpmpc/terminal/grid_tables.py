@@ -150,9 +150,11 @@ class GridTables:
         b = min(max(int(math.floor(y)), 0), n_w - 2)
         s, t = min(max(x - a, 0.0), 1.0), min(max(y - b, 0.0), 1.0)
         e = lambda T: (  # noqa: E731
-            (1 - s) * (1 - t) * T[a, b] + (1 - s) * t * T[a, b + 1]
-            + s * (1 - t) * T[a + 1, b] + s * t * T[a + 1, b + 1]
-        )  # fmt: skip
+            (1 - s) * (1 - t) * T[a, b]
+            + (1 - s) * t * T[a, b + 1]
+            + s * (1 - t) * T[a + 1, b]
+            + s * t * T[a + 1, b + 1]
+        )
         K, Pf = e(self.lqr_K).reshape(2, 3), _full(e(self.lqr_P))
         if self.lqr_mirrored and w < 0.0:
             K, Pf = S2 @ K @ S3, S3 @ Pf @ S3
@@ -183,17 +185,33 @@ def grid_tables(grid: TerminalGrid, lqr: LQRGrid) -> GridTables:
     n_v, n_w = lqr.K_nodes.shape[:2]
     ints = lambda a: np.asarray(a, dtype=smallest_int(a))  # noqa: E731
     return GridTables(
-        v_max=lay.v_max, w_max=lay.w_max, v_lo=lay.v_lo, v_hi=lay.v_hi, w_hi=lay.w_hi,
-        g_lo=lay.g_lo, row_step=lay.row_step_exact, n_coarse=lay.n_coarse,
-        mirrored=grid.mirrored, coarse_level=ints(lay.levels), coarse_first=ints(coarse_first),
-        row_scale=np.array([r[0] for r in rows]), row_col_step=np.array([r[1] for r in rows]),
-        row_n_half=ints([r[2] for r in rows]), row_cell0=ints([r[3] for r in rows]),
-        cell_set=ints(cells), set_row0=ints(offsets), H=H, h=h,
+        v_max=lay.v_max,
+        w_max=lay.w_max,
+        v_lo=lay.v_lo,
+        v_hi=lay.v_hi,
+        w_hi=lay.w_hi,
+        g_lo=lay.g_lo,
+        row_step=lay.row_step_exact,
+        n_coarse=lay.n_coarse,
+        mirrored=grid.mirrored,
+        coarse_level=ints(lay.levels),
+        coarse_first=ints(coarse_first),
+        row_scale=np.array([r[0] for r in rows]),
+        row_col_step=np.array([r[1] for r in rows]),
+        row_n_half=ints([r[2] for r in rows]),
+        row_cell0=ints([r[3] for r in rows]),
+        cell_set=ints(cells),
+        set_row0=ints(offsets),
+        H=H,
+        h=h,
         K=np.array([cs.K.reshape(-1) for cs in sets]).reshape(-1, 6),
         P_f=np.array([_triu(cs.P_f) for cs in sets]).reshape(-1, 6),
-        lqr_x0=float(lqr.x_nodes[0]), lqr_dx=float(lqr.x_nodes[1] - lqr.x_nodes[0]),
-        lqr_y0=float(lqr.y_nodes[0]), lqr_dy=float(lqr.y_nodes[1] - lqr.y_nodes[0]),
-        lqr_scale=lqr.v_floor, lqr_K=lqr.K_nodes.reshape(n_v, n_w, 6),
+        lqr_x0=float(lqr.x_nodes[0]),
+        lqr_dx=float(lqr.x_nodes[1] - lqr.x_nodes[0]),
+        lqr_y0=float(lqr.y_nodes[0]),
+        lqr_dy=float(lqr.y_nodes[1] - lqr.y_nodes[0]),
+        lqr_scale=lqr.v_floor,
+        lqr_K=lqr.K_nodes.reshape(n_v, n_w, 6),
         lqr_P=np.array([[_triu(P) for P in row] for row in lqr.P_nodes]),
         lqr_mirrored=lqr.mirror,
-    )  # fmt: skip
+    )

@@ -107,15 +107,29 @@ class _CellBuilder:
     def passes(self, X: np.ndarray, H: np.ndarray, s: float, twists: np.ndarray) -> bool:
         """Whether ``s X`` passes the nonlinear checks for ``s {H p <= 1}`` at ``twists``."""
         chk = law_checks(
-            s * X, twists, self.K, self.P_f, H, np.full(len(H), s), self.Q, self.P,
-            self.v_max, self.w_max, self.dt,
-        )  # fmt: skip
+            s * X,
+            twists,
+            self.K,
+            self.P_f,
+            H,
+            np.full(len(H), s),
+            self.Q,
+            self.P,
+            self.v_max,
+            self.w_max,
+            self.dt,
+        )
         return not chk.any_violation
 
     def largest_scale(
-        self, X: np.ndarray, H: np.ndarray, twists: np.ndarray, s_hi: float = 1.0,
-        s_lo: float = 0.0, rtol: float = 0.003,
-    ) -> float:  # fmt: skip
+        self,
+        X: np.ndarray,
+        H: np.ndarray,
+        twists: np.ndarray,
+        s_hi: float = 1.0,
+        s_lo: float = 0.0,
+        rtol: float = 0.003,
+    ) -> float:
         """Largest ``s`` in ``[s_lo, s_hi]`` (to ``rtol``) with ``s X`` passing the checks.
 
         With ``s_lo > 0`` only scales above ``s_lo`` are of interest: returns 0 at once if
@@ -163,9 +177,18 @@ class _CellBuilder:
             if s_lo > 1.0:
                 return None
         lin = linear_checks(
-            V, self.tw_final, self.K, self.P_f, H, np.ones(len(H)), self.Q, self.P,
-            self.v_max, self.w_max, self.dt,
-        )  # fmt: skip
+            V,
+            self.tw_final,
+            self.K,
+            self.P_f,
+            H,
+            np.ones(len(H)),
+            self.Q,
+            self.P,
+            self.v_max,
+            self.w_max,
+            self.dt,
+        )
         if not all(lin.values()):
             return None
         if s_lo > 0.0 and not self.passes(V, H, s_lo, self.tw_search):
@@ -212,9 +235,12 @@ def _nelder_mead(builder: _CellBuilder, start: _Candidate, max_evals: int) -> _C
     simplex = np.vstack([x0, x0 + np.diag(np.full(3, math.log(2.0)))])
     budget = max(0, max_evals - builder.evals)
     if budget > 4:
-        minimize(f, x0, method="Nelder-Mead",
-                 options={"initial_simplex": simplex, "maxfev": budget, "xatol": 0.02,
-                          "fatol": 0.005})  # fmt: skip
+        minimize(
+            f,
+            x0,
+            method="Nelder-Mead",
+            options={"initial_simplex": simplex, "maxfev": budget, "xatol": 0.02, "fatol": 0.005},
+        )
     return _tighten(builder, best[0], max_evals + 4)
 
 
@@ -309,11 +335,22 @@ def _final(b: _CellBuilder, best: _Candidate, t0: float) -> CertifiedSet | None:
     norms = np.linalg.norm(H, axis=1)
     Vs = V * s
     return CertifiedSet(
-        H=H / norms[:, None], h=s / norms, K=b.K, P_f=b.P_f, vertices=Vs, cell=b.cell, scale=s,
-        box=best.box, lam=b.lam, rho=b.rho, volume=polytope_volume(Vs),
-        extent=np.abs(Vs).max(axis=0), build_time_s=time.perf_counter() - t0,
-        checked=len(X) * len(b.tw_final), tau=b.tau,
-    )  # fmt: skip
+        H=H / norms[:, None],
+        h=s / norms,
+        K=b.K,
+        P_f=b.P_f,
+        vertices=Vs,
+        cell=b.cell,
+        scale=s,
+        box=best.box,
+        lam=b.lam,
+        rho=b.rho,
+        volume=polytope_volume(Vs),
+        extent=np.abs(Vs).max(axis=0),
+        build_time_s=time.perf_counter() - t0,
+        checked=len(X) * len(b.tw_final),
+        tau=b.tau,
+    )
 
 
 def build_certified_set(

@@ -226,8 +226,19 @@ def _certified_set(data: dict, cell: TwistCell, max_rows: int) -> CertifiedSet:
         raise RejectedFile("invalid")  # another cell
     sc = dict(zip(_SCALARS, arr["scalars"].tolist(), strict=True))
     return CertifiedSet(
-        H=H, h=h, K=arr["K"], P_f=arr["P_f"], vertices=V, cell=cell, scale=sc["scale"],
-        box=arr["box"], lam=sc["lam"], rho=sc["rho"], volume=sc["volume"], extent=arr["extent"],
-        build_time_s=0.0, checked=int(sc["checked"]),
+        H=H,
+        h=h,
+        K=arr["K"],
+        P_f=arr["P_f"],
+        vertices=V,
+        cell=cell,
+        scale=sc["scale"],
+        box=arr["box"],
+        lam=sc["lam"],
+        rho=sc["rho"],
+        volume=sc["volume"],
+        extent=arr["extent"],
+        build_time_s=0.0,
+        checked=int(sc["checked"]),
         tau=sc["tau"],
-    )  # fmt: skip
+    )

@@ -48,9 +48,13 @@ def terminal_law(p: np.ndarray, K: np.ndarray, v_r, w_r) -> tuple[np.ndarray, np
 
 
 def error_flow(
-    p: np.ndarray, u: np.ndarray, v_r: float, w_r: float, dt: float,
+    p: np.ndarray,
+    u: np.ndarray,
+    v_r: float,
+    w_r: float,
+    dt: float,
     max_step: float = RK4_MAX_STEP,
-) -> np.ndarray:  # fmt: skip
+) -> np.ndarray:
     """Error after holding ``u (n, 2)`` and the twist ``(v_r, w_r)`` for ``dt`` s from
     ``p (n, 3)``: RK4 of docs/design.md §2, ``xe' = w ye - v + v_r cos(the)``,
     ``ye' = -w xe + v_r sin(the)``, ``the' = w_r - w``, with ``ceil(dt / max_step)`` substeps.

@@ -46,9 +46,15 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as d:
         project = generate(mpc, d, prefix="robot", duration=30.0)
         fw = write_firmware(
-            project, ref, args.steps, (-0.2, 0.2, 0.3), fault_every=args.fault_every,
-            max_iter=args.max_iter, log="counts", period_rows=300,
-        )  # fmt: skip
+            project,
+            ref,
+            args.steps,
+            (-0.2, 0.2, 0.3),
+            fault_every=args.fault_every,
+            max_iter=args.max_iter,
+            log="counts",
+            period_rows=300,
+        )
         build_firmware(fw)
         t0 = time.time()
         run = run_firmware(fw, icount=True, timeout=7200)
