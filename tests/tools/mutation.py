@@ -171,7 +171,9 @@ CORE_MODULES: dict[str, list[str]] = {
         "test_terminal_grid.py",
         "test_paper_region.py",
     ],
-    "codegen.tables": ["test_terminal_grid.py"],
+    # the tables in Python (test_terminal_grid.py, the old entry, tests terminal.grid_tables);
+    # the compiled ones are checked in test_codegen.py, one compile per mutant
+    "codegen.tables": ["test_codegen_tables.py"],
     "codegen.generate": ["test_codegen.py"],
 }
 #: The flat names used before the subpackages, still accepted on the command line.
