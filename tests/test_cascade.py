@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import math
+import re
 
 import numpy as np
 import pytest
@@ -209,3 +211,160 @@ def test_actual_velocity_stays_within_5_percent_of_U(scenario):
     assert vw.shape[0] == 8000
     assert vw[:, 0].max() <= 1.05 * cfg.v_max and vw[:, 0].min() >= -0.05 * cfg.v_max
     assert np.abs(vw[:, 1]).max() <= 1.05 * cfg.w_max
+
+
+class _ScheduledInner:
+    """An inner law of the test's own: the torques of a fixed schedule, one pair per call, and
+    a record of every call's arguments (the plant accepts any object with ``torque``/``reset``)."""
+
+    name = "scheduled"
+
+    def __init__(self) -> None:
+        from qpmpc.plants.inner import make_inner
+
+        self.nominal = make_inner("pd").nominal  # only describe() reads it
+        self.reset()
+
+    def reset(self) -> None:
+        self.calls: list[tuple] = []
+
+    def torque(self, v, w, vc, wc, dvc, dwc, h):
+        i = len(self.calls)
+        self.calls.append((v, w, vc, wc, dvc, dwc, h))
+        return 0.4 * math.sin(1.3 * i + 0.2), -0.3 * math.cos(0.7 * i)
+
+    def describe(self) -> dict:
+        return {"name": self.name}
+
+
+def _ode_hold(dyn, z0, torques, t0, h):
+    """The state ``(5,)`` and the state before each inner step, integrated by scipy with each
+    torque pair held for ``h`` s from ``t0`` (rtol 1e-11)."""
+    from scipy.integrate import solve_ivp
+
+    z, before = np.asarray(z0, float), []
+    for i, tau in enumerate(torques):
+        before.append(z.copy())
+        a = t0 + i * h
+        held = np.asarray(tau, float)
+        sol = solve_ivp(lambda t, s, held=held: dyn.rhs(s, held, t), (a, a + h), z,
+                        method="DOP853", rtol=1e-11, atol=1e-13)  # fmt: skip
+        z = sol.y[:, -1]
+    return z, np.array(before)
+
+
+def test_one_hold_is_the_ode_with_each_inner_torque_held_and_is_logged():
+    """A hold of 0.5 s at an inner rate of 20 Hz (10 inner steps, 3 RK4 substeps each), from
+    ``t0 = 3 s`` under a fast disturbance (5 rad/s, so the time each substep is evaluated at
+    matters), against scipy's solution of the dynamics with the same torques held. RK4 at
+    1/60 s on this smooth ODE is within ~1e-9 of it; 1e-7 is the bound."""
+    from qpmpc.plants.dynamics import SinusoidalDisturbance
+
+    inner = _ScheduledInner()
+    plant = DynamicPlant(
+        disturbance=SinusoidalDisturbance((2.0, 0.5), omega=5.0),
+        inner=inner,
+        inner_rate=20.0,
+        substeps=3,
+        sigma0=(0.1, -0.2),
+        settle_time=0.0,
+    )
+    pose0, u = np.array([0.5, -0.4, 0.3]), np.array([0.4, 0.1])
+    plant.reset(pose0, t0=3.0)
+    assert inner.calls == []  # reset resets the inner law
+    pose = plant.advance(u, 3.0, 0.5)
+    torques = [(0.4 * math.sin(1.3 * i + 0.2), -0.3 * math.cos(0.7 * i)) for i in range(10)]
+    z, before = _ode_hold(plant.dynamics, [*pose0, 0.1, -0.2], torques, 3.0, 0.05)
+    np.testing.assert_allclose(pose, z[:3], rtol=0, atol=1e-7)
+    np.testing.assert_allclose(plant.velocity, z[3:], rtol=0, atol=1e-7)
+    # the inner law saw the velocity before each step, the held command, no derivative, h
+    calls = np.array(inner.calls)
+    assert calls.shape == (10, 7)
+    np.testing.assert_allclose(calls[:, :2], before[:, 3:], rtol=0, atol=1e-7)
+    np.testing.assert_array_equal(calls[:, 2:], np.tile([0.4, 0.1, 0.0, 0.0, 0.05], (10, 1)))
+    log = plant.log()
+    tau = np.array(torques)
+    np.testing.assert_array_equal(log["velocity"][0], [0.1, -0.2])
+    np.testing.assert_allclose(log["velocity"][1], z[3:], rtol=0, atol=1e-7)
+    np.testing.assert_allclose(log["torque"], [tau.mean(axis=0)], rtol=1e-14)
+    np.testing.assert_allclose(log["torque_peak"], [np.abs(tau).max(axis=0)], rtol=1e-14)
+    assert log["dynamic_plant"]["inner_rate"] == 20.0 and log["dynamic_plant"]["substeps"] == 3
+    assert log["dynamic_plant"]["sigma0"] == [0.1, -0.2]
+    # metrics (settle_time 0): the end-of-hold error, and the largest one before an inner step
+    m = plant.metrics(np.array([3.0, 3.5]), 0.5)
+    end = z[3:] - u
+    assert m["max_velocity_tracking_error"] == pytest.approx(math.hypot(*end), abs=1e-7)
+    assert m["max_v_tracking_error"] == pytest.approx(abs(end[0]), abs=1e-7)
+    assert m["max_w_tracking_error"] == pytest.approx(abs(end[1]), abs=1e-7)
+    inner_err = np.hypot(before[:, 3] - u[0], before[:, 4] - u[1]).max()
+    assert m["max_velocity_tracking_error_inner"] == pytest.approx(inner_err, abs=1e-7)
+    assert m["max_torque"] == pytest.approx(np.abs(tau).max(), rel=1e-14)
+    # a second reset starts the logs again from sigma0
+    plant.reset(pose0, t0=0.0)
+    assert plant.log()["velocity"].shape == (1, 2) and plant.log()["torque"].shape == (0, 2)
+
+
+def test_metrics_leave_out_the_holds_that_end_within_the_settle_time():
+    """Holds of 0.1 s from ``t0 = 3``: with ``settle_time = 0.2`` the holds ending at 3.1 and
+    3.2 s (exactly at the bound) are left out; with a settle time past the run, NaN."""
+    plant = DynamicPlant(inner="pd", inner_rate=100.0, settle_time=0.2)
+    plant.reset(np.zeros(3), t0=3.0)
+    cmds = [(0.3, 0.0), (0.3, 0.5), (0.1, -0.5), (0.2, 0.2), (0.25, 0.1)]
+    for k, u in enumerate(cmds):
+        plant.advance(np.array(u), 3.0 + 0.1 * k, 0.1)
+    err = plant.velocity_errors()
+    vel = plant.log()["velocity"]
+    np.testing.assert_array_equal(err, vel[1:] - np.array(cmds))
+    m = plant.metrics(np.arange(6) * 0.1 + 3.0, 0.1)
+    kept = err[2:]
+    assert m["max_velocity_tracking_error"] == np.hypot(kept[:, 0], kept[:, 1]).max()
+    assert m["max_v_tracking_error"] == np.abs(kept[:, 0]).max()
+    assert m["max_w_tracking_error"] == np.abs(kept[:, 1]).max()
+    assert m["max_velocity_tracking_error_inner"] >= m["max_velocity_tracking_error"] - 1e-12
+    assert m["max_torque"] == plant.log()["torque_peak"].max()  # over every hold
+    plant.settle_time = 0.5
+    late = plant.metrics(np.arange(6) * 0.1 + 3.0, 0.1)
+    assert all(math.isnan(late[k]) for k in late if k != "max_torque")
+
+
+def test_logs_grow_past_their_first_capacity():
+    """1100 holds (the buffers start at 1024 rows): every row kept, in order."""
+    plant = DynamicPlant(inner="pd", inner_rate=10.0, disturbance=None)
+    plant.reset(np.zeros(3))
+    vel = [plant.velocity]
+    for k in range(1100):
+        plant.advance(np.array([0.2, 0.3 * math.sin(0.01 * k)]), 0.1 * k, 0.1)
+        vel.append(plant.velocity)
+    log = plant.log()
+    assert log["velocity"].shape == (1101, 2) and log["torque"].shape == (1100, 2)
+    assert log["torque_peak"].shape == (1100, 2) and plant.velocity_errors().shape == (1100, 2)
+    np.testing.assert_array_equal(log["velocity"], np.array(vel))
+
+
+@pytest.mark.parametrize(
+    ("dt", "rate", "n"), [(0.1, 1000.0, 100), (0.1, 10.0, 1), (0.3, 10.0, 3), (1.0, 1.0000005, 1)]
+)
+def test_whole_steps_accepts_whole_ratios_within_a_millionth(dt, rate, n):
+    from qpmpc.plants.cascade import whole_steps
+
+    assert whole_steps(dt, rate, "inner") == n
+
+
+@pytest.mark.parametrize(("dt", "rate"), [(0.1, 4.0), (1.0, 1.000002), (0.1, 1005.0), (1.0, 0.6)])
+def test_whole_steps_refuses_other_ratios(dt, rate):
+    from qpmpc.plants.cascade import whole_steps
+
+    msg = f"the outer period dt={dt:g} s must be a whole number of inner periods (inner rate"
+    with pytest.raises(InputError, match=re.escape(msg)):
+        whole_steps(dt, rate, "inner")
+
+
+def test_a_non_finite_state_is_refused_with_its_time():
+    class Blowup(_ScheduledInner):
+        def torque(self, *args):
+            return math.nan, 0.0
+
+    plant = DynamicPlant(inner=Blowup(), inner_rate=10.0)
+    plant.reset(np.zeros(3), t0=1.0)
+    with pytest.raises(InputError, match=r"non-finite at t=1\.1 s"), np.errstate(invalid="ignore"):
+        plant.advance(np.array([0.2, 0.0]), 1.0, 0.1)
