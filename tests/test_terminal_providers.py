@@ -198,3 +198,77 @@ def test_make_terminal_provider_keeps_its_old_import_path():
     assert providers.make_terminal_provider is choose.make_terminal_provider
     with pytest.raises(AttributeError):
         providers.no_such_name  # noqa: B018
+
+
+def _expected_piece(cfg, piece, p_hint, v_r, w_r, hysteresis):
+    """The rule of :meth:`PaperRegionProvider.select_piece` from its docstring: advance the hint
+    one sample under the corrected law with the exact error map; flip a sign once the advanced
+    state is past zero by ``hysteresis`` times the extent of the piece it would switch to (in
+    ``xe``: ``(v_max - v_r)/k1`` for ``+``, ``v_r/k1`` for ``-``; in ``the``: the bounds of
+    ``theta_bounds``)."""
+    from qpmpc.model.models import error_step
+    from qpmpc.terminal.paper_region import corrected_law, theta_bounds
+
+    u = corrected_law(np.asarray(p_hint, float), v_r, w_r, cfg.k1, cfg.k2)
+    xe, _, th = error_step(np.asarray(p_hint, float), u, v_r, w_r, cfg.dt)
+    t_lo, t_hi = theta_bounds(w_r, cfg.w_max, cfg.k2)
+    sx, st = piece
+    x_new_ext = (cfg.v_max - v_r) / cfg.k1 if sx < 0 else max(v_r, 0.0) / cfg.k1
+    t_new_ext = t_hi if st < 0 else -t_lo
+    if sx * xe < -hysteresis * x_new_ext:
+        sx = -sx
+    if st * th < -hysteresis * t_new_ext:
+        st = -st
+    return sx, st
+
+
+@pytest.mark.parametrize("hysteresis", [0.0, 0.3])
+def test_the_paper_piece_follows_the_advanced_hint_with_hysteresis(hysteresis):
+    """600 random hints from random current pieces and twists (with ``v_r = 0`` and ``v_r <
+    0``, where the ``xe < 0`` piece has no extent) against the rule re-computed here; the
+    switch count is the number of changes."""
+    cfg = MPCConfig(terminal_set="paper")
+    rng = np.random.default_rng(20)
+    prov = PaperRegionProvider(cfg, hysteresis=hysteresis)
+    switches = flipped_x = flipped_t = 0
+    for _ in range(600):
+        v_r = float(rng.choice([0.0, -0.05, rng.uniform(0.02, 0.45)]))
+        w_r = float(rng.uniform(-0.8, 0.8))
+        start = PIECES[int(rng.integers(len(PIECES)))]
+        prov.piece = start
+        hint = rng.uniform(-1, 1, 3) * np.array([0.6, 0.3, 1.2]) * rng.choice([0.05, 0.3, 1.0])
+        want = _expected_piece(cfg, start, hint, v_r, w_r, hysteresis)
+        assert prov.select_piece(hint, v_r, w_r) == want == prov.piece
+        switches += want != start
+        flipped_x += want[0] != start[0]
+        flipped_t += want[1] != start[1]
+        assert prov.switches == switches
+    assert 100 < flipped_x < 500 and 100 < flipped_t < 500  # both rules decide both ways
+    # no hint, or a hint with a NaN: the piece stays and no switch is counted
+    assert prov.select_piece(None, 0.3, 0.2) == prov.piece
+    assert prov.select_piece(np.array([np.nan, -1.0, -1.0]), 0.3, 0.2) == prov.piece
+    assert prov.switches == switches
+
+
+def test_the_paper_provider_caches_per_piece_and_twist_and_bounds_its_cache():
+    cfg = MPCConfig(terminal_set="paper")
+    prov = PaperRegionProvider(cfg)
+    a = prov.ingredients(0.3, 0.2)
+    assert prov.ingredients(0.3, 0.2) is a
+    assert prov.ingredients(0.3, 0.25) is not a  # another twist
+    prov.piece = (-1, 1)
+    b = prov.ingredients(0.3, 0.2)
+    assert b is not a and b.source == (-1, 1)
+    H, h = piece_polyhedron((-1, 1), 0.3, 0.2, cfg.v_max, cfg.w_max, cfg.k1, cfg.k2)
+    np.testing.assert_array_equal(b.H, H)
+    np.testing.assert_array_equal(b.h, h)
+    np.testing.assert_array_equal(b.K, paper_gain_matrix(cfg.k1, cfg.k2))
+    assert (b.certified, b.imposed) == (False, True)
+    fast = PaperRegionProvider(MPCConfig(terminal_set="paper", terminal_cost="paper"))
+    first = fast.ingredients(0.3, 0.2)
+    for k in range(1, 4300):  # the cache is cleared past 4096 entries, never larger
+        fast.ingredients(0.3, 0.2 + 1e-5 * k)
+        assert len(fast._cache) <= 4097
+    again = fast.ingredients(0.3, 0.2)
+    assert again is not first  # cleared meanwhile, built again, equal
+    np.testing.assert_array_equal(again.H, first.H)
