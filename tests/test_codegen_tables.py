@@ -3,7 +3,7 @@ the twists a run meets against the reference sampled by hand, the LQR / DARE twi
 against ``lqr_for_twist`` of the rounded twists, and the certified-cell tables walked the way
 the C lookup walks them (level by level until a cell is not subdivided) against the cache's own
 lookup. The compiled tables are checked against the Python controller in ``test_codegen.py``;
-these tests need no compiler. Two sets are built (shared with the other tests of the session)."""
+these tests need no compiler. Three sets are built (shared with the other tests of the session)."""
 
 from __future__ import annotations
 
@@ -87,9 +87,10 @@ def provider():
     return CertifiedTerminalProvider(MPCConfig())
 
 
-# in range: two twists of one cell (0.3, 0.3 and 0.31), another cell, a repeated twist; out of
-# range: below v_min, at v_max and at |w| = w_max (excluded), and beyond
-IN = [(0.3, 0.3), (0.3, 0.31), (0.2, -0.4), (0.3, 0.3)]
+# in range: two twists of one cell (0.3, 0.3 and 0.31), another cell, a repeated twist, and a
+# twist whose level-0 cell is subdivided (its set is a level-1 cell); out of range: below v_min,
+# at v_max and at |w| = w_max (excluded), and beyond
+IN = [(0.3, 0.3), (0.3, 0.31), (0.2, -0.4), (0.3, 0.3), (0.45, 0.95)]
 OUT = [(0.0, 0.0), (0.0005, 0.2), (0.5, 0.1), (0.3, 1.0), (0.3, -1.0), (0.7, 0.0)]
 
 
@@ -118,20 +119,22 @@ def test_the_cell_tables_give_the_caches_set_for_every_twist_and_hold_nothing_el
         assert cs is not None and _walk(cells, cache, v, w) is cs
     for v, w in OUT:
         assert _walk(cells, cache, v, w) == "absent"
-    assert len(cells.sets) == 2 and cells.sets[0] is not cells.sets[1]
+    assert len(cells.sets) == 3 and len({id(cs) for cs in cells.sets}) == 3
     # the keys are exactly the cells on the walks, sorted, each once
-    walked = {cache._key(v, w, 0) for v, w in IN}  # both sets are level-0 cells
+    deep = cache._key(0.45, 0.95, 1)
+    assert cache.cells().get(deep) is cache.lookup(0.45, 0.95)  # (the set is a level-1 cell)
+    walked = {cache._key(v, w, 0) for v, w in IN} | {deep}
     assert [tuple(k) for k in cells.keys] == sorted(walked)
-    assert cells.keys.shape == (2, 3) and cells.entry.dtype.kind == "i"
-    assert sorted(cells.entry.tolist()) == [0, 1]
+    assert cells.keys.shape == (4, 3) and cells.entry.dtype.kind == "i"
+    assert sorted(cells.entry.tolist()) == [tables.SUBDIVIDED, 0, 1, 2]
 
 
 def test_each_tabulated_set_is_its_own_rows_filled_by_repetition(provider):
     cells = tables.cell_tables(provider, np.array(IN), "lqr")
     most = max(len(cs.h) for cs in cells.sets)
-    assert len({len(cs.h) for cs in cells.sets}) == 2  # sets of different sizes
-    assert cells.H.shape == (2, most, 3) and cells.h.shape == (2, most)
-    assert cells.Hh.shape == (2, most, 3)
+    assert len({len(cs.h) for cs in cells.sets}) > 1  # sets of different sizes
+    assert cells.H.shape == (3, most, 3) and cells.h.shape == (3, most)
+    assert cells.Hh.shape == (3, most, 3)
     triu = np.triu_indices(3)
     for i, cs in enumerate(cells.sets):
         r = len(cs.h)
@@ -147,8 +150,8 @@ def test_each_tabulated_set_is_its_own_rows_filled_by_repetition(provider):
         np.testing.assert_allclose(cells.pf[i], 2.0 * cs.P_f[triu], rtol=1e-15)
     m = 64
     wide = tables.cell_tables(provider, np.array(IN), "paper", m)
-    assert wide.H.shape == (2, m, 3) and wide.h.shape == (2, m) and wide.Hh.shape == (2, m, 3)
-    np.testing.assert_array_equal(wide.pf, np.tile(2.0 * (0.5 * np.eye(3))[triu], (2, 1)))
+    assert wide.H.shape == (3, m, 3) and wide.h.shape == (3, m) and wide.Hh.shape == (3, m, 3)
+    np.testing.assert_array_equal(wide.pf, np.tile(2.0 * (0.5 * np.eye(3))[triu], (3, 1)))
     with pytest.raises(ValueError, match=f"has {most} rows, more than the QP's {most - 1}"):
         tables.cell_tables(provider, np.array(IN), "lqr", most - 1)
 
