@@ -196,7 +196,7 @@ def test_make_terminal_provider_keeps_its_old_import_path():
     from qpmpc.terminal import choose, providers
 
     assert providers.make_terminal_provider is choose.make_terminal_provider
-    with pytest.raises(AttributeError):
+    with pytest.raises(AttributeError, match="has no attribute 'no_such_name'"):
         providers.no_such_name  # noqa: B018
 
 
@@ -272,3 +272,55 @@ def test_the_paper_provider_caches_per_piece_and_twist_and_bounds_its_cache():
     again = fast.ingredients(0.3, 0.2)
     assert again is not first  # cleared meanwhile, built again, equal
     np.testing.assert_array_equal(again.H, first.H)
+
+
+def test_the_set_of_the_last_twist_is_reused_only_for_the_same_twist(provider):
+    """The memo of the last twist compares both parts; the padded rows are built once per set
+    (the hot path allocates nothing per step) and keyed by the set itself."""
+    cs = provider.cache.lookup(0.3, 0.3)
+    other = provider.cache.lookup(0.2, -0.4)
+    assert cs is not None and other is not None and other is not cs
+    a = provider.ingredients(0.3, 0.3, None)
+    assert a.source is cs and provider.ingredients(0.3, 0.3, None) is a
+    assert provider.ingredients(0.3, 1.5, None).source is None  # same v, w out of range
+    provider.ingredients(0.3, 0.3, None)
+    assert provider.ingredients(0.0005, 0.3, None).source is None  # same w, v below v_min
+    provider.reset()
+    b = provider.ingredients(0.2, -0.4, 0.01 * other.vertices[0])  # imposed: the set's rows
+    assert b.source is other and b.imposed and b.rows == len(other.h)
+    np.testing.assert_array_equal(b.H[: len(other.h)], other.H)  # its own rows, not cs's
+    provider.reset()
+    assert provider.ingredients(-0.4, -0.4, None).source is None  # v_r equal to the last w_r
+    assert provider.ingredients(0.3, 0.3, None) is a  # still the rows built first
+
+
+def test_a_failed_solve_drops_the_rows_even_across_a_twist_without_a_set(provider):
+    """After ``solve_failed`` the rows are dropped, also when the next twist has no set: coming
+    back to the set, a hint at gauge 0.7 (between ``activate_below = 0.5`` and
+    ``deactivate_above = 2``) does not impose them again."""
+    cs = provider.cache.lookup(0.3, 0.3)
+    vertex = cs.vertices[0]
+    gauge = float(np.max(cs.H @ vertex / cs.h))
+    provider.reset()
+    assert provider.ingredients(0.3, 0.3, 0.1 * vertex / gauge).imposed  # active
+    assert provider.ingredients(0.3, 0.3, 0.7 * vertex / gauge).imposed  # stays active
+    provider.solve_failed()
+    assert provider.ingredients(0.0005, 0.2, np.zeros(3)).source is None
+    assert not provider.ingredients(0.3, 0.3, 0.7 * vertex / gauge).imposed
+    assert provider.ingredients(0.3, 0.3, 0.1 * vertex / gauge).imposed
+    assert provider.activations == 2
+    provider.reset()
+
+
+def test_the_certified_provider_uses_the_given_store_and_set_parameters(tmp_path):
+    from qpmpc.terminal.cell import SetParams
+    from qpmpc.terminal.store import TerminalSetStore
+
+    store = TerminalSetStore(tmp_path)
+    prov = CertifiedTerminalProvider(MPCConfig(), store=store)
+    assert prov.cache.store.root == tmp_path
+    prm = SetParams(max_rows=32)
+    small = CertifiedTerminalProvider(MPCConfig(), params=prm, store=None)
+    assert small.cache.params == prm and small.n_rows == 32 and small.cache.store is None
+    with pytest.raises(ConfigError, match="store must be a TerminalSetStore, None or"):
+        CertifiedTerminalProvider(MPCConfig(), store="elsewhere")
