@@ -368,3 +368,53 @@ def test_a_non_finite_state_is_refused_with_its_time():
     plant.reset(np.zeros(3), t0=1.0)
     with pytest.raises(InputError, match=r"non-finite at t=1\.1 s"), np.errstate(invalid="ignore"):
         plant.advance(np.array([0.2, 0.0]), 1.0, 0.1)
+
+
+def _nominal(plant):
+    nm = plant.inner.nominal
+    return (nm.m_v, nm.m_w, nm.c, nm.b, nm.r)
+
+
+def test_the_registered_plant_builds_its_documented_defaults_and_each_option():
+    """``build_dynamic_plant`` against the parts built directly: defaults (the true robot
+    ``RobotParameters()``, ``(2, 0.5) sin``, SMC on a 0.8 m / 1.2 I nominal model, 1.5 N m,
+    1 kHz) and every option changed at once."""
+    from qpmpc.plants.dynamics import RobotParameters, make_disturbance
+    from qpmpc.plants.inner import make_inner
+
+    plant = build_dynamic_plant()
+    assert plant.params == RobotParameters() and plant.inner_rate == 1000.0
+    assert plant.dynamics.params == plant.params
+    ref = make_inner("smc", RobotParameters(), mass_scale=0.8, inertia_scale=1.2, tau_max=1.5)
+    assert plant.inner.describe() == ref.describe()
+    assert _nominal(plant) == _nominal(DynamicPlant(inner=ref))
+    want = make_disturbance("sin", (2.0, 0.5), 0).describe()
+    assert plant.dynamics.disturbance.describe() == want
+    # every option at once
+    true = RobotParameters().with_changes(m_r=14.0, b=0.25)
+    opts = {
+        "params": true,
+        "disturbance": "random",
+        "amplitude": (1.0, 0.2),
+        "seed": 7,
+        "inner": "pd",
+        "inner_rate": 500.0,
+        "model_error": (0.9, 1.1),
+        "tau_max": 0.7,
+    }
+    plant = build_dynamic_plant(opts)
+    assert plant.params == true and plant.dynamics.params == true and plant.inner_rate == 500.0
+    ref = make_inner("pd", true, mass_scale=0.9, inertia_scale=1.1, tau_max=0.7)
+    assert plant.inner.describe() == ref.describe() and plant.inner.tau_max == 0.7
+    assert _nominal(plant) == _nominal(DynamicPlant(true, inner=ref))
+    dist = make_disturbance("random", (1.0, 0.2), 7)
+    t = np.linspace(0.0, 20.0, 41)
+    np.testing.assert_array_equal(plant.dynamics.disturbance.value(t), dist.value(t))
+    other = make_disturbance("random", (1.0, 0.2), 0)  # the seed matters
+    assert not np.array_equal(other.value(t), dist.value(t))
+    seed0 = build_dynamic_plant({"disturbance": "random"}).dynamics.disturbance
+    np.testing.assert_array_equal(
+        seed0.value(t), make_disturbance("random", (2.0, 0.5), 0).value(t)
+    )
+    with pytest.raises(ConfigError, match=r"^unknown dynamic-plant options: gain, zeta$"):
+        build_dynamic_plant({"zeta": 1, "gain": 3, "tau_max": 1.0})
