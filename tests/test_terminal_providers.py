@@ -319,6 +319,12 @@ def test_the_certified_provider_uses_the_given_store_and_set_parameters(tmp_path
     store = TerminalSetStore(tmp_path)
     prov = CertifiedTerminalProvider(MPCConfig(), store=store)
     assert prov.cache.store.root == tmp_path
+    prov.use_store(None)  # switched after construction: memory only, and usable at once
+    assert (
+        prov.cache.store is None
+        and prov.cache is not CertifiedTerminalProvider(MPCConfig(), store=store).cache
+    )
+    assert prov.ingredients(0.0005, 0.2).source is None
     prm = SetParams(max_rows=32)
     small = CertifiedTerminalProvider(MPCConfig(), params=prm, store=None)
     assert small.cache.params == prm and small.n_rows == 32 and small.cache.store is None
