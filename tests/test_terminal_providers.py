@@ -330,3 +330,15 @@ def test_the_certified_provider_uses_the_given_store_and_set_parameters(tmp_path
     assert small.cache.params == prm and small.n_rows == 32 and small.cache.store is None
     with pytest.raises(ConfigError, match="store must be a TerminalSetStore, None or"):
         CertifiedTerminalProvider(MPCConfig(), store="elsewhere")
+
+
+def test_the_gauge_scales_with_the_point_and_is_one_on_the_boundary(provider):
+    """``p in g X`` iff ``gauge(p) <= g``: 1 at a vertex of the set (on its boundary), linear
+    along the ray, and the largest row ratio computed row by row."""
+    cs = provider.cache.lookup(0.3, 0.3)
+    for vertex in cs.vertices[:5]:
+        assert provider.gauge(cs, vertex) == pytest.approx(1.0, abs=1e-9)
+        assert provider.gauge(cs, 0.3 * vertex) == pytest.approx(0.3, abs=1e-9)
+    p = np.array([0.01, -0.02, 0.03])
+    ratios = [float(cs.H[i] @ p) / float(cs.h[i]) for i in range(len(cs.h))]
+    assert provider.gauge(cs, p) == pytest.approx(max(ratios), rel=1e-12)
