@@ -418,3 +418,28 @@ def test_the_registered_plant_builds_its_documented_defaults_and_each_option():
     )
     with pytest.raises(ConfigError, match=r"^unknown dynamic-plant options: gain, zeta$"):
         build_dynamic_plant({"zeta": 1, "gain": 3, "tau_max": 1.0})
+
+
+def test_the_plant_description_keeps_its_json_keys_and_metrics_before_any_hold_are_nan():
+    from dataclasses import asdict
+
+    from qpmpc.plants.dynamics import RobotParameters, SinusoidalDisturbance
+
+    plant = DynamicPlant(inner="pd", substeps=2, sigma0=(0.1, 0.0), settle_time=1.5)
+    nm = plant.inner.nominal
+    assert plant.describe() == {
+        "params": asdict(RobotParameters()),
+        "disturbance": SinusoidalDisturbance().describe(),
+        "inner": plant.inner.describe(),
+        "nominal": {"m_v": nm.m_v, "m_w": nm.m_w, "c": nm.c, "b": nm.b, "r": nm.r},
+        "inner_rate": 1000.0,
+        "substeps": 2,
+        "sigma0": [0.1, 0.0],
+        "settle_time": 1.5,
+    }
+    assert json.loads(json.dumps(plant.describe())) == plant.describe()  # plain JSON
+    empty = plant.metrics(np.zeros(1), 0.1)
+    assert set(empty) == {"max_velocity_tracking_error", "max_v_tracking_error",
+                          "max_w_tracking_error", "max_velocity_tracking_error_inner",
+                          "max_torque"}  # fmt: skip
+    assert all(math.isnan(v) for v in empty.values())
