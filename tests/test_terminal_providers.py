@@ -54,7 +54,7 @@ def test_the_cost_only_provider_hands_out_the_lqr_of_the_floored_twist(v):
     paper = TerminalProvider(MPCConfig(terminal_set="none", terminal_cost="paper"))
     ing = paper.ingredients(v, -0.2)
     np.testing.assert_array_equal(ing.P_f, 0.5 * np.eye(3))
-    assert ing.K is None and ing.H.shape == (0, 3)
+    assert ing.K is None and ing.H.shape == (0, 3) and ing.h.shape == (0,)
 
 
 def test_activation_settings_are_checked():
@@ -83,7 +83,7 @@ def test_the_counters_and_the_store_of_the_certified_provider(provider):
     assert provider.cells == len(provider.cache.certified_sets()) >= 1
     assert provider.cell_stats is provider.cache.stats
     fresh = CertifiedTerminalProvider(MPCConfig(), store=None)
-    assert fresh.max_set_rows == 0  # nothing looked up yet
+    assert fresh.max_set_rows == 0 and fresh.uncertified_calls == 0  # nothing looked up yet
     assert fresh.cache.store is None  # memory only
     calls = []
     fresh.prepare(np.array([0.3, 0.3, 0.3, 0.3]), progress=lambda k, n: calls.append((k, n)))
@@ -222,12 +222,13 @@ def _expected_piece(cfg, piece, p_hint, v_r, w_r, hysteresis):
     return sx, st
 
 
-@pytest.mark.parametrize("hysteresis", [0.0, 0.3])
-def test_the_paper_piece_follows_the_advanced_hint_with_hysteresis(hysteresis):
+@pytest.mark.parametrize(("hysteresis", "k2"), [(0.0, 1.0), (0.3, 1.0), (0.3, 1.6)])
+def test_the_paper_piece_follows_the_advanced_hint_with_hysteresis(hysteresis, k2):
     """600 random hints from random current pieces and twists (with ``v_r = 0`` and ``v_r <
     0``, where the ``xe < 0`` piece has no extent) against the rule re-computed here; the
-    switch count is the number of changes."""
-    cfg = MPCConfig(terminal_set="paper")
+    switch count is the number of changes. ``k2 = 1.6``: the default ``k2 = 1`` hides a
+    product for the quotient."""
+    cfg = MPCConfig(terminal_set="paper", k2=k2)
     rng = np.random.default_rng(20)
     prov = PaperRegionProvider(cfg, hysteresis=hysteresis)
     switches = flipped_x = flipped_t = 0
