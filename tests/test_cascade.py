@@ -342,7 +342,14 @@ def test_logs_grow_past_their_first_capacity():
 
 
 @pytest.mark.parametrize(
-    ("dt", "rate", "n"), [(0.1, 1000.0, 100), (0.1, 10.0, 1), (0.3, 10.0, 3), (1.0, 1.0000005, 1)]
+    ("dt", "rate", "n"),
+    [
+        (0.1, 1000.0, 100),
+        (0.1, 10.0, 1),
+        (0.3, 10.0, 3),
+        (1.0, 1.0000005, 1),
+        (1.0, 1000.0005, 1000),
+    ],
 )
 def test_whole_steps_accepts_whole_ratios_within_a_millionth(dt, rate, n):
     from qpmpc.plants.cascade import whole_steps
@@ -350,7 +357,9 @@ def test_whole_steps_accepts_whole_ratios_within_a_millionth(dt, rate, n):
     assert whole_steps(dt, rate, "inner") == n
 
 
-@pytest.mark.parametrize(("dt", "rate"), [(0.1, 4.0), (1.0, 1.000002), (0.1, 1005.0), (1.0, 0.6)])
+@pytest.mark.parametrize(
+    ("dt", "rate"), [(0.1, 4.0), (1.0, 1.0000015), (0.1, 1005.0), (1.0, 0.6), (1.0, 1000.0015)]
+)
 def test_whole_steps_refuses_other_ratios(dt, rate):
     from qpmpc.plants.cascade import whole_steps
 
