@@ -290,8 +290,8 @@ def test_the_set_of_the_last_twist_is_reused_only_for_the_same_twist(provider):
     b = provider.ingredients(0.2, -0.4, 0.01 * other.vertices[0])  # imposed: the set's rows
     assert b.source is other and b.imposed and b.rows == len(other.h)
     np.testing.assert_array_equal(b.H[: len(other.h)], other.H)  # its own rows, not cs's
-    provider.reset()
     assert provider.ingredients(-0.4, -0.4, None).source is None  # v_r equal to the last w_r
+    provider.reset()
     assert provider.ingredients(0.3, 0.3, None) is a  # still the rows built first
 
 
