@@ -62,7 +62,8 @@ def twist_grid(mpc, duration: float | None) -> np.ndarray:
 
 def sample_time_twists(mpc, duration: float | None, limit: int = 400) -> np.ndarray:
     """Twists ``(K, 2)`` at the sample times of a run of ``duration`` [s] (the fallback law's
-    twists); without a duration, at most ``limit`` of the reference's twist samples."""
+    twists); without a duration, every ``max(1, n // limit)``-th of the reference's ``n`` twist
+    samples (all of them up to ``limit``, else between ``limit`` and ``2 limit - 1``)."""
     ref, cfg = mpc.reference, mpc.config
     if duration is not None:
         return ref.at(cfg.dt * np.arange(int(np.ceil(duration / cfg.dt)) + 1))[:, 3:5]
