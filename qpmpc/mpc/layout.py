@@ -35,13 +35,19 @@ clips to it anyway; the direct call path and the generated C do not).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 import scipy.sparse as sp
 
-if TYPE_CHECKING:
-    from .scaling import QPScaling
+
+class ScalingFactors(Protocol):
+    """What the layout needs of a fixed scaling (:class:`qpmpc.mpc.scaling.QPScaling`): its
+    factors for a layout. Declared here so that the layout imports nothing of the scaling that
+    is built on it (data flows one way)."""
+
+    def expand(self, lay: QPLayout) -> tuple[np.ndarray, np.ndarray, float]: ...
+
 
 #: OSQP's infinity (``OSQP_INFTY``): bounds at or beyond it are treated as absent.
 INFTY = 1e30
@@ -105,7 +111,7 @@ class QPLayout:
         Add one slack shared by the terminal rows (exact L-infinity penalty).
     terminal_penalty : float
         The penalty (cost per unit of the largest terminal-row violation).
-    scaling : QPScaling, optional
+    scaling : ScalingFactors (e.g. qpmpc.mpc.scaling.QPScaling), optional
         The fixed scaling the solver sees (:mod:`qpmpc.mpc.scaling`); default none (identity).
 
     Attributes (offsets): ``ix_p, ix_u, ix_s`` (variable blocks), ``ir_dyn, ir_box, ir_term,
@@ -128,7 +134,7 @@ class QPLayout:
         n_terminal_rows: int = 0,
         soft_terminal: bool = True,
         terminal_penalty: float = 1e3,
-        scaling: QPScaling | None = None,
+        scaling: ScalingFactors | None = None,
     ) -> None:
         self.N, self.dt, self.m = int(N), float(dt), int(n_terminal_rows)
         self.Q = np.asarray(Q, float)
@@ -239,7 +245,7 @@ class QPLayout:
         hi[self.ir_slack :] = INFTY
         self.lower0, self.upper0 = lo, hi
 
-    def _build_scaling(self, scaling: QPScaling | None) -> None:
+    def _build_scaling(self, scaling: ScalingFactors | None) -> None:
         self.scaling = scaling
         if scaling is None:
             D, E, c = np.ones(self.n), np.ones(self.n_con), 1.0

@@ -20,7 +20,7 @@ import osqp
 import scipy.sparse as sp
 
 from ..core.config import SolverSettings
-from .layout import A_PATTERN, B_PATTERN, INFTY, QPLayout
+from .layout import A_PATTERN, B_PATTERN, INFTY, QPLayout, ScalingFactors
 from .osqp_calls import (
     OSQP_MAX_ITER,
     OSQP_SOLVED,
@@ -71,7 +71,7 @@ class TrackingQP:
         *layout_args,
         settings: SolverSettings | None = None,
         direct: bool = True,
-        scaling: QPScaling | None = None,
+        scaling: ScalingFactors | None = None,
         **layout_kw,
     ) -> None:
         self.settings = settings = settings or SolverSettings()
