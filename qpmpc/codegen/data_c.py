@@ -179,21 +179,7 @@ def data_source(prefix: str, lay, tab: dict) -> str:
         "pf_const": tables.hess_entries(0.5 * np.eye(3)),
         **{
             k: getattr(lay, k)
-            for k in INDEX_TABLES
-            + (
-                "hess_x0",
-                "qvec0",
-                "lower0",
-                "upper0",
-                "scale_Ax",
-                "scale_hess",
-                "scale_q",
-                "scale_bounds",
-                "scale_x",
-                "scale_y",
-                "unscale_x",
-                "unscale_y",
-            )
+            for k in (*INDEX_TABLES, "hess_x0", "qvec0", "lower0", "upper0", *SCALING_TABLES)
         },
     }
     for t, n, _ in declarations(lay):
