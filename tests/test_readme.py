@@ -32,8 +32,10 @@ def test_every_readme_python_block_prints_its_documented_output(line, code, expe
 def test_ci_runs_the_readme_test_command():
     quick = README.split("## Quickstart", 1)[1]
     blocks = re.findall(r"```bash\n(.*?)```", quick, flags=re.S)
-    test_cmd = blocks[1].strip()
-    assert "pytest" in test_cmd and "\n" not in test_cmd
-    ci = (ROOT / ".ci" / "run").read_text().splitlines()
-    assert test_cmd in ci
+    test_lines = blocks[1].strip().splitlines()
+    assert "pytest" in test_lines[-1]
+    # .ci/run is the README's test lines, verbatim and in order, after its shell preamble
+    ci = [ln for ln in (ROOT / ".ci" / "run").read_text().splitlines() if ln and ln[0] != "#"]
+    assert ci[:2] == ["set -euo pipefail", 'cd "$(dirname "$0")/.."']
+    assert ci[2:] == test_lines
     assert "qpmpc simulate" in blocks[0] and "--plot" in blocks[0] and "--json" in blocks[0]
