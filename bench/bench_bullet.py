@@ -127,6 +127,7 @@ def run(ref, cfg_kw, pose0, duration, plant=None) -> tuple[object, dict]:
     res = simulate(build_controller("mpc", cfg, tracked, {}), ref, pose0, duration, plant=plant)
     m = res.metrics
     out = {
+        "linearization": cfg.linearization,  # the default (RTI) unless the case names one
         "rms_after_5s_cm": 100 * m["settled_rms_position_error"],
         "cross_track_rms_cm": 100 * m["base_cross_track_rms"],
         "cross_track_max_cm": 100 * m["base_cross_track_max"],

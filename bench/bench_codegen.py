@@ -19,6 +19,7 @@ Measured per reference (N, terminal preset as given; default N 20, certified ter
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import platform
@@ -61,6 +62,18 @@ static double clk(clockid_t id) {
     struct timespec ts; clock_gettime(id, &ts);
     return ts.tv_sec * 1e6 + ts.tv_nsec * 1e-3;
 }
+/* One logged step: the updates, warm start and solve (a function of its own, so that
+   callgrind can count it alone: --toggle-collect=replay_step). */
+__attribute__((noinline)) void replay_step(int flags) {
+    if (flags & 1) osqp_update_data_vec(S, q, l, u);
+#if OSQP_EMBEDDED_MODE != 1 /* "vectors": the solver holds the run's one model already */
+    if (flags & 6) osqp_update_data_mat(S, (flags & 2) ? Px : OSQP_NULL, OSQP_NULL,
+                                        (flags & 2) ? @NP@ : 0, (flags & 4) ? Ax : OSQP_NULL,
+                                        OSQP_NULL, (flags & 4) ? @NA@ : 0);
+#endif
+    if (flags & 8) osqp_warm_start(S, x, y); /* after the updates, as the controller */
+    osqp_solve(S);
+}
 #define RD(p, n) if (fread(p, sizeof(double), n, f) != (size_t)(n)) return 2
 int main(int argc, char **argv) {
     FILE *f = fopen(argv[1], "rb"); int flags, k = 0; long iters = 0;
@@ -74,14 +87,7 @@ int main(int argc, char **argv) {
         if (flags & 8) { RD(x, @NV@); RD(y, @NC@); }
         t0 = clk(CLOCK_MONOTONIC);
         c0 = clk(CLOCK_THREAD_CPUTIME_ID);
-        if (flags & 1) osqp_update_data_vec(S, q, l, u);
-#if OSQP_EMBEDDED_MODE != 1 /* "vectors": the solver holds the run's one model already */
-        if (flags & 6) osqp_update_data_mat(S, (flags & 2) ? Px : OSQP_NULL, OSQP_NULL,
-                                            (flags & 2) ? @NP@ : 0, (flags & 4) ? Ax : OSQP_NULL,
-                                            OSQP_NULL, (flags & 4) ? @NA@ : 0);
-#endif
-        if (flags & 8) osqp_warm_start(S, x, y); /* after the updates, as the controller */
-        osqp_solve(S);
+        replay_step(flags);
         c_us[k] = clk(CLOCK_THREAD_CPUTIME_ID) - c0;
         t_us[k++] = clk(CLOCK_MONOTONIC) - t0;
         iters += S->info->iter;
@@ -170,6 +176,54 @@ def _both(wall, cpu) -> dict:
     return {"wall": _stats(wall), "cpu": _stats(cpu)}
 
 
+def record_qp_sequence(ctl, pose0, steps: int, path: Path) -> Path:
+    """Log the QP sequence ``ctl`` sends to OSQP over a closed loop of ``steps`` steps."""
+    rec = _Recorder(ctl.qp, path)
+    _closed_loop(ctl, pose0, steps, ctl.config.dt)
+    rec.close()
+    return path
+
+
+def build_replay(project, layout, extra_flags: tuple[str, ...] = ()) -> Path:
+    """The replay program of :data:`REPLAY_C` on ``project``'s generated OSQP solver (built
+    with :func:`qpmpc.codegen.build` and the same ``extra_flags`` before); ``layout``: the QP
+    layout of the logged sequence."""
+    p = project.prefix
+    src = (
+        REPLAY_C.replace("@P@", p)
+        .replace("@NV@", str(layout.n))
+        .replace("@NC@", str(layout.n_con))
+        .replace("@NP@", str(layout.hess_x0.size))
+        .replace("@NA@", str(layout.Ax0.size))
+    )
+    tag = "-g" if extra_flags else ""
+    replay_c = project.directory / f"replay{tag}.c"
+    replay_c.write_text(src)
+    objdir = project.directory / "build"
+    if extra_flags:  # where build() put the objects of these flags
+        objdir = objdir.with_name(
+            "build-" + hashlib.sha1(" ".join(extra_flags).encode()).hexdigest()[:8]
+        )
+    osqp_objs = [
+        str(o) for o in objdir.glob("*.o") if not o.name.startswith(f"{p}_") or "osqp" in o.name
+    ]
+    exe = project.directory / f"replay{tag}"
+    _run(
+        [compiler(), *CFLAGS[:2], *extra_flags, *_includes(project), str(replay_c), *osqp_objs]
+        + ["-o", str(exe), "-lm"],
+        objdir,
+    )
+    return exe
+
+
+def run_replay(exe: Path, qplog: Path, wrapper: list[str] = ()) -> dict:
+    """Run a replay program on a QP log; its summary (``steps``, ``p50_us``, ...)."""
+    out = subprocess.run(
+        [*wrapper, str(exe), str(qplog)], capture_output=True, text=True, check=True
+    ).stdout.split()
+    return dict(zip(out[::2], map(float, out[1::2]), strict=True))
+
+
 def run_one(
     name: str,
     horizon: int,
@@ -187,9 +241,7 @@ def run_one(
     steps = int(round(duration / cfg.dt))
     # The QP sequence the Python controller sends to OSQP (a separate, untimed run).
     rec_ctl = TrackingMPC(cfg, ref)
-    rec = _Recorder(rec_ctl.qp, work / f"{name}.qplog")
-    _closed_loop(rec_ctl, pose0, steps, cfg.dt)
-    rec.close()
+    record_qp_sequence(rec_ctl, pose0, steps, work / f"{name}.qplog")
     # Python step and the generated controller from Python, same closed loop.
     py = _closed_loop(TrackingMPC(cfg, ref), pose0, steps, cfg.dt)
     g = _closed_loop(load(project, cfg, ref, timing=False), pose0, steps, cfg.dt)
@@ -197,30 +249,8 @@ def run_one(
     ref_bin = write_reference_bin(ref, cfg.dt, steps + horizon + 2, work / f"{name}.bin")
     drv = run_driver(project.driver, ref_bin, steps, pose0)
     # OSQP's own generated solver on the Python controller's QP sequence.
-    lay = rec_ctl.qp.layout
-    src = (
-        REPLAY_C.replace("@P@", "bmpc")
-        .replace("@NV@", str(lay.n))
-        .replace("@NC@", str(lay.n_con))
-        .replace("@NP@", str(lay.hess_x0.size))
-        .replace("@NA@", str(lay.Ax0.size))
-    )
-    replay_c = project.directory / "replay.c"
-    replay_c.write_text(src)
-    objdir = project.directory / "build"
-    osqp_objs = [
-        str(p) for p in objdir.glob("*.o") if not p.name.startswith("bmpc_") or "osqp" in p.name
-    ]
-    exe = project.directory / "replay"
-    _run(
-        [compiler(), *CFLAGS[:2], *_includes(project), str(replay_c), *osqp_objs]
-        + ["-o", str(exe), "-lm"],
-        objdir,
-    )
-    out = subprocess.run(
-        [str(exe), str(work / f"{name}.qplog")], capture_output=True, text=True, check=True
-    ).stdout.split()
-    replay = dict(zip(out[::2], map(float, out[1::2]), strict=True))
+    exe = build_replay(project, rec_ctl.qp.layout)
+    replay = run_replay(exe, work / f"{name}.qplog")
     row = {
         "steps": steps,
         "osqp_parameters": project.manifest["osqp_parameters"],

@@ -2,7 +2,8 @@
 
 Runs :class:`qpmpc.run.loop.FixedRateLoop` with the wall clock (sleep to each tick, then spin the
 last ``--spin-us``) on the ``circle`` scenario with the MPC at ``dt = period`` (N = 20), against
-the kinematic plant and the dynamic cascade (1 kHz inner loop simulated inside each tick), and
+the kinematic plant and the dynamic cascade (1 kHz inner loop simulated inside each tick), with
+the default linearization (RTI) named explicitly, and
 prints median / p99 / max of
 
 * jitter: how late each tick started [µs],
@@ -33,6 +34,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the checkout, for bench.*
 from bench.machine import cpu_model  # noqa: E402
 from qpmpc import MPCConfig, TrackingMPC, get_scenario  # noqa: E402
+from qpmpc.core.config import DEFAULT_LINEARIZATION  # noqa: E402
 from qpmpc.plants.cascade import DynamicPlant
 from qpmpc.run.loop import FixedRateLoop, WallClock
 
@@ -45,7 +47,8 @@ def _stats(a: np.ndarray) -> tuple[float, float, float]:
 def run_case(period_ms: float, plant: str, ticks: int, budget_frac: float, spin_us: float) -> dict:
     scen = get_scenario("circle")
     period = period_ms * 1e-3
-    ctrl = TrackingMPC(MPCConfig(**{**scen.config, "dt": period}), scen.reference())
+    cfg = MPCConfig(**{**scen.config, "dt": period, "linearization": DEFAULT_LINEARIZATION})
+    ctrl = TrackingMPC(cfg, scen.reference())
     p = DynamicPlant() if plant == "dynamic" else None
     loop = FixedRateLoop(
         ctrl, plant=p, clock=WallClock(spin_us=spin_us), budget=budget_frac * period
@@ -55,6 +58,7 @@ def run_case(period_ms: float, plant: str, ticks: int, budget_frac: float, spin_
     return {
         "period_ms": period_ms,
         "plant": plant,
+        "linearization": ctrl.linearization,
         "ticks": ticks,
         "budget_us": budget_frac * period * 1e6,
         "jitter_us": dict(zip(("p50", "p99", "max"), j, strict=True)),
@@ -96,7 +100,10 @@ def main(argv: list[str] | None = None) -> int:
         f"{cpu_model()}, {os.cpu_count()} CPUs, Linux {platform.release()}, "
         f"Python {platform.python_version()}, load avg {os.getloadavg()[0]:.2f}"
     )
-    print(f"# spin {args.spin_us:g} us, budget {args.budget_frac:g} T, MPC N=20 on circle")
+    print(
+        f"# spin {args.spin_us:g} us, budget {args.budget_frac:g} T, MPC N=20 on circle, "
+        f"linearization {DEFAULT_LINEARIZATION}"
+    )
     print(head)
     print("-" * len(head))
     for r in rows:

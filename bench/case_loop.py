@@ -1,10 +1,11 @@
 """The real-time loop: :class:`qpmpc.run.loop.FixedRateLoop` on the wall clock at 100 Hz and 50 Hz.
 
-The MPC (default terminal set, N 20) runs at ``dt = T`` on the ``circle`` scenario (one twist, so
-one certified cell per rate) against the kinematic plant and the dynamic cascade, with a budget
-of ``budget_frac * T``. Reported per case: tick jitter, compute time (measurement to command),
-deadline misses, overruns and budget-capped solves. Sleeping to each tick makes a case take
-``ticks * T`` of wall time.
+The MPC (default terminal set, N 20, the default linearization named explicitly: RTI, whose
+cold starts solve several QPs within the loop's per-step iteration cap) runs at ``dt = T`` on
+the ``circle`` scenario (one twist, so one certified cell per rate) against the kinematic plant
+and the dynamic cascade, with a budget of ``budget_frac * T``. Reported per case: tick jitter,
+compute time (measurement to command), deadline misses, overruns and budget-capped solves.
+Sleeping to each tick makes a case take ``ticks * T`` of wall time.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from qpmpc import MPCConfig, TrackingMPC, get_scenario
+from qpmpc.core.config import DEFAULT_LINEARIZATION
 from qpmpc.plants.cascade import DynamicPlant
 from qpmpc.run.loop import FixedRateLoop, WallClock
 
@@ -22,7 +24,8 @@ def run_case(rate_hz: float, plant: str, ticks: int, budget_frac: float, spin_us
     """One wall-clock loop run; figures of the ticks after the first 1 %."""
     scen = get_scenario("circle")
     period = 1.0 / rate_hz
-    ctrl = TrackingMPC(MPCConfig(**{**scen.config, "dt": period}), scen.reference())
+    cfg = MPCConfig(**{**scen.config, "dt": period, "linearization": DEFAULT_LINEARIZATION})
+    ctrl = TrackingMPC(cfg, scen.reference())
     loop = FixedRateLoop(
         ctrl,
         plant=DynamicPlant() if plant == "dynamic" else None,
@@ -34,6 +37,7 @@ def run_case(rate_hz: float, plant: str, ticks: int, budget_frac: float, spin_us
     row = {
         "rate_hz": rate_hz,
         "plant": plant,
+        "linearization": ctrl.linearization,
         "ticks": ticks,
         "budget_us": budget_frac * period * 1e6,
         "jitter": summary(res.jitter_us, warm),

@@ -3,7 +3,8 @@ set cache, each in a fresh Python process (the in-process cell cache would hide 
 
 The cache directory is a new temporary one (``QPMPC_CACHE_DIR``): the first process starts cold
 and fills it, the following ones start warm. When nothing is written there (no disk cache in this
-checkout) only the cold figures are reported.
+checkout) only the cold figures are reported. The configuration is the scenario's with the
+default linearization (RTI); the constructor's work (the terminal sets) does not depend on it.
 """
 
 from __future__ import annotations

@@ -12,7 +12,8 @@ Runs ``TrackingMPC.step`` in closed loop with the exact unicycle for many steps,
   cores), the ratio over a fresh twin controller stepped interleaved in the last block.
 
 ``python bench/soak.py`` runs the cheap configuration of ``tests/test_soak.py`` and the default
-one (N = 20, certified terminal set) on the figure-eight, and writes ``bench/results/soak.json``.
+one (N = 20, certified terminal set, the default linearization: RTI) on the figure-eight, and
+writes ``bench/results/soak.json``.
 The test imports :func:`soak` from this file.
 """
 
@@ -151,7 +152,8 @@ def cheap_case() -> tuple[TrackingMPC, TrackingMPC, tuple[float, float, float], 
 
 
 def full_case() -> tuple[TrackingMPC, TrackingMPC, tuple[float, float, float], float]:
-    """Default configuration (N = 20, certified terminal set) on the figure-eight."""
+    """Default configuration (N = 20, certified terminal set, the default linearization:
+    RTI) on the figure-eight."""
     cfg = MPCConfig()
     ref = Lemniscate(30.0, 0.4)
     return TrackingMPC(cfg, ref), TrackingMPC(cfg, ref), (-0.2, 0.2, 0.3), cfg.dt
@@ -186,6 +188,8 @@ def main(argv: list[str] | None = None) -> int:
         "date": time.strftime("%Y-%m-%d"),
         "machine": f"{platform.machine()} {os.cpu_count()} cpu, Python {platform.python_version()}",
         "cases": {},
+        "linearization": "the default (RTI) unless the case names another; the generated C "
+        "step: qpmpc codegen's default (reference)",
     }
     cases = (
         (("cheap N=5 none circle", cheap_case), ("default N=20 lqr figure8", full_case))

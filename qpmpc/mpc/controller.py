@@ -130,6 +130,8 @@ class TrackingMPC:
         self._relin_loaded = False  # whether the QP holds an RTI model (affine + linear cost)
         self._qp_terminal: TerminalIngredients | None = None  # what the QP's terminal data is
         self._const = 0.0  # QP objective + this = quadratic model of J
+        self._solve_cap = int(config.solver.max_iter)  # per solve (set_max_iter)
+        self._step_budget: int | None = None  # per step (set_step_iteration_budget)
         self.reset()
 
     @property
@@ -170,9 +172,29 @@ class TrackingMPC:
         self._qp_terminal = None
 
     def set_max_iter(self, max_iter: int) -> None:
-        """Change OSQP's iteration cap at run time (the fixed-rate loop sets it from a budget)."""
+        """Change OSQP's iteration cap of one QP solve at run time."""
         n = integer("max_iter", max_iter, minimum=1, error=InputError)
-        self.qp.set_max_iter(n)
+        self._solve_cap = n
+        self.qp.set_max_iter(self._first_cap())
+
+    def set_step_iteration_budget(self, iterations: int | None) -> None:
+        """Cap OSQP's iterations summed over all the QP solves of one step (``None``: no such
+        cap, each solve is capped by :meth:`set_max_iter` alone).
+
+        A step may solve several QPs (RTI's cold start: up to ``cold_start_iterations``; SQP:
+        ``sqp_iterations``); each solve after the first gets what the step has left, and no
+        further solve starts once it is spent. The fixed-rate loop sets this from its budget.
+        """
+        n = None if iterations is None else integer("iterations", iterations, minimum=1,
+                                                    error=InputError)  # fmt: skip
+        self._step_budget = n
+        self.qp.set_max_iter(self._first_cap())
+
+    def _first_cap(self) -> int:
+        """Iteration cap of a step's first solve."""
+        if self._step_budget is None:
+            return self._solve_cap
+        return min(self._solve_cap, self._step_budget)
 
     #: :meth:`set_max_iter` bounds OSQP's work (the fixed-rate loop relies on it).
     iteration_cap = True
@@ -307,9 +329,21 @@ class TrackingMPC:
         less than ``SolverSettings.step_tolerance``."""
         qp, relin, iters, stage = self.qp, self._relin, sol.iterations, self.stage
         tol = self.config.solver.step_tolerance
+        budget = self._step_budget
+        capped = cut = False  # the QP's cap lowered to the step's remaining budget (now, last)
+        good, good_const = sol, self._const  # the last solve that passed the gate
         for _ in range(n_sqp - 1):
             if self._gate(sol) is not None:
                 break
+            good, good_const = sol, self._const
+            if budget is not None:
+                left = budget - iters
+                if left < 1:
+                    break
+                cut = left < self._solve_cap
+                if cut:
+                    qp.set_max_iter(left)
+                    capped = True
             states, du = qp.states(sol.x), qp.inputs(sol.x)
             step = max(
                 float(np.max(np.abs(states[: self.config.horizon] - relin.p_bar))),
@@ -323,6 +357,12 @@ class TrackingMPC:
             self._relin_loaded = True
             sol = qp.solve()
             iters += sol.iterations
+        if capped:
+            qp.set_max_iter(self._first_cap())
+            if cut and good is not sol and self._gate(sol) is not None:
+                # The step's budget cut the last solve short: keep the previous SQP iterate,
+                # a solution of the QP one linearization back.
+                sol, self._const = good, good_const
         sol.iterations = iters
         return sol
 

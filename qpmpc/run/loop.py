@@ -8,8 +8,8 @@ Each tick ``k`` (time ``t_k = t0 + k T``) the loop
 3. prepares the *safe command* first with ``controller.fallback_command(t, pose)`` (design §7's
    policy: next input of the shifted previous plan, else the terminal law saturated to ``U``, else
    the feed-forward), so that something valid is ready whatever the solver does,
-4. sets the solver's ``max_iter`` from the budget (see :class:`IterationBudget`) and steps the
-   controller,
+4. sets the solver's ``max_iter`` from the budget (see :class:`IterationBudget`; for the whole
+   step, over all its QP solves, where the controller can bound that) and steps the controller,
 5. classifies the step into exactly one outcome and applies the command:
 
    - ``ok``: fresh solution on time;
@@ -108,7 +108,8 @@ class FixedRateLoop:
     ----------
     controller
         Anything with ``config`` (``dt``, bounds, weights), ``reference``, ``step(pose, t)``,
-        ``fallback_command(t, pose)``; ``set_max_iter(n)`` is used when present.
+        ``fallback_command(t, pose)``; ``set_max_iter(n)`` is used when present, and
+        ``set_step_iteration_budget(n)`` (the cap for a whole step of several QP solves) too.
     plant
         A plant (``reset``, ``advance``, optional ``log``/``metrics``); default kinematic.
     period : float
@@ -158,6 +159,9 @@ class FixedRateLoop:
         self.measurement = measurement
         self._cap = int(cfg.solver.max_iter)
         self._can_cap = bool(controller.iteration_cap)
+        # A controller that solves several QPs in a step (RTI's cold start, SQP) takes the cap
+        # for the whole step when it can (TrackingMPC.set_step_iteration_budget).
+        self._step_budget = getattr(controller, "set_step_iteration_budget", None)
         if isinstance(clock, SimulatedClock):
             est = (clock.overhead_us, clock.per_iter_us)
         else:
@@ -180,7 +184,7 @@ class FixedRateLoop:
         q = validate_pose(pose0)
         over, per = 0.0, 0.0
         if self._can_cap:
-            ctrl.set_max_iter(self._cap)
+            self._set_cap(self._cap)
         for i in range(max(1, int(repeats)) + 1):
             ctrl.reset()
             a = _ns()
@@ -241,7 +245,7 @@ class FixedRateLoop:
         if self._can_cap:
             n_cap = self.iteration_budget.max_iter()
             if n_cap != self._cur_cap:
-                ctrl.set_max_iter(n_cap)
+                self._set_cap(n_cap)
                 self._cur_cap = n_cap
             rec.cap[k] = n_cap
         try:
@@ -259,6 +263,13 @@ class FixedRateLoop:
         rec.pose[k + 1] = self.plant.advance(rec.command[k], tk, self.period)
         rec.stage_us["plant"][k] = (_ns() - d) * 1e-3
         rec.overrun[k] = clock.elapsed_in_tick_us(k, rec.compute[k]) > self.period * 1e6
+
+    def _set_cap(self, n: int) -> None:
+        """OSQP's iterations of one step at most ``n`` (per solve where the controller cannot
+        bound a whole step)."""
+        self.controller.set_max_iter(n)
+        if self._step_budget is not None:
+            self._step_budget(n)
 
     def _classify(self, rec: _Ticks, k: int, res, measured: float, u_safe, src_safe):
         """``(outcome code, command, fallback source)`` of a step that returned ``res``."""
