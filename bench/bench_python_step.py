@@ -11,7 +11,10 @@ steps (:func:`bench.closed_loop.interleave`), so that host noise is spread over 
 ratios to ``plain-osqp`` within the run are the figures to read.
 
 Without ``--baseline`` only the working tree is timed. ``--profile`` adds a cProfile of
-``mpc-default`` (own time, top entries).
+``mpc-default`` (own time, top entries). With ``--rounds R`` the interleaved runs are repeated;
+besides the pooled figures, each controller's p50 over ``plain-osqp``'s is reported per round
+(median and range over the rounds), with its p99 and max per round (medians), and
+``--json F`` writes it all.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import argparse
 import cProfile
 import importlib
 import io
+import json
 import pstats
 import shutil
 import sys
@@ -57,11 +61,57 @@ def _makers(pkg, tag: str) -> dict:
             pkg.MPCConfig.from_terminal("none", horizon=20, **pin), ref
         ),
         f"mpc-default{tag}": lambda: pkg.TrackingMPC(pkg.MPCConfig(horizon=20, **pin), ref),
+        **(
+            {  # RTI (the default linearization), named
+                f"mpc-previous{tag}": lambda: pkg.TrackingMPC(
+                    pkg.MPCConfig(horizon=20, linearization="previous"), ref
+                )
+            }
+            if pin
+            else {}
+        ),
     }
 
 
 def _p(a: np.ndarray, q: float) -> float:
     return float(np.percentile(a, q))
+
+
+def _per_round(step_us: dict, args) -> dict:
+    """Per-round p50 ratios to ``plain-osqp`` (median, min, max over rounds), p99 and max."""
+    import os
+
+    doc: dict = {
+        "steps": args.steps,
+        "warmup": args.warmup,
+        "rounds": args.rounds,
+        "block": args.block,
+        "load": os.getloadavg(),
+        "controllers": {},
+    }
+    plain = [float(np.median(s)) for s in step_us["plain-osqp"]]
+    print(f"\nper round ({args.rounds}): p50 / plain-osqp p50 median [min, max]; p99, max medians")
+    for name, runs in step_us.items():
+        if not runs:
+            continue
+        p50 = [float(np.median(s)) for s in runs]
+        ratio = [a / b for a, b in zip(p50, plain, strict=True)]
+        row = {
+            "p50_us": float(np.median(p50)),
+            "p99_us": float(np.median([_p(s, 99) for s in runs])),
+            "max_us": float(np.median([float(s.max()) for s in runs])),
+            "over_plain_median": float(np.median(ratio)),
+            "over_plain_min": min(ratio),
+            "over_plain_max": max(ratio),
+            "over_plain_rounds": ratio,
+        }
+        doc["controllers"][name] = row
+        print(
+            f"{name:22s} {row['over_plain_median']:6.3f} [{row['over_plain_min']:.3f}, "
+            f"{row['over_plain_max']:.3f}]  p50 {row['p50_us']:7.1f}  p99 {row['p99_us']:7.1f}"
+            f"  max {row['max_us']:8.1f}"
+        )
+    return doc
 
 
 def main(argv=None) -> int:
@@ -72,6 +122,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=1, help="repeat the interleaved runs")
     ap.add_argument("--block", type=int, default=50)
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--json", type=Path, help="write the figures here")
     args = ap.parse_args(argv)
 
     makers = {"plain-osqp": lambda: PlainOSQPController(qpmpc.MPCConfig(horizon=20), ref)}
@@ -105,6 +156,7 @@ def main(argv=None) -> int:
             f"{name:22s} {_p(s, 50):8.1f} {_p(s, 99):8.1f} {_p(s, 50) / base:7.3f}"
             f" {100 * float(np.median(o)):11.1f}%"
         )
+    doc = _per_round(step_us, args)
     names = [n for n in makers if n != "plain-osqp" and "reference" in stages[n]]
     keys = [
         k
@@ -115,6 +167,11 @@ def main(argv=None) -> int:
     for name in names:
         row = " ".join(f"{np.median(np.concatenate(stages[name][k])):9.1f}" for k in keys)
         print(f"{name:22s} {row}")
+    if args.json is not None:
+        doc["stages_p50_us"] = {
+            n: {k: float(np.median(np.concatenate(stages[n][k]))) for k in keys} for n in names
+        }
+        args.json.write_text(json.dumps(doc, indent=1))
     if args.profile:
         mpc = _makers(qpmpc, "")["mpc-default"]()
         run = Run("profile", lambda: mpc, K, POSE0)

@@ -15,7 +15,7 @@ import math
 import numpy as np
 import pytest
 
-from qpmpc import ConstantTwist, InputError, Lemniscate, MPCConfig, TrackingMPC
+from qpmpc import ConstantTwist, InputError, Lemniscate, MPCConfig, PiecewiseTwist, TrackingMPC
 from qpmpc.core.result import FallbackReason
 from qpmpc.model.discretization import discretize_reference
 from qpmpc.model.measurement import sample_reference
@@ -226,3 +226,49 @@ def test_skipping_an_unchanged_terminal_update_leaves_the_qp_as_always_updating_
             [np.cos(pose_p[2]) * rp.u[0], np.sin(pose_p[2]) * rp.u[0], rp.u[1]]
         )
     assert imposed == {True, False}  # the rows were switched on during the run
+
+
+def test_terminal_entries_made_once_per_set_leave_the_qp_as_made_every_call():
+    """``set_terminal(..., key=ingredients)`` (entries memoized per set, canonical, compared by
+    identity) against the same calls without the key (made and compared every call): the same
+    QP data, commands and iterations at every step of a run whose twist switches between two
+    certified cells every 1.2 s (the horizon end sees the switches); some keyed calls are
+    dropped and the controllers reset midway, so that keyed, unkeyed and restored entries
+    follow one another."""
+    ref = PiecewiseTwist([1.2] * 20, [0.3, 0.2] * 10, [0.3, -0.2] * 10)
+    fast, plain = (TrackingMPC(MPCConfig(horizon=N), ref) for _ in range(2))
+    calls = {"keyed": 0}
+
+    def without_key(qp, every: int):
+        real = qp.set_terminal
+
+        def call(*args, key=None, **kw):
+            calls["keyed"] += key is not None and every == 0
+            drop = every == 0 or calls.setdefault("n", 0) % every == 0
+            calls["n"] = calls.get("n", 0) + (every != 0)
+            return real(*args, key=None if drop else key, **kw)
+
+        return call
+
+    plain.qp.set_terminal = without_key(plain.qp, 0)
+    fast.qp.set_terminal = without_key(fast.qp, 7)
+    pose_f = pose_p = np.array([-0.2, 0.2, 0.3])
+    changes, last = 0, None
+    for k in range(200):
+        if k == 100:
+            fast.reset()
+            plain.reset()
+        rf, rp = fast.step(pose_f, k * DT), plain.step(pose_p, k * DT)
+        assert np.array_equal(rf.u, rp.u) and rf.iterations == rp.iterations
+        for name in ("upper", "lower", "hess_x", "Ax", "qvec"):
+            assert np.array_equal(getattr(fast.qp, name), getattr(plain.qp, name)), name
+        changes += fast._qp_terminal is not last
+        last = fast._qp_terminal
+        pose_f = pose_f + DT * np.array(
+            [np.cos(pose_f[2]) * rf.u[0], np.sin(pose_f[2]) * rf.u[0], rf.u[1]]
+        )
+        pose_p = pose_p + DT * np.array(
+            [np.cos(pose_p[2]) * rp.u[0], np.sin(pose_p[2]) * rp.u[0], rp.u[1]]
+        )
+    assert changes > 15  # the terminal data changed often
+    assert fast.qp._terminal_data  # the memo was used

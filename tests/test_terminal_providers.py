@@ -346,3 +346,30 @@ def test_the_gauge_scales_with_the_point_and_is_one_on_the_boundary(provider):
     p = np.array([0.01, -0.02, 0.03])
     ratios = [float(cs.H[i] @ p) / float(cs.h[i]) for i in range(len(cs.h))]
     assert provider.gauge(cs, p) == pytest.approx(max(ratios), rel=1e-12)
+
+
+def test_the_activation_decided_by_the_gauge_bound_is_the_gauge_rule():
+    """The shortcut (a Cauchy-Schwarz bound of the gauge that lies inside the threshold)
+    decides like the gauge itself: over random hints at all scales and near both thresholds,
+    a provider with the shortcut and one that computes the gauge at every call agree."""
+    cfg = MPCConfig()
+    fast = CertifiedTerminalProvider(cfg)
+    slow = CertifiedTerminalProvider(cfg)
+    slow._decided_by_bound = lambda row_norm, p: False  # the gauge at every call
+    decided = []
+    bound_rule = fast._decided_by_bound
+    fast._decided_by_bound = lambda row_norm, p: (
+        decided.append(bound_rule(row_norm, p)) or (decided[-1])
+    )
+    vertices = fast.cache.lookup(0.3, 0.3).vertices
+    rng = np.random.default_rng(7)
+    for k in range(1500):
+        if k % 3 == 0:  # anywhere, from deep inside the set to far outside
+            p = rng.normal(size=3) * 10.0 ** rng.uniform(-4, 0)
+        else:  # along a vertex ray, near the thresholds (gauge 0.5 and 2)
+            scale = rng.choice([0.5, 2.0]) * rng.uniform(0.9, 1.1)
+            p = vertices[rng.integers(len(vertices))] * scale
+        a, b = fast.ingredients(0.3, 0.3, p), slow.ingredients(0.3, 0.3, p)
+        assert (a.imposed, fast.activations) == (b.imposed, slow.activations)
+    assert slow.activations > 10  # both thresholds were crossed, many times
+    assert 0 < sum(decided) < len(decided)  # the bound decided some calls, not all

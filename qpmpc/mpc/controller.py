@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -125,6 +126,7 @@ class TrackingMPC:
         self._slack_tol = s.slack_tolerance
         lay = self.qp.layout
         self._ix_u, self._ix_s, self._nx = lay.ix_u, lay.ix_s, lay.nx
+        self._ns, self._penalty = lay.ns, lay.penalty
         self._reflin = ReferenceLinearization(N, config.dt, config.P)
         self._relin = Relinearizer(N, config.dt, config.Q, config.P, method=config.relinearization)
         self._relin_loaded = False  # whether the QP holds an RTI model (affine + linear cost)
@@ -292,7 +294,9 @@ class TrackingMPC:
             # set may have more rows than the QP.
             if self.terminal.max_set_rows > qp.m:
                 qp = self._grow_qp(self.terminal.max_set_rows)
-            qp.set_terminal(term.P_f, term.H, term.h, imposed=term.imposed, rows=term.rows)
+            qp.set_terminal(
+                term.P_f, term.H, term.h, imposed=term.imposed, rows=term.rows, key=term
+            )
             self._qp_terminal = term
         if self.plan.warm is not None and cfg.solver.warm_start:
             x, y = self.plan.warm
@@ -308,6 +312,7 @@ class TrackingMPC:
         self._qp_terminal = None  # the new QP's terminal data is not set yet
         lay = qp.layout
         self._ix_u, self._ix_s, self._nx = lay.ix_u, lay.ix_s, lay.nx
+        self._ns, self._penalty = lay.ns, lay.penalty
         if self.plan.warm is not None:
             x, y = self.plan.warm
             self.plan.warm = qp.carry_solution(x, y, old.layout)
@@ -398,7 +403,11 @@ class TrackingMPC:
         if not ok:
             return FallbackReason.SOLVER_STATUS
         x = sol.x
-        if x is None or not np.logical_and.reduce(np.isfinite(x)):  # np.all without its wrapper
+        if x is None:
+            return FallbackReason.NON_FINITE
+        # A finite sum has only finite terms (a nan or an inf makes it nan or +-inf); only an
+        # overflowing sum of finite terms needs the full test.
+        if not math.isfinite(np.add.reduce(x)) and not np.logical_and.reduce(np.isfinite(x)):
             return FallbackReason.NON_FINITE
         du = x[self._ix_u : self._ix_s].reshape(-1, 2)
         # du < lo - tol  <=>  du - (lo - tol) < 0 (exact sign of a float difference).
@@ -421,8 +430,11 @@ class TrackingMPC:
         # The solution's x, y are its own arrays (no solver buffer), read only by the next
         # step's warm start: kept without a copy. What the result gets is copied.
         self.plan.store(t, u_plan, states, (x, sol.y))
-        slack = self.qp.slacks(x)
-        slack_max = float(np.maximum.reduce(slack)) if slack.size else 0.0
+        if self._ns == 1:  # the one L-infinity slack (QPLayout.slacks without the array)
+            slack_max = float(x[self._ix_s]) / self._penalty
+        else:
+            slack = self.qp.slacks(x)
+            slack_max = float(np.maximum.reduce(slack)) if slack.size else 0.0
         return StepResult(
             u=u_plan[0].copy(),
             status=sol.status,

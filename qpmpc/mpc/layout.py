@@ -197,6 +197,12 @@ class QPLayout:
         self.idx_H = pos[h_start : h_start + 3 * m].reshape(m, 3)
         self._tail_A = tuple(int(i) for i in self.idx_A[N - 1])  # last stage, as Python ints
         self._tail_B = tuple(int(i) for i in self.idx_B[N - 1])
+        # predict_last_state's reads in one take each: A's 7 and B's 5 entries; p_{N-1}, du_{N-1}.
+        self._tail_AB = np.array(self._tail_A + self._tail_B, dtype=np.intp)
+        self._tail_x = np.array(
+            [3 * N - 3, 3 * N - 2, 3 * N - 1, self.ix_u + 2 * N - 2, self.ix_u + 2 * N - 1],
+            dtype=np.intp,
+        )
 
     def _build_hessian(self) -> None:
         N, dt = self.N, self.dt
@@ -301,22 +307,17 @@ class QPLayout:
         last stage, which breaks that row; made consistent, ADMM needs 15-20 % fewer
         iterations on time-varying references (docs/codegen.md). Scalar arithmetic in a fixed
         order, which the generated C repeats exactly."""
-        a, b, N = self._tail_A, self._tail_B, self.N
-        p0, p1, p2 = x[3 * N - 3], x[3 * N - 2], x[3 * N - 1]
-        u0, u1 = x[self.ix_u + 2 * N - 2], x[self.ix_u + 2 * N - 1]
-        r = 3 * N
-        x[r] = (
-            Ax[a[0]] * p0 + Ax[a[1]] * p1 + Ax[a[2]] * p2 + Ax[b[0]] * u0 + Ax[b[1]] * u1 - lower[r]
+        # Python floats (IEEE doubles, the same operations in the same order as on numpy
+        # scalars, several times faster).
+        a0, a1, a2, a3, a4, a5, a6, b0, b1, b2, b3, b4 = Ax.take(self._tail_AB).tolist()
+        p0, p1, p2, u0, u1 = x.take(self._tail_x).tolist()
+        r = 3 * self.N
+        l0, l1, l2 = lower[r : r + 3].tolist()
+        x[r : r + 3] = (
+            a0 * p0 + a1 * p1 + a2 * p2 + b0 * u0 + b1 * u1 - l0,
+            a3 * p0 + a4 * p1 + a5 * p2 + b2 * u0 + b3 * u1 - l1,
+            a6 * p2 + b4 * u1 - l2,
         )
-        x[r + 1] = (
-            Ax[a[3]] * p0
-            + Ax[a[4]] * p1
-            + Ax[a[5]] * p2
-            + Ax[b[2]] * u0
-            + Ax[b[3]] * u1
-            - lower[r + 1]
-        )
-        x[r + 2] = Ax[a[6]] * p2 + Ax[b[4]] * u1 - lower[r + 2]
 
     # ------------------------------------------------------------------ data writers
     def write_dynamics(self, Ax: np.ndarray, A: np.ndarray, B: np.ndarray) -> None:
@@ -341,9 +342,9 @@ class QPLayout:
         lo, hi = out
         if (v_max, w_max) != self._box_key:  # the bounds as arrays, made once per U
             self._box_key = (v_max, w_max)
-            self._box_shift = (np.array([0.0, w_max]), np.array([v_max, w_max]))
-        np.negative(held_twist, out=lo)
-        np.subtract(lo, self._box_shift[0], out=lo)  # (-v_h - 0, -w_h - w_max)
+            self._box_shift = (np.array([-0.0, -w_max]), np.array([v_max, w_max]))
+        # (-0 - v_h, -w_max - w_h): bit for bit (-v_h - 0, -w_h - w_max), in one operation.
+        np.subtract(self._box_shift[0], held_twist, out=lo)
         np.subtract(self._box_shift[1], held_twist, out=hi)
         return lo, hi
 

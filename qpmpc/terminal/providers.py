@@ -53,7 +53,8 @@ class TerminalIngredients:
     the paper's region ``(sign xe, sign the)``, or ``None``); ``imposed``: False when the rows
     are all inactive (``0 p <= 1``) this step although a set exists (see
     :class:`CertifiedTerminalProvider`); ``rows``: how many leading rows of ``H``, ``h`` are the
-    set's own (the rest is padding; ``None``: all)."""
+    set's own (the rest is padding; ``None``: all). Never modified once handed out (the QP
+    keeps what it made of each by identity)."""
 
     P_f: np.ndarray
     H: np.ndarray
@@ -110,6 +111,25 @@ class TerminalProvider:
 
     def reset(self) -> None:
         """Forget per-run state (e.g. the piece chosen last step)."""
+
+    def _decided_by_bound(self, row_norm: float, p_hint) -> bool:
+        """Apply the activation rule from a bound of the gauge, if the bound decides it.
+
+        Cauchy-Schwarz: ``max_i H_i p / h_i <= |p| max_i |H_i / h_i|``. A bound below the
+        threshold that applies (``activate_below`` if the rows are off, ``deactivate_above``
+        if on), with a margin far above rounding, decides as the gauge would; the gauge's
+        matrix product is then not needed (a plan deep inside its set, the usual case)."""
+        if type(p_hint) is not np.ndarray or p_hint.shape != (3,):
+            return False
+        a, b, c = p_hint.tolist()
+        bound = math.sqrt(a * a + b * b + c * c) * row_norm
+        thr = self.deactivate_above if self.active else self.activate_below
+        if not bound <= thr * (1.0 - 1e-9):  # also a non-finite p_hint (nan bound)
+            return False
+        if not self.active:
+            self.active = True
+            self.activations += 1
+        return True
 
     def prepare(self, twists: np.ndarray, progress=None) -> None:
         """Build what the twists ``(n, 2)`` need ahead of a run (nothing for this provider)."""
@@ -186,7 +206,7 @@ class CertifiedTerminalProvider(TerminalProvider):
             store = TerminalSetStore.from_env()
         self.use_store(store)
         self._fallback = LQRCache(config.dt, config.Q, config.P, v_floor=0.05 * config.v_max)
-        self._padded: dict[int, tuple] = {}  # id(set) -> (set, imposed, not imposed, H/h)
+        self._padded: dict[int, tuple] = {}  # id(set) -> (set, on, off, H/h, max row norm)
         self._inactive_H = np.zeros((self.n_rows, 3))
         self._inactive_h = np.ones(self.n_rows)
         self.uncertified_calls = 0
@@ -272,14 +292,20 @@ class CertifiedTerminalProvider(TerminalProvider):
             off = TerminalIngredients(
                 Pf, self._inactive_H, self._inactive_h, cs.K, lqr_cost, cs, False
             )
-            hit = self._padded[id(cs)] = (cs, on, off, cs.H / cs.h[:, None])
-        if p_hint is None:
+            Hn = cs.H / cs.h[:, None]
+            row_norm = float(np.max(np.sqrt(np.einsum("ij,ij->i", Hn, Hn))))
+            hit = self._padded[id(cs)] = (cs, on, off, Hn, row_norm)
+        if p_hint is None or failed:
             self.active = False
+        elif self._decided_by_bound(hit[4], p_hint):
+            pass
         else:
-            if failed or not np.all(np.isfinite(p_hint)):
+            g = float(np.maximum.reduce(hit[3].dot(p_hint)))  # gauge: p in g X
+            # A non-finite p_hint makes every row's product nan or +-inf (0 * inf is nan), so
+            # the gauge is finite exactly when p_hint is (H finite).
+            if not math.isfinite(g):
                 self.active = False
             else:
-                g = float(np.maximum.reduce(hit[3].dot(p_hint)))  # gauge: p in g X
                 if not self.active and g <= self.activate_below:
                     self.active = True
                     self.activations += 1
