@@ -1,17 +1,20 @@
 """The generated C step against OSQP's own generated solver on the plain problem, in callgrind
 instructions per step (split by group) and in wall time of the same programs, one run.
 
-* ``c_step``: the generated controller (certified terminal set, reference linearization) in its
-  driver's closed loop, ``--toggle-collect=<prefix>_step``: steps ``0..steps-1``.
+* ``c_step``: the generated controller (certified terminal set; ``--linearization``, default
+  ``reference``, ``qpmpc codegen``'s default) in its driver's closed loop,
+  ``--toggle-collect=<prefix>_step``: steps ``0..steps-1``.
 * ``osqp_generated``: OSQP's generated solver of the plain problem (``--terminal none``, the
-  project's OSQP settings) replaying the QP sequence the Python controller sent to OSQP in the
-  same closed loop (:data:`bench.bench_codegen.REPLAY_C`, ``--toggle-collect=replay_step``:
-  the updates, the warm start and the solve of each step, nothing else).
+  project's OSQP settings) replaying the QP sequence the Python controller (same
+  linearization) sent to OSQP in the same closed loop (:data:`bench.bench_codegen.REPLAY_C`,
+  ``--toggle-collect=replay_step``: the updates, the warm start and the solve of each step,
+  nothing else).
 
 Wall: ``rounds`` alternating native runs of both programs (no valgrind), p50 of each run's
 per-step times, median over rounds.
 
-    python bench/instr_replay.py [--scenario figure8] [--steps 600] [--rounds 7] [--json F]
+    python bench/instr_replay.py [--scenario figure8] [--steps 600] [--rounds 7]
+        [--linearization reference|previous] [--json F]
 """
 
 from __future__ import annotations
@@ -59,18 +62,25 @@ def _row(s: dict, steps: int) -> dict:
     }
 
 
-def run(scenario: str, steps: int, rounds: int, work: Path) -> dict:
+def run(scenario: str, steps: int, rounds: int, work: Path, lin: str = "reference") -> dict:
     from qpmpc import TrackingMPC
     from qpmpc.codegen import build, generate
     from qpmpc.codegen.driver import run_driver, write_reference_bin
 
-    out: dict = {"scenario": scenario, "steps": steps, "load_before": os.getloadavg()}
+    out: dict = {
+        "scenario": scenario,
+        "steps": steps,
+        "linearization": lin,
+        "load_before": os.getloadavg(),
+    }
     sc, cfg = _config(scenario, "default")
     _, cfg_plain = _config(scenario, "none")
     ref = sc.reference()
     # The C step (certified set).
     d = work / "step"
-    proj = generate(TrackingMPC(cfg, ref), d, prefix=PREFIX, duration=(steps + 1) * cfg.dt)
+    proj = generate(
+        TrackingMPC(cfg, ref, linearization=lin), d, prefix=PREFIX, duration=(steps + 1) * cfg.dt
+    )
     build(proj, driver=True)
     exe_g = build(proj, driver=True, extra_flags=GFLAGS, output=d / f"{PREFIX}_driver_g")
     ref_bin = write_reference_bin(ref, cfg.dt, steps + cfg.horizon + 2, d / "ref.bin")
@@ -79,18 +89,19 @@ def run(scenario: str, steps: int, rounds: int, work: Path) -> dict:
     out["c_step"]["fallbacks"] = s["fallbacks"]
     # OSQP's generated solver of the plain problem, on the plain controller's QP sequence.
     d2 = work / "plain"
-    plain = TrackingMPC(cfg_plain, ref)
+    plain = TrackingMPC(cfg_plain, ref, linearization=lin)
     proj2 = generate(plain, d2, prefix=PREFIX, duration=(steps + 1) * cfg.dt)
     build(proj2, driver=True)
     build(proj2, driver=True, extra_flags=GFLAGS, output=d2 / f"{PREFIX}_driver_g")
-    rec = TrackingMPC(cfg_plain, ref)
+    rec = TrackingMPC(cfg_plain, ref, linearization=lin)
     qplog = record_qp_sequence(rec, sc.pose0, steps, d2 / "plain.qplog")
     rep = build_replay(proj2, rec.qp.layout)
     rep_g = build_replay(proj2, rec.qp.layout, extra_flags=GFLAGS)
     s2 = _replay_split(rep_g, qplog, d2 / "cg.out", str(proj2.directory / "src"))
     out["osqp_generated"] = _row(s2, steps)
+    step_qp = TrackingMPC(cfg, ref, linearization=lin).qp.layout
     out["sizes"] = {
-        "c_step": {"n": proj.manifest.get("n"), "m": proj.manifest.get("m")},
+        "c_step": {"n": step_qp.n, "m": step_qp.n_con},
         "osqp_generated": {"n": rec.qp.layout.n, "m": rec.qp.layout.n_con},
     }
     # Wall time, alternating native runs.
@@ -115,12 +126,17 @@ def main() -> None:
     ap.add_argument("--scenario", default="figure8")
     ap.add_argument("--steps", type=int, default=600)
     ap.add_argument("--rounds", type=int, default=7)
+    ap.add_argument("--linearization", choices=("reference", "previous"), default="reference")
     ap.add_argument("--json")
     a = ap.parse_args()
     if cg.callgrind() is None:
         sys.exit("instr_replay: valgrind is not installed")
-    res = run(a.scenario, a.steps, a.rounds, Path(tempfile.mkdtemp(prefix="qpmpc-replay-")))
-    print(f"{a.scenario}, {a.steps} steps, {res['date']}, load {res['load_before'][0]:.2f}")
+    work = Path(tempfile.mkdtemp(prefix="qpmpc-replay-"))
+    res = run(a.scenario, a.steps, a.rounds, work, a.linearization)
+    print(
+        f"{a.scenario}, {a.linearization} linearization, {a.steps} steps, {res['date']}, "
+        f"load {res['load_before'][0]:.2f}"
+    )
     for k in ("c_step", "osqp_generated"):
         r = res[k]
         split = ", ".join(f"{g} {v / 1e3:.0f} k" for g, v in r["split_per_step"].items())
