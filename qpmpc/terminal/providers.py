@@ -112,25 +112,6 @@ class TerminalProvider:
     def reset(self) -> None:
         """Forget per-run state (e.g. the piece chosen last step)."""
 
-    def _decided_by_bound(self, row_norm: float, p_hint) -> bool:
-        """Apply the activation rule from a bound of the gauge, if the bound decides it.
-
-        Cauchy-Schwarz: ``max_i H_i p / h_i <= |p| max_i |H_i / h_i|``. A bound below the
-        threshold that applies (``activate_below`` if the rows are off, ``deactivate_above``
-        if on), with a margin far above rounding, decides as the gauge would; the gauge's
-        matrix product is then not needed (a plan deep inside its set, the usual case)."""
-        if type(p_hint) is not np.ndarray or p_hint.shape != (3,):
-            return False
-        a, b, c = p_hint.tolist()
-        bound = math.sqrt(a * a + b * b + c * c) * row_norm
-        thr = self.deactivate_above if self.active else self.activate_below
-        if not bound <= thr * (1.0 - 1e-9):  # also a non-finite p_hint (nan bound)
-            return False
-        if not self.active:
-            self.active = True
-            self.activations += 1
-        return True
-
     def prepare(self, twists: np.ndarray, progress=None) -> None:
         """Build what the twists ``(n, 2)`` need ahead of a run (nothing for this provider)."""
 
@@ -312,6 +293,25 @@ class CertifiedTerminalProvider(TerminalProvider):
                 elif self.active and g > self.deactivate_above:
                     self.active = False
         return hit[1] if self.active else hit[2]
+
+    def _decided_by_bound(self, row_norm: float, p_hint) -> bool:
+        """Apply the activation rule from a bound of the gauge, if the bound decides it.
+
+        Cauchy-Schwarz: ``max_i H_i p / h_i <= |p| max_i |H_i / h_i|``. A bound below the
+        threshold that applies (``activate_below`` if the rows are off, ``deactivate_above``
+        if on), with a margin far above rounding, decides as the gauge would; the gauge's
+        matrix product is then not needed (a plan deep inside its set, the usual case)."""
+        if type(p_hint) is not np.ndarray or p_hint.shape != (3,):
+            return False
+        a, b, c = p_hint.tolist()
+        bound = math.sqrt(a * a + b * b + c * c) * row_norm
+        thr = self.deactivate_above if self.active else self.activate_below
+        if not bound <= thr * (1.0 - 1e-9):  # also a non-finite p_hint (nan bound)
+            return False
+        if not self.active:
+            self.active = True
+            self.activations += 1
+        return True
 
     def prepare(self, twists: np.ndarray, progress=None) -> None:
         """Build (or find) the sets for the twists ``(n, 2)`` [m/s, rad/s] ahead of a run, so
