@@ -32,6 +32,7 @@ from .osqp_calls import (
     osqp_status_name,
 )
 from .scaling import QPScaling, representative_scaling
+from .terminal_entries import TerminalEntries
 
 __all__ = [
     "A_PATTERN",
@@ -120,12 +121,7 @@ class TrackingQP:
         self._warm_xy = np.empty(lay.n + lay.n_con)
         self._warm_x, self._warm_y = self._warm_xy[: lay.n], self._warm_xy[lay.n :]
         self._warm_pending = False
-        # set_terminal's data per (P_f, H, h, rows) it was given (the provider hands out the
-        # same arrays for the same set), and what the QP's terminal entries last received.
-        self._terminal_data: dict[tuple, tuple] = {}
-        self._canonical: dict[tuple, np.ndarray] = {}
-        self._pf_written: np.ndarray | None = None
-        self._H_written: np.ndarray | None = None
+        self._terminal_data = TerminalEntries(lay)  # set_terminal's entries per set
         self.max_iter: int | None = None  # set_max_iter's cap, if any
 
     # ------------------------------------------------------------------ scaling
@@ -232,63 +228,32 @@ class TrackingQP:
         lay = self.layout
         if imposed and lay.m and (H is None or h is None):
             raise ValueError("an imposed terminal set needs H and h")
-        new_pf, H_fill, h_fill, canon = self._terminal_entries(P_f, H, h, rows, imposed, key)
+        te = self._terminal_data
+        new_pf, H_fill, h_fill, canon = te.get(P_f, H, h, rows, imposed, key)
         # Memoized entries are canonical (one array per content): the entries last written
         # (only this method, restore and a new QP write them) equal a canonical array exactly
         # when they are that array. Anything else is compared.
-        if new_pf is not self._pf_written:
-            known = canon and self._pf_written is not None
+        if new_pf is not te.pf_written:
+            known = canon and te.pf_written is not None
             if known or not np.array_equal(self.hess_x[lay.idx_Pf], new_pf):
                 self.hess_x[lay.idx_Pf] = new_pf
                 self._dirty_hess = True
-            self._pf_written = new_pf if canon else None
+            te.pf_written = new_pf if canon else None
         if not lay.m:
             return
         if imposed:
-            if H_fill is not self._H_written:
-                known = canon and self._H_written is not None
+            if H_fill is not te.H_written:
+                known = canon and te.H_written is not None
                 if known or not np.array_equal(self.Ax[lay.idx_H], H_fill):
                     self.Ax[lay.idx_H] = H_fill
                     self._dirty_A = True
-                self._H_written = H_fill if canon else None
+                te.H_written = H_fill if canon else None
             self.upper[lay.rows_term] = h_fill
             self.upper[lay.rows_slack] = INFTY
         else:
             self.upper[lay.rows_term] = INFTY
             self.upper[lay.rows_slack] = 0.0
         self._dirty_bounds = True
-
-    def _terminal_entries(self, P_f, H, h, rows, imposed: bool, key: object) -> tuple:
-        """``(P_f's Hessian entries (6,), H's rows in the QP's order (m, 3), h's (m,),
-        canonical)`` of :meth:`set_terminal`'s arguments (``H``'s and ``h``'s ``None`` when not
-        imposed). With a ``key``: made once per key (kept referenced, so that its id stays its
-        own), and the entries are canonical: equal contents (``np.array_equal``), one array."""
-        memo = (id(key), rows, imposed) if key is not None else None
-        hit = self._terminal_data.get(memo) if memo is not None else None
-        if hit is not None:
-            return hit[0]
-        lay = self.layout
-        H_fill = h_fill = None
-        if imposed and lay.m:
-            fill = lay.padded_rows(H.shape[0] if rows is None else int(rows))
-            H_fill, h_fill = H[fill], h[fill]
-        pf = lay.terminal_cost_data(P_f)
-        if memo is None:
-            return pf, H_fill, h_fill, False
-        if len(self._terminal_data) >= 1024:  # bounded: one entry per set and activation
-            self._terminal_data.clear()
-            self._canonical.clear()
-            self._pf_written = self._H_written = None  # identities from before mean nothing
-        out = (self._canonical_array(pf), self._canonical_array(H_fill), h_fill, True)
-        self._terminal_data[memo] = (out, key)
-        return out
-
-    def _canonical_array(self, a: np.ndarray | None) -> np.ndarray | None:
-        """The one stored array equal to ``a`` (``+ 0.0``: -0 and 0 are equal, as in
-        ``np.array_equal``), stored if new."""
-        if a is None:
-            return None
-        return self._canonical.setdefault((a.shape, (a + 0.0).tobytes()), a)
 
     def set_linear_cost(
         self, q_p: np.ndarray | None = None, q_du: np.ndarray | None = None
@@ -344,7 +309,7 @@ class TrackingQP:
         lay = self.layout
         self.Ax[:] = lay.Ax0
         self.hess_x[:] = lay.hess_x0
-        self._pf_written = self._H_written = None
+        self._terminal_data.forget_written()
         self.qvec[:] = lay.qvec0
         self.lower[:] = lay.lower0
         self.upper[:] = lay.upper0
