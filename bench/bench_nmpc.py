@@ -48,7 +48,13 @@ STARTS = {"gentle": (0.1, 0.2), "hard": (0.5, 1.2)}
 #: (label, controller, linearization, factory(cfg, ref))
 VARIANTS = [
     ("nmpc", "NonlinearMPC (casadi)", "exact NLP", lambda c, r: NonlinearMPC(c, r)),
-    ("reference", "TrackingMPC", "reference", lambda c, r: TrackingMPC(c, r)),
+    # Named: the default linearization is RTI since 2026-12-20.
+    (
+        "reference",
+        "TrackingMPC",
+        "reference",
+        lambda c, r: TrackingMPC(c.replace(linearization="reference"), r),
+    ),
     (
         "previous",
         "TrackingMPC",

@@ -2,9 +2,10 @@
 
 Runs the closed loop for ``--steps`` steps (after ``--warmup`` discarded ones) and reports median,
 p99 and max per stage, for a terminal preset (``--terminal none``: paper cost, no set; ``lqr``:
-the certified set, the default). Baseline (``none`` only), measured in the same run on the same
-states: the same QP rebuilt and set up from scratch every step, solved cold (what a
-straightforward implementation does).
+the certified set, the default), with the reference linearization (named: the default is RTI
+since 2026-12-20; the baseline is of the reference linearization). Baseline (``none`` only),
+measured in the same run on the same states: the same QP rebuilt and set up from scratch every
+step, solved cold (what a straightforward implementation does).
 
     python bench/bench_step.py [--horizons 10 20 40] [--steps 1200] [--terminal none|lqr] [--json F]
 """
@@ -55,7 +56,7 @@ def run(horizons: list[int], steps: int, warmup: int, terminal: str) -> dict:
     ref = Lemniscate(period=30.0, peak_speed=0.4)
     results = {}
     for N in horizons:
-        cfg = MPCConfig.from_terminal(terminal, horizon=N)
+        cfg = MPCConfig.from_terminal(terminal, horizon=N, linearization="reference")
         ctl = TrackingMPC(cfg, ref)  # builds the certified terminal sets up front
         sim = simulate(ctl, pose0=(-0.2, 0.2, 0.3), duration=(steps + warmup) * cfg.dt)
         sl = slice(warmup, None)
@@ -84,7 +85,8 @@ def main() -> None:
         ap.error("--steps must be >= 1 and --warmup >= 0")
     res = run(a.horizons, a.steps, a.warmup, a.terminal)
     print(
-        f"TrackingMPC.step on figure8, --terminal {a.terminal}, {a.steps} steps after "
+        f"TrackingMPC.step on figure8, --terminal {a.terminal}, reference linearization, "
+        f"{a.steps} steps after "
         f"{a.warmup} warm-up, "
         f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"{time.strftime('%Y-%m-%d')}"
