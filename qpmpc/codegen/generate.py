@@ -30,6 +30,7 @@ from . import parameters as osqp_parameters
 from .cformat import array, num
 from .errors import CodegenError
 from .osqp_const import constant_arrays
+from .osqp_pool import pool_arrays
 from .osqp_rename import prefix_osqp_symbols
 from .precision import check_precision, convert_project
 
@@ -415,8 +416,10 @@ def generate(
         convert_project(path, [n for n in ours if n.endswith((".c", ".h"))])
     renamed = prefix_osqp_symbols(path, prefix)
     constant = constant_arrays(path, prefix, mode)
+    pooled = pool_arrays(path, prefix, single)
     manifest = _manifest(mpc, lay, prefix, mode, tab_info, precision)
     manifest.update(osqp_symbols_prefixed=len(renamed), osqp_const_arrays=len(constant))
+    manifest.update(osqp_pooled_arrays=pooled["arrays"], osqp_pool_bytes_saved=pooled["bytes_saved"])
     digest = _digest(path)
     manifest["digest"] = digest
     (path / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
