@@ -236,6 +236,23 @@ def test_cli_refuses_bad_prefix_and_output(tmp_path, capsys):
     assert "cannot write" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("bad", ["0", "-3", "1.5", "many"])
+def test_cli_refuses_a_bad_iteration_cap(tmp_path, capsys, bad):
+    out = tmp_path / "c"
+    assert cli_main(["codegen", "--scenario", "circle", "--out", str(out), "--max-iter", bad]) == 2
+    err = capsys.readouterr().err
+    assert "--max-iter" in err and err.count("\n") == 1
+    assert not out.exists()  # refused before any work
+
+
+def test_generate_refuses_a_bad_iteration_cap(small_mpc, tmp_path):
+    with pytest.raises(CodegenError, match="max_iter must be an integer >= 1"):
+        generate(small_mpc, tmp_path / "p", max_iter=0)
+    with pytest.raises(CodegenError, match="max_iter must be an integer"):
+        generate(small_mpc, tmp_path / "p", max_iter=2.5)
+    assert not (tmp_path / "p").exists()
+
+
 def test_generate_and_build_use_no_network_and_no_shell(small_mpc, tmp_path, monkeypatch):
     calls = []
     real_run = subprocess.run

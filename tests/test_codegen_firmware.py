@@ -80,30 +80,39 @@ def test_firmware_has_no_heap_and_a_small_stack(figure8):
     names = {ln.split()[-1] for ln in nm.stdout.splitlines()}
     assert not names & {"malloc", "_malloc_r", "free", "_free_r", "calloc", "realloc", "_sbrk"}
     run = run_firmware(fw)  # without -icount: the same program, faster
-    assert 0 < run["summary"]["stack_bytes"] < 8192
+    assert 0 < run["summary"]["stack_bytes"] < 2048  # of the 4096 reserved (mps2.ld)
     size = firmware_size(fw.elf)
     assert (
         size["flash"] == size["text"] + size["data"] and size["ram"] == size["data"] + size["bss"]
     )
 
 
-def test_firmware_meets_the_flash_target_and_reports_ram(figure8):
+def test_firmware_meets_the_size_targets(figure8):
     """Issue 18's size targets for this build (figure8, N 20, dt 0.1, default terminal, grid
-    coverage), from arm-none-eabi-size: <= 160 KB flash in double. RAM (data + bss) is not
-    bounded here: OSQP's generated workspace alone takes ~56 KB in double (docs/codegen.md,
-    "Size on a Cortex-M7"); what we add is bounded instead: our workspace (bss symbol `work` of
-    the firmware) below 17 KB, and the tables as the manifest counts them."""
+    coverage), from arm-none-eabi-size: <= 160 KB flash and <= 48 KB RAM (data + bss) in
+    double (docs/codegen.md, "Size on a Cortex-M7"); the stack is reserved apart (4 KB, the
+    measured need is under 1 KB). The RAM is met by OSQP's scratch arrays sharing one block
+    and the QP's data living in OSQP's own arrays: both are checked in the symbol table."""
     cfg, project, fw = figure8
     size = firmware_size(fw.elf)
     assert size["flash"] <= 160 * 1024, size
+    assert size["ram"] <= 48 * 1024, size
     nm = subprocess.run(
         ["arm-none-eabi-nm", "-S", "-t", "d", str(fw.elf)],
         capture_output=True,
         text=True,
         check=True,
     ).stdout
-    work = [int(ln.split()[1]) for ln in nm.splitlines() if ln.split()[-1] == "work"]
-    assert work and work[0] < 17 * 1024, work
+    syms = {ln.split()[-1]: int(ln.split()[1]) for ln in nm.splitlines() if len(ln.split()) == 4}
+    # Our workspace holds no copy of the QP's data or solution (PREFIX_SHARED_QP).
+    assert project.manifest["config"]["solver"]["scaling"] == 0
+    assert syms["work"] < 8 * 1024, syms["work"]
+    # The pooled arrays have no storage of their own; the pool is the largest group (the
+    # iteration's temporaries: 3 (n + m) + 2 n + m reals), not their sum.
+    for gone in ("linsys_iwork", "linsys_D", "work_xz_tilde_val", "sol_prim_inf_cert", "x_sol"):
+        assert f"robot_osqp_{gone}" not in syms, gone
+    n, m = project.manifest["n_var"], project.manifest["n_con"]
+    assert syms["robot_osqp_pool"] == 8 * (3 * (n + m) + 2 * n + m)
     tb = project.manifest["table_bytes"]
     assert project.manifest["terminal_twists"] == "grid" and tb["total"] < 64 * 1024
 

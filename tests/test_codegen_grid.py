@@ -166,3 +166,34 @@ def test_single_precision_grid_build_tracks_like_double(project, tmp_path):
     assert s.fallback.sum() <= d.fallback.sum()
     assert s.terminal["steps_certified"] == d.terminal["steps_certified"] == 200
     assert np.hypot(*(s.pose[-1, :2] - ref.at([20.0])[0, :2])) < 2e-3
+
+
+def test_build_cap_is_the_derived_default_and_binds_as_in_python(project):
+    """The build's iteration cap is codegen's derived default (96, qpmpc.codegen.iteration_cap),
+    not the configuration's 400: in the manifest, the public header and the binding. On the
+    whole-box sweep (one step needs 204 iterations) the C step and a Python controller given the
+    same cap agree step for step: that step stops at 96 in both, and is accepted as OSQP's
+    "solved inaccurate"."""
+    from qpmpc.codegen.iteration_cap import EMBEDDED_MAX_ITER
+    from qpmpc.core.config import SolverSettings
+
+    assert CFG.solver.max_iter == 400 and EMBEDDED_MAX_ITER == 96
+    assert project.manifest["max_iter"] == EMBEDDED_MAX_ITER
+    header = (project.directory / "gtmpc.h").read_text()
+    assert "#define GTMPC_MAX_ITER_DEFAULT 96" in header
+    ref, duration = sweep(), 3.0  # the 204-iteration step is step 15
+    gen = load(project, CFG, ref)
+    assert gen.max_iter_default == 96
+    rows = project.manifest["terminal_rows"]
+    capped = MPCConfig(terminal_twists="grid", solver=SolverSettings(max_iter=96))
+    pose0 = tuple(ref.at([0.0])[0, :3])
+    py = simulate(
+        TrackingMPC(capped, ref, prepare_terminal=False, terminal_rows=rows),
+        pose0=pose0,
+        duration=duration,
+    )
+    c = simulate(gen, pose0=pose0, duration=duration)
+    assert py.iterations.max() == 96 and not py.fallback.any()
+    np.testing.assert_array_equal(c.iterations, py.iterations)
+    np.testing.assert_array_equal(c.fallback, py.fallback)
+    np.testing.assert_allclose(c.command, py.command, rtol=0, atol=1e-6)

@@ -10,7 +10,9 @@ MEMORY
     RAM   (rwx) : ORIGIN = 0x20000000, LENGTH = 4M
 }
 
-STACK_SIZE = 0x10000;
+/* The step's deepest stack is under 1 KB (measured by painting: 896 bytes on figure8, the
+   driver's own frames included); 4 KB leave room for an integrator's interrupt handlers. */
+STACK_SIZE = 0x1000;
 ENTRY(Reset_Handler)
 
 SECTIONS

@@ -74,6 +74,14 @@ def add_parser(subparsers):
         "vectors where it fits (default auto)",
     )
     p.add_argument(
+        "--max-iter",
+        type=int_arg("--max-iter"),
+        default=None,
+        help="OSQP iterations per QP solve after which the C step falls back (its default; "
+        "PREFIX_set_max_iter changes it at run time) (default: 96, derived from the measured "
+        "iteration distribution, or the configuration's max_iter if smaller)",
+    )
+    p.add_argument(
         "--out",
         required=True,
         metavar="DIR",
@@ -187,10 +195,12 @@ def run(args) -> int:
             duration=duration,
             parameters=args.osqp_parameters,
             precision=args.precision,
+            max_iter=args.max_iter,
         )
     print(
         f"generated {project.directory} (prefix {project.prefix}, OSQP "
-        f"{project.manifest['osqp_parameters']}, digest {project.digest[:12]})"
+        f"{project.manifest['osqp_parameters']}, iteration cap {project.manifest['max_iter']}, "
+        f"digest {project.digest[:12]})"
     )
     if args.build:
         with Phase("compiling (library and driver)", enabled=not args.no_progress):

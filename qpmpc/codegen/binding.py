@@ -185,6 +185,8 @@ class GeneratedController:
         self.terminal = terminal if terminal is not None else TablesTerminal(project.manifest)
         #: :meth:`set_max_iter` bounds OSQP's work in C.
         self.iteration_cap = True
+        #: The build's iteration cap per QP solve (``manifest["max_iter"]``, the C default).
+        self.max_iter_default = int(project.manifest.get("max_iter", config.solver.max_iter))
 
     @property
     def horizon(self) -> int:

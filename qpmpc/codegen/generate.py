@@ -29,8 +29,9 @@ from . import data_c, grid_emit, tables
 from . import parameters as osqp_parameters
 from .cformat import array, num
 from .errors import CodegenError
+from .iteration_cap import resolve_max_iter
 from .osqp_const import constant_arrays
-from .osqp_pool import pool_arrays
+from .osqp_pool import bound_accessors, pool_arrays
 from .osqp_rename import prefix_osqp_symbols
 from .precision import check_precision, convert_project
 
@@ -146,11 +147,18 @@ def _render(text: str, subs: dict[str, str]) -> str:
 
 
 def _data_files(
-    mpc, qp: TrackingQP, prefix: str, duration: float | None, fixed=None, single: bool = False
+    mpc,
+    qp: TrackingQP,
+    prefix: str,
+    duration: float | None,
+    fixed=None,
+    single: bool = False,
+    max_iter: int = 400,
 ) -> tuple[str, str, dict]:
     """``(PREFIX_data.h, PREFIX_data.c, manifest part)``; ``fixed``: the model of a
-    ``"vectors"`` solver (:class:`~qpmpc.codegen.parameters.FixedModel`), else ``None``."""
-    tab = _data_tables(mpc, qp, duration, fixed)
+    ``"vectors"`` solver (:class:`~qpmpc.codegen.parameters.FixedModel`), else ``None``;
+    ``max_iter``: the build's iteration cap."""
+    tab = _data_tables(mpc, qp, duration, fixed, max_iter)
     mode, twists, fl, dare, cells = (tab[k] for k in ("mode", "twists", "fl", "dare", "cells"))
     header = data_c.data_header(prefix, qp.layout, tab)
     source = data_c.data_source(prefix, qp.layout, tab)
@@ -164,14 +172,15 @@ def _data_files(
         "dare_table": 0 if dare is None else len(dare.keys),
         "fallback_lqr_table": int(gt.lqr_K.size // 6) if gt is not None else len(fl.keys),
         "twists_tabulated": len(twists),
+        "max_iter": int(max_iter),
         "table_bytes": data_c.table_bytes(qp.layout, tab, single),
     }  # fmt: skip
     return header, source, manifest
 
 
-def _step_constants(mpc, lay) -> dict:
-    """The macros of the QP layout, the solver settings and the linearization (everything but
-    the terminal tables)."""
+def _step_constants(mpc, lay, max_iter: int) -> dict:
+    """The macros of the QP layout, the solver settings (with the build's iteration cap
+    ``max_iter``) and the linearization (everything but the terminal tables)."""
     s = mpc.config.solver
     return {
         "IX_U": lay.ix_u,
@@ -188,7 +197,7 @@ def _step_constants(mpc, lay) -> dict:
         "SLACK_TOL": _num(s.slack_tolerance),
         "STEP_TOL": _num(s.step_tolerance),
         "MAX_ITER_RESIDUAL": _num(s.max_iter_residual),
-        "MAX_ITER": int(s.max_iter),
+        "MAX_ITER": int(max_iter),
         "CHECK_TERMINATION": int(s.check_termination),
         "FIRST_CHECK": int(s.first_check),
         "RHO": _num(s.rho),
@@ -203,7 +212,9 @@ def _step_constants(mpc, lay) -> dict:
     }
 
 
-def _data_tables(mpc, qp: TrackingQP, duration: float | None, fixed=None) -> dict:
+def _data_tables(
+    mpc, qp: TrackingQP, duration: float | None, fixed=None, max_iter: int = 400
+) -> dict:
     """The numbers the data files hold: ``defs`` (macros), LQR/DARE twist tables, cells."""
     cfg, lay = mpc.config, qp.layout
     twists = tables.twist_grid(mpc, duration)
@@ -235,7 +246,7 @@ def _data_tables(mpc, qp: TrackingQP, duration: float | None, fixed=None) -> dic
         dare = tables.lqr_table(term_lqr, twists if mode == 1 else twists[:1], "P_f")
     P = np.asarray(cfg.P, float)  # the input weight (C: PREFIX_P)
     defs = {
-        **_step_constants(mpc, lay),
+        **_step_constants(mpc, lay, max_iter),
         "TERM_MODE": mode,
         "TERM_COST_LQR": int(cfg.terminal_cost == "lqr"),
         "DARE_RES": _num(dare.resolution) if dare is not None else "0.0",
@@ -353,6 +364,7 @@ def generate(
     duration: float | None = None,
     parameters: str = "auto",
     precision: str = "double",
+    max_iter: int | None = None,
 ) -> GeneratedProject:
     """Write the C project of the controller ``mpc`` into ``out``.
 
@@ -381,6 +393,12 @@ def generate(
     precision : {"double", "single"}
         ``"single"``: float tables, float arithmetic in our step and OSQP's float build
         (:mod:`qpmpc.codegen.precision`), for FPUs without doubles; the API's reals are float.
+    max_iter : int, optional
+        OSQP iterations per QP solve after which the step falls back (the generated default,
+        ``PREFIX_set_max_iter`` changes it; ``manifest["max_iter"]``). Default: the smaller of
+        the configuration's ``solver.max_iter`` and
+        :data:`~qpmpc.codegen.iteration_cap.EMBEDDED_MAX_ITER` (96, derived from the measured
+        iteration distribution so that the worst faulted step stays within 4x the p50 step).
 
     Returns
     -------
@@ -388,18 +406,20 @@ def generate(
     """
     prefix = check_prefix(prefix)
     single = check_precision(precision) == "single"
+    cap = resolve_max_iter(mpc.config.solver.max_iter, max_iter)
     _check_controller(mpc)
     mode, fixed = osqp_parameters.choose(mpc, duration, parameters)
     path = check_output_dir(out)
     cfg = mpc.config
     qp = _osqp_solver(mpc, path, prefix, mode, fixed, terminal_rows(mpc, duration), single)
     lay = qp.layout
-    data_h, data_c, tab_info = _data_files(mpc, qp, prefix, duration, fixed, single)
+    data_h, data_c, tab_info = _data_files(mpc, qp, prefix, duration, fixed, single, cap)
     subs = {
         "prefix": prefix, "PREFIX": prefix.upper(), "N": str(lay.N), "NVAR": str(lay.n),
         "NCON": str(lay.n_con), "NNZA": str(lay.Ax0.size), "NNZP": str(lay.hess_x0.size),
         "M": str(lay.m), "DT": _num(cfg.dt), "VMAX": _num(cfg.v_max), "WMAX": _num(cfg.w_max),
         "SINGLE": str(int(single)), "SCRATCH": str(_scratch(lay)),
+        "SHARED": str(int(not lay.scaled and mode == "matrices")), "MAX_ITER": str(cap),
     }  # fmt: skip
     tdir = template_dir() / "templates"
     files = {
@@ -417,9 +437,12 @@ def generate(
     renamed = prefix_osqp_symbols(path, prefix)
     constant = constant_arrays(path, prefix, mode)
     pooled = pool_arrays(path, prefix, single)
+    bound_accessors(path, prefix)
     manifest = _manifest(mpc, lay, prefix, mode, tab_info, precision)
     manifest.update(osqp_symbols_prefixed=len(renamed), osqp_const_arrays=len(constant))
-    manifest.update(osqp_pooled_arrays=pooled["arrays"], osqp_pool_bytes_saved=pooled["bytes_saved"])
+    manifest.update(
+        osqp_pooled_arrays=pooled["arrays"], osqp_pool_bytes_saved=pooled["bytes_saved"]
+    )
     digest = _digest(path)
     manifest["digest"] = digest
     (path / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")

@@ -9,6 +9,12 @@ factorization and the rho vectors. Those definitions get ``const`` (and the stru
 initializers that point at them a cast: OSQP's structures hold non-const pointers, the code
 only reads through them). A write through one of them would fault: the native tests run every
 build with these arrays in read-only memory.
+
+The pattern of QDLDL's factor ``L`` (``L_p``, ``L_i``) is a constant too: QDLDL's elimination
+has no pivoting, so the pattern follows from the KKT pattern and the elimination tree alone,
+but ``QDLDL_factor`` writes it again (the same numbers) on every factorization. The copied
+``src/qdldl.c`` gets those three assignments taken out (:func:`fixed_factor_pattern`) and the
+two arrays are read-only like the rest.
 """
 
 from __future__ import annotations
@@ -32,13 +38,13 @@ STRUCTURE = (
     "linsys_rhotoKKT",
     "linsys_etree",
     "linsys_Lnz",
+    "linsys_L_p",
+    "linsys_L_i",
 )
 #: Also read-only in mode 1: no matrix update, no refactorization, no rho update.
 FIXED_MODEL = (
     "data_P_csc_x",
     "data_A_csc_x",
-    "linsys_L_p",
-    "linsys_L_i",
     "linsys_L_x",
     "linsys_D",
     "linsys_Dinv",
@@ -47,6 +53,26 @@ FIXED_MODEL = (
     "work_rho_inv_vec_val",
     "work_constr_type_val",
 )
+
+
+#: The statements of OSQP 1.x's ``QDLDL_factor`` that write the pattern of ``L``.
+PATTERN_WRITES = (
+    "Lp[0] = 0; // First column starts at index zero",
+    "Lp[i + 1] = Lp[i] + Lnz[i]; // cumsum, total at the end",
+    "Li[tmpIdx] = k;",
+)
+
+
+def fixed_factor_pattern(project_dir: Path) -> None:
+    """Take the writes of ``L``'s pattern out of the copied ``src/qdldl.c`` (each must be found
+    once: another QDLDL is refused rather than left writing into read-only arrays)."""
+    path = Path(project_dir) / "src" / "qdldl.c"
+    text = path.read_text()
+    for stmt in PATTERN_WRITES:
+        if text.count(stmt) != 1:
+            raise CodegenError(f"QDLDL_factor in {path.name} is not the expected one ({stmt!r})")
+        text = text.replace(stmt, "/* qpmpc: L's pattern is the exported constant */")
+    path.write_text(text)
 
 
 def constant_arrays(project_dir: Path, prefix: str, mode: str) -> list[str]:
@@ -71,4 +97,6 @@ def constant_arrays(project_dir: Path, prefix: str, mode: str) -> list[str]:
         text = text[: m.start()] + definition + rest
         done.append(name)
     path.write_text(text)
+    if f"{prefix}_osqp_linsys_L_i" in done:
+        fixed_factor_pattern(project_dir)
     return done

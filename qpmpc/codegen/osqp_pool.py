@@ -16,6 +16,13 @@ sources, ``osqp_api.c``, ``auxil.c``, ``qdldl_interface.c``, ``qdldl.c``):
   found the QP infeasible and read by no one in the generated controller (our QP is always
   feasible: free states, a box on the inputs, a soft terminal set).
 
+One array is a copy of another: QDLDL's ``rho_inv_vec`` holds ``1 / rho_vec`` as the
+workspace's ``rho_inv_vec`` does; both are refreshed from the same ``rho_vec`` in
+``osqp_update_rho``, the linear system's only when the constraint types changed, which is the
+only time ``rho_vec`` can change outside ``osqp_update_rho`` (the division of the float build
+rounds the same either way). :data:`ALIASES` points the first at the second (when their
+exported values agree).
+
 Not pooled, because they are live across a factorization or swapped with other vectors by
 pointer: ``x``/``x_prev``, ``z``/``z_prev``, ``delta_y`` and the data's ``l``/``u`` (swapped in
 ``osqp_solve`` and ``osqp_update_data_vec``), ``delta_x`` and ``Ax``/``Px``/``Aty`` (read by the
@@ -47,6 +54,10 @@ GROUPS = {
     ),
     "certificate": ("sol_prim_inf_cert", "sol_dual_inf_cert"),
 }
+
+
+#: Array -> the array of the same values it becomes (names after the prefix).
+ALIASES = {"linsys_rho_inv_vec": "work_rho_inv_vec_val"}
 
 
 def _definition(text: str, name: str) -> re.Match | None:
@@ -84,8 +95,11 @@ def pool_arrays(project_dir: Path, prefix: str, single: bool = False) -> dict[st
             size = sizes.get(ctype, 8) * count
             removed += size
             group_bytes[group] = group_bytes.get(group, 0) + size
+    aliased, saved = _aliases(text, prefix, sizes)
+    text = aliased
     if not members:
-        return {"arrays": 0, "bytes_saved": 0}
+        path.write_text(text)
+        return {"arrays": 0, "bytes_saved": saved}
     body = "\n".join(
         "  struct {\n" + "\n".join(lines) + f"\n  }} {group};" for group, lines in members.items()
     )
@@ -101,4 +115,42 @@ def pool_arrays(project_dir: Path, prefix: str, single: bool = False) -> dict[st
     text = text[:at] + union + text[at:]
     path.write_text(text)
     arrays = sum(len(v) for v in members.values())
-    return {"arrays": arrays, "bytes_saved": removed - max(group_bytes.values())}
+    return {"arrays": arrays, "bytes_saved": removed - max(group_bytes.values()) + saved}
+
+
+def _aliases(text: str, prefix: str, sizes: dict[str, int]) -> tuple[str, int]:
+    """``text`` with the :data:`ALIASES` applied where both arrays are exported with the same
+    initial values; and the bytes saved."""
+    saved = 0
+    for short, target in ALIASES.items():
+        name, other = f"{prefix}_osqp_{short}", f"{prefix}_osqp_{target}"
+        a, b = _definition(text, name), _definition(text, other)
+        if a is None or b is None:
+            continue
+        body = lambda m: m.group(0).split("=", 1)[-1]  # noqa: E731
+        if a.group(2) != b.group(2) or body(a) != body(b):
+            continue  # not the same numbers: keep both
+        const = "const " if b.group(0).startswith("const ") else ""
+        decl = f"extern {const}{b.group(1)} {other}[{b.group(2)}];\n"
+        text = text[: a.start()] + decl + text[a.end() :]
+        text = re.sub(rf"(?<![\w.]){name}\b(?!\[)", other, text)
+        saved += sizes.get(a.group(1), 8) * int(a.group(2))
+    return text, saved
+
+
+def bound_accessors(project_dir: Path, prefix: str) -> None:
+    """Append ``PREFIX_osqp_lower()`` / ``PREFIX_osqp_upper()`` to ``PREFIX_osqp_workspace.c``:
+    the values of OSQP's current bound vectors, which ``osqp_update_data_vec`` swaps with
+    other work vectors by pointer. A build whose step keeps the bounds in OSQP's own vectors
+    (``PREFIX_SHARED_QP``) reaches them through these; other builds do not call them."""
+    path = Path(project_dir) / f"{prefix}_osqp_workspace.c"
+    text = path.read_text()
+    if f"OSQPData {prefix}_osqp_data = " not in text:
+        raise CodegenError(f"{path.name} defines no {prefix}_osqp_data")
+    path.write_text(
+        text
+        + "\n/* qpmpc: OSQP's current bound vectors (osqp_update_data_vec swaps them). */\n"
+        + f"OSQPFloat *{prefix}_osqp_lower(void);\nOSQPFloat *{prefix}_osqp_upper(void);\n"
+        + f"OSQPFloat *{prefix}_osqp_lower(void) {{ return {prefix}_osqp_data.l->values; }}\n"
+        + f"OSQPFloat *{prefix}_osqp_upper(void) {{ return {prefix}_osqp_data.u->values; }}\n"
+    )

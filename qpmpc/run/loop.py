@@ -156,7 +156,8 @@ class FixedRateLoop:
         if measurement is not None and not callable(measurement):
             raise ConfigError("measurement must be a callable (k, t, pose) -> pose")
         self.measurement = measurement
-        self._cap = int(cfg.solver.max_iter)
+        # A generated controller's build has its own cap (qpmpc.codegen.iteration_cap).
+        self._cap = int(getattr(controller, "max_iter_default", cfg.solver.max_iter))
         self._can_cap = bool(controller.iteration_cap)
         if isinstance(clock, SimulatedClock):
             est = (clock.overhead_us, clock.per_iter_us)

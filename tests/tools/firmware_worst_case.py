@@ -9,7 +9,7 @@ default terminal set (the terminal grid unless --terminal-twists reference); fau
 every FAULT_EVERY steps: NaN pose, infinite pose, teleport (2 m, a quarter turn), NaN/inf in the
 window, a solve capped at one iteration. Prints p50, p99, max instructions per step, the max /
 p50 ratio, the iteration distribution and the worst steps.
-Not part of the test run (a 10^5-step run takes ~15 min of QEMU).
+Not part of the test run (a 10^5-step run takes ~15-45 min of QEMU, with the load).
 """
 
 from __future__ import annotations
@@ -30,7 +30,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=100_000)
     ap.add_argument("--fault-every", type=int, default=50)
-    ap.add_argument("--max-iter", type=int, default=0, help="0: the generated default")
+    ap.add_argument(
+        "--max-iter",
+        type=int,
+        default=0,
+        help="PREFIX_set_max_iter after init; 0: the generated default (96, "
+        "qpmpc.codegen.iteration_cap)",
+    )
     ap.add_argument("--linearization", default="reference")
     ap.add_argument(
         "--terminal-twists",
@@ -73,10 +79,24 @@ def main(argv=None) -> int:
         }
         for k in np.argsort(ins)[-5:][::-1]
     ]
+    # Cost model over the steps that solved: instructions = a + b * iterations; and the steps
+    # that fell back after a capped solve (status not accepted), to see what the fallback adds.
+    solved = run["fallback"] == 0
+    b, a = np.polyfit(it[solved], ins[solved], 1)
+    capped = (run["fallback_reason"] == 1) & (it > 0)
+    fallback = {
+        int(n): {
+            "steps": int(np.count_nonzero(capped & (it == n))),
+            "instructions_median": float(np.median(ins[capped & (it == n)])),
+            "above_the_model": float(np.median(ins[capped & (it == n)]) - (a + b * n)),
+        }
+        for n in np.unique(it[capped])
+    }
     out = {
         "steps": args.steps,
         "fault_every": args.fault_every,
         "max_iter": args.max_iter,
+        "cap_in_force": int(run["summary"]["max_iter"]),
         "linearization": args.linearization,
         "terminal_twists": args.terminal_twists,
         "instructions": {"p50": p50, "p99": p99, "max": mx, "max_over_p50": mx / p50},
@@ -88,6 +108,8 @@ def main(argv=None) -> int:
             "histogram": {int(k): int(v) for k, v in zip(values, counts, strict=True)},
         },
         "fallbacks": int(run["fallback"].sum()),
+        "cost_model": {"per_step": float(a), "per_iteration": float(b)},
+        "capped_fallback_steps": fallback,
         "worst_steps": worst,
         "qemu_wall_s": wall,
     }
