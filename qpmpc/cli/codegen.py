@@ -74,14 +74,6 @@ def add_parser(subparsers):
         "vectors where it fits (default auto)",
     )
     p.add_argument(
-        "--max-iter",
-        type=int_arg("--max-iter"),
-        default=None,
-        help="OSQP iterations per QP solve after which the C step falls back (its default; "
-        "PREFIX_set_max_iter changes it at run time) (default: 96, derived from the measured "
-        "iteration distribution, or the configuration's max_iter if smaller)",
-    )
-    p.add_argument(
         "--out",
         required=True,
         metavar="DIR",
@@ -108,7 +100,15 @@ def add_parser(subparsers):
 
 
 def _add_embedded_args(p) -> None:
-    """``--precision``, ``--firmware BOARD`` and ``--firmware-steps N``."""
+    """``--max-iter``, ``--precision``, ``--firmware BOARD`` and ``--firmware-steps N``."""
+    p.add_argument(
+        "--max-iter",
+        type=int_arg("--max-iter"),
+        default=None,
+        help="OSQP iterations per QP solve after which the C step falls back (its default; "
+        "PREFIX_set_max_iter changes it at run time) (default: 96, derived from the measured "
+        "iteration distribution, or the configuration's max_iter if smaller)",
+    )
     p.add_argument(
         "--precision",
         choices=("double", "single"),

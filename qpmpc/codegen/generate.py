@@ -348,6 +348,21 @@ def _manifest(mpc, lay, prefix: str, mode: str, tab_info: dict, precision: str) 
     }  # fmt: skip
 
 
+def _osqp_sources(path: Path, prefix: str, mode: str, single: bool) -> dict:
+    """OSQP's exported sources made fit for our use (prefixed symbols, constants ``const``,
+    scratch arrays pooled, the bound accessors); returns the manifest's counts."""
+    renamed = prefix_osqp_symbols(path, prefix)
+    constant = constant_arrays(path, prefix, mode)
+    pooled = pool_arrays(path, prefix, single)
+    bound_accessors(path, prefix)
+    return {
+        "osqp_symbols_prefixed": len(renamed),
+        "osqp_const_arrays": len(constant),
+        "osqp_pooled_arrays": pooled["arrays"],
+        "osqp_pool_bytes_saved": pooled["bytes_saved"],
+    }
+
+
 def _scratch(lay) -> int:
     """Reals of the workspace's scratch buffer: the warm start's x, y; in a scaled build also
     the scaled q, l, u (one call) and the scaled P, A (one call)."""
@@ -394,11 +409,8 @@ def generate(
         ``"single"``: float tables, float arithmetic in our step and OSQP's float build
         (:mod:`qpmpc.codegen.precision`), for FPUs without doubles; the API's reals are float.
     max_iter : int, optional
-        OSQP iterations per QP solve after which the step falls back (the generated default,
-        ``PREFIX_set_max_iter`` changes it; ``manifest["max_iter"]``). Default: the smaller of
-        the configuration's ``solver.max_iter`` and
-        :data:`~qpmpc.codegen.iteration_cap.EMBEDDED_MAX_ITER` (96, derived from the measured
-        iteration distribution so that the worst faulted step stays within 4x the p50 step).
+        The C step's iteration cap per QP solve (``manifest["max_iter"]``); default: the
+        smaller of ``solver.max_iter`` and :data:`~qpmpc.codegen.iteration_cap.EMBEDDED_MAX_ITER`.
 
     Returns
     -------
@@ -434,15 +446,8 @@ def generate(
     if single:
         ours = (*files, f"{prefix}_data.h", f"{prefix}_data.c")
         convert_project(path, [n for n in ours if n.endswith((".c", ".h"))])
-    renamed = prefix_osqp_symbols(path, prefix)
-    constant = constant_arrays(path, prefix, mode)
-    pooled = pool_arrays(path, prefix, single)
-    bound_accessors(path, prefix)
     manifest = _manifest(mpc, lay, prefix, mode, tab_info, precision)
-    manifest.update(osqp_symbols_prefixed=len(renamed), osqp_const_arrays=len(constant))
-    manifest.update(
-        osqp_pooled_arrays=pooled["arrays"], osqp_pool_bytes_saved=pooled["bytes_saved"]
-    )
+    manifest.update(_osqp_sources(path, prefix, mode, single))
     digest = _digest(path)
     manifest["digest"] = digest
     (path / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
