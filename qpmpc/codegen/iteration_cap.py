@@ -12,17 +12,18 @@ figure8 grid build (N 20, dt 0.1, default terminal):
   ends "solved inaccurate" and is accepted (no fallback; that run's closed-loop cost changes by
   -3e-6 relative, every other run's not at all);
 * 2 * 10^4 faulted firmware steps (a fault every 50 steps, cap 400): the solves that converge
-  take at most 114 iterations (26 of them above 96, all right after a fault), 80 run to 400;
+  take at most 114 iterations (26 of them above 96), 80 (the teleports) run to 400;
 * the cost of a step on the Cortex-M7: about 47.5 k instructions per ADMM iteration over a p50
   step of 1.26 M, so a worst step within 4x the p50 allows at most ~99 iterations.
 
 The cap is the largest multiple of the adaptive-rho interval (24 = 4 x ``check_termination``)
 within that bound, 96: above every converging nominal solve but the one outlier, at the price
-of a fallback (the shifted plan) for the ~0.13 % of faulted-run steps that would have
-converged between 97 and 114 iterations. Python's :class:`~qpmpc.core.config.SolverSettings`
-keeps its own ``max_iter`` (400, no real-time bound to keep): a build made with an explicit
-``max_iter`` (``generate``'s argument, ``qpmpc codegen --max-iter``) uses that instead, and a
-Python controller that must match a build iteration for iteration is given the build's cap
+of a fallback (the shifted plan) for the ~0.15 % of faulted-run steps that would have
+converged between 97 and 114 iterations (147 of 10^5; the worst step is then 3.86x the p50,
+docs/codegen.md). Python's :class:`~qpmpc.core.config.SolverSettings` keeps its own
+``max_iter`` (400, no real-time bound to keep): a build made with an explicit ``max_iter``
+(``generate``'s argument, ``qpmpc codegen --max-iter``) uses that instead, and a Python
+controller that must match a build iteration for iteration is given the build's cap
 (``SolverSettings(max_iter=manifest["max_iter"])``).
 """
 
