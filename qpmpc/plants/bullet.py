@@ -216,9 +216,8 @@ class BulletPlant:
             )
             self.inner = None
             return
-        self.inner = torque_law(
-            g, len(self.world.wheels), self.model_error, self.inner_kind, self.tau_max
-        )
+        law = (g, len(self.world.wheels), self.model_error, self.inner_kind, self.tau_max)
+        self.inner = torque_law(*law, self.physics_rate)
         self.drive = TorqueDrive(self.inner, g.half_track, g.wheel_radius, self.limits)
 
     def _cached_offset(self, world_kw) -> float:

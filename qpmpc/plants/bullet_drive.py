@@ -157,19 +157,43 @@ class TorqueDrive:
         return tR, tL, caps[0], caps[1]
 
 
-__all__ = ["DriveLimits", "TorqueDrive", "VelocityDrive", "side_ground_speeds"]
+__all__ = [
+    "KD_STEP_GAIN",
+    "DriveLimits",
+    "TorqueDrive",
+    "VelocityDrive",
+    "side_ground_speeds",
+    "torque_gain",
+    "torque_law",
+]
 
 
-#: Torque-mode inner gains, scaled by the nominal inertia: ``Lambda`` [1/s] and ``K_D / Mhat``.
-_LAM, _KD = 10.0, 30.0
+#: Torque-mode inner gains, scaled by the nominal inertia: ``Lambda`` [1/s] and ``K_D / Mhat``
+#: [1/s] (the twist loop's bandwidth), the latter at most ``KD_STEP_GAIN`` times the physics rate
+#: (the discrete loop's gain per physics step ``h K_D / Mhat``; it diverges at 2).
+_LAM, _KD = 10.0, 120.0
+KD_STEP_GAIN = 0.5
+
+
+def torque_gain(physics_rate: float) -> float:
+    """The torque law's ``K_D / Mhat`` [1/s] at ``physics_rate`` [Hz]: 120 /s, at most
+    ``KD_STEP_GAIN * physics_rate`` (measured on figure8, circle, a CSV, an S-curve: 30 /s left
+    the twist loop too slow to hold the commanded twist through the lobes' stick-slip)."""
+    return min(_KD, KD_STEP_GAIN * physics_rate)
 
 
 def torque_law(
-    geometry, n_wheels: int, model_error: tuple[float, float], kind: str, tau_max: float
+    geometry,
+    n_wheels: int,
+    model_error: tuple[float, float],
+    kind: str,
+    tau_max: float,
+    physics_rate: float = 240.0,
 ) -> SlidingModeInner | ComputedTorquePD:
     """The torque mode's inner law on the URDF's nominal model (``geometry``: the world's,
     ``n_wheels`` wheels) with ``model_error = (mass, inertia)`` scales: ``"smc"`` (switching gain
-    5 % of m g) or the computed-torque PD with the same linear part; ``tau_max`` [N m] per wheel."""
+    5 % of m g) or the computed-torque PD with the same linear part; ``tau_max`` [N m] per wheel;
+    ``physics_rate`` [Hz] the rate the law runs at (:func:`torque_gain`)."""
     g, (ms, js) = geometry, model_error
     nominal = NominalModel(
         m_v=ms * (g.mass + n_wheels * g.wheel_inertia / g.wheel_radius**2),
@@ -179,19 +203,20 @@ def torque_law(
         r=g.wheel_radius,
     )
     side_max, m_v, m_w = tau_max * len(g.left), nominal.m_v, nominal.m_w
+    kd = torque_gain(physics_rate)
     if kind == "smc":
         ks = 0.05 * g.mass * 9.81
         return SlidingModeInner(
             nominal,
             Lambda=(_LAM, _LAM),
-            K_D=(_KD * m_v, _KD * m_w),
+            K_D=(kd * m_v, kd * m_w),
             K_S=(ks, ks * g.half_track),
             phi=0.02,
             tau_max=side_max,
         )
     return ComputedTorquePD(
         nominal,
-        K_d=(m_v * (_LAM + _KD), m_w * (_LAM + _KD)),
-        K_p=(_KD * _LAM * m_v, _KD * _LAM * m_w),
+        K_d=(m_v * (_LAM + kd), m_w * (_LAM + kd)),
+        K_p=(kd * _LAM * m_v, kd * _LAM * m_w),
         tau_max=side_max,
     )

@@ -55,10 +55,11 @@ from ..core.result import STAGES, FallbackReason, FallbackSource, SolverStatus
 from ..core.validation import integer
 from ..model.measurement import validate_pose
 from ..model.metrics import percentiles_us
+from ..model.references import Reference
 from ..model.saturation import saturate
 from ..plants.kinematic import KinematicPlant
 from .loop_clocks import IterationBudget, SimulatedClock, WallClock, _pos
-from .simulation import SimulationResult, summarize_run, terminal_summary
+from .simulation import SimulationResult, finish_run, start_run, terminal_summary
 
 _ns = time.perf_counter_ns
 
@@ -208,18 +209,25 @@ class FixedRateLoop:
         t0: float = 0.0,
         steps: int | None = None,
         progress: Callable[[int, int], None] | None = None,
+        reference=None,
     ) -> LoopResult:
-        """Run ``K = steps`` (default ``round(duration / period)``) ticks from ``pose0`` at t0."""
+        """Run ``K = steps`` (default ``round(duration / period)``) ticks from ``pose0`` at t0.
+
+        As in :func:`~qpmpc.simulate`: ``reference`` (what the metrics measure against) defaults
+        to the controller's (or the base reference it was built from by
+        :func:`~qpmpc.run.simulation.controller_reference`); on a plant with two points (the
+        Husky) ``pose0`` is the pose of the point the reference describes, the first measured
+        pose is the plant's ``start_pose()`` and the metrics are of the base by default."""
         if steps is None:
             K = max(1, int(round(_pos("duration", duration) / self.period)))
         else:
             K = integer("steps", steps, minimum=1)
         q0 = validate_pose(pose0)
+        reference, start = start_run(self.controller, reference, self.plant, q0, t0)
         if self.clock.kind == "wall" and self.adapt:
-            self.calibrate(q0, t0)
-        self.plant.reset(q0, t0)
-        self.controller.reset()
-        rec = _Ticks(K, t0, self.period, q0)
+            self.calibrate(start, t0)  # leaves the controller reset, the plant untouched
+        rec = _Ticks(K, t0, self.period, start)
+        rec.reference = reference
         self._cur_cap = -1
         self.clock.start(self.period)
         for k in range(K):
@@ -291,9 +299,9 @@ class FixedRateLoop:
         cfg = ctrl.config
         fallback = rec.outcome != _OK
         failures = np.isin(rec.outcome, (_ITER, _FAIL, _UNUSABLE))
-        ref, error, metrics, timing = summarize_run(
-            ctrl.reference,
-            cfg,
+        ref, error, metrics, timing, extras = finish_run(
+            ctrl,
+            rec.reference if rec.reference is not None else ctrl.reference,
             self.plant,
             rec.t,
             T,
@@ -315,7 +323,6 @@ class FixedRateLoop:
             events["resyncs"] = self.clock.resyncs
         timing["compute"] = percentiles_us(rec.compute)
         timing["jitter"] = percentiles_us(rec.jitter)
-        extras = dict(self.plant.log())
         extras.update(
             loop_events=events,
             outcome=[OUTCOMES[i] for i in rec.outcome],
@@ -379,6 +386,7 @@ class _Ticks:
         self.src_counts = dict.fromkeys(FALLBACK_SOURCES, 0)
         self.saturated = 0
         self.late_start = 0
+        self.reference: Reference | None = None  # what the metrics measure against (the run's)
 
     def record_step(self, k: int, res) -> None:
         """What the controller reported at tick ``k``."""

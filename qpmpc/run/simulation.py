@@ -258,6 +258,67 @@ def linearization_of(controller) -> str | None:
     return lin if isinstance(lin, str) else None
 
 
+def start_run(controller, reference, plant, q0: np.ndarray, t0: float):
+    """Check and reset a run: ``(metrics reference, start pose (3,))``. The metrics reference is
+    ``reference`` or the one the controller's was built from (:func:`_check_reference`); the
+    plant and the controller are reset, the plant at ``q0`` (the Husky: its base, or its tracked
+    point with ``reference_point="tracked"``); the start pose is what the controller measures
+    first (the plant's ``start_pose()`` if it has one, else ``q0``)."""
+    reference = _check_reference(controller, reference, plant)
+    plant.reset(q0, t0)
+    controller.reset()
+    start = getattr(plant, "start_pose", None)
+    return reference, (np.asarray(start(), dtype=float) if start is not None else q0)
+
+
+def finish_run(
+    controller,
+    reference: Reference,
+    plant,
+    t: np.ndarray,
+    dt: float,
+    pose: np.ndarray,
+    command: np.ndarray,
+    fallback: np.ndarray,
+    solver_failure: np.ndarray,
+    deadline_misses: int,
+    step_us: np.ndarray,
+    stage_us: dict,
+) -> tuple[np.ndarray, np.ndarray, dict, dict, dict]:
+    """``(reference (K+1, 5), error (K+1, 3), metrics, timing, extras)`` of a run that measured
+    ``pose (K+1, 3)`` at ``t (K,)``: :func:`summarize_run` on the point the reference describes
+    (:func:`metrics_pose`), the settled and base metrics (:func:`point_metrics`), the plant's
+    arrays, the echoed settings and, when the controller tracked another reference, that
+    reference and its error. Shared by :func:`simulate` and the fixed-rate loop."""
+    extras = dict(plant.log())
+    mpose, point = metrics_pose(plant, pose, extras)
+    own = controller.reference
+    heading = own if point == "base" and getattr(own, "base_reference", None) is not None else None
+    ref, error, metrics, timing = summarize_run(
+        reference,
+        controller.config,
+        plant,
+        t,
+        dt,
+        mpose,
+        command,
+        fallback,
+        solver_failure,
+        deadline_misses,
+        step_us,
+        stage_us,
+        heading_from=heading,
+    )
+    tp = np.append(t, t[-1] + dt)
+    metrics.update(point_metrics(error, extras.get("base_pose", pose)[:, :2], reference, tp, dt))
+    _echo(extras, controller, point)
+    if own is not reference:
+        tracked = own.at(tp)
+        extras["tracked_reference"] = tracked
+        extras["tracked_error"] = tracking_error(pose, tracked)
+    return ref, error, metrics, timing, extras
+
+
 def simulate(
     controller,
     reference: Reference | None = None,
@@ -286,14 +347,11 @@ def simulate(
     q0 = validate_pose(pose0)
     plant = plant if plant is not None else KinematicPlant()
     require(plant, Plant, "plant")
-    reference = _check_reference(controller, reference, plant)
-    plant.reset(q0, t0)
-    controller.reset()
-    start = getattr(plant, "start_pose", None)
+    reference, start = start_run(controller, reference, plant, q0, t0)
 
     t = t0 + dt * np.arange(K)
     pose = np.empty((K + 1, 3))
-    pose[0] = start() if start is not None else q0  # the start the controller measures
+    pose[0] = start  # the start the controller measures
     command = np.empty((K, 2))
     rec = {n: np.zeros(K, dtype=bool) for n in ("fallback", "failure", "slack", "cert", "imp")}
     iters = np.zeros(K, dtype=np.int64)
@@ -315,21 +373,10 @@ def simulate(
         pose[k + 1] = plant.advance(command[k], t[k], dt)
         if progress is not None:
             progress(k + 1, K)
-    extras = dict(plant.log())
-    mpose, point = metrics_pose(plant, pose, extras)
-    own = controller.reference
-    heading = own if point == "base" and getattr(own, "base_reference", None) is not None else None
-    ref, error, metrics, timing = summarize_run(
-        reference, cfg, plant, t, dt, mpose, command, rec["fallback"], rec["failure"], 0,
-        step_us, stage_us, heading_from=heading,
+    ref, error, metrics, timing, extras = finish_run(
+        controller, reference, plant, t, dt, pose, command, rec["fallback"], rec["failure"], 0,
+        step_us, stage_us,
     )  # fmt: skip
-    tp = np.append(t, t[-1] + dt)
-    metrics.update(point_metrics(error, extras.get("base_pose", pose)[:, :2], reference, tp, dt))
-    _echo(extras, controller, point)
-    if controller.reference is not reference:
-        tracked = controller.reference.at(tp)
-        extras["tracked_reference"] = tracked
-        extras["tracked_error"] = tracking_error(pose, tracked)
     return SimulationResult(
         t=t, pose=pose, reference=ref, command=command, error=error, fallback=rec["fallback"],
         solver_failure=rec["failure"], iterations=iters, slack_active=rec["slack"],
