@@ -1,7 +1,8 @@
 """The Husky in PyBullet: issue 19's targets, measured on the base origin (the robot's centre),
 on references it was tuned on and on ones it was not, plus the ablation of the drive.
 
-Every run: the MPC (N = 20 at 10 Hz) tracks the tracked point's reference built from the given
+Every run: the MPC (N = 20 at 10 Hz, the Husky's weights ``Q = diag(2, 2, 0.5)``, ``P = 0.2 I``,
+the default linearization, RTI) tracks the tracked point's reference built from the given
 reference of the base (``controller_reference``), physics at 240 Hz; figures are of the base
 origin against the given reference: ``rms after 5 s`` (settled_rms_position_error), the base's
 cross-track distance to the path after 5 s (rms and max), the final error, the closed-loop cost
@@ -40,11 +41,14 @@ from pathlib import Path
 import numpy as np
 
 from qpmpc import MPCConfig, SampledReference, get_scenario
+from qpmpc.core.config import DEFAULT_LINEARIZATION
 from qpmpc.model.metrics import distance_to_path
 from qpmpc.model.references import PiecewiseTwist
 from qpmpc.plants.bullet import BulletPlant
+from qpmpc.plants.bullet_tuning import HUSKY_Q, husky_config
 from qpmpc.run.factory import build_controller
 from qpmpc.run.simulation import controller_reference, simulate
+from qpmpc.run.sweep_checks import code_revision
 
 PUSH = (10.0, 0.5, 400.0)  # t0 [s], duration [s], force [N] (on circle)
 
@@ -88,10 +92,12 @@ def _s_curve():
 
 
 def case(name: str, tmp: Path):
-    """``(reference, MPCConfig kwargs, start pose, duration)`` of a named case."""
+    """``(reference, MPCConfig kwargs, start pose, duration)`` of a named case; the MPC's
+    weights are the Husky's (:func:`~qpmpc.plants.bullet_tuning.husky_config`), on the ideal
+    kinematic plant too, so that the cost ratio compares one controller on two plants."""
     if name in ("circle", "figure8"):
         s = get_scenario(name)
-        return s.reference(), dict(s.config), s.pose0, s.duration
+        return s.reference(), husky_config(dict(s.config)), s.pose0, s.duration
     makers = {
         "smooth-csv": lambda: _wavy(tmp),
         "random-csv": lambda: _random_smooth(tmp),
@@ -100,7 +106,7 @@ def case(name: str, tmp: Path):
         "stop-turn-go-right": lambda: _stop_turn_go(-90.0, 0.8),
     }
     ref, pose0, dur = makers[name]()
-    return ref, {}, pose0, dur
+    return ref, husky_config({}), pose0, dur
 
 
 def corner_figures(res, ref) -> dict:
@@ -202,7 +208,13 @@ def main(argv=None) -> int:
     ap.add_argument("--json", metavar="OUT.json")
     ap.add_argument("--quick", action="store_true", help="figure8 and the corner only")
     args = ap.parse_args(argv)
-    out: dict = {"runs": {}, "kinematic": {}}
+    out: dict = {
+        "runs": {},
+        "kinematic": {},
+        "code": code_revision(),
+        "linearization": DEFAULT_LINEARIZATION,
+        "Q": list(HUSKY_Q),
+    }
     t0 = time.perf_counter()
     BulletPlant().close()  # calibration + tracked-point identification, once per process
     BulletPlant(actuation="torque").close()

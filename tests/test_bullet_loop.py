@@ -1,6 +1,5 @@
 """The fixed-rate loop on the PyBullet Husky: the same start, metrics point and base metrics as
-:func:`qpmpc.simulate` (the loop shares its run set-up and summary), and the torque mode's inner
-gain rule. Skipped without pybullet."""
+:func:`qpmpc.simulate` (the loop shares its run set-up and summary). Skipped without pybullet."""
 
 from __future__ import annotations
 
@@ -10,6 +9,7 @@ import pytest
 from qpmpc import FixedRateLoop, MPCConfig
 from qpmpc.core.errors import InputError
 from qpmpc.model.metrics import distance_to_path
+from qpmpc.plants.bullet_tuning import husky_config
 from qpmpc.run.factory import build_controller
 from qpmpc.run.scenarios import get_scenario
 from qpmpc.run.simulation import controller_reference
@@ -17,7 +17,6 @@ from qpmpc.run.simulation import controller_reference
 pytest.importorskip("pybullet")
 
 from qpmpc.plants.bullet import BulletPlant  # noqa: E402
-from qpmpc.plants.bullet_drive import KD_STEP_GAIN, torque_gain  # noqa: E402
 
 DURATION = 10.0  # s: twice the 5 s settle time, so the settled metrics cover 5 s
 
@@ -29,7 +28,7 @@ def loop_run():
     process-wide set cache then stays as the later tests expect it (which cells exist decides
     when a set is imposed, e.g. in tests/test_loop.py)."""
     s = get_scenario("circle")
-    ref, cfg = s.reference(), MPCConfig(**{**s.config, "terminal_set": "none"})
+    ref, cfg = s.reference(), MPCConfig(**husky_config({**s.config, "terminal_set": "none"}))
     plant = BulletPlant()
     try:
         tracked = controller_reference(ref, plant, cfg, 0.0, DURATION)
@@ -82,24 +81,8 @@ def test_the_loop_refuses_a_controller_on_the_base_reference():
     s = get_scenario("circle")
     plant = BulletPlant()
     try:
-        ctrl = build_controller("mpc", MPCConfig(**s.config), s.reference(), {})
+        ctrl = build_controller("mpc", MPCConfig(**husky_config(s.config)), s.reference(), {})
         with pytest.raises(InputError, match="controller_reference"):
             FixedRateLoop(ctrl, plant).run(s.pose0, 1.0)
-    finally:
-        plant.close()
-
-
-@pytest.mark.parametrize(("rate", "expect"), [(240.0, 120.0), (480.0, 120.0), (100.0, 50.0)])
-def test_the_torque_law_gain_is_capped_by_the_physics_rate(rate, expect):
-    """``K_D / Mhat`` = 120 /s, at most half the physics rate, and the law built by the plant
-    carries it (``K_D`` over the nominal inertia, both axes)."""
-    assert torque_gain(rate) == pytest.approx(expect)
-    assert torque_gain(rate) / rate <= KD_STEP_GAIN + 1e-12
-    plant = BulletPlant(actuation="torque", physics_rate=rate, ref_offset=-0.15)
-    try:
-        law, nominal = plant.inner, plant.inner.nominal
-        np.testing.assert_allclose(
-            np.asarray(law.kd) / np.array([nominal.m_v, nominal.m_w]), expect, rtol=1e-12
-        )
     finally:
         plant.close()

@@ -15,6 +15,7 @@ import pytest
 
 from qpmpc import MPCConfig
 from qpmpc.core.errors import ConfigError, InputError, QpmpcError
+from qpmpc.plants.bullet_tuning import husky_config
 from qpmpc.run.factory import build_controller
 from qpmpc.run.scenarios import get_scenario
 from qpmpc.run.simulation import controller_reference, simulate
@@ -34,7 +35,7 @@ def _run(scenario: str, duration: float, **plant_kw):
     needs (:func:`controller_reference`), the metrics are of the point the reference describes."""
     s = get_scenario(scenario)
     ref = s.reference()
-    cfg = MPCConfig(**s.config)
+    cfg = MPCConfig(**husky_config(s.config))
     plant = BulletPlant(**plant_kw)
     try:
         tracked = controller_reference(ref, plant, cfg, 0.0, duration)
@@ -132,15 +133,17 @@ def figure8(request):
     return request.param, res, cfg
 
 
-# measured on the base, rms after 5 s: 2.4 cm (velocity), 2.8 cm (torque); cross-track max
-# 3.5 / 4.1 cm; holds at the torque limit 3 % / 0 %
+# measured on the base (Husky weights, RTI), rms after 5 s: 1.8 cm (velocity), 1.4 cm (torque);
+# cross-track max 3.6 / 1.7 cm; holds at the torque limit 0.8 % / 0 %. The bounds: issue 19's
+# torque-mode target (2.5 cm) for both, its 4 cm cross-track target plus 0.5 cm (the terminal
+# sets, and with them the run, vary a little with the order in which the suite built them)
 def test_the_base_tracks_figure8(figure8):
     actuation, res, cfg = figure8
     m = res.metrics
     assert res.extras["metrics_point"] == "base"
     assert m["settle_s"] == 5.0
-    assert m["settled_rms_position_error"] < 0.05
-    assert m["base_cross_track_max"] < 0.08
+    assert m["settled_rms_position_error"] < 0.025
+    assert m["base_cross_track_max"] < 0.045
     assert m["final_position_error"] < 0.05
     assert m["max_input_violation"] == 0.0 and m["fallbacks"] == 0
     assert np.all(res.command[:, 0] >= -1e-9) and np.all(res.command[:, 0] <= cfg.v_max + 1e-9)
@@ -198,7 +201,7 @@ def test_a_controller_on_the_base_reference_is_refused():
     try:
         with pytest.raises(InputError, match="controller_reference"):
             simulate(
-                build_controller("mpc", MPCConfig(**s.config), ref, {}),
+                build_controller("mpc", MPCConfig(**husky_config(s.config)), ref, {}),
                 ref,
                 s.pose0,
                 1.0,
@@ -237,8 +240,8 @@ def test_friction_and_mass_change_the_world_not_the_calibration():
 
 
 def test_survives_a_lateral_push():
-    # measured: the 400 N push for 0.5 s moves the base 4 cm off, 2.1 cm 5 s after its end,
-    # 0.5 cm at the end
+    # measured: the 400 N push for 0.5 s moves the base 4.8 cm off, 0.9 cm 5 s after its end,
+    # 1.0 cm over the last 2 s (the calm run: 2.3 cm)
     res, _ = _run("circle", 15.0, push=(8.0, 0.5, 400.0))
     pos = np.hypot(res.error[:, 0], res.error[:, 1])
     k = int(8.0 / res.dt)

@@ -54,7 +54,10 @@ def add_parser(subparsers):
         "--controller", default="mpc", help=f"one of: {', '.join(CONTROLLERS)} (default mpc)"
     )
     p.add_argument(
-        "--plant", default="kinematic", help=f"one of: {', '.join(PLANTS)} (default kinematic)"
+        "--plant",
+        default="kinematic",
+        help=f"one of: {', '.join(PLANTS)} (default kinematic; bullet runs the MPC with the "
+        "Husky's Q = diag(2, 2, 0.5), docs/bullet.md)",
     )
     prebuilt.add_argument(p)
     _add_controller_arguments(p)
@@ -186,7 +189,10 @@ def _source(args) -> tuple:
 def _config(args, cfg_kw: dict):
     """The validated :class:`~qpmpc.core.config.MPCConfig` of the scenario and the flags."""
     from ..core.config import MPCConfig, SolverSettings
+    from ..plants.bullet_tuning import husky_config
 
+    if args.plant == "bullet":
+        cfg_kw.update(husky_config(cfg_kw))
     for key in ("horizon", "dt", "v_max", "w_max"):
         val = getattr(args, key)
         if val is not None:

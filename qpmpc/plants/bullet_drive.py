@@ -41,7 +41,7 @@ class DriveLimits:
     """
 
     wheel_speed_max: float = 1.0
-    wheel_accel_max: float = 30.0
+    wheel_accel_max: float = 25.0
     slip_max: float | None = None
     slip_gain: float = 0.5
 
@@ -83,9 +83,12 @@ class VelocityDrive:
     ) -> None:
         self.cal, self.b, self.r, self.h = calibration, b, r, h
         self.bandwidth, self.feedforward, self.limits = bandwidth, feedforward, limits
-        # PI tuned on first-order lags (IMC: kp = T * bw, ki = bw)
+        # PI tuned on first-order lags (IMC: kp = T * bw / K, ki = bw); the yaw channel's static
+        # gain K from the PI's output (a differential-drive yaw command) to the yaw rate is
+        # 1 / effective_track_scale (0.4: the wheels scrub), the speed channel's ~1
         self.kp_v = max(calibration.lag_v, h) * bandwidth
-        self.kp_w = max(calibration.lag_w, h) * bandwidth
+        scale = calibration.effective_track_scale if feedforward else 1.0
+        self.kp_w = max(calibration.lag_w, h) * bandwidth * scale
         self.ki = bandwidth
         self.w_top = limits.wheel_speed_max / r
         self.dw_max = limits.wheel_accel_max / r * h

@@ -38,6 +38,7 @@ from ..core.config import MPCConfig
 from ..core.errors import QpmpcError
 from ..model.models import tracking_error
 from ..model.references import SampledReference
+from ..plants.bullet_tuning import HUSKY_PLANTS, husky_config
 from ..terminal.cache import shared_builds
 from .factory import build_controller, build_plant
 from .scenarios import SCENARIOS, get_scenario
@@ -246,6 +247,8 @@ def execute_run(
     builds0 = _terminal_builds()
     try:
         ref, cfg_kw, pose0, dur, t0 = _reference(spec)
+        if spec["plant"] in HUSKY_PLANTS:
+            cfg_kw = husky_config(cfg_kw)
         cfg = MPCConfig.from_terminal(spec["terminal"], **cfg_kw)
         plant = NoisyPlant(_plant(spec, recalibrate), spec["noise"], spec["seed"])
         start = _start(spec, ref, pose0, t0)
