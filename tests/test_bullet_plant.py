@@ -338,6 +338,9 @@ def test_cli_simulate_bullet_json(tmp_path, capsys):
     ):
         assert key in doc, key
     assert doc["metrics_point"] == "base"
+    # the MPC on the Husky runs the Husky's weights (P stays the paper's)
+    np.testing.assert_array_equal(np.diag(doc["config"]["Q"]), [2.0, 2.0, 0.5])
+    np.testing.assert_array_equal(np.diag(doc["config"]["P"]), [0.2, 0.2])
     assert len(doc["base_pose"]) == len(doc["pose"]) == doc["steps"] + 1
     bp = doc["bullet_plant"]
     assert (bp["actuation"], bp["friction"], bp["mass_scale"]) == ("torque", 0.8, 1.2)

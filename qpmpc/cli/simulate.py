@@ -56,8 +56,8 @@ def add_parser(subparsers):
     p.add_argument(
         "--plant",
         default="kinematic",
-        help=f"one of: {', '.join(PLANTS)} (default kinematic; bullet runs the MPC with the "
-        "Husky's Q = diag(2, 2, 0.5), docs/bullet.md)",
+        help=f"one of: {', '.join(PLANTS)} (default kinematic; bullet builds the MPC with the "
+        "Husky's Q = diag(2, 2, 0.5), docs/bullet.md; a --generated one keeps its own)",
     )
     prebuilt.add_argument(p)
     _add_controller_arguments(p)
@@ -189,10 +189,7 @@ def _source(args) -> tuple:
 def _config(args, cfg_kw: dict):
     """The validated :class:`~qpmpc.core.config.MPCConfig` of the scenario and the flags."""
     from ..core.config import MPCConfig, SolverSettings
-    from ..plants.bullet_tuning import husky_config
 
-    if args.plant == "bullet":
-        cfg_kw.update(husky_config(cfg_kw))
     for key in ("horizon", "dt", "v_max", "w_max"):
         val = getattr(args, key)
         if val is not None:
@@ -268,6 +265,10 @@ def run(args) -> int:
     project = prebuilt.open_build(args)
     options = builder_options(args)
     reference, cfg_kw, pose0, duration, label = _source(args)
+    if args.plant == "bullet" and project is None:  # a prebuilt controller keeps its weights
+        from ..plants.bullet_tuning import husky_config
+
+        cfg_kw = husky_config(cfg_kw)
     config = _config(args, cfg_kw)
     if project is not None:
         config = prebuilt.check_build(project, config, args)
