@@ -171,6 +171,21 @@ def test_weights_that_differ_are_refused(build_dir, tmp_path, capsys):
     assert rc == 2 and "Q [[" in err and err.count("\n") == 1
 
 
+def test_a_prebuilt_controller_keeps_its_weights_on_the_husky(build_dir, tmp_path, capsys):
+    """``--plant bullet`` builds the MPC with the Husky's weights, but a prebuilt controller runs
+    with the weights it was generated with (the paper's here): accepted, and the JSON's config
+    is the build's. About 12 s (the Husky's calibration, a 1 s run)."""
+    pytest.importorskip("pybullet")
+    out = tmp_path / "run.json"
+    argv = ["simulate", "--controller", "generated", "--generated", str(build_dir)]
+    argv += ["--scenario", "circle", "--plant", "bullet", "--duration", "1", "--no-progress"]
+    rc, _, err = _run([*argv, "--json", str(out)], capsys)
+    assert rc == 0, err
+    built = json.loads((build_dir / "qpmpc_codegen.json").read_text())["config"]
+    doc = json.loads(out.read_text())
+    assert doc["config"]["Q"] == built["Q"] and np.diag(doc["config"]["Q"]).tolist() == [0.5] * 3
+
+
 @pytest.mark.parametrize("case", ["no-controller", "missing", "not-json"])
 def test_bad_generated_flag_is_one_line(case, build_dir, tmp_path, capsys):
     d = tmp_path / "d"
