@@ -54,7 +54,10 @@ def add_parser(subparsers):
         "--controller", default="mpc", help=f"one of: {', '.join(CONTROLLERS)} (default mpc)"
     )
     p.add_argument(
-        "--plant", default="kinematic", help=f"one of: {', '.join(PLANTS)} (default kinematic)"
+        "--plant",
+        default="kinematic",
+        help=f"one of: {', '.join(PLANTS)} (default kinematic; bullet builds the MPC with the "
+        "Husky's Q = diag(2, 2, 0.5), docs/bullet.md; a --generated one keeps its own)",
     )
     prebuilt.add_argument(p)
     _add_controller_arguments(p)
@@ -262,6 +265,10 @@ def run(args) -> int:
     project = prebuilt.open_build(args)
     options = builder_options(args)
     reference, cfg_kw, pose0, duration, label = _source(args)
+    if args.plant == "bullet" and project is None:  # a prebuilt controller keeps its weights
+        from ..plants.bullet_tuning import husky_config
+
+        cfg_kw = husky_config(cfg_kw)
     config = _config(args, cfg_kw)
     if project is not None:
         config = prebuilt.check_build(project, config, args)
