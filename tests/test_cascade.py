@@ -374,15 +374,66 @@ def test_whole_steps_refuses_other_ratios(dt, rate):
         whole_steps(dt, rate, "inner")
 
 
-def test_a_non_finite_state_is_refused_with_its_time():
-    class Blowup(_ScheduledInner):
-        def torque(self, *args):
-            return math.nan, 0.0
+class _OneBadTorque(_ScheduledInner):
+    """Zero torques but on call ``at`` (1-based), which returns ``tau`` for one wheel."""
 
-    plant = DynamicPlant(inner=Blowup(), inner_rate=10.0)
+    def __init__(self, tau, at, wheel):
+        super().__init__()
+        self.tau, self.at, self.wheel = tau, at, wheel
+
+    def torque(self, *args):
+        self.calls.append(args)
+        if len(self.calls) != self.at:
+            return 0.0, 0.0
+        return (self.tau, 0.0) if self.wheel == 0 else (0.0, self.tau)
+
+
+@pytest.mark.parametrize("wheel", [0, 1])
+@pytest.mark.parametrize("tau", [math.inf, -math.inf, math.nan])
+def test_a_non_finite_torque_of_the_inner_law_is_refused_with_its_time(tau, wheel):
+    """A user's inner law returning inf / NaN on its third call (inner period 0.01 s from
+    t0 = 1 s): an ``InputError`` naming the torque pair and t = 1.02 s, before the state is
+    integrated with it (an infinite torque used to surface as a bare ``ValueError`` of
+    ``math.cos`` deep in the RK4 step)."""
+    from qpmpc.plants.dynamics import NoDisturbance
+
+    bad = _OneBadTorque(tau, 3, wheel)
+    plant = DynamicPlant(inner=bad, inner_rate=100.0, disturbance=NoDisturbance())
     plant.reset(np.zeros(3), t0=1.0)
-    with pytest.raises(InputError, match=r"non-finite at t=1\.1 s"), np.errstate(invalid="ignore"):
+    pair = (tau, 0.0) if wheel == 0 else (0.0, tau)
+    msg = f"the inner law gave a non-finite torque ({pair[0]!r}, {pair[1]!r}) N m at t=1.02 s"
+    before = list(plant.state)
+    with pytest.raises(InputError, match=re.escape(msg)):
         plant.advance(np.array([0.2, 0.0]), 1.0, 0.1)
+    assert plant.state == before and len(bad.calls) == 3  # at rest, stopped at the third call
+
+
+def test_a_finite_torque_that_overflows_the_state_is_refused_with_its_time():
+    """1e300 N m on the third inner step is finite, but the speed it gives overflows within
+    that step's RK4 substeps (the heading's ``cos`` then fails): the plant's ``InputError``
+    with that inner step's start time, not a bare ``ValueError``."""
+    from qpmpc.plants.dynamics import NoDisturbance
+
+    bad = _OneBadTorque(1e300, 3, 0)
+    plant = DynamicPlant(inner=bad, inner_rate=100.0, disturbance=NoDisturbance())
+    plant.reset(np.zeros(3), t0=1.0)
+    with pytest.raises(InputError, match=r"^the robot state became non-finite at t=1\.02 s$"):
+        with np.errstate(all="ignore"):
+            plant.advance(np.array([0.2, 0.0]), 1.0, 0.1)
+
+
+def test_a_non_finite_state_is_refused_with_its_time():
+    """A NaN disturbance force makes the state NaN without any exception (``cos(nan)`` is
+    NaN): refused at the end of the hold, t = 1.1 s."""
+    from qpmpc.plants.dynamics import ConstantDisturbance
+
+    dist = ConstantDisturbance()
+    dist.constant = (math.nan, 0.0)  # past the constructor's own check
+    plant = DynamicPlant(inner=_ScheduledInner(), inner_rate=10.0, disturbance=dist)
+    plant.reset(np.zeros(3), t0=1.0)
+    with pytest.raises(InputError, match=r"^the robot state became non-finite at t=1\.1 s$"):
+        with np.errstate(invalid="ignore"):
+            plant.advance(np.array([0.2, 0.0]), 1.0, 0.1)
 
 
 def _nominal(plant):

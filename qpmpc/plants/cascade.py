@@ -147,6 +147,7 @@ class DynamicPlant:
         step = self.dynamics.rk4_step
         sum_r = sum_l = peak_r = peak_l = 0.0
         err_max = 0.0
+        isfinite = math.isfinite
         ti = t
         for i in range(n):
             v, w = z[3], z[4]
@@ -155,16 +156,23 @@ class DynamicPlant:
             if e2 > err_max:
                 err_max = e2
             tR, tL = torque(v, w, vc, wc, 0.0, 0.0, h)
+            ti = t + i * h
+            if not (isfinite(tR) and isfinite(tL)):
+                raise InputError(
+                    f"the inner law gave a non-finite torque ({tR!r}, {tL!r}) N m at t={ti:g} s"
+                )
             sum_r += tR
             sum_l += tL
             if abs(tR) > peak_r:
                 peak_r = abs(tR)
             if abs(tL) > peak_l:
                 peak_l = abs(tL)
-            ti = t + i * h
-            for j in range(m):
-                step(z, tR, tL, ti + j * hs, hs)
-        if not all(math.isfinite(c) for c in z):
+            try:
+                for j in range(m):
+                    step(z, tR, tL, ti + j * hs, hs)
+            except (ValueError, OverflowError):  # math.cos of an overflowed heading
+                raise InputError(f"the robot state became non-finite at t={ti:g} s") from None
+        if not all(isfinite(c) for c in z):
             raise InputError(f"the robot state became non-finite at t={t + dt:g} s")
         self._vel.append(z[3], z[4])
         self._tau.append(sum_r / n, sum_l / n)

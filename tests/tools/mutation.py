@@ -133,10 +133,13 @@ CORE_MODULES: dict[str, list[str]] = {
     "plants.cascade": ["test_cascade.py", "test_inner.py"],
     "plants.bullet": ["test_bullet_plant.py"],
     "plants.bullet_calibration": ["test_bullet_plant.py"],
-    # serial campaigns only: a Dask campaign stalled under mutmut's forked workers (the Dask
-    # paths of run.sweep are then reached by no test of the map; test_sweep.py runs them)
+    # the Dask campaigns run on threads of the test process; under mutmut's default "fork"
+    # isolation they stalled (see ISOLATION), so run.sweep runs with a fork server
     "run.sweep": [
         "test_sweep_outputs.py",
+        "test_sweep.py::test_dask_campaign_equals_serial",
+        "test_sweep.py::test_resumed_campaign_equals_uninterrupted",
+        "test_sweep.py::test_campaign_on_an_existing_scheduler",
         "test_sweep.py::test_rows_are_in_run_order_whatever_order_the_log_holds",
         "test_sweep.py::test_cli_sweep",
         "test_sweep.py::test_missing_dask_says_how_to_install",
@@ -176,6 +179,12 @@ CORE_MODULES: dict[str, list[str]] = {
     "codegen.tables": ["test_codegen_tables.py"],
     "codegen.generate": ["test_codegen.py"],
 }
+#: mutmut's ``process_isolation`` per module (default ``fork``: every mutant's test run is forked
+#: from mutmut's main process, which has run the tests once to collect stats). A module whose
+#: tests start threads (a Dask client: its event loop and offload executor) needs a fork
+#: server, which only collects the tests before forking: a fork of a process whose threads
+#: are gone waits forever on work handed to them.
+ISOLATION: dict[str, str] = {"run.sweep": "forkserver"}
 #: The flat names used before the subpackages, still accepted on the command line.
 ALIASES = {"models": "model.models", "discretization": "model.discretization"}
 KILLED = ("killed", "timeout", "segfault", "suspicious")
@@ -188,6 +197,7 @@ def module_path(module: str) -> str:
 
 
 def _mutmut_config(module: str, tests: list[str]) -> str:
+    module = ALIASES.get(module, module)
     sel = ", ".join(json.dumps(f"tests/{t}") for t in tests)
     return (
         "\n[tool.mutmut]\n"
@@ -195,6 +205,7 @@ def _mutmut_config(module: str, tests: list[str]) -> str:
         f'only_mutate = ["{module_path(module)}"]\n'
         f"pytest_add_cli_args_test_selection = [{sel}]\n"
         'pytest_add_cli_args = ["-q", "-x", "-p", "no:cacheprovider"]\n'
+        f'process_isolation = "{ISOLATION.get(module, "fork")}"\n'
     )
 
 
