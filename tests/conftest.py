@@ -46,3 +46,17 @@ def _terminal_cache_in_tmp(tmp_path_factory):
         os.environ.pop("QPMPC_CACHE_DIR", None)
     else:
         os.environ["QPMPC_CACHE_DIR"] = old
+
+
+@pytest.fixture
+def fresh_terminal_sets(monkeypatch):
+    """The certified sets of a fresh process: an empty process-wide set cache and no on-disk
+    store. A set's shape depends on the cells built before it (a cell next to a built one
+    starts its box search from that box, docs/terminal.md), so a test that asserts when the
+    set is imposed must not inherit the sets other tests of the session built (the Husky
+    example of docs/bullet.md builds the circle's cell after five of its neighbours; that set
+    is 60x smaller and the circle's run never imposes it)."""
+    import qpmpc.terminal.cache as tc
+
+    monkeypatch.setattr(tc, "_SHARED", {})
+    monkeypatch.setenv("QPMPC_TERMINAL_CACHE", "off")

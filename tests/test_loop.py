@@ -471,7 +471,7 @@ class StepLog(Recorder):
         return res
 
 
-def test_every_record_of_the_loop_result_is_the_run_s():
+def test_every_record_of_the_loop_result_is_the_run_s(fresh_terminal_sets):
     """The result's arrays against what the controller reported and an independent replay: the
     poses are the unicycle driven by the applied commands, the reference and error are the
     reference at the pose times and ``tracking_error``, the terminal summary counts the steps'
