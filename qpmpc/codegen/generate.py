@@ -85,7 +85,8 @@ def template_dir() -> Path:
 
 def check_prefix(prefix: str) -> str:
     """``prefix`` if it is a usable C identifier (<= 40 characters, not a keyword)."""
-    if not isinstance(prefix, str) or not _IDENT.match(prefix) or prefix in _C_RESERVED:
+    # fullmatch: ``$`` of ``match`` also matches before a trailing newline ("a\n")
+    if not isinstance(prefix, str) or not _IDENT.fullmatch(prefix) or prefix in _C_RESERVED:
         raise CodegenError(
             f"prefix must be a C identifier of at most 40 characters (letters, digits, '_', "
             f"not starting with a digit, not a C keyword), got {prefix!r}"

@@ -177,7 +177,8 @@ CORE_MODULES: dict[str, list[str]] = {
     # the tables in Python (test_terminal_grid.py, the old entry, tests terminal.grid_tables);
     # the compiled ones are checked in test_codegen.py, one compile per mutant
     "codegen.tables": ["test_codegen_tables.py"],
-    "codegen.generate": ["test_codegen.py"],
+    # the generator without compiling (test_codegen.py compiles a project per fixture)
+    "codegen.generate": ["test_codegen_generate.py"],
 }
 #: mutmut's ``process_isolation`` per module (default ``fork``: every mutant's test run is forked
 #: from mutmut's main process, which has run the tests once to collect stats). A module whose
