@@ -373,7 +373,9 @@ def test_opening_something_that_is_not_a_project_says_what_is_wrong(tmp_path):
         ("[1]", "list indices"),
     ):
         (d / MANIFEST).write_text(text)
-        with pytest.raises(CodegenError, match=f"^cannot read {re.escape(repr(str(d / MANIFEST)))}: .*{why}"):
+        with pytest.raises(
+            CodegenError, match=f"^cannot read {re.escape(repr(str(d / MANIFEST)))}: .*{why}"
+        ):
             open_project(d)
     (d / MANIFEST).write_text('{"prefix": "tg", "digest": 12}')
     assert open_project(d).digest == "12" and open_project(d).manifest["digest"] == 12

@@ -131,8 +131,10 @@ CORE_MODULES: dict[str, list[str]] = {
     # issue 20's second pass: the plants, the campaign, the providers and the generator
     "plants.inner": ["test_inner.py"],
     "plants.cascade": ["test_cascade.py", "test_inner.py"],
-    "plants.bullet": ["test_bullet_plant.py"],
-    "plants.bullet_calibration": ["test_bullet_plant.py"],
+    # the plant's mechanics in small worlds (test_bullet_plant.py's closed-loop runs and full
+    # calibrations take minutes per mutant)
+    "plants.bullet": ["test_bullet_fast.py"],
+    "plants.bullet_calibration": ["test_bullet_fast.py"],
     # the Dask campaigns run on threads of the test process; under mutmut's default "fork"
     # isolation they stalled (see ISOLATION), so run.sweep runs with a fork server
     "run.sweep": [
