@@ -172,13 +172,15 @@ def _dask(specs, cfg, log, on_done, stop_after, client):
 def _local_cluster(workers: int | None, processes: bool):
     distributed = import_distributed()
     n = workers or os.cpu_count() or 1
-    # worker processes talk TCP on the loopback only; threads use the in-process transport
+    # worker processes talk TCP on the loopback only; threads use the in-process transport.
+    # The scheduler always serves HTTP (``dashboard_address=None`` only drops the Bokeh pages):
+    # on port 8787 of every interface for a thread cluster; keep it on the loopback, any port.
     net = {"host": "127.0.0.1"} if processes else {}
     return distributed.LocalCluster(
         n_workers=n,
         threads_per_worker=1,
         processes=processes,
-        dashboard_address=None,
+        dashboard_address="127.0.0.1:0",
         silence_logs=40,
         **net,
     )

@@ -139,6 +139,7 @@ CORE_MODULES: dict[str, list[str]] = {
     # isolation they stalled (see ISOLATION), so run.sweep runs with a fork server
     "run.sweep": [
         "test_sweep_outputs.py",
+        "test_sweep_execution.py",
         "test_sweep.py::test_dask_campaign_equals_serial",
         "test_sweep.py::test_resumed_campaign_equals_uninterrupted",
         "test_sweep.py::test_campaign_on_an_existing_scheduler",

@@ -1,0 +1,110 @@
+"""How a campaign is executed and what it writes besides the table: the serial and Dask
+executors' ``stop_after``, the LocalCluster they build, the campaign's own ``campaign.json``
+and the PNG plots. Campaigns of two 1 s kinematic runs (about 4 s in all)."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+from qpmpc.run.sweep import _local_cluster, read_log, run_campaign
+from qpmpc.run.sweep_config import parse_config
+
+distributed = pytest.importorskip("distributed", reason="needs dask.distributed (qpmpc[sweep])")
+
+TINY = {
+    "name": "tiny",
+    "seed": 1,
+    "duration": 1.0,
+    "axes": {"reference": ["circle"], "plant": ["kinematic"], "noise": [0.0, 0.01, 0.02]},
+}  # 3 runs
+
+
+def _lines(path) -> int:
+    return len(path.read_text().splitlines())
+
+
+@pytest.mark.parametrize("stop", [0, 1, 2])
+def test_a_serial_campaign_stops_after_the_runs_asked_for(tmp_path, stop):
+    res = run_campaign(parse_config(TINY), tmp_path, workers=0, stop_after=stop, plots=False)
+    assert res.executed == stop == len(res.rows) == _lines(tmp_path / "runs.jsonl")
+    assert [r["run_id"] for r in res.rows] == list(range(stop))  # serial: in run order
+    assert "results" not in res.paths and res.summary == {}
+
+
+def test_a_dask_campaign_stops_after_the_runs_asked_for_and_cancels_the_rest(tmp_path):
+    cfg = parse_config(TINY)
+    with distributed.Client(
+        n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None
+    ) as client:
+        res = run_campaign(cfg, tmp_path, client=client, stop_after=1, plots=False)
+        assert res.executed == 1 == _lines(tmp_path / "runs.jsonl")
+        keys = {f"qpmpc-run-{cfg.digest()}-{i}" for i in range(3)}
+        # every future of the campaign was submitted under its key and is done or released
+        assert not keys & {k for k, s in client.processing().items() if s}
+        rest = run_campaign(cfg, tmp_path, client=client, plots=False)
+    assert rest.executed == 2 and len(read_log(tmp_path / "runs.jsonl", 3)) == 3
+    assert [r["run_id"] for r in rest.rows] == [0, 1, 2]
+
+
+def _http_addresses(cluster) -> set:
+    """``(host, port)`` of every socket the scheduler's HTTP server listens on (tornado keeps
+    them in ``_sockets``)."""
+    return {s.getsockname()[:2] for s in cluster.scheduler.http_server._sockets.values()}
+
+
+def test_the_local_cluster_has_single_threaded_workers_and_serves_http_on_the_loopback():
+    """Two thread workers of one thread each; the scheduler's HTTP server (distributed always
+    starts one) on 127.0.0.1 only and not on the fixed 8787 (it was on every interface)."""
+    with _local_cluster(2, processes=False) as cluster:
+        info = cluster.scheduler_info
+        assert len(info["workers"]) == 2
+        assert all(w["nthreads"] == 1 for w in info["workers"].values())
+        assert cluster.scheduler_address.startswith("inproc://")
+        (addr,) = _http_addresses(cluster)
+        assert addr[0] == "127.0.0.1" and addr[1] != 8787
+    with _local_cluster(None, processes=False) as cluster:
+        assert len(cluster.scheduler_info["workers"]) == (os.cpu_count() or 1)
+
+
+def test_a_cluster_of_worker_processes_listens_on_the_loopback_only():
+    with _local_cluster(1, processes=True) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        (worker,) = cluster.scheduler_info["workers"]
+        assert worker.startswith("tcp://127.0.0.1:")
+        assert {h for h, _ in _http_addresses(cluster)} == {"127.0.0.1"}
+
+
+def test_the_campaign_file_holds_the_digest_and_the_config_and_is_kept(tmp_path):
+    cfg = parse_config(TINY)
+    run_campaign(cfg, tmp_path, workers=0, stop_after=1, plots=False)
+    meta = tmp_path / "campaign.json"
+    doc = json.loads(meta.read_text())
+    assert doc == {"digest": cfg.digest(), "config": json.loads(json.dumps(cfg.to_dict()))}
+    assert meta.read_text() == json.dumps(doc, indent=1)
+    stamp = meta.stat().st_mtime_ns
+    os.utime(meta, ns=(stamp - 10**9, stamp - 10**9))
+    run_campaign(cfg, tmp_path, workers=0, plots=False)  # resumed: the file is not rewritten
+    assert meta.stat().st_mtime_ns == stamp - 10**9
+
+
+def _png(path) -> bool:
+    return path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 1000
+
+
+def test_the_plots_are_written_and_named_in_the_paths(tmp_path):
+    pytest.importorskip("matplotlib")
+    two = {**TINY, "axes": {**TINY["axes"], "model_error": [0.8, 1.2]}, "duration": 0.5}
+    res = run_campaign(parse_config({**two, "axes": {**two["axes"], "noise": [0.0, 0.01]}}),
+                       tmp_path / "two", workers=0)  # fmt: skip
+    assert res.paths["heatmap"] == tmp_path / "two" / "heatmap.png"
+    assert res.paths["distributions"] == tmp_path / "two" / "distributions.png"
+    assert _png(res.paths["heatmap"]) and _png(res.paths["distributions"])
+    one = run_campaign(parse_config(TINY), tmp_path / "one", workers=0)  # one varied axis
+    assert "heatmap" not in one.paths and not (tmp_path / "one" / "heatmap.png").exists()
+    assert _png(one.paths["distributions"])
+    off = run_campaign(parse_config(TINY), tmp_path / "off", workers=0, plots=False)
+    assert not {"heatmap", "distributions"} & set(off.paths)
+    assert not (tmp_path / "off" / "distributions.png").exists()
