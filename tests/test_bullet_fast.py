@@ -568,6 +568,8 @@ def test_the_calibration_is_the_open_loop_experiment_its_docstring_describes(cal
             if (i, j) == (1, 4):
                 mid = x[:, 2]
     world.close()
+    assert calibrate(physics_rate=RATE, hold=0.2) is cal  # cached per process
+    cal = calibrate.__wrapped__(physics_rate=RATE, hold=0.2)  # computed again, in this test
     np.testing.assert_allclose(cal.yaw_table, table, rtol=1e-12, atol=1e-15)
     assert cal.speed_gain == pytest.approx(straight[-tail:, 0].mean() / 0.3, rel=1e-12)
     assert cal.ref_offset == pytest.approx(-num / den, rel=1e-9)
@@ -575,7 +577,7 @@ def test_the_calibration_is_the_open_loop_experiment_its_docstring_describes(cal
     assert cal.lag_w == _rise_time(mid, 1 / RATE)
     assert (cal.speeds, cal.yaw_cmd) == (CAL_SPEEDS, CAL_YAW)
     assert (cal.physics_rate, cal.tau_max, cal.friction, cal.mass_scale) == (RATE, 50.0, None, 1.0)
-    assert calibrate(physics_rate=RATE, hold=0.2) is cal  # cached per process
+    assert all(type(x) is float for x in (cal.speed_gain, cal.ref_offset, cal.lag_v, cal.lag_w))
 
 
 def test_the_calibration_is_measured_in_the_world_it_names(cal):

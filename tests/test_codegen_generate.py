@@ -1,7 +1,8 @@
 """The generator's own outputs, without compiling: the files it writes, the macros and the
 manifest against the controller's configuration and hand-counted QP sizes, the digest, the
 refusals with their whole messages, and opening / copying a project (the compiled project is
-checked in test_codegen.py, one compile each). About 3 s: five small projects (N = 5)."""
+checked in test_codegen.py, one compile each). Each test generates the small projects (N = 5)
+it reads (see ``_Projects``)."""
 
 from __future__ import annotations
 
@@ -30,24 +31,38 @@ def _mpc(terminal="none", **kw):
     return TrackingMPC(cfg, ConstantTwist(0.3, 0.3), prepare_terminal=False)
 
 
-@pytest.fixture(scope="module")
-def projects(tmp_path_factory):
-    """``{name: (mpc, project)}``: no terminal set (RTI, paper cost), the same with the LQR
-    cost, a certified cell, the same in a fixed Ruiz scaling (only a QP with terminal rows is
-    scaled), the vectors build and single precision."""
-    made = {
-        "none": (_mpc(), {}),
-        "lqr-cost": (_mpc("lqr-cost"), {}),
-        "cells": (_mpc("lqr"), {}),
-        "scaled": (_mpc("lqr", solver=SolverSettings(scaling=10)), {}),
-        "vectors": (_mpc(linearization="reference"), {}),
-        "single": (_mpc(), {"precision": "single"}),
-    }
-    out = {}
-    for name, (mpc, kw) in made.items():
-        d = tmp_path_factory.mktemp(name)
-        out[name] = (mpc, generate(mpc, d / "p", prefix="tg", duration=2.0, **kw))
-    return out
+#: name -> (terminal, MPCConfig keywords, generate keywords): no terminal set (RTI, paper cost),
+#: the same with the LQR cost, a certified cell, the same in a fixed Ruiz scaling (only a QP
+#: with terminal rows is scaled), the vectors build and single precision.
+KINDS = {
+    "none": ("none", {}, {}),
+    "lqr-cost": ("lqr-cost", {}, {}),
+    "cells": ("lqr", {}, {}),
+    "scaled": ("lqr", {"solver": SolverSettings(scaling=10)}, {}),
+    "vectors": ("none", {"linearization": "reference"}, {}),
+    "single": ("none", {}, {"precision": "single"}),
+}
+
+
+class _Projects:
+    """``projects[name] -> (mpc, project)``, generated on first use in this test (each test
+    generates what it reads, so that mutation testing sees which test reaches which code)."""
+
+    def __init__(self, root: Path) -> None:
+        self.root, self.made = root, {}
+
+    def __getitem__(self, name):
+        if name not in self.made:
+            terminal, kw, gen_kw = KINDS[name]
+            mpc = _mpc(terminal, **kw)
+            d = self.root / name
+            self.made[name] = (mpc, generate(mpc, d, prefix="tg", duration=2.0, **gen_kw))
+        return self.made[name]
+
+
+@pytest.fixture
+def projects(tmp_path):
+    return _Projects(tmp_path)
 
 
 def _defines(path: Path) -> dict[str, str]:
@@ -81,8 +96,11 @@ def test_the_project_holds_our_files_rendered_and_osqp_s_export(projects):
     assert p.prefix == "tg"
 
 
-@pytest.mark.parametrize("name", ["none", "cells", "scaled", "vectors"])
-def test_the_size_macros_and_the_manifest_are_the_qp_s(projects, name):
+@pytest.mark.parametrize("name", ["none", "cells", "scaled", "vectors", "lqr-cost"])
+def test_the_macros_and_the_manifest_are_the_settings_and_the_qp_s(projects, name):
+    """The size macros and the manifest against the QP counted by hand and the config; the
+    step's macros against the solver settings, the linearization and the terminal ingredients
+    (``_sizes``)."""
     mpc, p = projects[name]
     cfg, man = mpc.config, p.manifest
     m = man["terminal_rows"]
@@ -111,13 +129,7 @@ def test_the_size_macros_and_the_manifest_are_the_qp_s(projects, name):
     assert man["digest"] == p.digest
     on_disk = json.loads((p.directory / MANIFEST).read_text())
     assert on_disk == man
-
-
-@pytest.mark.parametrize("name", ["none", "cells", "scaled", "vectors", "lqr-cost"])
-def test_the_step_macros_are_the_settings_and_the_layout(projects, name):
-    mpc, p = projects[name]
     s, d = mpc.config.solver, _defines(p.directory / "tg_data.h")
-    m = p.manifest["terminal_rows"]
     nx, nu = 3 * (N + 1), 2 * N
     assert (int(d["IX_U"]), int(d["IX_S"])) == (nx, nx + nu)
     assert (int(d["IR_BOX"]), int(d["IR_TERM"]), int(d["IR_SLACK"])) == (nx, nx + nu, nx + nu + m)
@@ -337,6 +349,29 @@ def test_zoh_is_accepted_where_no_relinearization_uses_it(tmp_path):
     cfg = cfg.replace(linearization="reference")
     mpc = TrackingMPC(cfg, ConstantTwist(0.3, 0.3), prepare_terminal=False)
     assert generate(mpc, tmp_path / "p", prefix="z", duration=1.0).manifest["horizon"] == N
+
+
+def test_the_templates_are_found_in_the_package_data_or_the_install_is_named_broken(
+    monkeypatch, tmp_path
+):
+    assert (gen.template_dir() / "templates" / "step.c.in").is_file()
+
+    def missing(name):
+        raise ModuleNotFoundError(name)
+
+    monkeypatch.setattr(gen.resources, "files", missing)
+    msg = (
+        "qpmpc._codegen_data (the C templates) is not installed: reinstall qpmpc "
+        "(pip install -e . in a checkout)"
+    )
+    with pytest.raises(CodegenError, match=f"^{re.escape(msg)}$"):
+        gen.template_dir()
+    monkeypatch.setattr(gen.resources, "files", lambda name: tmp_path)
+    msg = f"C templates not found in {tmp_path} (qpmpc._codegen_data): broken install"
+    with pytest.raises(CodegenError, match=f"^{re.escape(msg)}$"):
+        gen.template_dir()
+    (tmp_path / "templates").mkdir()
+    assert gen.template_dir() == tmp_path
 
 
 def test_a_template_field_left_unfilled_is_refused():
