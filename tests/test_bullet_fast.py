@@ -488,6 +488,11 @@ def test_the_yaw_feedforward_inverts_the_interpolated_table():
     three = _table_cal((0.0, 0.2, 0.6), (1.0, 2.0), ((1.0, 2.0), (0.5, 1.0), (0.1, 0.2)))
     # v = 0.4 lies between the 2nd and 3rd speeds: row (0.3, 0.6)
     assert three.yaw_feedforward(0.4, 0.45) == pytest.approx(1.5, rel=1e-14)
+    # v = 0.1 lies between the 1st and 2nd speeds: row (0.75, 1.5), 1.125 is halfway
+    assert three.yaw_feedforward(0.1, 1.125) == pytest.approx(1.5, rel=1e-14)
+    bent = _table_cal((0.0, 0.5), (1.0, 2.0, 4.0), ((0.5, 0.6, 2.0), (0.5, 0.6, 2.0)))
+    # between the first two entries of a table that is not proportional: interpolated
+    assert bent.yaw_feedforward(0.2, 0.55) == pytest.approx(1.5, rel=1e-14)
     flat = _table_cal((0.0, 0.5), (1.0, 2.0, 3.0), ((1.0, 0.5, 2.0), (1.0, 0.5, 2.0)))
     # made monotone: (1, 1, 2); 1.5 is halfway between the 2nd and 3rd commands
     assert flat.yaw_feedforward(0.3, 1.5) == pytest.approx(2.5, rel=1e-14)
@@ -516,6 +521,15 @@ def test_the_rise_time_is_the_63_percent_crossing():
     x = np.r_[np.zeros(10), np.ones(90)]
     assert _rise_time(x, 0.1) == pytest.approx(1.1)  # the first sample at the final value
     assert math.isnan(_rise_time(np.full(50, 3.0), h))
+    # a ramp that never settles: the final value is the mean of the last fifth (i = 80..99 of
+    # x_i = i / 99, mean 89.5 / 99), crossed at the first i >= (1 - 1/e) 89.5
+    ramp = np.arange(100) / 99.0
+    k = math.ceil((1.0 - math.exp(-1.0)) * 89.5)
+    assert _rise_time(ramp, 0.1) == pytest.approx((k + 1) * 0.1, rel=1e-12)
+    # a ramp to a plateau: the last fifth is the plateau alone
+    x = np.minimum(np.arange(100) / 50.0, 1.0)
+    k = math.ceil((1.0 - math.exp(-1.0)) * 50)
+    assert _rise_time(x, 0.1) == pytest.approx((k + 1) * 0.1, rel=1e-12)
 
 
 def _body_twist(p, cid, body):
