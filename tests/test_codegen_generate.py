@@ -199,6 +199,68 @@ def test_the_terminal_tables_of_the_manifest(projects):
     assert projects["lqr-cost"][1].manifest["dare_table"] == 1  # the one twist of the run
 
 
+def test_a_grid_build_tabulates_the_whole_grid(fresh_terminal_sets, monkeypatch, tmp_path):
+    """A coarse grid (the cheap one of test_terminal_grid.py, ~3 s to build): every final
+    cell of w >= 0 and its sets, the LQR grid's nodes as the fallback table, no DARE table, the
+    grid's macros and the terminal rows of its largest set."""
+    import dataclasses
+
+    import qpmpc.terminal.grid_provider as gp
+    from qpmpc.terminal.grid_layout import GridParams
+
+    cheap = GridParams(
+        v_min_frac=0.3, row_step=1.6, col_step=2.0, max_level=1, lqr_v_nodes=6, lqr_w_nodes=5
+    )
+    sets = dataclasses.replace(
+        gp.GRID_SET_PARAMS,
+        search_interior=100,
+        search_boundary=100,
+        search_evals=20,
+        polish_evals=10,
+        final_interior=800,
+        final_boundary=500,
+    )
+    monkeypatch.setattr(gp, "GRID_SET_PARAMS", sets)
+    monkeypatch.setattr(gp, "GridParams", lambda: cheap)
+    mpc = _mpc("lqr", terminal_twists="grid")
+    p = generate(mpc, tmp_path / "grid", prefix="tg", duration=2.0)
+    man, grid = p.manifest, mpc.terminal.grid
+    # mirror-symmetric weights: the tables hold the cells of w >= 0 only (the C mirrors them)
+    assert grid.mirrored
+    final = [(k, c, cs) for k, c, cs in grid.final_cells() if c.w_lo > -1e-6]
+    with_set = [cs for _, _, cs in final if cs is not None]
+    assert len(final) == len(grid.final_cells()) // 2
+    assert (man["terminal_mode"], man["terminal_twists"]) == ("certified-grid", "grid")
+    assert man["terminal_cells"] == len(final) > 0
+    assert man["terminal_sets"] == len({id(cs) for cs in with_set}) > 1
+    assert man["fallback_lqr_table"] == 6 * 5 and man["dare_table"] == 0
+    rows = max(len(cs.h) for cs in with_set)
+    assert man["terminal_rows"] == rows == gen.terminal_rows(mpc, 2.0) == mpc.qp.m
+    d = _defines(p.directory / "tg_data.h")
+    assert int(d["TERM_MODE"]) == 3 and int(d["GRID_N_SETS"]) == man["terminal_sets"]
+    assert (int(d["LQR_NV"]), int(d["LQR_NW"])) == (6, 5)
+    assert float(d["ACTIVATE_BELOW"]) == 0.5 and float(d["DEACTIVATE_ABOVE"]) == 2.0
+    assert float(d["FLQR_RES"]) == 0.0 and float(d["DARE_RES"]) == 0.0
+    assert "SET_V_MIN" not in d  # the reference cells' lookup is not emitted
+    mpc.safe.lqr = gen.tables.LQRCache(0.1, mpc.config.Q, mpc.config.P)
+    with pytest.raises(CodegenError, match="^the fallback law of a grid controller must use"):
+        generate(mpc, tmp_path / "other", prefix="tg", duration=2.0)
+
+
+def test_the_generated_data_defines_what_its_header_declares(projects):
+    """Every ``extern const T tg_NAME[n];`` of ``tg_data.h`` is defined in ``tg_data.c`` with
+    the same type and size (the prefix reaches both files)."""
+    for name in ("none", "cells"):
+        p = projects[name][1]
+        head = (p.directory / "tg_data.h").read_text()
+        src = (p.directory / "tg_data.c").read_text()
+        decl = re.findall(r"extern const (\w+) (tg_\w+)\[(\d+)\];", head)
+        assert len(decl) > 10, name
+        for typ, sym, n in decl:
+            assert re.search(rf"const {typ} {sym}\[{n}\] = ", src), (name, sym)
+        assert "None" not in src and "None" not in head
+
+
 def test_the_scratch_buffer_is_the_largest_use(projects):
     """``_scratch``'s docstring: x, y of the warm start (n + n_con); scaled, also q, l, u
     (n + 2 n_con) and P, A (their nonzeros)."""
