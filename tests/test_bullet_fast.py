@@ -195,13 +195,20 @@ def test_every_physics_step_sets_both_sides_motors_from_the_drive(cal, actuation
     plant.close()
 
 
-def _forces(spy):
-    """Per external call: (kind, vector, heading of the base read just before)."""
-    out, th = [], None
-    for name, a, _, res in spy.calls:
+def _forces(spy, plant):
+    """Per external call: (kind, vector, heading of the base read just before), after checking
+    that it acts on the base link of this plant's world, in the world frame, at the base."""
+    out, th, at = [], None, None
+    for name, a, k, res in spy.calls:
         if name == "getBasePositionAndOrientation":
-            th = yaw_of(res[1])
+            th, at = yaw_of(res[1]), res[0]
         elif name in ("applyExternalForce", "applyExternalTorque"):
+            assert (
+                a[0] == plant.world.body and a[1] == -1 and k["physicsClientId"] == plant.world.cid
+            )
+            assert a[-1] == pb.WORLD_FRAME
+            if name == "applyExternalForce":
+                assert a[3] == at
             out.append((name, np.array(a[2]), th))
     return out
 
@@ -211,10 +218,13 @@ def test_the_push_acts_sideways_within_its_window_and_the_disturbance_as_sin_of_
     the hold [0.2, 0.4) (12 steps of 1/60 s): the push on the steps whose time is in
     [0.25, 0.35), along the body's y axis; the disturbance at every step, along the body's x
     axis and about z, with ``sin(0.1 t_i)`` at that step's time."""
+    first = BulletWorld("husky/husky.urdf", RATE)  # so that the plant's client is not the default
     plant = _plant(cal, push=(0.25, 0.1, 40.0), disturbance=(3.0, 2.0))
+    assert plant.world.cid != 0
     spy = _spy(plant, "getBasePositionAndOrientation", "applyExternalForce", "applyExternalTorque")
     plant.advance(np.array([0.3, 0.5]), 0.2, 0.2)
-    calls = _forces(spy)
+    first.close()
+    calls = _forces(spy, plant)
     times = 0.2 + np.arange(12) / RATE
     pushed = [t for t in times if 0.25 <= t < 0.35]
     assert len(pushed) == 6
@@ -410,13 +420,31 @@ def test_the_controller_reference_is_the_tracked_point_s_for_the_base(cal):
 
 
 # ------------------------------------------------------------------------- tracked point
+def _turns(plant, commands, hold):
+    """``(sum v_y w, sum w^2)`` over the second half of each command held ``hold`` s from
+    rest (0.1 s samples), from the plant's own log."""
+    num = den = 0.0
+    for u in commands:
+        plant.reset(np.zeros(3))
+        n = round(hold / 0.1)
+        for k in range(n):
+            plant.advance(np.asarray(u), 0.1 * k, 0.1)
+        w = plant.log_data.vel.view()[n // 2 + 1 :, 1]
+        vy = plant.log_data.slip.view()[n // 2 + 1 :, 0]
+        assert len(w) == n - n // 2
+        num, den = num + vy @ w, den + w @ w
+    return num, den
+
+
 def test_the_tracked_point_is_identified_once_per_settings(cal, monkeypatch):
-    """One steady 1 s turn (shortened here): the offset is ``-sum(v_y w) / sum(w^2)`` over
-    the second half of the turn of a twin in the calibration's world, with ``v_y`` the base's
-    lateral velocity (the twin measures at the base), computed here from the twin's log; the
-    same settings reuse it, other settings identify again."""
-    monkeypatch.setattr(bullet, "OFFSET_COMMANDS", ((0.3, 0.4),))
-    monkeypatch.setattr(bullet, "OFFSET_HOLD", 1.0)
+    """Two steady turns of 0.5 s (shortened here): the offset is ``-sum(v_y w) / sum(w^2)``
+    over the second half of each turn of a twin with every drive setting of the plant, in the
+    calibration's world (the perturbed one with ``recalibrate``), measuring at the base
+    (``ref_offset = 0``); redone here on the same drive in the same world. The same settings
+    reuse the offset, another world identifies again."""
+    turns = ((0.3, 0.2), (0.2, -0.3))
+    monkeypatch.setattr(bullet, "OFFSET_COMMANDS", turns)
+    monkeypatch.setattr(bullet, "OFFSET_HOLD", 0.5)
     monkeypatch.setattr(bullet, "_OFFSETS", {})
     twins = []
     real = BulletPlant._identify_offset
@@ -427,34 +455,63 @@ def test_the_tracked_point_is_identified_once_per_settings(cal, monkeypatch):
         return out
 
     monkeypatch.setattr(BulletPlant, "_identify_offset", spy)
-    plant = BulletPlant(physics_rate=RATE, calibration=cal)
+    lim = DriveLimits(wheel_speed_max=0.9)
+    kw = dict(
+        physics_rate=RATE,
+        calibration=cal,
+        actuation="torque",
+        inner="pd",
+        tau_max=40.0,
+        model_error=(0.9, 1.1),
+        bandwidth=20.0,
+        feedforward=False,
+        limits=lim,
+        recalibrate=True,
+        friction=0.6,
+        mass_scale=1.3,
+    )
+    plant = BulletPlant(**kw)
     assert len(twins) == 1
     twin, got = twins[0]
     assert twin.reference_point == "tracked" and twin.ref_offset == 0.0 and twin.recalibrate
-    assert twin.physics_rate == RATE and twin.calibration is cal
-    w = twin.log_data.vel.view()[:, 1]
-    vy = twin.log_data.slip.view()[:, 0]
-    assert len(w) == 11  # the pose at 0 and after each of the 10 holds
-    half = slice(6, None)
-    assert got == pytest.approx(-(vy[half] @ w[half]) / (w[half] @ w[half]), rel=1e-12)
-    assert plant.ref_offset == got and -0.3 < got < 0.0
-    again = BulletPlant(physics_rate=RATE, calibration=cal)
+    assert (twin.physics_rate, twin.calibration, twin.actuation, twin.inner_kind) == (
+        RATE,
+        cal,
+        "torque",
+        "pd",
+    )
+    assert (twin.tau_max, twin.model_error, twin.bandwidth, twin.feedforward) == (
+        40.0,
+        (0.9, 1.1),
+        20.0,
+        False,
+    )
+    assert (twin.friction, twin.mass_scale, twin.limits, twin._urdf) == (
+        0.6,
+        1.3,
+        lim,
+        "husky/husky.urdf",
+    )
+    # the twin is closed once it has identified: the same drive in the same world, built here
+    mine = BulletPlant(**{**kw, "ref_offset": 0.0, "reference_point": "tracked"})
+    num, den = _turns(mine, turns, 0.5)
+    mine.close()
+    assert 0.0 < den < 1.0  # (a threshold at 1 instead of 0 would show)
+    assert got == pytest.approx(-num / den, rel=1e-12) and -0.3 < got < 0.0
+    assert plant.ref_offset == got
+    again = BulletPlant(**kw)
     assert len(twins) == 1 and again.ref_offset == got
-    other = BulletPlant(physics_rate=RATE, calibration=cal, bandwidth=20.0)
-    assert len(twins) == 2 and other.ref_offset != got
-    torque = BulletPlant(physics_rate=RATE, calibration=cal, actuation="torque")
-    assert len(twins) == 3 and twins[2][0].actuation == "torque"
-    for p in (plant, again, other, torque):
+    other = BulletPlant(**{**kw, "friction": 0.8})
+    assert len(twins) == 2 and twins[1][0].friction == 0.8 and other.ref_offset != got
+    nominal = BulletPlant(**{**kw, "recalibrate": False})  # identified in the nominal world
+    assert len(twins) == 3 and (twins[2][0].friction, twins[2][0].mass_scale) == (None, 1.0)
+    for p in (plant, again, other, nominal):
         p.close()
 
 
-def test_an_offset_of_a_run_without_turning_is_zero(cal, monkeypatch):
-    monkeypatch.setattr(bullet, "OFFSET_COMMANDS", ((0.3, 0.0),))
-    monkeypatch.setattr(bullet, "OFFSET_HOLD", 0.5)
-    monkeypatch.setattr(bullet, "_OFFSETS", {})
-    plant = BulletPlant(physics_rate=RATE, calibration=cal)
-    assert abs(plant.ref_offset) < 1.0  # a straight run: w ~ 0, the least squares stays finite
-    plant.close()
+def test_the_identification_needs_whole_physics_steps_per_sample(cal):
+    with pytest.raises(InputError, match=r"dt=0\.1 s must be a whole number of physics periods"):
+        BulletPlant(physics_rate=65.0, calibration=cal)
 
 
 # ------------------------------------------------------------------------- calibration
