@@ -108,3 +108,55 @@ def test_the_plots_are_written_and_named_in_the_paths(tmp_path):
     off = run_campaign(parse_config(TINY), tmp_path / "off", workers=0, plots=False)
     assert not {"heatmap", "distributions"} & set(off.paths)
     assert not (tmp_path / "off" / "distributions.png").exists()
+
+
+def test_a_given_client_runs_the_campaign_on_its_cluster_under_the_campaign_s_keys(tmp_path):
+    """With ``client=`` (even with ``workers=0``) every run is a task of that cluster, keyed
+    ``qpmpc-run-<digest>-<run id>``; each row's success is the rule of its metrics (final
+    error below the bound, fallbacks within the limit) with the campaign's settings."""
+    # the three 1 s runs end 0.382, 0.384 and 0.387 m off: a bound between the last two
+    cfg = parse_config({**TINY, "success_bound": 0.3855, "max_fallbacks": 0})
+    keys = []
+    with distributed.Client(
+        n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None
+    ) as client:
+        client.cluster.scheduler.add_plugin(_KeyLog(keys))
+        res = run_campaign(cfg, tmp_path, client=client, workers=0, plots=False)
+    assert res.executed == 3
+    assert sorted(keys) == sorted(f"qpmpc-run-{cfg.digest()}-{i}" for i in range(3))
+    for r in res.rows:
+        want = r["final_position_error"] < 0.3855 and r["fallbacks"] <= 0
+        assert r["success"] is want
+    assert {r["success"] for r in res.rows} == {True, False}  # the bound separates the runs
+
+
+class _KeyLog(distributed.diagnostics.plugin.SchedulerPlugin):
+    """Records the key of every task the scheduler is given."""
+
+    def __init__(self, keys: list) -> None:
+        self.keys = keys
+
+    def update_graph(self, scheduler, *, keys, **kw) -> None:
+        self.keys.extend(str(k) for k in keys)
+
+
+def test_a_campaign_on_a_scheduler_address_runs_there(tmp_path):
+    cfg = parse_config(TINY)
+    keys: list = []
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=False, dashboard_address="127.0.0.1:0"
+    ) as cluster:
+        cluster.scheduler.add_plugin(_KeyLog(keys))
+        res = run_campaign(cfg, tmp_path, scheduler=cluster.scheduler_address, plots=False)
+    assert res.executed == 3 and len(keys) == 3
+
+
+def test_the_summary_text_gives_the_rates_in_percent():
+    from qpmpc.run.sweep import summary_text
+
+    block = {"success_rate": 0.6, "runs": 5, "final_position_error": {"median": 0.0123}}
+    s = {"name": "x", "runs": 5, "overall": block, "by_controller_plant": {"mpc / k": block}}
+    assert summary_text(s).split("\n") == [
+        "  campaign x: 5 runs, success rate 60 %",
+        f"    {'mpc / k':<32} success  60.0 %  median final error 1.23 cm  runs 5",
+    ]
