@@ -44,7 +44,9 @@ def test_a_dask_campaign_stops_after_the_runs_asked_for_and_cancels_the_rest(tmp
         keys = {f"qpmpc-run-{cfg.digest()}-{i}" for i in range(3)}
         # every future of the campaign was submitted under its key and is done or released
         assert not keys & {k for k, s in client.processing().items() if s}
-        rest = run_campaign(cfg, tmp_path, client=client, plots=False)
+    # resumed serially: on the same client the cancelled keys may not be released yet (a
+    # resubmission under a key still being cancelled is itself cancelled)
+    rest = run_campaign(cfg, tmp_path, workers=0, plots=False)
     assert rest.executed == 2 and len(read_log(tmp_path / "runs.jsonl", 3)) == 3
     assert [r["run_id"] for r in rest.rows] == [0, 1, 2]
 
