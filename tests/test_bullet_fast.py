@@ -39,6 +39,15 @@ def cal():
     return calibrate(physics_rate=RATE, hold=0.2)
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _not_the_default_client():
+    """A world opened first holds PyBullet's client 0, so a call that loses its
+    ``physicsClientId`` would act on this world instead of the plant's."""
+    first = BulletWorld("husky/husky.urdf", RATE)
+    yield first
+    first.close()
+
+
 def _plant(cal, **kw):
     kw.setdefault("ref_offset", D)
     return BulletPlant(physics_rate=RATE, calibration=cal, **kw)
@@ -93,7 +102,13 @@ def test_the_measurement_is_the_tracked_point_and_the_body_twist(cal):
         2.0,
     )
     np.testing.assert_allclose(plant._state(), want, rtol=0, atol=1e-12)
+    assert plant.world.cid != 0
+    for k, j in enumerate(plant.world.wheels):  # four different wheel speeds
+        p.resetJointState(body, j, 0.0, targetVelocity=1.0 + k, physicsClientId=cid)
     plant._record(plant._state())
+    np.testing.assert_allclose(plant.log_data.vel.view()[-1], want[3:5], atol=1e-12)
+    np.testing.assert_allclose(plant.log_data.slip.view()[-1], [want[5]], atol=1e-12)
+    np.testing.assert_allclose(plant.log_data.true.view()[-1], want[:3], atol=1e-12)
     js = p.getJointStates(body, plant.world.wheels, physicsClientId=cid)
     left = [j[1] for j, w in zip(js, plant.world.wheels, strict=True) if w in plant.geometry.left]
     right = [j[1] for j, w in zip(js, plant.world.wheels, strict=True) if w in plant.geometry.right]
@@ -119,6 +134,8 @@ def test_reset_places_the_named_point_at_the_pose_at_rest(cal, point):
     tracked = base + D * np.array([c, s])
     np.testing.assert_allclose(plant.start_pose(), [*tracked, pose0[2]], atol=1e-12)
     assert plant.t0 == 7.0 and plant.log_data.true.n == 1 and plant.log_data.cmd.n == 0
+    plant.reset(pose0)
+    assert plant.t0 == 0.0
     lin, ang = p.getBaseVelocity(plant.world.body, physicsClientId=cid)
     assert lin == (0.0, 0.0, 0.0) and ang == (0.0, 0.0, 0.0)
     plant.close()
@@ -174,11 +191,35 @@ def test_every_physics_step_sets_both_sides_motors_from_the_drive(cal, actuation
     step = plant.drive.step
 
     def record(*a):
+        ins.append(a)
         outs.append(step(*a))
         return outs[-1]
 
+    states, ins, sides = [], [], []
+    measure = plant._state
+
+    def state():
+        states.append(measure())
+        return states[-1]
+
+    real_sides = bullet.side_ground_speeds
+
+    def side_speeds(*a):
+        sides.append(a)
+        return real_sides(*a)
+
+    plant._state = state
+    bullet.side_ground_speeds = side_speeds
     plant.drive.step = record
-    plant.advance(np.array([0.3, 0.4]), 0.0, 0.1)
+    try:
+        plant.advance(np.array([0.3, 0.4]), 0.0, 0.1)
+    finally:
+        bullet.side_ground_speeds = real_sides
+    # each step's drive and ground speeds are of the twist measured before that step
+    h = () if actuation == "velocity" else (1.0 / RATE,)
+    assert ins == [(st[3], st[4], *h) for st in states[:6]]
+    assert sides == [(st[3], st[4], plant.geometry.half_track) for st in states[:6]]
+    assert tuple(plant.log_data.cmd.view()[-1]) == (0.3, 0.4)
     names = [c[0] for c in spy.calls]
     assert names == ["setJointMotorControlArray", "stepSimulation"] * 6 and len(outs) == 6
     g, wheels = plant.geometry, plant.world.wheels
@@ -319,6 +360,70 @@ def test_the_description_holds_the_settings(cal):
         plant.metrics(np.array([0.0, 0.1]), 0.1), plant.log_data.metrics(0.0, 0.1, 2.0)
     )
     plant.close()
+
+
+def test_the_defaults_are_the_documented_ones_and_build_the_drive_and_world(cal):
+    """The class docstring's defaults (velocity drive, 240 Hz, 50 N m, seed 0, 40 rad/s PI,
+    feed-forward, 5 s settle, the URDF's world), the world stepping at the plant's rate in
+    the friction and mass it was given, the drives built on the URDF's geometry."""
+    plant = BulletPlant(calibration=cal, ref_offset=D)
+    d = plant.describe()
+    want = {
+        "actuation": "velocity",
+        "physics_rate": 240.0,
+        "tau_max": 50.0,
+        "seed": 0,
+        "bandwidth": 40.0,
+        "feedforward": True,
+        "settle_time": 5.0,
+        "mass_scale": 1.0,
+        "friction": None,
+        "recalibrate": False,
+        "reference_point": "base",
+        "noise": [0.0, 0.0, 0.0],
+        "disturbance": [0.0, 0.0],
+        "model_error": [1.0, 1.0],
+        "limits": DriveLimits().describe(),
+    }
+    assert {k: d[k] for k in want} == want and d["inner"] is None
+    p, cid = plant.world.p, plant.world.cid
+    step = p.getPhysicsEngineParameters(physicsClientId=cid)["fixedTimeStep"]
+    assert step == pytest.approx(1 / 240.0, rel=1e-12)
+    g, drv = plant.geometry, plant.drive
+    assert (drv.b, drv.r, drv.h) == (g.half_track, g.wheel_radius, 1 / 240.0)
+    assert (drv.bandwidth, drv.feedforward, drv.cal) == (40.0, True, cal)
+    plant.close()
+    plant = _plant(cal, actuation="torque", inner="pd", friction=0.7, mass_scale=1.2)
+    p, cid, w = plant.world.p, plant.world.cid, plant.world
+    assert p.getPhysicsEngineParameters(physicsClientId=cid)["fixedTimeStep"] == pytest.approx(
+        1 / RATE, rel=1e-12
+    )
+    assert p.getDynamicsInfo(w.plane, -1, physicsClientId=cid)[1] == pytest.approx(0.7)
+    base_mass = p.getDynamicsInfo(w.body, -1, physicsClientId=cid)[0]
+    assert base_mass == pytest.approx(1.2 * w._nominal[-1][0], rel=1e-12)
+    assert (plant.drive.b, plant.drive.r) == (g.half_track, g.wheel_radius)
+    assert plant.drive.inner is plant.inner and plant.inner.describe()["kind"] == "pd"
+    plant.close()
+
+
+def test_without_a_calibration_the_plant_calibrates_in_the_world_it_is_told(cal):
+    """No ``calibration=``: :func:`calibrate` of the URDF at the plant's rate and torque limit,
+    in the nominal world, or in the perturbed one with ``recalibrate`` (cached per process:
+    the same object)."""
+    nominal = BulletPlant(physics_rate=RATE, tau_max=45.0, friction=0.6, ref_offset=D)
+    assert nominal.calibration is calibrate("husky/husky.urdf", RATE, 45.0, None, mass_scale=1.0)
+    changed = BulletPlant(
+        physics_rate=RATE,
+        tau_max=45.0,
+        friction=0.6,
+        mass_scale=1.2,
+        recalibrate=True,
+        ref_offset=D,
+    )
+    assert changed.calibration is calibrate("husky/husky.urdf", RATE, 45.0, 0.6, mass_scale=1.2)
+    assert changed.calibration is not nominal.calibration
+    for pl in (nominal, changed):
+        pl.close()
 
 
 def test_the_registered_factory_passes_its_options_and_refuses_others(cal):
