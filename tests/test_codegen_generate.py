@@ -276,12 +276,39 @@ def test_the_scratch_buffer_is_the_largest_use(projects):
         assert f"[{want}]" in step, name
 
 
+def test_the_osqp_export_carries_the_solver_settings_and_the_manifest_its_counts(tmp_path):
+    """OSQP's settings struct holds the controller's rho and iteration cap (not OSQP's
+    defaults); the manifest counts the renamed symbols and constant arrays, is written as
+    indented JSON, and the default prefix is ``qpmpc``."""
+    st = SolverSettings(rho=0.37, max_iter=123, accept_max_iter=True)
+    mpc = _mpc(solver=st)
+    p = generate(mpc, tmp_path / "p", duration=2.0)
+    assert p.prefix == "qpmpc" == p.manifest["prefix"] and (p.directory / "qpmpc.h").is_file()
+    ws = (p.directory / "qpmpc_osqp_workspace.c").read_text()
+    struct = ws[ws.index("OSQPSettings qpmpc_osqp_settings = {") :].split("};", 1)[0]
+    assert "(OSQPFloat)0.36999999999999999556," in struct and "\n  123,\n" in struct
+    assert _defines_of(p.directory / "qpmpc_data.h", "QPMPC")["ACCEPT_MAX_ITER"] == "1"
+    man = p.manifest
+    assert man["osqp_symbols_prefixed"] > 10 and man["osqp_const_arrays"] > 0
+    assert (p.directory / MANIFEST).read_text() == json.dumps(man, indent=2) + "\n"
+
+
+def _defines_of(path: Path, prefix: str) -> dict[str, str]:
+    return {
+        m.group(1): m.group(2)
+        for m in re.finditer(rf"#define {prefix}_(\w+)\s+(\S+)", path.read_text())
+    }
+
+
 def test_single_precision_is_recorded_and_applied(projects):
     p = projects["single"][1]
     assert p.manifest["precision"] == "single"
     assert _defines(p.directory / "tg.h")["PRECISION_SINGLE"] == "1"
     assert _defines(projects["none"][1].directory / "tg.h")["PRECISION_SINGLE"] == "0"
-    assert "double" not in (p.directory / "tg_data.c").read_text()
+    for name in ("tg_data.c", "tg_data.h", "tg.h", "tg_step.c"):
+        assert "double" not in (p.directory / name).read_text(), name
+    assert "OSQP_USE_FLOAT" in (p.directory / "osqp_configure.h").read_text()
+    assert "OSQP_USE_FLOAT" not in (projects["none"][1].directory / "osqp_configure.h").read_text()
     assert "double" in (projects["none"][1].directory / "tg_data.c").read_text()
     assert p.digest != projects["none"][1].digest
 
@@ -438,8 +465,8 @@ def test_the_templates_are_found_in_the_package_data_or_the_install_is_named_bro
 
 def test_a_template_field_left_unfilled_is_refused():
     assert gen._render("a @x@ b @x@", {"x": "1"}) == "a 1 b 1"
-    with pytest.raises(CodegenError, match=r"^unfilled template fields \['@y@', '@z@'\]$"):
-        gen._render("@x@ @z@ @y@ @z@", {"x": "1"})
+    with pytest.raises(CodegenError, match=r"^unfilled template fields \['@Y_B@', '@z@'\]$"):
+        gen._render("@x@ @z@ @Y_B@ @z@", {"x": "1"})
 
 
 def test_a_project_opens_and_copies_from_its_manifest(projects, tmp_path):
