@@ -404,6 +404,9 @@ def test_the_defaults_are_the_documented_ones_and_build_the_drive_and_world(cal)
     assert (plant.drive.b, plant.drive.r) == (g.half_track, g.wheel_radius)
     assert plant.drive.inner is plant.inner and plant.inner.describe()["kind"] == "pd"
     plant.close()
+    smc = _plant(cal, actuation="torque")  # the default inner law
+    assert smc.inner.describe()["kind"] == "smc" and smc.drive.inner is smc.inner
+    smc.close()
 
 
 def test_without_a_calibration_the_plant_calibrates_in_the_world_it_is_told(cal):
@@ -606,8 +609,9 @@ def test_the_tracked_point_is_identified_once_per_settings(cal, monkeypatch):
     assert plant.ref_offset == got
     again = BulletPlant(**kw)
     assert len(twins) == 1 and again.ref_offset == got
-    other = BulletPlant(**{**kw, "friction": 0.8})
+    other = BulletPlant(**{**kw, "friction": 0.8, "feedforward": True})
     assert len(twins) == 2 and twins[1][0].friction == 0.8 and other.ref_offset != got
+    assert twins[1][0].feedforward is True
     nominal = BulletPlant(**{**kw, "recalibrate": False})  # identified in the nominal world
     assert len(twins) == 3 and (twins[2][0].friction, twins[2][0].mass_scale) == (None, 1.0)
     for p in (plant, again, other, nominal):
