@@ -513,3 +513,40 @@ def test_the_plant_description_keeps_its_json_keys_and_metrics_before_any_hold_a
         "max_torque",
     }
     assert all(math.isnan(v) for v in empty.values())
+
+
+@pytest.mark.parametrize(
+    ("kw", "msg"),
+    [
+        ({"inner_rate": 0.0}, "inner_rate [Hz] must be"),
+        ({"substeps": 0}, "substeps must be an integer >= 1, got 0"),
+        ({"substeps": 1.5}, "substeps must be an integer, got 1.5"),
+        ({"sigma0": (1.0, 2.0, 3.0)}, "sigma0 (v, w) must have shape (2), got (3,)"),
+        ({"settle_time": -1.0}, "settle_time must be a finite number >= 0, got -1.0"),
+    ],
+)
+def test_the_plant_s_settings_are_refused_with_their_name(kw, msg):
+    with pytest.raises(ConfigError, match=f"^{re.escape(msg)}"):
+        DynamicPlant(**kw)
+
+
+def test_an_inner_law_needs_torque_and_reset_and_a_named_one_is_built_on_the_true_robot():
+    """An object with ``torque`` but no ``reset`` is refused with the rule; ``"smc"`` is built
+    on the given robot (its nominal mass is 0.8 of that robot's, design.md §6); the default
+    settle time is 2 s (the docstring)."""
+    from qpmpc.plants.dynamics import RobotParameters
+    from qpmpc.plants.inner import make_inner
+
+    class TorqueOnly:
+        def torque(self, *args):
+            return 0.0, 0.0
+
+    law = TorqueOnly()
+    msg = f"inner must be 'smc', 'pd' or an inner controller, got {law!r}"
+    with pytest.raises(ConfigError, match=f"^{re.escape(msg)}$"):
+        DynamicPlant(inner=law)
+    heavy = RobotParameters(m_r=2.0 * RobotParameters().m_r)
+    plant = DynamicPlant(params=heavy)
+    want = make_inner("smc", heavy).nominal
+    assert plant.inner.nominal.m_v == want.m_v != DynamicPlant().inner.nominal.m_v
+    assert plant.settle_time == 2.0 and plant.substeps == 1 and plant.inner_rate == 1000.0
