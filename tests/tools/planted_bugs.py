@@ -51,8 +51,8 @@ BUGS = [
     (
         "shared cache without dt",
         "qpmpc/terminal/cache.py",
-        "        float(dt), np.asarray(Q, float).tobytes()",
-        "        np.asarray(Q, float).tobytes()",
+        "        float(dt),\n        np.asarray(Q, float).tobytes(),",
+        "        np.asarray(Q, float).tobytes(),",
         [
             "tests/test_terminal_cache.py::test_the_shared_cache_is_shared_only_by_identical_configurations"
         ],
