@@ -374,15 +374,66 @@ def test_whole_steps_refuses_other_ratios(dt, rate):
         whole_steps(dt, rate, "inner")
 
 
-def test_a_non_finite_state_is_refused_with_its_time():
-    class Blowup(_ScheduledInner):
-        def torque(self, *args):
-            return math.nan, 0.0
+class _OneBadTorque(_ScheduledInner):
+    """Zero torques but on call ``at`` (1-based), which returns ``tau`` for one wheel."""
 
-    plant = DynamicPlant(inner=Blowup(), inner_rate=10.0)
+    def __init__(self, tau, at, wheel):
+        super().__init__()
+        self.tau, self.at, self.wheel = tau, at, wheel
+
+    def torque(self, *args):
+        self.calls.append(args)
+        if len(self.calls) != self.at:
+            return 0.0, 0.0
+        return (self.tau, 0.0) if self.wheel == 0 else (0.0, self.tau)
+
+
+@pytest.mark.parametrize("wheel", [0, 1])
+@pytest.mark.parametrize("tau", [math.inf, -math.inf, math.nan])
+def test_a_non_finite_torque_of_the_inner_law_is_refused_with_its_time(tau, wheel):
+    """A user's inner law returning inf / NaN on its third call (inner period 0.01 s from
+    t0 = 1 s): an ``InputError`` naming the torque pair and t = 1.02 s, before the state is
+    integrated with it (an infinite torque used to surface as a bare ``ValueError`` of
+    ``math.cos`` deep in the RK4 step)."""
+    from qpmpc.plants.dynamics import NoDisturbance
+
+    bad = _OneBadTorque(tau, 3, wheel)
+    plant = DynamicPlant(inner=bad, inner_rate=100.0, disturbance=NoDisturbance())
     plant.reset(np.zeros(3), t0=1.0)
-    with pytest.raises(InputError, match=r"non-finite at t=1\.1 s"), np.errstate(invalid="ignore"):
+    pair = (tau, 0.0) if wheel == 0 else (0.0, tau)
+    msg = f"the inner law gave a non-finite torque ({pair[0]!r}, {pair[1]!r}) N m at t=1.02 s"
+    before = list(plant.state)
+    with pytest.raises(InputError, match=re.escape(msg)):
         plant.advance(np.array([0.2, 0.0]), 1.0, 0.1)
+    assert plant.state == before and len(bad.calls) == 3  # at rest, stopped at the third call
+
+
+def test_a_finite_torque_that_overflows_the_state_is_refused_with_its_time():
+    """1e300 N m on the third inner step is finite, but the speed it gives overflows within
+    that step's RK4 substeps (the heading's ``cos`` then fails): the plant's ``InputError``
+    with that inner step's start time, not a bare ``ValueError``."""
+    from qpmpc.plants.dynamics import NoDisturbance
+
+    bad = _OneBadTorque(1e300, 3, 0)
+    plant = DynamicPlant(inner=bad, inner_rate=100.0, disturbance=NoDisturbance())
+    plant.reset(np.zeros(3), t0=1.0)
+    with pytest.raises(InputError, match=r"^the robot state became non-finite at t=1\.02 s$"):
+        with np.errstate(all="ignore"):
+            plant.advance(np.array([0.2, 0.0]), 1.0, 0.1)
+
+
+def test_a_non_finite_state_is_refused_with_its_time():
+    """A NaN disturbance force makes the state NaN without any exception (``cos(nan)`` is
+    NaN): refused at the end of the hold, t = 1.1 s."""
+    from qpmpc.plants.dynamics import ConstantDisturbance
+
+    dist = ConstantDisturbance()
+    dist.constant = (math.nan, 0.0)  # past the constructor's own check
+    plant = DynamicPlant(inner=_ScheduledInner(), inner_rate=10.0, disturbance=dist)
+    plant.reset(np.zeros(3), t0=1.0)
+    with pytest.raises(InputError, match=r"^the robot state became non-finite at t=1\.1 s$"):
+        with np.errstate(invalid="ignore"):
+            plant.advance(np.array([0.2, 0.0]), 1.0, 0.1)
 
 
 def _nominal(plant):
@@ -462,3 +513,40 @@ def test_the_plant_description_keeps_its_json_keys_and_metrics_before_any_hold_a
         "max_torque",
     }
     assert all(math.isnan(v) for v in empty.values())
+
+
+@pytest.mark.parametrize(
+    ("kw", "msg"),
+    [
+        ({"inner_rate": 0.0}, "inner_rate [Hz] must be"),
+        ({"substeps": 0}, "substeps must be an integer >= 1, got 0"),
+        ({"substeps": 1.5}, "substeps must be an integer, got 1.5"),
+        ({"sigma0": (1.0, 2.0, 3.0)}, "sigma0 (v, w) must have shape (2), got (3,)"),
+        ({"settle_time": -1.0}, "settle_time must be a finite number >= 0, got -1.0"),
+    ],
+)
+def test_the_plant_s_settings_are_refused_with_their_name(kw, msg):
+    with pytest.raises(ConfigError, match=f"^{re.escape(msg)}"):
+        DynamicPlant(**kw)
+
+
+def test_an_inner_law_needs_torque_and_reset_and_a_named_one_is_built_on_the_true_robot():
+    """An object with ``torque`` but no ``reset`` is refused with the rule; ``"smc"`` is built
+    on the given robot (its nominal mass is 0.8 of that robot's, design.md §6); the default
+    settle time is 2 s (the docstring)."""
+    from qpmpc.plants.dynamics import RobotParameters
+    from qpmpc.plants.inner import make_inner
+
+    class TorqueOnly:
+        def torque(self, *args):
+            return 0.0, 0.0
+
+    law = TorqueOnly()
+    msg = f"inner must be 'smc', 'pd' or an inner controller, got {law!r}"
+    with pytest.raises(ConfigError, match=f"^{re.escape(msg)}$"):
+        DynamicPlant(inner=law)
+    heavy = RobotParameters(m_r=2.0 * RobotParameters().m_r)
+    plant = DynamicPlant(params=heavy)
+    want = make_inner("smc", heavy).nominal
+    assert plant.inner.nominal.m_v == want.m_v != DynamicPlant().inner.nominal.m_v
+    assert plant.settle_time == 2.0 and plant.substeps == 1 and plant.inner_rate == 1000.0
