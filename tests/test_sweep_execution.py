@@ -79,6 +79,22 @@ def test_a_cluster_of_worker_processes_listens_on_the_loopback_only():
         assert {h for h, _ in _http_addresses(cluster)} == {"127.0.0.1"}
 
 
+def _log_error_in_worker(message: str) -> None:
+    import logging
+
+    logging.getLogger("distributed.worker").error(message)
+
+
+def test_the_workers_error_logs_stay_off_the_terminal(capfd):
+    """distributed's own ERROR logs (heartbeats racing the shutdown) printed tracebacks after a
+    campaign that succeeded; a worker process's ERROR record now reaches no stream."""
+    capfd.readouterr()
+    with _local_cluster(1, processes=True) as cluster:
+        with distributed.Client(cluster) as client:
+            client.run(_log_error_in_worker, "qpmpc-probe-message")
+    assert "qpmpc-probe-message" not in "".join(capfd.readouterr())
+
+
 def test_the_campaign_file_holds_the_digest_and_the_config_and_is_kept(tmp_path):
     cfg = parse_config(TINY)
     run_campaign(cfg, tmp_path, workers=0, stop_after=1, plots=False)

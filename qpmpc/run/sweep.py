@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import math
 import os
 import time
@@ -181,7 +182,10 @@ def _local_cluster(workers: int | None, processes: bool):
         threads_per_worker=1,
         processes=processes,
         dashboard_address="127.0.0.1:0",
-        silence_logs=40,
+        # A run's failure is recorded in its row; what distributed itself logs at ERROR is the
+        # workers' heartbeats racing the scheduler's shutdown on a loaded machine: tracebacks
+        # after a campaign that succeeded.
+        silence_logs=logging.CRITICAL,
         **net,
     )
 
