@@ -18,6 +18,7 @@ import pytest
 from qpmpc import ConstantTwist, MPCConfig, SolverSettings, TrackingMPC
 from qpmpc.codegen import CodegenError, generate
 from qpmpc.codegen.generate import MANIFEST, check_output_dir, check_prefix, open_project
+from qpmpc.codegen.iteration_cap import EMBEDDED_MAX_ITER
 
 gen = importlib.import_module("qpmpc.codegen.generate")  # the module (``generate`` is the function)
 
@@ -147,8 +148,11 @@ def test_the_macros_and_the_manifest_are_the_settings_and_the_qp_s(projects, nam
         "RHO": s.rho,
     }.items():
         assert float(d[key]) == val, key
+    # The build's cap: the configured one, at most the derived embedded default (96).
+    cap = min(s.max_iter, EMBEDDED_MAX_ITER)
+    assert p.manifest["max_iter"] == cap
     ints = {
-        "MAX_ITER": s.max_iter,
+        "MAX_ITER": cap,
         "CHECK_TERMINATION": s.check_termination,
         "FIRST_CHECK": s.first_check,
         "ACCEPT_INACCURATE": int(bool(s.accept_inaccurate)),

@@ -419,8 +419,8 @@ def generate(
     """
     prefix = check_prefix(prefix)
     single = check_precision(precision) == "single"
-    cap = resolve_max_iter(mpc.config.solver.max_iter, max_iter)
     _check_controller(mpc)
+    cap = resolve_max_iter(mpc.config.solver.max_iter, max_iter)
     mode, fixed = osqp_parameters.choose(mpc, duration, parameters)
     path = check_output_dir(out)
     cfg = mpc.config
