@@ -333,6 +333,24 @@ def rti(tmp_path_factory):
     return _project(tmp_path_factory, "rti", "lqr", FIG8, lin="previous")
 
 
+def test_plan_after_a_failed_solve_is_still_the_last_optimum(rti):
+    """The warm start lives in OSQP's solution, which a failed solve overwrites: the plan's
+    states are kept apart, so ``plan()`` still returns the last optimum's, bit for bit."""
+    cfg, proj = rti
+    gen = load(proj, cfg, FIG8)
+    res = gen.step(POSE_F, 0.0)
+    assert not res.fallback
+    u0, x0 = res.predicted_inputs.copy(), res.predicted_states.copy()
+    gen.set_max_iter(1)
+    res = gen.step((0.8, -0.6, 2.0), cfg.dt)  # a teleport: one iteration cannot solve it
+    assert res.fallback and res.solver_status != "solved"
+    u, x = np.empty((gen.horizon, 2)), np.empty((gen.horizon + 1, 3))
+    ptr = ctypes.c_void_p
+    assert gen._c_plan(gen._work, u.ctypes.data_as(ptr), x.ctypes.data_as(ptr)) == 0
+    np.testing.assert_array_equal(u, u0)
+    np.testing.assert_array_equal(x, x0)
+
+
 @pytest.mark.parametrize("which", ["vec", "mat", "rti"])
 def test_a_second_run_after_reset_equals_the_first_bit_for_bit(which, request):
     """reset() puts OSQP's iterate, rho and factorization and our copy of the QP back as

@@ -80,23 +80,31 @@ def test_firmware_has_no_heap_and_a_small_stack(figure8):
     names = {ln.split()[-1] for ln in nm.stdout.splitlines()}
     assert not names & {"malloc", "_malloc_r", "free", "_free_r", "calloc", "realloc", "_sbrk"}
     run = run_firmware(fw)  # without -icount: the same program, faster
-    assert 0 < run["summary"]["stack_bytes"] < 2048  # of the 4096 reserved (mps2.ld)
     size = firmware_size(fw.elf)
+    # The reservation (mps2.ld: 2 KB) keeps more than twice the painted need.
+    assert size["stack"] == 2048
+    assert 0 < 2 * run["summary"]["stack_bytes"] <= size["stack"], run["summary"]["stack_bytes"]
     assert (
         size["flash"] == size["text"] + size["data"] and size["ram"] == size["data"] + size["bss"]
     )
+    assert size["ram_total"] == size["ram"] + size["stack"]
 
 
 def test_firmware_meets_the_size_targets(figure8):
     """Issue 18's size targets for this build (figure8, N 20, dt 0.1, default terminal, grid
-    coverage), from arm-none-eabi-size: <= 160 KB flash and <= 48 KB RAM (data + bss) in
-    double (docs/codegen.md, "Size on a Cortex-M7"); the stack is reserved apart (4 KB, the
-    measured need is under 1 KB). The RAM is met by OSQP's scratch arrays sharing one block
-    and the QP's data living in OSQP's own arrays: both are checked in the symbol table."""
+    coverage), from plain arm-none-eabi-size: <= 160 KB flash and <= 48 KB RAM (its data + bss,
+    which counts the 2 KB stack reservation) in double (docs/codegen.md, "Size on a
+    Cortex-M7"). The RAM is met by OSQP's scratch arrays sharing one block, the QP's data and
+    the warm start living in OSQP's own arrays: checked in the symbol table."""
     cfg, project, fw = figure8
     size = firmware_size(fw.elf)
-    assert size["flash"] <= 160 * 1024, size
-    assert size["ram"] <= 48 * 1024, size
+    berkeley = subprocess.run(
+        ["arm-none-eabi-size", str(fw.elf)], capture_output=True, text=True, check=True
+    ).stdout.splitlines()
+    text, data, bss = (int(v) for v in berkeley[1].split()[:3])
+    assert (text, data, bss) == (size["text"], size["data"], size["bss"] + size["stack"])
+    assert text + data <= 160 * 1024, size
+    assert data + bss <= 48 * 1024, size
     nm = subprocess.run(
         ["arm-none-eabi-nm", "-S", "-t", "d", str(fw.elf)],
         capture_output=True,
@@ -106,7 +114,7 @@ def test_firmware_meets_the_size_targets(figure8):
     syms = {ln.split()[-1]: int(ln.split()[1]) for ln in nm.splitlines() if len(ln.split()) == 4}
     # Our workspace holds no copy of the QP's data or solution (PREFIX_SHARED_QP).
     assert project.manifest["config"]["solver"]["scaling"] == 0
-    assert syms["work"] < 8 * 1024, syms["work"]
+    assert syms["work"] < 3 * 1024, syms["work"]
     # The pooled arrays have no storage of their own; the pool is the largest group (the
     # iteration's temporaries: 3 (n + m) + 2 n + m reals), not their sum.
     for gone in ("linsys_iwork", "linsys_D", "work_xz_tilde_val", "sol_prim_inf_cert", "x_sol"):
@@ -133,6 +141,8 @@ def test_firmware_under_faults_keeps_every_command_in_U(figure8, tmp_path):
     u = run["command"]
     assert np.all(np.isfinite(u))
     assert np.all((u[:, 0] >= 0) & (u[:, 0] <= cfg.v_max) & (np.abs(u[:, 1]) <= cfg.w_max))
+    # The fallback paths fit the 2 KB stack (mps2.ld) with the same margin as the step's.
+    assert 0 < 2 * run["summary"]["stack_bytes"] <= 2048, run["summary"]["stack_bytes"]
 
 
 def test_cli_builds_the_firmware_and_prints_its_size(tmp_path, capsys):

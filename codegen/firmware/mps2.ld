@@ -10,9 +10,13 @@ MEMORY
     RAM   (rwx) : ORIGIN = 0x20000000, LENGTH = 4M
 }
 
-/* The step's deepest stack is under 1 KB (measured by painting: 896 bytes on figure8, the
-   driver's own frames included); 4 KB leave room for an integrator's interrupt handlers. */
-STACK_SIZE = 0x1000;
+/* The step's deepest stack is under 1 KB (measured by painting: 912 bytes on figure8, the
+   driver's own frames included). The code has no recursion, no variable-length arrays and no
+   alloca; the static bound of the call graph is 1.6 KB, 0.7 KB of it libm's reduction of huge
+   angles in sin/cos (docs/codegen.md, "Size on a Cortex-M7"). 2 KB keep more than twice the
+   measured need (the tests check it) and room for an exception frame (104 bytes with the FPU)
+   and a small handler; an integrator with deeper interrupt handlers raises STACK_SIZE. */
+STACK_SIZE = 0x800;
 ENTRY(Reset_Handler)
 
 SECTIONS

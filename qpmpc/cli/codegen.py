@@ -236,6 +236,7 @@ def _firmware(project, reference, args, pose0) -> None:
     (fw.directory / "size.json").write_text(json.dumps(size, indent=2) + "\n")
     print(
         f"firmware {fw.elf} ({args.firmware}): flash {size['flash']} bytes (text {size['text']}, "
-        f"data {size['data']}), RAM {size['ram']} bytes (data {size['data']}, bss {size['bss']})"
+        f"data {size['data']}), RAM {size['ram_total']} bytes (data {size['data']}, bss "
+        f"{size['bss']}, stack {size['stack']})"
     )
     print("run: " + " ".join(qemu_command(fw)))

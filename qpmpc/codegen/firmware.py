@@ -248,8 +248,10 @@ def build_firmware(fw: FirmwareProject, extra_flags: tuple[str, ...] = ()) -> Pa
 
 def firmware_size(elf: str | os.PathLike) -> dict:
     """``arm-none-eabi-size`` of ``elf``: ``text``, ``data``, ``bss`` [bytes], ``flash`` (text +
-    data: code, constants and the initial values of data) and ``ram`` (data + bss, without the
-    stack, which the run reports as ``stack_bytes``)."""
+    data: code, constants and the initial values of data), ``ram`` (data + bss, without the
+    stack), ``stack`` (the linker script's reservation; the run reports the part used as
+    ``stack_bytes``) and ``ram_total`` (ram + stack: plain ``arm-none-eabi-size``'s data + bss,
+    which counts the NOLOAD ``.stack`` in its bss)."""
     tools = arm_tools()
     if tools is None:
         raise CodegenError(str(missing_tools()))
@@ -260,8 +262,16 @@ def firmware_size(elf: str | os.PathLike) -> dict:
         if len(parts) >= 3 and parts[1].isdigit():
             sec[parts[0]] = int(parts[1])
     text = sum(sec.get(s, 0) for s in (".text", ".ARM.extab", ".ARM.exidx"))
-    data, bss = sec.get(".data", 0), sec.get(".bss", 0)
-    return {"text": text, "data": data, "bss": bss, "flash": text + data, "ram": data + bss}
+    data, bss, stack = sec.get(".data", 0), sec.get(".bss", 0), sec.get(".stack", 0)
+    return {
+        "text": text,
+        "data": data,
+        "bss": bss,
+        "flash": text + data,
+        "ram": data + bss,
+        "stack": stack,
+        "ram_total": data + bss + stack,
+    }
 
 
 def qemu_command(fw: FirmwareProject, icount: bool = False) -> list[str]:
