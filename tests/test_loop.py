@@ -703,3 +703,13 @@ def test_adaptation_takes_the_overhead_as_the_step_minus_its_solve():
     nosolve = Calibrated(cfg, SCEN.reference(), [({"total": 50.0}, 5)])
     loop = FixedRateLoop(nosolve, clock=SimulatedClock(100.0, 5.0), budget=0.01, adapt=True)
     assert loop.run(SCEN.pose0, steps=3).events["ok"] == 3
+
+
+def test_a_step_that_takes_exactly_the_budget_is_on_time_and_one_over_it_is_late():
+    # modelled compute = 0 + 1 us * 5 iterations + extra: 10 000 us (the budget) at tick 0,
+    # 5 ns over it at tick 1
+    ctrl = Calibrated(MPCConfig(**SCEN.config), SCEN.reference(), [({"total": 50.0}, 5)])
+    clock = SimulatedClock(0.0, 1.0, extra_us={0: 1e4 - 5.0, 1: 1e4 - 5.0 + 0.005})
+    res = FixedRateLoop(ctrl, clock=clock, budget=0.01, adapt=False).run(SCEN.pose0, steps=2)
+    assert res.compute_us[0] == 1e4 < res.compute_us[1]
+    assert res.outcome_names() == ["ok", "late"]

@@ -4,8 +4,10 @@ and the PNG plots. Campaigns of two 1 s kinematic runs (about 4 s in all)."""
 
 from __future__ import annotations
 
+import inspect
 import json
 import os
+import time
 
 import pytest
 
@@ -85,6 +87,12 @@ def _log_error_in_worker(message: str) -> None:
     logging.getLogger("distributed.worker").error(message)
 
 
+def test_a_campaign_s_local_cluster_is_of_worker_processes_by_default():
+    # the documented default ("Worker processes (default)"): runs are isolated from the caller
+    assert inspect.signature(run_campaign).parameters["processes"].default is True
+    assert "Worker processes (default)" in (run_campaign.__doc__ or "")
+
+
 def test_the_workers_error_logs_stay_off_the_terminal(capfd):
     """distributed's own ERROR logs (heartbeats racing the shutdown) printed tracebacks after a
     campaign that succeeded; a worker process's ERROR record now reaches no stream."""
@@ -106,6 +114,40 @@ def test_the_campaign_file_holds_the_digest_and_the_config_and_is_kept(tmp_path)
     os.utime(meta, ns=(stamp - 10**9, stamp - 10**9))
     run_campaign(cfg, tmp_path, workers=0, plots=False)  # resumed: the file is not rewritten
     assert meta.stat().st_mtime_ns == stamp - 10**9
+
+
+def test_a_stopped_and_resumed_campaign_reports_progress_paths_summary_and_wall_time(tmp_path):
+    cfg = parse_config(TINY)
+    calls: list[tuple[int, int]] = []
+    t0 = time.perf_counter()
+    part = run_campaign(cfg, tmp_path, workers=0, stop_after=2, plots=False,
+                        progress=lambda done, total: calls.append((done, total)))  # fmt: skip
+    elapsed = time.perf_counter() - t0
+    assert calls == [(1, 3), (2, 3)]
+    assert 0.0 < part.wall_s <= elapsed
+    assert part.paths == {"runs": tmp_path / "runs.jsonl", "campaign": tmp_path / "campaign.json"}
+    calls.clear()
+    full = run_campaign(cfg, tmp_path, workers=0, plots=False,
+                        progress=lambda done, total: calls.append((done, total)))  # fmt: skip
+    assert calls == [(3, 3)]  # counted on from the two runs already in the log
+    assert full.executed == 1
+    assert full.paths == {
+        "runs": tmp_path / "runs.jsonl",
+        "campaign": tmp_path / "campaign.json",
+        "results": tmp_path / "results.csv",
+        "summary": tmp_path / "summary.json",
+    }
+    # the rows in run order, the log's own (two read back, one just run)
+    log = read_log(tmp_path / "runs.jsonl", 3)
+    assert json.loads(json.dumps([log[i]["row"] for i in range(3)])) == json.loads(
+        json.dumps(full.rows)
+    )
+    text = (tmp_path / "summary.json").read_text()
+    assert text.startswith('{\n "')  # indent 1
+    assert json.loads(text) == json.loads(json.dumps(full.summary, default=str))
+    assert full.summary["runs"] == 3
+    rate = sum(bool(log[i]["row"]["success"]) for i in range(3)) / 3
+    assert full.summary["overall"]["success_rate"] == pytest.approx(rate)
 
 
 def _png(path) -> bool:

@@ -669,6 +669,25 @@ def test_the_edges_of_a_valid_stored_set(cold, tmp_path):
         assert _status(root, TWISTS[0])[0] == "rejected:invalid"
 
 
+def test_a_stored_vertex_may_lie_outside_by_the_tolerance_only(cold, tmp_path):
+    """The vertex check allows ``h (1 + 1e-6) + 1e-12``: a tetrahedron's vertex pushed out by
+    ``delta`` (its three faces then read ``h (1 + delta)``) is kept within that, refused beyond
+    (offsets of 1e-6, where the absolute term is as large as the relative, and of 1)."""
+    root, _ = cold
+    root = _copy(root, tmp_path)
+    f = _file(root, TWISTS[0])
+    with np.load(f) as z:
+        good = {k: z[k] for k in z.files}
+    # scale 1e-6: limit 1e-6 + 2e-12, i.e. delta < 2e-6; scale 1: delta < 1e-6 (+ 1e-12)
+    for scale, inside, outside in ((1e-6, 1.5e-6, 2.5e-6), (1.0, 0.5e-6, 1.5e-6)):
+        H, h, V = _tetrahedron(scale)
+        for delta, want in ((inside, "hit"), (outside, "rejected:invalid")):
+            W = V.copy()
+            W[0] *= 1 + delta
+            np.savez(f, **dict(good, H=H, h=h, vertices=W))
+            assert _status(root, TWISTS[0])[0] == want, (scale, delta)
+
+
 def test_integer_weights_are_the_same_configuration(monkeypatch):
     import qpmpc.terminal.cache as tc
 

@@ -105,7 +105,13 @@ CORE_MODULES: dict[str, list[str]] = {
     # test_terminal_lqr.py and test_terminal_small_dt.py (45 sets, ~30 s) also build sets but
     # are left out for time (every surviving mutant would pay them)
     "terminal.search": ["test_terminal_search.py", "test_terminal_cache.py"],
-    "run.loop": ["test_loop.py", "test_faults.py"],
+    # the per-step iteration budget; the two-point plant (a Husky run, ~8 s, once per module)
+    "run.loop": [
+        "test_loop.py",
+        "test_faults.py",
+        "test_loop_step_budget.py",
+        "test_bullet_loop.py",
+    ],
     "run.loop_clocks": ["test_loop_clocks.py", "test_loop.py"],
     "model.reference_csv": [
         "test_bad_input_csv.py",
@@ -213,12 +219,15 @@ def _mutmut_config(module: str, tests: list[str]) -> str:
     )
 
 
-def prepare(module: str, workdir: Path) -> Path:
-    """A scratch copy of the package, the tests and pyproject.toml with a mutmut section."""
+def prepare(module: str, workdir: Path, tests: list[str] | None = None) -> Path:
+    """A scratch copy of the package, the tests and pyproject.toml with a mutmut section.
+
+    ``tests`` replaces the module's map (files or node ids under tests/, as in CORE_MODULES).
+    """
     module = ALIASES.get(module, module)
     if not (ROOT / module_path(module)).is_file():
         raise SystemExit(f"mutation: no module {module_path(module)}")
-    tests = CORE_MODULES.get(module) or [f"test_{module.rpartition('.')[2]}*.py"]
+    tests = tests or CORE_MODULES.get(module) or [f"test_{module.rpartition('.')[2]}*.py"]
     found = []
     for pat in tests:
         name, sep, node = pat.partition("::")
@@ -260,17 +269,26 @@ def _run(
     return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
 
-def mutate(module: str, workdir: Path, jobs: int, time_limit: float | None = None) -> dict:
+def mutate(
+    module: str,
+    workdir: Path,
+    jobs: int,
+    time_limit: float | None = None,
+    tests: list[str] | None = None,
+    mutants: list[str] | None = None,
+) -> dict:
     """Run mutmut on ``module``; returns counts, score and the surviving mutants' diffs.
 
     With ``time_limit`` (seconds) the run is stopped then and the counts are partial: mutants
-    not yet run are counted as ``not checked`` and left out of the score.
+    not yet run are counted as ``not checked`` and left out of the score. ``tests`` replaces
+    the module's map; ``mutants`` (mutmut names, ``*`` globs) runs only those, the others
+    are counted ``not checked``.
     """
     module = ALIASES.get(module, module)
-    dest = prepare(module, workdir)
+    dest = prepare(module, workdir, tests)
     t0 = time.monotonic()
     with open(dest / "mutation.log", "w") as log:
-        cmd = [sys.executable, "-m", "mutmut", "run", "--max-children", str(jobs)]
+        cmd = [sys.executable, "-m", "mutmut", "run", "--max-children", str(jobs), *(mutants or [])]
         run = _run(cmd, dest, log, time_limit)
         partial = run is None
         if run is not None and run.returncode != 0:
@@ -311,12 +329,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--time-limit", type=float, help="stop each module after this many seconds (partial counts)"
     )
+    ap.add_argument(
+        "--tests", nargs="+", help="replace the module's tests (files or node ids under tests/)"
+    )
+    ap.add_argument(
+        "--mutants", nargs="+", help="run only these mutants (mutmut names, * globs; one module)"
+    )
     args = ap.parse_args(argv)
+    if (args.tests or args.mutants) and len(args.modules) != 1:
+        ap.error("--tests and --mutants need exactly one module")
     out = []
     failed = 0
     for module in args.modules or list(CORE_MODULES):
         try:
-            r = mutate(module, args.workdir, args.jobs, args.time_limit)
+            r = mutate(module, args.workdir, args.jobs, args.time_limit, args.tests, args.mutants)
         except SystemExit as exc:  # this module's run failed: report it, go on with the next
             print(exc, flush=True)
             failed += 1
