@@ -713,3 +713,16 @@ def test_a_step_that_takes_exactly_the_budget_is_on_time_and_one_over_it_is_late
     res = FixedRateLoop(ctrl, clock=clock, budget=0.01, adapt=False).run(SCEN.pose0, steps=2)
     assert res.compute_us[0] == 1e4 < res.compute_us[1]
     assert res.outcome_names() == ["ok", "late"]
+
+
+def test_a_step_s_active_slack_is_recorded_at_its_tick():
+    class Slack(ScriptedController):  # solved every tick, the terminal slack active at tick 1
+        def step(self, pose, t):
+            k, self.k = self.k, self.k + 1
+            return StepResult(u=np.array([0.2, 0.1]), status="solved", iterations=3,
+                              timings_us={"total": 50.0}, slack_active=k == 1)  # fmt: skip
+
+    ctrl = Slack(MPCConfig(**SCEN.config), SCEN.reference())
+    res = FixedRateLoop(ctrl, clock=SimulatedClock()).run(SCEN.pose0, steps=3)
+    assert res.slack_active.tolist() == [False, True, False]
+    assert res.outcome_names() == ["ok"] * 3

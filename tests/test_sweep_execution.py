@@ -4,7 +4,6 @@ and the PNG plots. Campaigns of two 1 s kinematic runs (about 4 s in all)."""
 
 from __future__ import annotations
 
-import inspect
 import json
 import os
 import time
@@ -87,10 +86,19 @@ def _log_error_in_worker(message: str) -> None:
     logging.getLogger("distributed.worker").error(message)
 
 
-def test_a_campaign_s_local_cluster_is_of_worker_processes_by_default():
-    # the documented default ("Worker processes (default)"): runs are isolated from the caller
-    assert inspect.signature(run_campaign).parameters["processes"].default is True
-    assert "Worker processes (default)" in (run_campaign.__doc__ or "")
+def test_a_campaign_s_workers_are_processes_by_default_and_threads_of_this_one_if_asked(
+    tmp_path, fresh_terminal_sets
+):
+    """Where the runs ran, read from the certified sets they built: a thread worker builds
+    into this process's shared cache, a worker process into its own (the store is off)."""
+    import qpmpc.terminal.cache as tc
+
+    cfg = parse_config({**TINY, "duration": 0.3, "axes": {**TINY["axes"], "noise": [0.0]}})
+    threads = run_campaign(cfg, tmp_path / "t", workers=1, processes=False, plots=False)
+    assert tc.shared_builds() == threads.summary["terminal_builds"] >= 1
+    tc._SHARED.clear()
+    procs = run_campaign(cfg, tmp_path / "p", workers=1, plots=False)  # the documented default
+    assert procs.summary["terminal_builds"] >= 1 and tc.shared_builds() == 0
 
 
 def test_the_workers_error_logs_stay_off_the_terminal(capfd):
