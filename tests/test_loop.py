@@ -726,3 +726,19 @@ def test_a_step_s_active_slack_is_recorded_at_its_tick():
     res = FixedRateLoop(ctrl, clock=SimulatedClock()).run(SCEN.pose0, steps=3)
     assert res.slack_active.tolist() == [False, True, False]
     assert res.outcome_names() == ["ok"] * 3
+
+
+def test_the_metrics_measure_against_the_reference_given_to_the_run():
+    from qpmpc.model.models import tracking_error
+
+    other = get_scenario("figure8").reference()  # not the controller's circle
+    res = FixedRateLoop(_mpc(), clock=SimulatedClock()).run(
+        SCEN.pose0, steps=4, t0=1.0, reference=other
+    )
+    ref = other.at(1.0 + res.dt * np.arange(5))  # the same grid to rounding (1e-16 m)
+    np.testing.assert_allclose(res.reference, ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(res.error, tracking_error(res.pose, ref), rtol=0, atol=1e-15)
+    own = FixedRateLoop(_mpc(), clock=SimulatedClock()).run(SCEN.pose0, steps=4, t0=1.0)
+    circle = SCEN.reference().at(1.0 + res.dt * np.arange(5))
+    np.testing.assert_allclose(own.reference, circle, rtol=0, atol=1e-12)
+    assert np.abs(ref - circle).max() > 0.1
