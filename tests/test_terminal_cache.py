@@ -515,17 +515,21 @@ def test_no_set_outside_the_speeds_and_turns_the_cache_covers():
 
 class _Failing:
     """``build_certified_set`` that fails (returns None) below level ``certify_from`` (by the
-    cell's width) and builds for real otherwise; records every call's ``box0``."""
+    cell's width) and builds for real otherwise; records every call's ``box0`` and duration [s]."""
 
     def __init__(self, real, certify_from: int) -> None:
         self.real, self.certify_from, self.calls = real, certify_from, []
+        self.seconds: list[float] = []
 
     def __call__(self, cell, *args, box0=None):
         level = round(np.log2(FAST.v_log_step / np.log(cell.v_hi / cell.v_lo)))
         self.calls.append((level, None if box0 is None else np.array(box0)))
         if level < self.certify_from:
             return None
-        return self.real(cell, *args, box0=box0)
+        t0 = time.perf_counter()
+        out = self.real(cell, *args, box0=box0)
+        self.seconds.append(time.perf_counter() - t0)
+        return out
 
 
 def test_a_cell_that_fails_is_split_and_the_halves_are_stored(monkeypatch, tmp_path):
@@ -587,6 +591,9 @@ def test_a_cell_starts_from_the_nearest_certified_neighbour_box(monkeypatch):
     assert near is not None and c.stats.builds == 5 and c.stats.levels == {0: 5}
     elapsed = time.perf_counter() - t_wall
     assert elapsed >= c.stats.build_time_s >= c.stats.max_build_time_s > 0
+    # the stats add up every build (each timed around the call the fake times inside)
+    assert len(fake.seconds) == 5 and c.stats.build_time_s >= sum(fake.seconds)
+    assert c.stats.max_build_time_s >= max(fake.seconds)
 
 
 def test_missing_fields_and_pickled_arrays_are_never_trusted(cold, tmp_path):
