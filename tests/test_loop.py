@@ -703,3 +703,42 @@ def test_adaptation_takes_the_overhead_as_the_step_minus_its_solve():
     nosolve = Calibrated(cfg, SCEN.reference(), [({"total": 50.0}, 5)])
     loop = FixedRateLoop(nosolve, clock=SimulatedClock(100.0, 5.0), budget=0.01, adapt=True)
     assert loop.run(SCEN.pose0, steps=3).events["ok"] == 3
+
+
+def test_a_step_that_takes_exactly_the_budget_is_on_time_and_one_over_it_is_late():
+    # modelled compute = 0 + 1 us * 5 iterations + extra: 10 000 us (the budget) at tick 0,
+    # 5 ns over it at tick 1
+    ctrl = Calibrated(MPCConfig(**SCEN.config), SCEN.reference(), [({"total": 50.0}, 5)])
+    clock = SimulatedClock(0.0, 1.0, extra_us={0: 1e4 - 5.0, 1: 1e4 - 5.0 + 0.005})
+    res = FixedRateLoop(ctrl, clock=clock, budget=0.01, adapt=False).run(SCEN.pose0, steps=2)
+    assert res.compute_us[0] == 1e4 < res.compute_us[1]
+    assert res.outcome_names() == ["ok", "late"]
+
+
+def test_a_step_s_active_slack_is_recorded_at_its_tick():
+    class Slack(ScriptedController):  # solved every tick, the terminal slack active at tick 1
+        def step(self, pose, t):
+            k, self.k = self.k, self.k + 1
+            return StepResult(u=np.array([0.2, 0.1]), status="solved", iterations=3,
+                              timings_us={"total": 50.0}, slack_active=k == 1)  # fmt: skip
+
+    ctrl = Slack(MPCConfig(**SCEN.config), SCEN.reference())
+    res = FixedRateLoop(ctrl, clock=SimulatedClock()).run(SCEN.pose0, steps=3)
+    assert res.slack_active.tolist() == [False, True, False]
+    assert res.outcome_names() == ["ok"] * 3
+
+
+def test_the_metrics_measure_against_the_reference_given_to_the_run():
+    from qpmpc.model.models import tracking_error
+
+    other = get_scenario("figure8").reference()  # not the controller's circle
+    res = FixedRateLoop(_mpc(), clock=SimulatedClock()).run(
+        SCEN.pose0, steps=4, t0=1.0, reference=other
+    )
+    ref = other.at(1.0 + res.dt * np.arange(5))  # the same grid to rounding (1e-16 m)
+    np.testing.assert_allclose(res.reference, ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(res.error, tracking_error(res.pose, ref), rtol=0, atol=1e-15)
+    own = FixedRateLoop(_mpc(), clock=SimulatedClock()).run(SCEN.pose0, steps=4, t0=1.0)
+    circle = SCEN.reference().at(1.0 + res.dt * np.arange(5))
+    np.testing.assert_allclose(own.reference, circle, rtol=0, atol=1e-12)
+    assert np.abs(ref - circle).max() > 0.1

@@ -515,17 +515,21 @@ def test_no_set_outside_the_speeds_and_turns_the_cache_covers():
 
 class _Failing:
     """``build_certified_set`` that fails (returns None) below level ``certify_from`` (by the
-    cell's width) and builds for real otherwise; records every call's ``box0``."""
+    cell's width) and builds for real otherwise; records every call's ``box0`` and duration [s]."""
 
     def __init__(self, real, certify_from: int) -> None:
         self.real, self.certify_from, self.calls = real, certify_from, []
+        self.seconds: list[float] = []
 
     def __call__(self, cell, *args, box0=None):
         level = round(np.log2(FAST.v_log_step / np.log(cell.v_hi / cell.v_lo)))
         self.calls.append((level, None if box0 is None else np.array(box0)))
         if level < self.certify_from:
             return None
-        return self.real(cell, *args, box0=box0)
+        t0 = time.perf_counter()
+        out = self.real(cell, *args, box0=box0)
+        self.seconds.append(time.perf_counter() - t0)
+        return out
 
 
 def test_a_cell_that_fails_is_split_and_the_halves_are_stored(monkeypatch, tmp_path):
@@ -587,6 +591,9 @@ def test_a_cell_starts_from_the_nearest_certified_neighbour_box(monkeypatch):
     assert near is not None and c.stats.builds == 5 and c.stats.levels == {0: 5}
     elapsed = time.perf_counter() - t_wall
     assert elapsed >= c.stats.build_time_s >= c.stats.max_build_time_s > 0
+    # the stats add up every build (each timed around the call the fake times inside)
+    assert len(fake.seconds) == 5 and c.stats.build_time_s >= sum(fake.seconds)
+    assert c.stats.max_build_time_s >= max(fake.seconds)
 
 
 def test_missing_fields_and_pickled_arrays_are_never_trusted(cold, tmp_path):
@@ -667,6 +674,25 @@ def test_the_edges_of_a_valid_stored_set(cold, tmp_path):
     for bad in (dict(good, H=H2), dict(good, K=np.full((2, 3), "x"))):
         np.savez(f, **bad)
         assert _status(root, TWISTS[0])[0] == "rejected:invalid"
+
+
+def test_a_stored_vertex_may_lie_outside_by_the_tolerance_only(cold, tmp_path):
+    """The vertex check allows ``h (1 + 1e-6) + 1e-12``: a tetrahedron's vertex pushed out by
+    ``delta`` (its three faces then read ``h (1 + delta)``) is kept within that, refused beyond
+    (offsets of 1e-6, where the absolute term is as large as the relative, and of 1)."""
+    root, _ = cold
+    root = _copy(root, tmp_path)
+    f = _file(root, TWISTS[0])
+    with np.load(f) as z:
+        good = {k: z[k] for k in z.files}
+    # scale 1e-6: limit 1e-6 + 2e-12, i.e. delta < 2e-6; scale 1: delta < 1e-6 (+ 1e-12)
+    for scale, inside, outside in ((1e-6, 1.5e-6, 2.5e-6), (1.0, 0.5e-6, 1.5e-6)):
+        H, h, V = _tetrahedron(scale)
+        for delta, want in ((inside, "hit"), (outside, "rejected:invalid")):
+            W = V.copy()
+            W[0] *= 1 + delta
+            np.savez(f, **dict(good, H=H, h=h, vertices=W))
+            assert _status(root, TWISTS[0])[0] == want, (scale, delta)
 
 
 def test_integer_weights_are_the_same_configuration(monkeypatch):
