@@ -233,21 +233,15 @@ class TrackingQP:
         # Memoized entries are canonical (one array per content): the entries last written
         # (only this method, restore and a new QP write them) equal a canonical array exactly
         # when they are that array. Anything else is compared.
-        if new_pf is not te.pf_written:
-            known = canon and te.pf_written is not None
-            if known or not np.array_equal(self.hess_x[lay.idx_Pf], new_pf):
-                self.hess_x[lay.idx_Pf] = new_pf
-                self._dirty_hess = True
-            te.pf_written = new_pf if canon else None
+        changed, te.pf_written = _write_entries(
+            self.hess_x, lay.idx_Pf, new_pf, te.pf_written, canon
+        )
+        self._dirty_hess |= changed
         if not lay.m:
             return
         if imposed:
-            if H_fill is not te.H_written:
-                known = canon and te.H_written is not None
-                if known or not np.array_equal(self.Ax[lay.idx_H], H_fill):
-                    self.Ax[lay.idx_H] = H_fill
-                    self._dirty_A = True
-                te.H_written = H_fill if canon else None
+            changed, te.H_written = _write_entries(self.Ax, lay.idx_H, H_fill, te.H_written, canon)
+            self._dirty_A |= changed
             self.upper[lay.rows_term] = h_fill
             self.upper[lay.rows_slack] = INFTY
         else:
@@ -484,3 +478,16 @@ class TrackingQP:
             lo,
             hi,
         )
+
+
+def _write_entries(target: np.ndarray, idx, new: np.ndarray, written, canon: bool) -> tuple:
+    """Write ``new`` into ``target[idx]`` unless those entries already hold it: ``(changed,
+    written)``, ``written`` being what the caller records as last written (``new`` when
+    canonical, else ``None``). A canonical ``new`` that is not the array last written differs
+    from it (one array per content), so only non-canonical entries are compared."""
+    if new is written:
+        return False, written
+    changed = (canon and written is not None) or not np.array_equal(target[idx], new)
+    if changed:
+        target[idx] = new
+    return changed, (new if canon else None)
