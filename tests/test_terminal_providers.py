@@ -355,12 +355,16 @@ def test_the_activation_decided_by_the_gauge_bound_is_the_gauge_rule():
     cfg = MPCConfig()
     fast = CertifiedTerminalProvider(cfg)
     slow = CertifiedTerminalProvider(cfg)
-    slow._decided_by_bound = lambda row_norm, p: False  # the gauge at every call
+    slow._gauge_bound = lambda row_norm, p: None  # the gauge at every call
     decided = []
-    bound_rule = fast._decided_by_bound
-    fast._decided_by_bound = lambda row_norm, p: (
-        decided.append(bound_rule(row_norm, p)) or (decided[-1])
-    )
+    bound_rule = fast._gauge_bound
+
+    def recorded(row_norm, p):
+        g = bound_rule(row_norm, p)
+        decided.append(g is not None)
+        return g
+
+    fast._gauge_bound = recorded
     vertices = fast.cache.lookup(0.3, 0.3).vertices
     rng = np.random.default_rng(7)
     for k in range(1500):

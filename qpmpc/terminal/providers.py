@@ -278,40 +278,38 @@ class CertifiedTerminalProvider(TerminalProvider):
             hit = self._padded[id(cs)] = (cs, on, off, Hn, row_norm)
         if p_hint is None or failed:
             self.active = False
-        elif self._decided_by_bound(hit[4], p_hint):
-            pass
         else:
-            g = float(np.maximum.reduce(hit[3].dot(p_hint)))  # gauge: p in g X
+            g = self._gauge_bound(hit[4], p_hint)
+            if g is None:
+                g = float(np.maximum.reduce(hit[3].dot(p_hint)))  # gauge: p in g X
             # A non-finite p_hint makes every row's product nan or +-inf (0 * inf is nan), so
             # the gauge is finite exactly when p_hint is (H finite).
             if not math.isfinite(g):
                 self.active = False
-            else:
-                if not self.active and g <= self.activate_below:
-                    self.active = True
-                    self.activations += 1
-                elif self.active and g > self.deactivate_above:
-                    self.active = False
+            elif not self.active and g <= self.activate_below:
+                self.active = True
+                self.activations += 1
+            elif self.active and g > self.deactivate_above:
+                self.active = False
         return hit[1] if self.active else hit[2]
 
-    def _decided_by_bound(self, row_norm: float, p_hint) -> bool:
-        """Apply the activation rule from a bound of the gauge, if the bound decides it.
+    def _gauge_bound(self, row_norm: float, p_hint) -> float | None:
+        """An upper bound of the gauge that decides the activation rule as the gauge would, or
+        ``None`` when it does not (the gauge is then computed).
 
         Cauchy-Schwarz: ``max_i H_i p / h_i <= |p| max_i |H_i / h_i|``. A bound below the
         threshold that applies (``activate_below`` if the rows are off, ``deactivate_above``
-        if on), with a margin far above rounding, decides as the gauge would; the gauge's
-        matrix product is then not needed (a plan deep inside its set, the usual case)."""
+        if on), with a margin far above rounding, leads the rule to the same outcome as the
+        gauge; the gauge's matrix product is then not needed (a plan deep inside its set, the
+        usual case)."""
         if type(p_hint) is not np.ndarray or p_hint.shape != (3,):
-            return False
+            return None
         a, b, c = p_hint.tolist()
         bound = math.sqrt(a * a + b * b + c * c) * row_norm
         thr = self.deactivate_above if self.active else self.activate_below
         if not bound <= thr * (1.0 - 1e-9):  # also a non-finite p_hint (nan bound)
-            return False
-        if not self.active:
-            self.active = True
-            self.activations += 1
-        return True
+            return None
+        return bound
 
     def prepare(self, twists: np.ndarray, progress=None) -> None:
         """Build (or find) the sets for the twists ``(n, 2)`` [m/s, rad/s] ahead of a run, so
