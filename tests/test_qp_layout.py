@@ -196,11 +196,13 @@ def test_views_dimensions_and_the_lower_side_of_the_box():
     np.testing.assert_array_equal(soft.states(x), p.reshape(N + 1, 3))
     np.testing.assert_array_equal(soft.inputs(x), u.reshape(N, 2))
     np.testing.assert_array_equal(soft.slacks(x), s)
+    assert soft.slack_max(x) == 0.7  # 50 * 0.7 / 50, the hand-built slack
     # One slack shared by the M rows, one row sigma >= 0.
     assert (soft.n, soft.n_con, soft.ns) == (nx + nu + 1, nx + nu + M + 1, 1)
     hard = QPLayout(N, DT, Q, R, n_terminal_rows=M, soft_terminal=False)
     assert (hard.n, hard.n_con, hard.ns, hard.soft) == (nx + nu, nx + nu + M, 0, False)
     assert hard.slacks(np.zeros(hard.n)).size == 0
+    assert hard.slack_max(np.ones(hard.n)) == 0.0
     one = QPLayout(N, DT, Q, R, n_terminal_rows=1, soft_terminal=True)
     assert (one.n, one.ns, one.soft) == (nx + nu + 1, 1, True)
     assert hard.constraint_matrix(hard.Ax0).shape == (nx + nu + M, nx + nu)

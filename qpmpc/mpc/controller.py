@@ -126,7 +126,7 @@ class TrackingMPC:
         self._slack_tol = s.slack_tolerance
         lay = self.qp.layout
         self._ix_u, self._ix_s, self._nx = lay.ix_u, lay.ix_s, lay.nx
-        self._ns, self._penalty = lay.ns, lay.penalty
+        self._slack_max = lay.slack_max
         self._reflin = ReferenceLinearization(N, config.dt, config.P)
         self._relin = Relinearizer(N, config.dt, config.Q, config.P, method=config.relinearization)
         self._relin_loaded = False  # whether the QP holds an RTI model (affine + linear cost)
@@ -312,7 +312,7 @@ class TrackingMPC:
         self._qp_terminal = None  # the new QP's terminal data is not set yet
         lay = qp.layout
         self._ix_u, self._ix_s, self._nx = lay.ix_u, lay.ix_s, lay.nx
-        self._ns, self._penalty = lay.ns, lay.penalty
+        self._slack_max = lay.slack_max
         if self.plan.warm is not None:
             x, y = self.plan.warm
             self.plan.warm = qp.carry_solution(x, y, old.layout)
@@ -430,11 +430,7 @@ class TrackingMPC:
         # The solution's x, y are its own arrays (no solver buffer), read only by the next
         # step's warm start: kept without a copy. What the result gets is copied.
         self.plan.store(t, u_plan, states, (x, sol.y))
-        if self._ns == 1:  # the one L-infinity slack (QPLayout.slacks without the array)
-            slack_max = float(x[self._ix_s]) / self._penalty
-        else:
-            slack = self.qp.slacks(x)
-            slack_max = float(np.maximum.reduce(slack)) if slack.size else 0.0
+        slack_max = self._slack_max(x)
         return StepResult(
             u=u_plan[0].copy(),
             status=sol.status,

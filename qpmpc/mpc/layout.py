@@ -378,3 +378,11 @@ class QPLayout:
         """Terminal slack ``s (1,)``, the largest terminal-row violation (empty when the set is
         hard or absent)."""
         return x[self.ix_s :] / self.penalty
+
+    def slack_max(self, x: np.ndarray) -> float:
+        """The largest terminal slack of ``x`` (0 when the set is hard or absent); the one
+        L-infinity slack read without forming :meth:`slacks`' array (the step's hot path)."""
+        if self.ns == 1:
+            return float(x[self.ix_s]) / self.penalty
+        s = self.slacks(x)
+        return float(np.maximum.reduce(s)) if s.size else 0.0
