@@ -31,6 +31,31 @@ def _series_s2(phi, p2):
     return phi / 6.0 * (1.0 - p2 / 20.0 * (1.0 - p2 / 42.0))
 
 
+def _series_arrays(phi: np.ndarray, p2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(_series_s1(p2), _series_c2(p2), _series_s2(phi, p2))`` of arrays, the same numbers
+    with one ufunc per operation in new buffers (the factor that ``s1`` and ``s2`` share is
+    formed once)."""
+    inner = np.divide(p2, 42.0)
+    np.subtract(1.0, inner, out=inner)
+    tmp = np.divide(p2, 20.0)
+    inner *= tmp
+    np.subtract(1.0, inner, out=inner)  # 1 - p2/20 (1 - p2/42)
+    s1 = np.divide(p2, 6.0)
+    s1 *= inner
+    np.subtract(1.0, s1, out=s1)
+    s2 = np.divide(phi, 6.0)
+    s2 *= inner
+    c2 = np.divide(p2, 56.0, out=inner)
+    np.subtract(1.0, c2, out=c2)
+    np.divide(p2, 30.0, out=tmp)
+    c2 *= tmp
+    np.subtract(1.0, c2, out=c2)
+    np.divide(p2, 24.0, out=tmp)
+    c2 *= tmp
+    np.subtract(0.5, c2, out=c2)
+    return s1, c2, s2
+
+
 def trig_factors(
     phi: np.ndarray, sin_cos: tuple[np.ndarray, np.ndarray] | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -49,14 +74,17 @@ def trig_factors(
         c1 = (1.0 - cs) * inv
         return s1, c1, c1 * inv, (1.0 - s1) * inv
     p2 = phi * phi
-    s1, c2, s2 = _series_s1(p2), _series_c2(p2), _series_s2(phi, p2)
+    if phi.ndim == 0:  # a single angle: floats
+        return _series_s1(p2), phi * _series_c2(p2), _series_c2(p2), _series_s2(phi, p2)
+    s1, c2, s2 = _series_arrays(phi, p2)
     if n_small < small.size:
-        big = ~small
-        pb = phi[big]
-        sn, cs = np.sin(pb), np.cos(pb)
-        s1[big] = sn / pb
-        c2[big] = (1.0 - cs) / (pb * pb)
-        s2[big] = (pb - sn) / (pb * pb)
+        # The closed forms where phi is not small, written in place (no fancy indexing: a
+        # masked ufunc per factor).
+        big = np.logical_not(small, out=small)
+        sn, cs = (np.sin(phi), np.cos(phi)) if sin_cos is None else sin_cos
+        np.divide(sn, phi, out=s1, where=big)
+        np.divide(np.subtract(1.0, cs), p2, out=c2, where=big)
+        np.divide(np.subtract(phi, sn), p2, out=s2, where=big)
     return s1, phi * c2, c2, s2
 
 
@@ -220,43 +248,158 @@ def error_map_jacobians(
     else:
         F, A, B = out
     phi = w * dt
-    s1, c1, c2, s2 = trig_factors(phi)
-    F[..., 0], F[..., 1], F[..., 2], cp, sp, ct, st = _map_core(
-        xe,
-        ye,
-        th,
-        v,
-        phi,
-        motion[..., 0],
-        motion[..., 1],
-        motion[..., 2],
-        dt,
-        s1,
-        c1,
-        np.cos,
-        np.sin,
-    )
     if A is None or B is None:  # the map only (error_map)
+        s1, c1 = trig_factors(phi)[:2]
+        F[..., 0], F[..., 1], F[..., 2] = _map_core(
+            xe, ye, th, v, phi, motion[..., 0], motion[..., 1], motion[..., 2], dt, s1, c1,
+            np.cos, np.sin,
+        )[:3]  # fmt: skip
         return F, None, None
-    # dr/dthe = R'(the) D_xy.
-    g0 = -st * motion[..., 0] - ct * motion[..., 1]
-    g1 = ct * motion[..., 0] - st * motion[..., 1]
-    A[..., 0, 0] = cp
-    A[..., 0, 1] = sp
-    A[..., 1, 0] = -sp
-    A[..., 1, 1] = cp
-    A[..., 0, 2], A[..., 1, 2] = _into_frame(cp, sp, g0, g1)
     A[..., 2, 2] = 1.0
-    # dr/dv = -dt (s1, c1); dr/dphi = -v dt (s1', c1') with s1' = s2 - c1, c1' = s1 - c2.
-    b0, b1 = _into_frame(cp, sp, s1, c1)
-    B[..., 0, 0] = -dt * b0
-    B[..., 1, 0] = -dt * b1
-    e0 = -v * dt * (s2 - c1)
-    e1 = -v * dt * (s1 - c2)
-    B[..., 0, 1] = dt * (F[..., 1] + cp * e0 + sp * e1)
-    B[..., 1, 1] = dt * (cp * e1 - sp * e0 - F[..., 0])
     B[..., 2, 1] = -dt
+    work = MapWork(batch)
+    map_angles(work, w, th, dt)
+    map_jacobians_into(
+        np.stack([np.broadcast_to(xe, batch), np.broadcast_to(ye, batch)]),
+        th,
+        v * dt,
+        (motion[..., 0], motion[..., 1], motion[..., 2]),
+        dt,
+        trig_factors(work.phi, (work.sp, work.cp)),
+        map_views(F, A, B),
+        work,
+    )
     return F, A, B
+
+
+def map_views(F: np.ndarray, A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The views of ``F (..., 3)``, ``A (..., 3, 3)``, ``B (..., 3, 2)`` that
+    :func:`map_jacobians_into` writes, blocks with a leading axis of 2 (rows x, y): ``F_xy``,
+    ``F_the``, ``A00``, ``A11``, ``A01``, ``A10``, ``A_xy,the``, ``B_xy,v``, ``B_xy,w``, and
+    the columns ``(A00, A10)``, ``(A01, A11)`` that products with ``A`` read (the constant
+    ``A22 = 1``, ``B21 = -dt`` and the zeros are the caller's)."""
+    t = np.moveaxis
+    return (
+        t(F[..., :2], -1, 0),
+        F[..., 2],
+        A[..., 0, 0],
+        A[..., 1, 1],
+        A[..., 0, 1],
+        A[..., 1, 0],
+        t(A[..., :2, 2], -1, 0),
+        t(B[..., :2, 0], -1, 0),
+        t(B[..., :2, 1], -1, 0),
+        t(A[..., :2, 0], -1, 0),
+        t(A[..., :2, 1], -1, 0),
+    )
+
+
+class MapWork:
+    """Scratch blocks of :func:`map_jacobians_into` for a batch shape, with their views, made
+    once (a caller that linearizes every sample keeps one; a view costs as much as a small
+    ufunc). ``ang (2, ...)``: ``(phi, the)``; ``rot (2, 2, ...)``: their ``(cos, sin)``, filled
+    by :func:`map_angles`."""
+
+    def __init__(self, batch: tuple[int, ...]) -> None:
+        e = (Ellipsis,)
+        self.ang = np.empty((2,) + batch)
+        self.rot = np.empty((2, 2) + batch)
+        self.phi, self.th = self.ang[(0, *e)], self.ang[(1, *e)]
+        self.cp, self.sp = self.rot[(0, 0, *e)], self.rot[(0, 1, *e)]
+        self.cs_th = self.rot[(1, *e)]  # (cos the, sin the)
+        self.sc_th = self.cs_th[::-1]  # (sin the, cos the)
+        V = np.empty((2, 3) + batch)  # rows x, y of r, dr/dthe, (s1, c1)
+        T = np.empty((2, 3) + batch)  # the same turned by -phi; scratch before
+        tmp = np.empty((3,) + batch)
+        self.E = np.empty((2,) + batch)  # dr/dphi / (-v dt)
+        self.V, self.T, self.tmp = V, T, tmp
+        self.X, self.Y = V[(0, *e)], V[(1, *e)]
+        self.r, self.r0, self.r1 = V[(slice(None), 0, *e)], V[(0, 0, *e)], V[(1, 0, *e)]
+        self.g0, self.g1 = V[(0, 1, *e)], V[(1, 1, *e)]
+        self.sc, self.s1, self.c1 = V[(slice(None), 2, *e)], V[(0, 2, *e)], V[(1, 2, *e)]
+        self.T0, self.T1 = T[(0, *e)], T[(1, *e)]
+        self.cm1, self.cm1_0, self.cm1_1 = T[(0, slice(0, 2), *e)], T[(0, 0, *e)], T[(0, 1, *e)]
+        self.tF, self.tA, self.tb = (T[(slice(None), i, *e)] for i in range(3))
+        self.f0, self.f1 = T[(0, 0, *e)], T[(1, 0, *e)]
+        self.pair, self.pair0, self.pair1 = tmp[(slice(0, 2), *e)], tmp[(0, *e)], tmp[(1, *e)]
+        self.E0, self.E1 = self.E[(0, *e)], self.E[(1, *e)]
+
+
+def map_angles(work: MapWork, w: np.ndarray, th: np.ndarray, dt: float) -> None:
+    """``work.ang = (w dt, the)`` and ``work.rot`` their ``(cos, sin)``: one call per function
+    for both angles."""
+    np.multiply(w, dt, out=work.phi)
+    work.th[...] = th
+    np.cos(work.ang, out=work.rot[:, 0])
+    np.sin(work.ang, out=work.rot[:, 1])
+
+
+def map_jacobians_into(
+    pxy: np.ndarray,
+    th: np.ndarray,
+    vdt: np.ndarray,
+    m_cols: tuple[np.ndarray, np.ndarray, np.ndarray],
+    dt: float,
+    trig: tuple[np.ndarray, ...],
+    views: tuple[np.ndarray, ...],
+    work: MapWork,
+) -> None:
+    """The map and Jacobians of :func:`error_map_jacobians`, written into the
+    :func:`map_views` of ``F``, ``A``, ``B``.
+
+    ``pxy (2, ...)``: the errors ``(xe, ye)``; ``th``, ``vdt = v dt`` ``(...)``; ``m_cols``:
+    the motion's columns; ``trig``: :func:`trig_factors` of ``phi = w dt``; ``work``: its
+    angles and their cosines and sines set (:func:`map_angles`). Quantities that take the
+    same operation go through one ufunc call as a block (x and y rows, three vectors turned
+    at once): the RTI step calls this every sample, where the calls, not the arithmetic, are
+    the cost. Every element gets the operations, in the order, of the formulas in
+    :func:`error_map_jacobians`'s docstring.
+    """
+    m0, m1, m2 = m_cols
+    s1, c1, c2, s2 = trig
+    k = work
+    cp, sp = k.cp, k.sp
+    Fxy, F2, a00, a11, a01, a10, Ath, Bv, Bw = views[:9]
+    # r = p_xy - d(v, w) + R(the) D_xy and dr/dthe = R'(the) D_xy = (g0, g1).
+    k.s1[...] = s1
+    k.c1[...] = c1
+    r = np.multiply(k.sc, vdt, out=k.r)
+    np.subtract(pxy, r, out=r)
+    cm0 = np.multiply(k.cs_th, m0, out=k.pair)  # (cos the m0, sin the m0)
+    np.multiply(k.sc_th, m1, out=k.cm1)  # (sin the m1, cos the m1)
+    r += cm0
+    k.r0 -= k.cm1_0
+    k.r1 += k.cm1_1
+    np.subtract(k.pair0, k.cm1_0, out=k.g1)
+    np.add(k.pair1, k.cm1_1, out=k.g0)
+    np.negative(k.g0, out=k.g0)
+    # Turned by -phi: (F_x, F_y), (A02, A12) and (b0, b1) = R(-phi) (s1, c1).
+    np.multiply(k.X, cp, out=k.T0)
+    k.T0 += np.multiply(k.Y, sp, out=k.tmp)
+    np.multiply(k.Y, cp, out=k.T1)
+    k.T1 -= np.multiply(k.X, sp, out=k.tmp)
+    Fxy[...] = k.tF
+    Ath[...] = k.tA
+    np.multiply(k.tb, -dt, out=Bv)  # dr/dv = -dt (s1, c1)
+    np.add(th, m2, out=F2)
+    F2 -= k.phi
+    a00[...] = cp
+    a11[...] = cp
+    a01[...] = sp
+    np.negative(sp, out=a10)
+    # dr/dphi = -v dt (s1', c1') with s1' = s2 - c1, c1' = s1 - c2.
+    E = k.E
+    np.subtract(s2, c1, out=k.E0)
+    np.subtract(s1, c2, out=k.E1)
+    E *= np.negative(vdt, out=k.pair0)
+    ce = np.multiply(E, cp, out=k.pair)
+    np.multiply(E, sp, out=k.r)  # (sp e0, sp e1): r is no longer needed
+    ce0, ce1, se0, se1 = k.pair0, k.pair1, k.r0, k.r1
+    ce0 += k.f1
+    ce0 += se1
+    ce1 -= se0
+    ce1 -= k.f0
+    np.multiply(ce, dt, out=Bw)
 
 
 def _map_core(xe, ye, th, v, phi, m0, m1, m2, dt, s1, c1, cos, sin):

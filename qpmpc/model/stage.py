@@ -186,7 +186,8 @@ class StageData:
     (the twist sampled at each stage start), ``offset (N, 2) = cost_twist - held``, ``trig``:
     :func:`~qpmpc.model.models.trig_factors` of ``held[:, 1] dt`` (of the motion's turn, which is
     the same angle unless clipped; shared by the discretization and the residual: one evaluation
-    per step); ``motion_cols``, ``held_cols``: column views of ``motion`` and ``held``.
+    per step); ``motion_cols``, ``held_cols``, ``cost_twist_cols``: column views of ``motion``,
+    ``held`` and ``cost_twist``.
     """
 
     def __init__(self, N: int, dt: float, v_max: float, w_max: float) -> None:
@@ -199,6 +200,7 @@ class StageData:
         # Column views of the own buffers, made once.
         self.motion_cols = (self.motion[:, 0], self.motion[:, 1], self.motion[:, 2])
         self.held_cols = (self.held[:, 0], self.held[:, 1])
+        self.cost_twist_cols = (self.cost_twist[:, 0], self.cost_twist[:, 1])
         self._ref: np.ndarray | None = None
         self._ref_cols: tuple[np.ndarray, ...] = ()
         self._ref_twist = np.empty((0, 2))

@@ -23,7 +23,15 @@ import numpy as np
 from ..core.errors import ConfigError
 from ..model.discretization import zoh_expm
 from ..model.lqr import lqr_command
-from ..model.models import error_jacobians, error_map_jacobians, error_rhs
+from ..model.models import (
+    MapWork,
+    error_jacobians,
+    error_rhs,
+    map_angles,
+    map_jacobians_into,
+    map_views,
+    trig_factors,
+)
 from ..model.saturation import saturate
 from ..model.stage import StageData
 from .linearization import RELINEARIZATIONS, LinearModel
@@ -82,6 +90,30 @@ class Relinearizer:
         self._du = np.empty((N, 2))
         self._tmp = np.empty((N, 2))
         self._Pg = np.empty((N, 2))
+        # Column views and buffers of the exact method, made once (a view costs as much as a
+        # small ufunc); the constant entries A22 = 1, B21 = -dt written once.
+        mdl = self.model
+        mdl.A[:, 2, 2] = 1.0
+        mdl.B[:, 2, 1] = -self.dt
+        pb, ub, F, c, du = self.p_bar, self.u_bar, self.F, mdl.c, self._du
+        self._views = map_views(F, mdl.A, mdl.B)
+        self._work = MapWork((N,))
+        self._c_views = tuple(self._views[i] for i in (0, 1, 6, 7, 8, 9, 10))
+        self._pcols = (pb[:, 0], pb[:, 1])
+        self._pxy, self._th = pb[:, :2].T, pb[:, 2]
+        self._ucols = (ub[:, 0], ub[:, 1])
+        self._cxy, self._c2 = c[:, :2].T, c[:, 2]
+        self._ducols = (du[:, 0], du[:, 1])
+        self._vdt = np.empty(N)
+        self._t2, self._t2_0 = np.empty((2, N)), np.empty(N)
+        # The cost gradient's views; a diagonal P (the configs' weights) as its diagonal: the
+        # matrix products with P are then elementwise (the same numbers: the other terms are
+        # exact zeros).
+        self._gcols = (self._g[:, 0], self._g[:, 1])
+        self._qp_th = mdl.q_p[:-1, 2]
+        self._pue0 = self._tmp[:, 0]
+        off = self.P - np.diag(np.diag(self.P))
+        self._P_diag = np.diag(self.P).copy() if not np.any(off) else None
 
     # -------------------------------------------------------------- linearization trajectory
     def shift_previous(
@@ -115,16 +147,54 @@ class Relinearizer:
         self.p_bar[...] = states[: self.N]
         self.u_bar[...] = inputs
 
+    def _exact_model(self, stage: StageData) -> tuple[np.ndarray, np.ndarray]:
+        """``A``, ``B`` (:func:`~qpmpc.model.models.map_jacobians_into`) and the affine term
+        ``c = F - A p_bar - B du_bar`` of the exact map at ``(p_bar, u_bar)``, on the views
+        made once; returns ``(cos, sin)`` of the heading errors ``p_bar[:, 2]`` (the cost
+        gradient reuses them).
+
+        ``A p`` and ``B du`` are summed in the order of ``np.einsum("nij,nj->ni")`` (terms 0
+        and 2 first), x and y rows as one block, the structural zeros and ones left out."""
+        dt, th, work = self.dt, self._th, self._work
+        v, w = self._ucols
+        vdt = np.multiply(v, dt, out=self._vdt)
+        map_angles(work, w, th, dt)
+        views = self._views
+        map_jacobians_into(
+            self._pxy,
+            th,
+            vdt,
+            stage.motion_cols,
+            dt,
+            trig_factors(work.phi, (work.sp, work.cp)),
+            views,
+            work,
+        )
+        Fxy, F2, Ath, Bv, Bw, Ax, Ay = self._c_views
+        xe, ye = self._pcols
+        dv, dw = self._ducols
+        cxy, c2, t = self._cxy, self._c2, self._t2
+        Apb = np.multiply(Ax, xe, out=work.E)
+        Apb += np.multiply(Ath, th, out=t)
+        Apb += np.multiply(Ay, ye, out=t)
+        np.subtract(Fxy, Apb, out=cxy)
+        Bdu = np.multiply(Bv, dv, out=Apb)
+        Bdu += np.multiply(Bw, dw, out=t)
+        cxy -= Bdu
+        np.subtract(F2, th, out=c2)
+        c2 -= np.multiply(dw, -dt, out=self._t2_0)
+        return work.cs_th
+
     # -------------------------------------------------------------- QP data
     def linearize(self, stage: StageData) -> LinearModel:
         """The QP data (:class:`~qpmpc.mpc.linearization.LinearModel`, owned by this object and
         overwritten by the next call) of the linearization around ``(p_bar, u_bar)``."""
         dt, P, mdl = self.dt, self.P, self.model
-        held, tw = stage.held, stage.cost_twist
+        held = stage.held
         pb, ub = self.p_bar, self.u_bar
         du = np.subtract(ub, held, out=self._du)
         if self.method == "exact":
-            error_map_jacobians(pb, ub, stage.motion, dt, out=(self.F, mdl.A, mdl.B))
+            cth, sth = self._exact_model(stage)
         else:
             A, B, c_d = zoh_linearization(pb, ub, held[:, 0], held[:, 1], dt)
             mdl.A[...] = A
@@ -133,25 +203,34 @@ class Relinearizer:
             np.einsum("nij,nj->ni", B, ub, out=self.F)
             self.F += c_d
             self.F += np.einsum("nij,nj->ni", A, pb)
-        # Model in du: p+ = A p + B du + c with c = F - A p_bar - B du_bar.
-        np.einsum("nij,nj->ni", mdl.A, pb, out=mdl.c)
-        np.subtract(self.F, mdl.c, out=mdl.c)
-        mdl.c -= np.einsum("nij,nj->ni", mdl.B, du)
+            # Model in du: p+ = A p + B du + c with c = F - A p_bar - B du_bar.
+            np.einsum("nij,nj->ni", mdl.A, pb, out=mdl.c)
+            np.subtract(self.F, mdl.c, out=mdl.c)
+            mdl.c -= np.einsum("nij,nj->ni", mdl.B, du)
+            cth, sth = np.cos(pb[:, 2]), np.sin(pb[:, 2])
         # Exact cost gradient through the linear term (docs/design.md §2 u_e, sample-time twist):
         # u_e = g(the) - du with g = (v_r cos the - v_held, w_r - w_held).
-        cth, sth = np.cos(pb[:, 2]), np.sin(pb[:, 2])
         g = self._g
-        np.multiply(tw[:, 0], cth, out=g[:, 0])
-        g[:, 0] -= held[:, 0]
-        np.subtract(tw[:, 1], held[:, 1], out=g[:, 1])
-        Pg = np.matmul(g, P, out=self._Pg)  # rows (P g)' (P symmetric)
+        g0, g1 = self._gcols
+        tw0, tw1 = stage.cost_twist_cols
+        h0, h1 = stage.held_cols
+        np.multiply(tw0, cth, out=g0)
+        g0 -= h0
+        np.subtract(tw1, h1, out=g1)
         ue = np.subtract(g, du, out=self._ue)
-        Pue = np.matmul(ue, P, out=self._tmp)
-        mdl.q_p[:-1, 2] = -2.0 * dt * tw[:, 0] * sth * Pue[:, 0]
+        if self._P_diag is None:
+            Pg = np.matmul(g, P, out=self._Pg)  # rows (P g)' (P symmetric)
+            Pue = np.matmul(ue, P, out=self._tmp)
+        else:
+            Pg = np.multiply(g, self._P_diag, out=self._Pg)
+            Pue = np.multiply(ue, self._P_diag, out=self._tmp)
+        qth = np.multiply(tw0, -2.0 * dt, out=self._qp_th)
+        qth *= sth
+        qth *= Pue[:, 0] if Pue is not self._tmp else self._pue0
         np.multiply(Pg, -2.0 * dt, out=mdl.q_du)
         # Constant so that (QP objective + const) is the quadratic model of J at the point:
         # dt (u_e' P u_e + 2 du' P u_e + du' P du) - q_p' p_bar = dt g' P g - q_p' p_bar.
-        mdl.const = float(dt * np.vdot(g, Pg) - mdl.q_p[:-1, 2] @ pb[:, 2])
+        mdl.const = float(dt * np.vdot(g, Pg) - qth @ self._th)
         mdl.dynamics_changed = True
         mdl.cost_changed = True
         return mdl
