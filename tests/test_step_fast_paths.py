@@ -11,6 +11,7 @@ plain reductions.
 """
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -21,6 +22,7 @@ from qpmpc.model.discretization import discretize_reference
 from qpmpc.model.measurement import sample_reference
 from qpmpc.model.models import trig_factors
 from qpmpc.model.stage import StageData, log_twist, reference_motion, stage_residual
+from qpmpc.mpc.controller import finite_test_weights
 from qpmpc.mpc.linearization import ReferenceLinearization
 from qpmpc.mpc.qp import OSQP_SOLVED, QPSolution
 
@@ -272,3 +274,38 @@ def test_terminal_entries_made_once_per_set_leave_the_qp_as_made_every_call():
         )
     assert changes > 15  # the terminal data changed often
     assert fast.qp._terminal_data  # the memo was used
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 167, 231, 5000])
+def test_gate_finite_test_takes_every_entry_at_the_float_limit_without_a_warning(n):
+    """The gate's one-call finite test: ``n`` entries at +-DBL_MAX (the worst sum) are finite
+    and raise no floating-point warning (a user may turn warnings into errors; the former
+    ``np.add.reduce`` test warned "overflow encountered in reduce" here); one nan, +inf or -inf
+    among them is caught wherever it sits."""
+    big = np.finfo(float).max
+    w = finite_test_weights(n)
+    rng = np.random.default_rng(n)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for sign in (1.0, -1.0):
+            assert math.isfinite(np.dot(np.full(n, sign * big), w))
+        x = rng.choice([-big, big], size=n)
+        assert math.isfinite(np.dot(x, w))
+        for bad in (np.nan, np.inf, -np.inf):
+            for i in {0, n // 2, n - 1}:
+                y = x.copy()
+                y[i] = bad
+                assert not math.isfinite(np.dot(y, w))
+
+
+def test_gate_refuses_nothing_finite_and_warns_nothing_at_the_float_limit():
+    mpc = TrackingMPC(MPCConfig.from_terminal("none", horizon=N), ConstantTwist(0.3, 0.3))
+    mpc.step(np.array([-0.3, -0.3, -0.5]), 0.0)
+    x = mpc.qp.solve().x.copy()
+    x[: mpc.qp.nx] = np.finfo(float).max  # finite states, the inputs inside the box
+    sol = QPSolution(x, x[:0], "solved", OSQP_SOLVED, 10, 0.0, 0.0, 0.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert mpc._gate(sol) is None
+        x[3] = np.nan
+        assert mpc._gate(sol) is FallbackReason.NON_FINITE

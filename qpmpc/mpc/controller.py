@@ -39,6 +39,13 @@ __all__ = ["TrackingMPC"]
 _ns = time.perf_counter_ns
 
 
+def finite_test_weights(n: int) -> np.ndarray:
+    """``(n,)`` weights ``2^-k`` with ``n < 2^(k-1)``: ``x . w`` of ``n`` finite floats is at most
+    ``n 2^-k`` times the largest float, so it cannot overflow, and it is finite exactly when
+    every ``x_i`` is (the gate's one-call finite test)."""
+    return np.full(n, 2.0 ** -(int(n).bit_length() + 1))
+
+
 class TrackingMPC:
     """Linearized tracking MPC for a unicycle, solved with OSQP.
 
@@ -127,6 +134,7 @@ class TrackingMPC:
         lay = self.qp.layout
         self._ix_u, self._ix_s, self._nx = lay.ix_u, lay.ix_s, lay.nx
         self._slack_max = lay.slack_max
+        self._finite_w = finite_test_weights(lay.n)
         self._reflin = ReferenceLinearization(N, config.dt, config.P)
         self._relin = Relinearizer(N, config.dt, config.Q, config.P, method=config.relinearization)
         self._relin_loaded = False  # whether the QP holds an RTI model (affine + linear cost)
@@ -313,6 +321,7 @@ class TrackingMPC:
         lay = qp.layout
         self._ix_u, self._ix_s, self._nx = lay.ix_u, lay.ix_s, lay.nx
         self._slack_max = lay.slack_max
+        self._finite_w = finite_test_weights(lay.n)
         if self.plan.warm is not None:
             x, y = self.plan.warm
             self.plan.warm = qp.carry_solution(x, y, old.layout)
@@ -405,9 +414,10 @@ class TrackingMPC:
         x = sol.x
         if x is None:
             return FallbackReason.NON_FINITE
-        # A finite sum has only finite terms (a nan or an inf makes it nan or +-inf); only an
-        # overflowing sum of finite terms needs the full test.
-        if not math.isfinite(np.add.reduce(x)) and not np.logical_and.reduce(np.isfinite(x)):
+        # One call: the terms scaled by a power of two (exact) cannot overflow their sum, so it
+        # is finite exactly when every entry is (a nan or an inf makes it nan or +-inf), and
+        # entries near the float limit raise no overflow warning.
+        if not math.isfinite(np.dot(x, self._finite_w)):
             return FallbackReason.NON_FINITE
         du = x[self._ix_u : self._ix_s].reshape(-1, 2)
         # du < lo - tol  <=>  du - (lo - tol) < 0 (exact sign of a float difference).

@@ -77,6 +77,7 @@ class ReferenceLinearization:
         self.held = np.full((N, 2), np.nan)  # twists the current A, B were built for
         self._offset_built = np.full((N, 2), np.nan)  # offsets the current q was built for
         self._offset = np.empty((N, 2))
+        self._valid = False  # whether held/_offset_built describe a model built (not NaN)
         self._dh = np.empty((N, 2))
         self._vdt = np.empty(N)
         self._phi = np.empty(N)
@@ -91,13 +92,16 @@ class ReferenceLinearization:
 
     def invalidate(self) -> None:
         """Forget the cached ``A, B`` (the QP was given another model meanwhile)."""
-        self.held.fill(np.nan)
-        self._offset_built.fill(np.nan)
+        if self._valid:  # once forgotten, nothing is cached until the next linearize
+            self.held.fill(np.nan)
+            self._offset_built.fill(np.nan)
+            self._valid = False
 
     def linearize(self, stage: StageData) -> LinearModel:
         """The :class:`LinearModel` for ``stage`` (owned by this object, reused each call)."""
         mdl, dt = self.model, self.dt
         held = self.held
+        self._valid = True
         dh = np.subtract(stage.held, held, out=self._dh)
         mdl.dynamics_changed = not (
             np.maximum.reduce(np.abs(dh, out=dh), axis=None) <= TWIST_REUSE_TOL

@@ -18,6 +18,8 @@ not away from it.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..core.errors import ConfigError
@@ -90,6 +92,7 @@ class Relinearizer:
         self._du = np.empty((N, 2))
         self._tmp = np.empty((N, 2))
         self._Pg = np.empty((N, 2))
+        self._last = np.empty(2)
         # Column views and buffers of the exact method, made once (a view costs as much as a
         # small ufunc); the constant entries A22 = 1, B21 = -dt written once.
         mdl = self.model
@@ -138,8 +141,12 @@ class Relinearizer:
         self.p_bar[0] = p0
         self.p_bar[1:] = states[2 : N + 1]
         self.u_bar[: N - 1] = inputs[1:]
-        v_r, w_r = stage.cost_twist[N - 1]
-        last = lqr_command(states[N], np.zeros((2, 3)) if K is None else K, v_r, w_r)
+        v_r, w_r = stage.cost_twist[N - 1].tolist()
+        if K is None:  # lqr_command with K = 0 (u_e = 0), in floats
+            last = self._last
+            last[0], last[1] = v_r * math.cos(states[N, 2]), w_r
+        else:
+            last = lqr_command(states[N], K, v_r, w_r)
         self.u_bar[N - 1] = saturate(last, v_max, w_max)
 
     def set_trajectory(self, states: np.ndarray, inputs: np.ndarray) -> None:
