@@ -213,3 +213,28 @@ def test_views_dimensions_and_the_lower_side_of_the_box():
     du = np.zeros((N, 2))
     du[3, 0] = -1.3
     assert none.box_violation(du, lo, hi) == pytest.approx(0.3)
+
+
+def test_write_dynamics_reads_any_memory_layout_and_dtype_as_the_contiguous_array():
+    """write_dynamics gathers by flat C-order positions: a Fortran-ordered copy, a strided
+    view, float32 and nested lists give the entries of the contiguous float64 array (whose
+    entries the dense build-by-hand test checks)."""
+    rng = np.random.default_rng(3)
+    lay = QPLayout(N, DT, Q, R)
+    A, B = _stage_models(rng)
+    want = lay.Ax0.copy()
+    lay.write_dynamics(want, A, B)
+    big_A = np.zeros((N, 3, 6))
+    big_A[:, :, ::2] = A
+    for a, b, exact in (
+        (np.asfortranarray(A), np.asfortranarray(B), True),
+        (big_A[:, :, ::2], B[::-1][::-1], True),
+        (A.tolist(), B.tolist(), True),
+        (A.astype(np.float32), B.astype(np.float32), False),
+    ):
+        got = lay.Ax0.copy()
+        lay.write_dynamics(got, a, b)
+        if exact:
+            np.testing.assert_array_equal(got, want)
+        else:
+            np.testing.assert_allclose(got, want, rtol=1e-7, atol=1e-7)

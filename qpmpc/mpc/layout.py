@@ -56,6 +56,7 @@ INFTY = 1e30
 A_PATTERN = ((0, 0), (0, 1), (0, 2), (1, 0), (1, 1), (1, 2), (2, 2))
 B_PATTERN = ((0, 0), (0, 1), (1, 0), (1, 1), (2, 1))
 A_ROWS, A_COLS = (np.array(x) for x in zip(*A_PATTERN, strict=True))
+_F64 = np.dtype(np.float64)
 B_ROWS, B_COLS = (np.array(x) for x in zip(*B_PATTERN, strict=True))
 TRIU3 = np.triu_indices(3)
 TRIU2 = np.triu_indices(2)
@@ -194,6 +195,16 @@ class QPLayout:
         self.A_indices, self.A_indptr, self.Ax0, pos = _coo_to_csc(r, c, v, (self.n_con, self.n))
         self.idx_A = pos[a_start : a_start + 7 * N].reshape(N, 7)
         self.idx_B = pos[b_start : b_start + 5 * N].reshape(N, 5)
+        # write_dynamics' gather (flat positions in A (N, 3, 3) and B (N, 3, 2)) and scatter
+        # (their slots in Ax), each in one call.
+        k = np.arange(N)[:, None]
+        self._dyn_from = (
+            (9 * k + 3 * A_ROWS + A_COLS).ravel(),
+            (6 * k + 2 * B_ROWS + B_COLS).ravel(),
+        )
+        self._dyn_to = np.concatenate([self.idx_A.ravel(), self.idx_B.ravel()])
+        self._dyn_vals = np.empty(12 * N)
+        self._dyn_parts = (self._dyn_vals[: 7 * N], self._dyn_vals[7 * N :])
         self.idx_H = pos[h_start : h_start + 3 * m].reshape(m, 3)
         self._tail_A = tuple(int(i) for i in self.idx_A[N - 1])  # last stage, as Python ints
         self._tail_B = tuple(int(i) for i in self.idx_B[N - 1])
@@ -322,8 +333,14 @@ class QPLayout:
     # ------------------------------------------------------------------ data writers
     def write_dynamics(self, Ax: np.ndarray, A: np.ndarray, B: np.ndarray) -> None:
         """Stage models ``A (N, 3, 3)``, ``B (N, 3, 2)`` into the constraint data ``Ax``."""
-        Ax[self.idx_A] = A[:, A_ROWS, A_COLS]
-        Ax[self.idx_B] = B[:, B_ROWS, B_COLS]
+        (ia, ib), (va, vb) = self._dyn_from, self._dyn_parts
+        if type(A) is not np.ndarray or A.dtype != _F64:
+            A = np.asarray(A, dtype=float)
+        if type(B) is not np.ndarray or B.dtype != _F64:
+            B = np.asarray(B, dtype=float)
+        A.take(ia, out=va)  # flat (C-order) positions: any memory layout of A, B
+        B.take(ib, out=vb)
+        Ax.put(self._dyn_to, self._dyn_vals)
 
     def terminal_cost_data(self, P_f: np.ndarray) -> np.ndarray:
         """Hessian entries ``(6,)`` of the terminal cost ``p' P_f p`` (at :attr:`idx_Pf`)."""
