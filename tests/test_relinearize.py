@@ -409,3 +409,38 @@ def test_warm_rti_step_linearizes_around_the_shifted_plan():
     _, A, B = error_map_jacobians(p_bar, u_bar, st.motion, cfg.dt)
     np.testing.assert_allclose(ctl._relin.model.A, A, atol=1e-14)
     np.testing.assert_allclose(ctl._relin.model.B, B, atol=1e-14)
+
+
+@pytest.mark.parametrize("diagonal", [True, False])
+def test_relinearizer_model_is_the_array_formulas_to_the_bit(diagonal):
+    """The RTI step's model (views and buffers made once, x/y rows as blocks, a diagonal P
+    applied elementwise) is, number for number, ``error_map_jacobians`` with ``c = F - A p -
+    B du`` by einsum and the cost gradient by matrix products, with turns below and above the
+    series threshold of ``trig_factors`` in one horizon."""
+    N = 12
+    P = np.diag([0.2, 0.3]) if diagonal else np.array([[0.2, 0.03], [0.03, 0.3]])
+    st = StageData(N, DT, 0.5, 1.0)
+    r = np.random.default_rng(7)
+    for _ in range(20):
+        w = r.uniform(-0.8, 0.8, N)
+        w[r.integers(N, size=3)] = r.normal(size=3) * 1e-3  # |w dt| < 1e-2: series
+        st.held[...] = np.column_stack([r.uniform(0.0, 0.5, N), w])
+        st.cost_twist[...] = st.held + r.normal(size=(N, 2)) * 0.05
+        st.motion[...] = _motion(st.held[:, 0], st.held[:, 1]) + r.normal(size=(N, 3)) * 1e-3
+        pb = r.normal(size=(N + 1, 3)) * 0.3
+        ub = st.held + r.normal(size=(N, 2)) * 0.1
+        relin = Relinearizer(N, DT, np.eye(3), P)
+        relin.set_trajectory(pb, ub)
+        model = relin.linearize(st)
+        F, A, B = error_map_jacobians(pb[:N], ub, st.motion, DT)
+        du = ub - st.held
+        c = F - np.einsum("nij,nj->ni", A, pb[:N]) - np.einsum("nij,nj->ni", B, du)
+        g = np.column_stack([st.cost_twist[:, 0] * np.cos(pb[:N, 2]) - st.held[:, 0],
+                             st.cost_twist[:, 1] - st.held[:, 1]])  # fmt: skip
+        Pue = (g - du) @ P
+        for got, want in ((relin.F, F), (model.A, A), (model.B, B), (model.c, c)):
+            np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(
+            model.q_p[:-1, 2], -2.0 * DT * st.cost_twist[:, 0] * np.sin(pb[:N, 2]) * Pue[:, 0]
+        )
+        np.testing.assert_array_equal(model.q_du, (g @ P) * (-2.0 * DT))

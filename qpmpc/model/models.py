@@ -301,28 +301,28 @@ class MapWork:
     by :func:`map_angles`."""
 
     def __init__(self, batch: tuple[int, ...]) -> None:
-        e = (Ellipsis,)
         self.ang = np.empty((2,) + batch)
         self.rot = np.empty((2, 2) + batch)
-        self.phi, self.th = self.ang[(0, *e)], self.ang[(1, *e)]
-        self.cp, self.sp = self.rot[(0, 0, *e)], self.rot[(0, 1, *e)]
-        self.cs_th = self.rot[(1, *e)]  # (cos the, sin the)
+        self.phi, self.th = self.ang[0, ...], self.ang[1, ...]
+        self.cp, self.sp = self.rot[0, 0, ...], self.rot[0, 1, ...]
+        self.cs_th = self.rot[1, ...]  # (cos the, sin the)
+        self.ct, self.st = self.rot[1, 0, ...], self.rot[1, 1, ...]
         self.sc_th = self.cs_th[::-1]  # (sin the, cos the)
         V = np.empty((2, 3) + batch)  # rows x, y of r, dr/dthe, (s1, c1)
         T = np.empty((2, 3) + batch)  # the same turned by -phi; scratch before
         tmp = np.empty((3,) + batch)
         self.E = np.empty((2,) + batch)  # dr/dphi / (-v dt)
         self.V, self.T, self.tmp = V, T, tmp
-        self.X, self.Y = V[(0, *e)], V[(1, *e)]
-        self.r, self.r0, self.r1 = V[(slice(None), 0, *e)], V[(0, 0, *e)], V[(1, 0, *e)]
-        self.g0, self.g1 = V[(0, 1, *e)], V[(1, 1, *e)]
-        self.sc, self.s1, self.c1 = V[(slice(None), 2, *e)], V[(0, 2, *e)], V[(1, 2, *e)]
-        self.T0, self.T1 = T[(0, *e)], T[(1, *e)]
-        self.cm1, self.cm1_0, self.cm1_1 = T[(0, slice(0, 2), *e)], T[(0, 0, *e)], T[(0, 1, *e)]
-        self.tF, self.tA, self.tb = (T[(slice(None), i, *e)] for i in range(3))
-        self.f0, self.f1 = T[(0, 0, *e)], T[(1, 0, *e)]
-        self.pair, self.pair0, self.pair1 = tmp[(slice(0, 2), *e)], tmp[(0, *e)], tmp[(1, *e)]
-        self.E0, self.E1 = self.E[(0, *e)], self.E[(1, *e)]
+        self.X, self.Y = V[0, ...], V[1, ...]
+        self.r, self.r0, self.r1 = V[:, 0, ...], V[0, 0, ...], V[1, 0, ...]
+        self.g0, self.g1 = V[0, 1, ...], V[1, 1, ...]
+        self.sc, self.s1, self.c1 = V[:, 2, ...], V[0, 2, ...], V[1, 2, ...]
+        self.T0, self.T1 = T[0, ...], T[1, ...]
+        self.cm1, self.cm1_0, self.cm1_1 = T[0, 0:2, ...], T[0, 0, ...], T[0, 1, ...]
+        self.tF, self.tA, self.tb = (T[:, i, ...] for i in range(3))
+        self.f0, self.f1 = T[0, 0, ...], T[1, 0, ...]
+        self.pair, self.pair0, self.pair1 = tmp[0:2, ...], tmp[0, ...], tmp[1, ...]
+        self.E0, self.E1 = self.E[0, ...], self.E[1, ...]
 
 
 def map_angles(work: MapWork, w: np.ndarray, th: np.ndarray, dt: float) -> None:

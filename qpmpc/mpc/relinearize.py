@@ -190,7 +190,7 @@ class Relinearizer:
         cxy -= Bdu
         np.subtract(F2, th, out=c2)
         c2 -= np.multiply(dw, -dt, out=self._t2_0)
-        return work.cs_th
+        return work.ct, work.st
 
     # -------------------------------------------------------------- QP data
     def linearize(self, stage: StageData) -> LinearModel:
