@@ -73,6 +73,8 @@ class ReferenceLinearization:
     def __init__(self, N: int, dt: float, P: np.ndarray) -> None:
         self.N, self.dt = N, float(dt)
         self.P = np.asarray(P, dtype=float)
+        off = self.P - np.diag(np.diag(self.P))
+        self._P_diag = np.diag(self.P).copy() if not np.any(off) else None
         self.model = LinearModel.zeros(N)
         self.held = np.full((N, 2), np.nan)  # twists the current A, B were built for
         self._offset_built = np.full((N, 2), np.nan)  # offsets the current q was built for
@@ -118,7 +120,10 @@ class ReferenceLinearization:
         )
         if mdl.cost_changed:
             self._offset_built[...] = offset
-            np.matmul(offset, self.P, out=mdl.q_du)
+            if self._P_diag is None:
+                np.matmul(offset, self.P, out=mdl.q_du)
+            else:  # the same numbers: the off-diagonal terms are exact zeros
+                np.multiply(offset, self._P_diag, out=mdl.q_du)
             mdl.const = dt * float(np.einsum("ni,ni->", mdl.q_du, offset))
             mdl.q_du *= -2.0 * dt
         return mdl
