@@ -75,12 +75,11 @@ def run(scenario: str, steps: int, rounds: int, work: Path, lin: str = "referenc
     }
     sc, cfg = _config(scenario, "default")
     _, cfg_plain = _config(scenario, "none")
+    cfg, cfg_plain = cfg.replace(linearization=lin), cfg_plain.replace(linearization=lin)
     ref = sc.reference()
     # The C step (certified set).
     d = work / "step"
-    proj = generate(
-        TrackingMPC(cfg, ref, linearization=lin), d, prefix=PREFIX, duration=(steps + 1) * cfg.dt
-    )
+    proj = generate(TrackingMPC(cfg, ref), d, prefix=PREFIX, duration=(steps + 1) * cfg.dt)
     build(proj, driver=True)
     exe_g = build(proj, driver=True, extra_flags=GFLAGS, output=d / f"{PREFIX}_driver_g")
     ref_bin = write_reference_bin(ref, cfg.dt, steps + cfg.horizon + 2, d / "ref.bin")
@@ -89,17 +88,17 @@ def run(scenario: str, steps: int, rounds: int, work: Path, lin: str = "referenc
     out["c_step"]["fallbacks"] = s["fallbacks"]
     # OSQP's generated solver of the plain problem, on the plain controller's QP sequence.
     d2 = work / "plain"
-    plain = TrackingMPC(cfg_plain, ref, linearization=lin)
+    plain = TrackingMPC(cfg_plain, ref)
     proj2 = generate(plain, d2, prefix=PREFIX, duration=(steps + 1) * cfg.dt)
     build(proj2, driver=True)
     build(proj2, driver=True, extra_flags=GFLAGS, output=d2 / f"{PREFIX}_driver_g")
-    rec = TrackingMPC(cfg_plain, ref, linearization=lin)
+    rec = TrackingMPC(cfg_plain, ref)
     qplog = record_qp_sequence(rec, sc.pose0, steps, d2 / "plain.qplog")
     rep = build_replay(proj2, rec.qp.layout)
     rep_g = build_replay(proj2, rec.qp.layout, extra_flags=GFLAGS)
     s2 = _replay_split(rep_g, qplog, d2 / "cg.out", str(proj2.directory / "src"))
     out["osqp_generated"] = _row(s2, steps)
-    step_qp = TrackingMPC(cfg, ref, linearization=lin).qp.layout
+    step_qp = TrackingMPC(cfg, ref).qp.layout
     out["sizes"] = {
         "c_step": {"n": step_qp.n, "m": step_qp.n_con},
         "osqp_generated": {"n": rec.qp.layout.n, "m": rec.qp.layout.n_con},
