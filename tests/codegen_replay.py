@@ -31,7 +31,9 @@ def replay(cfg, rows: np.ndarray, t, poses, commands, iterations, atol: float, *
     ``atol``; returns the largest difference."""
     ref = RowsReference(np.asarray(rows, float), cfg.dt)
     rows_qp = mpc_kw.pop("terminal_rows", None)  # a TrackingMPC keyword; the rest config fields
+    budget = mpc_kw.pop("step_budget", None)  # TrackingMPC.set_step_iteration_budget
     py = TrackingMPC(cfg.with_options(mpc_kw), ref, prepare_terminal=False, terminal_rows=rows_qp)
+    py.set_step_iteration_budget(budget)
     worst = 0.0
     for k in range(len(t)):
         res = py.step(poses[k], float(t[k]))

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import importlib.util
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -52,9 +53,12 @@ def project(tmp_path_factory):
 
 def _pair(project, reference=REF):
     cfg, proj = project
-    # The QP of the generated controller: as many terminal rows as its tables need.
+    # The QP of the generated controller: as many terminal rows as its tables need; its cap
+    # per solve, the build's (a fixed-rate loop caps each controller's whole step from its own
+    # cap, and this build's RTI cold start takes more than 96 iterations).
     rows = proj.manifest["terminal_rows"]
-    py = TrackingMPC(cfg, reference, prepare_terminal=False, terminal_rows=rows)
+    py_cfg = cfg.replace(solver=replace(cfg.solver, max_iter=proj.manifest["max_iter"]))
+    py = TrackingMPC(py_cfg, reference, prepare_terminal=False, terminal_rows=rows)
     return py, load(proj, cfg, reference), cfg
 
 
@@ -322,6 +326,60 @@ def test_rti_in_c_follows_python_through_failures_gaps_and_jumps(rti_project):
         q = q + dt * np.array([v * np.cos(q[2]), v * np.sin(q[2]), w])
     assert FallbackReason.SOLVER_STATUS in kinds and None in kinds
     assert np.hypot(*a.error[:2]) < 0.5 * jumped  # recovering from the teleport
+
+
+def test_the_step_iteration_budget_in_c_is_python_s_where_it_binds(rti_project):
+    """Lockstep with the Python RTI controller under a step budget that binds: cold starts
+    (reset) whose several QP solves the budget cuts, among them budgets one iteration past the
+    first solve (the cut second solve fails the gate and the step keeps the first solve's
+    plan), warm steps with budgets below and above their solve, and no budget. Same commands,
+    plans, costs, outcomes and OSQP iterations at every step, and the warm steps after a kept
+    iterate agree too (the next warm start is that iterate's)."""
+    cfg, proj, kw = rti_project
+    rows = proj.manifest["terminal_rows"]
+    py = TrackingMPC(cfg, REF, prepare_terminal=False, terminal_rows=rows)
+    gen = load(proj, cfg, REF)
+    one = TrackingMPC(cfg.replace(cold_start_iterations=1), REF, prepare_terminal=False,
+                      terminal_rows=rows)  # fmt: skip
+    dt = cfg.dt
+    q = np.array(POSE0, dtype=float)
+    kept = 0
+    budgets = [None, 40, 13, 7, 60]
+    for k in range(90):
+        cold = k % 15 == 0
+        if cold:
+            for ctl in (py, gen, one):
+                ctl.reset()
+            first = one.step(q, k * dt)
+            budget = (first.iterations + 1, first.iterations + 5, 40, 12, None, 1)[k // 15]
+        else:
+            budget = budgets[k % len(budgets)]
+        for ctl in (py, gen):
+            ctl.set_step_iteration_budget(budget)
+        a, b = py.step(q, k * dt), gen.step(q, k * dt)
+        _same_outcome(a, b)
+        assert b.iterations == a.iterations and b.status_val == a.status_val
+        if budget is not None:
+            assert a.iterations <= budget
+        assert _in_U(b.u, cfg)
+        if not a.fallback:
+            assert b.cost == pytest.approx(a.cost, rel=1e-6, abs=1e-9)
+            np.testing.assert_allclose(b.predicted_inputs, a.predicted_inputs, atol=ATOL)
+        if cold and budget == first.iterations + 1 and not a.fallback:
+            # The cut second solve gave way to the first: the one-solve step's plan.
+            kept += 1
+            np.testing.assert_allclose(b.u, first.u, atol=ATOL)
+        v, w = b.u
+        q = q + dt * np.array([v * np.cos(q[2]), v * np.sin(q[2]), w])
+    assert kept == 1
+    gen.set_step_iteration_budget(None)
+
+
+@pytest.mark.parametrize("bad", [0, -3, 2.5, "10", True])
+def test_a_bad_step_budget_is_refused_in_c_as_in_python(project, bad):
+    _, gen, _ = _pair(project)
+    with pytest.raises(InputError):
+        gen.set_step_iteration_budget(bad)
 
 
 # ---------------------------------------------------------------- soak of the C step

@@ -112,14 +112,18 @@ def test_firmware_meets_the_size_targets(figure8):
         check=True,
     ).stdout
     syms = {ln.split()[-1]: int(ln.split()[1]) for ln in nm.splitlines() if len(ln.split()) == 4}
-    # Our workspace holds no copy of the QP's data or solution (PREFIX_SHARED_QP).
+    # Our workspace holds no copy of the QP's data or solution (PREFIX_SHARED_QP): 2.9 KB, plus
+    # in this RTI build the SQP iterate kept for the step budget beyond the plan it overlays
+    # (x from p_N on, y and 3 reals, less the plan's 5 N + 3).
     assert project.manifest["config"]["solver"]["scaling"] == 0
-    assert syms["work"] < 3 * 1024, syms["work"]
+    n, m, N = project.manifest["n_var"], project.manifest["n_con"], cfg.horizon
+    kept = 8 * ((n - 3 * N + m + 3) - (5 * N + 3))
+    assert cfg.linearization == "previous"
+    assert syms["work"] < 3 * 1024 + kept, (syms["work"], kept)
     # The pooled arrays have no storage of their own; the pool is the largest group (the
     # iteration's temporaries: 3 (n + m) + 2 n + m reals), not their sum.
     for gone in ("linsys_iwork", "linsys_D", "work_xz_tilde_val", "sol_prim_inf_cert", "x_sol"):
         assert f"robot_osqp_{gone}" not in syms, gone
-    n, m = project.manifest["n_var"], project.manifest["n_con"]
     assert syms["robot_osqp_pool"] == 8 * (3 * (n + m) + 2 * n + m)
     tb = project.manifest["table_bytes"]
     assert project.manifest["terminal_twists"] == "grid" and tb["total"] < 64 * 1024
@@ -183,3 +187,34 @@ def test_cli_refuses_an_unknown_board(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--firmware must be one of" in err and err.count("\n") == 1
     assert not any(tmp_path.iterdir())  # refused before any work
+
+
+def test_an_rti_firmware_with_a_step_budget_equals_python_under_the_same_budget(tmp_path):
+    """RTI build (several QP solves on a cold step), step budget 18 set in the firmware: the
+    cold first step (its first solve needs 36), warm steps cut at 18 that fall back and the
+    cold starts after them run in QEMU as in the Python controller with the same budget (same
+    iterations, commands <= 1e-9), and no step takes more than 18 OSQP iterations (measured:
+    13 fallbacks in the 60 steps)."""
+    budget, steps = 18, 60
+    cfg = MPCConfig(terminal_twists="grid", linearization="previous")
+    mpc = TrackingMPC(cfg, REF, prepare_terminal=False)
+    project = generate(mpc, tmp_path, prefix="rtifw", duration=10.0)
+    fw = write_firmware(project, REF, steps, POSE0, step_budget=budget)
+    build_firmware(fw)
+    run = run_firmware(fw)
+    assert run["summary"]["steps"] == steps
+    assert np.max(run["iterations"]) <= budget
+    assert 0 < run["summary"]["fallbacks"] < steps  # the budget binds, and not on every step
+    rows = REF.at(cfg.dt * np.arange(steps + cfg.horizon + 1))
+    worst = replay(
+        cfg,
+        rows,
+        run["t"],
+        run["pose"],
+        run["command"],
+        run["iterations"],
+        1e-9,
+        terminal_rows=project.manifest["terminal_rows"],
+        step_budget=budget,
+    )
+    assert worst <= 1e-9

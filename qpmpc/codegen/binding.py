@@ -176,6 +176,8 @@ class GeneratedController:
         self._c_plan = getattr(lib, f"{p}_plan")
         self._c_max_iter = getattr(lib, f"{p}_set_max_iter")
         self._c_max_iter.argtypes = [ctypes.c_void_p, ctypes.c_int]
+        self._c_step_budget = getattr(lib, f"{p}_set_step_iteration_budget")
+        self._c_step_budget.argtypes = [ctypes.c_void_p, ctypes.c_int]
         getattr(lib, f"{p}_init")(self._work)
         getattr(lib, f"{p}_set_timing")(self._work, int(bool(timing)))
         self._c_reset = getattr(lib, f"{p}_reset")
@@ -200,6 +202,14 @@ class GeneratedController:
         """OSQP's iteration cap (an integer >= 1)."""
         n = integer("max_iter", max_iter, minimum=1, error=InputError)  # as TrackingMPC
         self._c_max_iter(self._work, n)
+
+    def set_step_iteration_budget(self, iterations: int | None) -> None:
+        """Cap OSQP's iterations summed over all the QP solves of one step (``None``: no such
+        cap), in C, with :meth:`qpmpc.TrackingMPC.set_step_iteration_budget`'s semantics."""
+        n = None if iterations is None else integer("iterations", iterations, minimum=1,
+                                                    error=InputError)  # fmt: skip
+        # C's int: a budget beyond it is never reached (iterations of a step are ints too).
+        self._c_step_budget(self._work, 0 if n is None else min(n, 2**31 - 1))
 
     def step(self, pose, t: float) -> StepResult:
         """Command for ``pose (3,)`` = (x [m], y [m], theta [rad]) at ``t`` [s] (see

@@ -103,12 +103,15 @@ def write_firmware(
     max_iter: int = 0,
     log: str = "full",
     period_rows: int = 0,
+    step_budget: int = 0,
 ) -> FirmwareProject:
     """Write ``project.directory / "firmware"`` for ``steps`` closed-loop steps from ``pose0``.
 
     ``period_rows > 0``: the reference repeats every that many samples (e.g. 300 for figure8,
     period 30 s, dt 0.1 s) and the table holds one period (windows wrap), so a long run needs a
-    small table; else the table holds ``steps + N + 1`` rows. ``log``: ``"full"`` (per step the
+    small table; else the table holds ``steps + N + 1`` rows. ``max_iter > 0``:
+    ``PREFIX_set_max_iter`` after init; ``step_budget > 0``: ``PREFIX_set_step_iteration_budget``
+    after init (0: none, the default). ``log``: ``"full"`` (per step the
     integers and the bit patterns of t, pose, command), ``"counts"`` (integers), ``"none"``.
     """
     if board not in BOARDS:
@@ -145,6 +148,7 @@ def write_firmware(
         f"#define FW_PERIOD {int(period_rows)}",
         f"#define FW_FAULT_EVERY {int(fault_every)}",
         f"#define FW_MAX_ITER {int(max_iter)}",
+        f"#define FW_STEP_BUDGET {int(step_budget)}",
         f"#define FW_LOG {LOG_LEVELS[log]}",
         f"#define FW_X0 {lit(x0)}",
         f"#define FW_Y0 {lit(y0)}",

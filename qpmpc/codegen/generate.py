@@ -364,6 +364,14 @@ def _osqp_sources(path: Path, prefix: str, mode: str, single: bool) -> dict:
     }
 
 
+def _multi(mpc, mode: str) -> str:
+    """``PREFIX_MULTI_SOLVE``: "1" where a step may solve several QPs (RTI's cold start, SQP
+    iterations; never with fixed matrices), else "0"."""
+    st = mpc.settings
+    multi = st.linearization == "previous" or int(st.sqp_iterations) > 1
+    return str(int(mode == "matrices" and multi))
+
+
 def _scratch(lay) -> int:
     """Reals of the workspace's scratch buffer: the warm start's x, y; in a scaled build also
     the scaled q, l, u (one call) and the scaled P, A (one call)."""
@@ -431,8 +439,8 @@ def generate(
         "prefix": prefix, "PREFIX": prefix.upper(), "N": str(lay.N), "NVAR": str(lay.n),
         "NCON": str(lay.n_con), "NNZA": str(lay.Ax0.size), "NNZP": str(lay.hess_x0.size),
         "M": str(lay.m), "DT": _num(cfg.dt), "VMAX": _num(cfg.v_max), "WMAX": _num(cfg.w_max),
-        "SINGLE": str(int(single)), "SCRATCH": str(_scratch(lay)),
-        "SHARED": str(int(not lay.scaled and mode == "matrices")), "MAX_ITER": str(cap),
+        "SINGLE": str(int(single)), "SCRATCH": str(_scratch(lay)), "MAX_ITER": str(cap),
+        "SHARED": str(int(not lay.scaled and mode == "matrices")), "MULTI": _multi(mpc, mode),
     }  # fmt: skip
     tdir = template_dir() / "templates"
     files = {
