@@ -98,8 +98,8 @@ CASES = [
 
 VARIANTS = {
     "default": lambda cfg, ref: TrackingMPC(cfg, ref),
-    "reference": lambda cfg, ref: TrackingMPC(cfg, ref, linearization="reference"),
-    "previous": lambda cfg, ref: TrackingMPC(cfg, ref, linearization="previous"),
+    "reference": lambda cfg, ref: TrackingMPC(cfg.replace(linearization="reference"), ref),
+    "previous": lambda cfg, ref: TrackingMPC(cfg.replace(linearization="previous"), ref),
     "previous-cs1": lambda cfg, ref: TrackingMPC(
         cfg, ref, linearization="previous", cold_start_iterations=1
     ),

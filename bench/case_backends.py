@@ -36,7 +36,7 @@ def record(scenario: str, horizon: int, steps: int, warmup: int) -> tuple[list, 
     our solutions (``None`` where the step fell back)."""
     cfg_kw, reference, pose0 = scenario_setup(scenario, horizon)
     cfg = MPCConfig(**cfg_kw)
-    ctl = TrackingMPC(cfg, reference, linearization="reference")
+    ctl = TrackingMPC(cfg.replace(linearization="reference"), reference)
     pose = np.array(pose0, dtype=float)
     qps, ours, sols = [], [], []
     for k in range(steps + warmup):

@@ -20,7 +20,7 @@ def run(scenario: str, horizons: list[int], steps: int, warmup: int, block: int,
         runs.append(
             Run(
                 f"N={N}",
-                lambda c=cfg, r=reference: TrackingMPC(c, r, linearization="reference"),
+                lambda c=cfg, r=reference: TrackingMPC(c.replace(linearization="reference"), r),
                 steps + warmup,
                 pose0,
             )

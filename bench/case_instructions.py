@@ -105,7 +105,7 @@ def c_step(
     total = warmup + steps
     d = work / (f"c-{scenario}-{terminal}" + ("" if lin == "reference" else f"-{lin}"))
     proj = generate(
-        TrackingMPC(cfg, ref, linearization=lin),
+        TrackingMPC(cfg.replace(linearization=lin), ref),
         d,
         prefix=PREFIX,
         duration=(total + 1) * cfg.dt,

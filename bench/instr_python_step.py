@@ -31,9 +31,9 @@ def _controller(name: str, scenario: str, terminal: str, steps: int, root: str |
     cfg = MPCConfig(**kw) if terminal == "default" else MPCConfig.from_terminal(terminal, **kw)
     ref = sc.reference()
     if name == "mpc":
-        return TrackingMPC(cfg, ref, linearization="reference"), cfg, sc
+        return TrackingMPC(cfg.replace(linearization="reference"), ref), cfg, sc
     if name == "mpc-previous":  # RTI: the project's default linearization
-        return TrackingMPC(cfg, ref, linearization="previous"), cfg, sc
+        return TrackingMPC(cfg.replace(linearization="previous"), ref), cfg, sc
     if name == "nmpc":
         from qpmpc import NonlinearMPC
 
