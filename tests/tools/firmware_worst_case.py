@@ -2,7 +2,7 @@
 step's timer ticks x 40), over a long closed loop with injected faults.
 
     python tests/tools/firmware_worst_case.py --steps 100000 --fault-every 50 [--max-iter N]
-        [--json out.json]
+        [--linearization reference|previous] [--step-budget N] [--json out.json]
 
 figure8 (period 30 s: the firmware's table holds one period, windows wrap), N 20, dt 0.1, the
 default terminal set (the terminal grid unless --terminal-twists reference); faults in turn
@@ -39,6 +39,13 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--linearization", default="reference")
     ap.add_argument(
+        "--step-budget",
+        type=int,
+        default=0,
+        help="PREFIX_set_step_iteration_budget after init (a cap on a whole step's iterations, "
+        "RTI's cold start included); 0: none",
+    )
+    ap.add_argument(
         "--terminal-twists",
         default="grid",
         choices=("grid", "reference"),
@@ -60,6 +67,7 @@ def main(argv=None) -> int:
             max_iter=args.max_iter,
             log="counts",
             period_rows=300,
+            step_budget=args.step_budget,
         )
         build_firmware(fw)
         t0 = time.time()
@@ -98,6 +106,7 @@ def main(argv=None) -> int:
         "max_iter": args.max_iter,
         "cap_in_force": int(run["summary"]["max_iter"]),
         "linearization": args.linearization,
+        "step_budget": args.step_budget,
         "terminal_twists": args.terminal_twists,
         "instructions": {"p50": p50, "p99": p99, "max": mx, "max_over_p50": mx / p50},
         "iterations": {
