@@ -11,6 +11,7 @@ command, the predicted inputs and states of each step, iteration counts and fall
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 from pathlib import Path
@@ -70,22 +71,37 @@ def _observe(step):
 def run_all() -> dict[str, np.ndarray]:
     """Every case's arrays, keyed ``case:field``."""
     out: dict[str, np.ndarray] = {}
+    saved = os.environ.get("QPMPC_CACHE_DIR")
     with tempfile.TemporaryDirectory() as d:
-        for key, make, pose0, lin, term in _cases(Path(d)):
-            ref = make()
-            mpc = TrackingMPC(MPCConfig.from_terminal(term, horizon=20, linearization=lin), ref)
-            mpc.step, log = _observe(mpc.step)
-            run = qpmpc.simulate(mpc, pose0=pose0, duration=DURATION)
-            out[f"{key}:metric_cost"] = np.array([run.metrics["cost"]])
-            out[f"{key}:command"] = run.command
-            out[f"{key}:u"] = np.array(log["u"])
-            out[f"{key}:inputs"] = np.concatenate(log["inputs"])
-            out[f"{key}:states"] = np.concatenate(log["states"])
-            out[f"{key}:iters"] = np.array(log["iters"], float)
-            out[f"{key}:fallback"] = np.array(log["fb"], float)
-            out[f"{key}:step_cost"] = np.array(log["cost"])
-            print(f"{key:28s} cost {run.metrics['cost']:.12g}", flush=True)
+        # A populated set store warm-starts the certified sets' search, which changes the sets
+        # (docs/terminal.md): the comparison must not depend on what was cached before it.
+        os.environ["QPMPC_CACHE_DIR"] = str(Path(d) / "cache")
+        try:
+            _run_cases(Path(d), out)
+        finally:
+            if saved is None:
+                os.environ.pop("QPMPC_CACHE_DIR", None)
+            else:
+                os.environ["QPMPC_CACHE_DIR"] = saved
     return out
+
+
+def _run_cases(tmp: Path, out: dict[str, np.ndarray]) -> None:
+    """Run every case on ``tmp``'s files and store its arrays in ``out``."""
+    for key, make, pose0, lin, term in _cases(tmp):
+        ref = make()
+        mpc = TrackingMPC(MPCConfig.from_terminal(term, horizon=20, linearization=lin), ref)
+        mpc.step, log = _observe(mpc.step)
+        run = qpmpc.simulate(mpc, pose0=pose0, duration=DURATION)
+        out[f"{key}:metric_cost"] = np.array([run.metrics["cost"]])
+        out[f"{key}:command"] = run.command
+        out[f"{key}:u"] = np.array(log["u"])
+        out[f"{key}:inputs"] = np.concatenate(log["inputs"])
+        out[f"{key}:states"] = np.concatenate(log["states"])
+        out[f"{key}:iters"] = np.array(log["iters"], float)
+        out[f"{key}:fallback"] = np.array(log["fb"], float)
+        out[f"{key}:step_cost"] = np.array(log["cost"])
+        print(f"{key:28s} cost {run.metrics['cost']:.12g}", flush=True)
 
 
 def main(argv=None) -> int:
