@@ -6,6 +6,8 @@ on a difference above ``--tol``, default 1e-9). Cases: ``figure8``, ``circle`` a
 reference read back from a CSV (run past its end), each with both linearizations and the
 terminal presets ``none`` and ``lqr`` (default). Compared per run: the cost metric, every
 command, the predicted inputs and states of each step, iteration counts and fallback flags.
+The runs use a fresh, empty set store whatever ``QPMPC_CACHE_DIR`` says: a populated one
+warm-starts the certified sets' search and so changes the sets.
 """
 
 from __future__ import annotations
