@@ -287,6 +287,8 @@ def test_the_warning_names_the_caller_and_counts_the_other_rows(tmp_path):
         SampledReference.from_csv(path)
     (w,) = rec
     assert not Path(w.filename).resolve().is_relative_to(package), w.filename
+    # this file; under mutmut the first frame outside qpmpc is its wrapper (not the test)
+    assert Path(w.filename).resolve() == Path(__file__).resolve() or "mutmut" in w.filename
     assert str(w.message).startswith(f"{path}: row 22: the pose does not follow")
     assert str(w.message).endswith("; 40 more rows disagree")
     with pytest.warns(ReferenceDataWarning) as rec:
@@ -310,3 +312,50 @@ def test_on_an_arc_the_step_is_the_chord_not_the_turn(tmp_path):
         SampledReference.from_csv(_csv(tmp_path, data))
     data[1, 1] = 0.0
     SampledReference.from_csv(_csv(tmp_path, data), strict=True)
+
+
+def _read_held_open(path, data: bytes, read):
+    """``read(path)`` of a new FIFO ``path`` whose writer writes ``data`` and then holds the pipe
+    open (up to 10 s): returns ``(what read returned or raised, whether it did so while the pipe
+    was still open)``. A reader that wants more than it needs blocks until the writer gives up."""
+    import os
+    import threading
+
+    os.mkfifo(path)
+    done = threading.Event()
+    held = []
+
+    def writer():
+        with open(path, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            held.append(done.wait(10.0))
+
+    th = threading.Thread(target=writer, daemon=True)
+    th.start()
+    try:
+        out = read(path)
+    except ReferenceDataError as exc:
+        out = exc
+    done.set()
+    th.join()
+    return out, held == [True]
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "mkfifo"), reason="needs os.mkfifo (POSIX)")
+def test_a_stream_that_does_not_end_is_read_only_as_far_as_needed(tmp_path, monkeypatch):
+    """Reads are bounded (safe on devices and pipes): NUL bytes in the first 64 KiB stop the read
+    there; otherwise at most ``MAX_CSV_BYTES + 1`` bytes are read, enough to refuse the stream."""
+    import qpmpc.model.reference_csv as rc
+
+    binary = (HEADER + "\n").encode() + b"\x00" * ((1 << 16) - len(HEADER) - 1)
+    assert len(binary) == 1 << 16
+    fifo = tmp_path / "binary.csv"
+    out, open_ = _read_held_open(fifo, binary, SampledReference.from_csv)
+    assert open_ and str(out) == f"{fifo}: not a text CSV file (binary data, NUL bytes)"
+    limit = 100_000
+    monkeypatch.setattr(rc, "MAX_CSV_BYTES", limit)
+    text = (HEADER + "\n" + "0,0,0,0,0,0\n" * 10_000).encode()[: limit + 1]
+    fifo = tmp_path / "long.csv"
+    out, open_ = _read_held_open(fifo, text, SampledReference.from_csv)
+    assert open_ and str(out) == f"{fifo}: a reference CSV may hold at most {limit} bytes"

@@ -742,3 +742,25 @@ def test_the_metrics_measure_against_the_reference_given_to_the_run():
     circle = SCEN.reference().at(1.0 + res.dt * np.arange(5))
     np.testing.assert_allclose(own.reference, circle, rtol=0, atol=1e-12)
     assert np.abs(ref - circle).max() > 0.1
+
+
+def test_late_start_and_overrun_edges_are_the_budget_and_the_period_to_the_nanosecond():
+    # every tick a bad measurement: compute = 0 + extra_us(k), no solve. A tick counts as a late
+    # start when its compute passes the budget (1e4 us) and as an overrun when it passes the
+    # period (1e5 us); exactly at either edge it does not, 5 ns past it it does (the edges
+    # are compared as budget * 1e6 and period * 1e6, so 1 ppm = 10 / 100 ns would be missed)
+    cfg = MPCConfig(**SCEN.config)
+    ctrl = Calibrated(cfg, SCEN.reference(), [({"total": 50.0}, 5)])
+    extra = {0: 1e4, 1: 1e4 + 0.005, 2: 1e5, 3: 1e5 + 0.005}
+    loop = FixedRateLoop(
+        ctrl,
+        clock=SimulatedClock(0.0, 1.0, extra_us=extra),
+        budget=0.01,
+        measurement=lambda k, t, p: p * np.nan,
+    )
+    res = loop.run(SCEN.pose0, steps=4)
+    assert loop.period * 1e6 == 1e5 and res.budget_us == 1e4
+    np.testing.assert_array_equal(res.compute_us, [extra[k] for k in range(4)])
+    assert res.outcome_names() == ["bad_measurement"] * 4 and ctrl.steps == []
+    assert res.events["late_start"] == 3 and res.metrics["deadline_misses"] == 3
+    assert res.events["overruns"] == 1 == res.metrics["overruns"]

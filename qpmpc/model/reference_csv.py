@@ -125,11 +125,12 @@ def twist_pose_mismatch(data: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     return bad, gap_p, gap_th
 
 
-def _outside_stacklevel() -> int:
-    """The ``stacklevel`` (for a :func:`warnings.warn` in the caller) of the first frame outside
-    the qpmpc package: the warning names the code that read the file."""
+def _outside_stacklevel(frame: FrameType | None) -> int:
+    """The ``stacklevel`` of the first frame outside the qpmpc package for a
+    :func:`warnings.warn` called in ``frame``: the warning names the code that read the file.
+    (The frame is passed, not found as the caller's: a wrapper around this function, such as
+    mutmut's, would otherwise be taken for the code outside.)"""
     package = Path(__file__).resolve().parents[1]
-    frame: FrameType | None = sys._getframe(1)
     level = 1
     while frame is not None and Path(frame.f_code.co_filename).resolve().is_relative_to(package):
         frame, level = frame.f_back, level + 1
@@ -150,7 +151,7 @@ def _check_twists(path: Path, data: np.ndarray, lines: np.ndarray, strict: bool)
     )
     if strict:
         raise ReferenceDataError(msg)
-    warnings.warn(msg, ReferenceDataWarning, stacklevel=_outside_stacklevel())
+    warnings.warn(msg, ReferenceDataWarning, stacklevel=_outside_stacklevel(sys._getframe()))
 
 
 def parse_reference_csv(path: str | Path, strict: bool = False) -> tuple[np.ndarray, np.ndarray]:
