@@ -180,6 +180,18 @@ def test_the_tolerance_is_two_mm_plus_a_tenth_of_the_step(tmp_path):
             SampledReference.from_csv(_csv(tmp_path, bad))
 
 
+def test_a_position_gap_exactly_at_the_tolerance_passes_and_one_ulp_over_it_does_not():
+    """At rest the gap is the written step ``dx`` itself, so the edge ``dx = 2e-3 + 0.1 dx`` is
+    ``dx = 2e-3 / 0.9`` (exact in double precision, checked here): the tolerance is inclusive."""
+    from qpmpc.model.reference_csv import POSE_ATOL, POSE_RTOL, twist_pose_mismatch
+
+    edge = POSE_ATOL / (1 - POSE_RTOL)
+    assert POSE_ATOL + POSE_RTOL * edge == edge
+    for dx, bad in ((edge, False), (np.nextafter(edge, 1.0), True)):
+        flags, gap_p, gap_th = twist_pose_mismatch(np.array([[0.0] * 6, [1.0, dx, 0, 0, 0, 0]]))
+        assert flags.tolist() == [bad] and gap_p[0] == dx and gap_th[0] == 0.0
+
+
 def test_simulate_warns_in_one_line_and_strict_refuses_before_any_work(tmp_path, capsys):
     data = _contradictions(_profile()[1])["omega negated"]
     path = _csv(tmp_path, data)

@@ -11,6 +11,7 @@ One cheap construction per case (``FAST``), cells at dt 0.1 s and 0.05 s (below 
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -295,3 +296,92 @@ def test_at_the_optimum_the_compass_search_tries_every_direction_at_every_step()
     assert _tighten(b, near, max_evals=10_000).scale == 1.0
     close = b.evaluate(1.009 * b.R * b.w)  # scale 0.982
     assert close.scale >= 0.98 and _tighten(b, close, max_evals=10_000) is close
+
+
+@pytest.mark.parametrize("limit", [0.3, 0.017, 0.93])
+def test_every_bisection_check_lies_between_the_largest_pass_and_the_smallest_failure(limit):
+    """The bracket ``[s, 2 s]`` after the halving holds the limit; no check is spent outside the
+    current bracket (above a scale already failed or below one already passed)."""
+    from qpmpc.terminal.search import _CellBuilder
+
+    for kw in ({}, {"s_lo": 0.5 * limit}):
+        b = _Threshold(limit)
+        _CellBuilder.largest_scale(b, None, None, None, **kw)
+        lo, hi = 0.0, math.inf
+        for s in b.calls:
+            assert lo < s < hi, (s, lo, hi, b.calls)
+            lo, hi = (s, hi) if s <= limit else (lo, s)
+
+
+def test_at_the_optimum_the_compass_search_tries_one_step_up_and_down_on_each_axis():
+    from qpmpc.terminal.search import _COLD_STEPS, _coordinate_search
+
+    class Recorded(_Synthetic):
+        def evaluate(self, box, need=0.0):
+            self.boxes.append(np.array(box, float))
+            return super().evaluate(box, need)
+
+    b = Recorded((2.0, 1.0, 0.5))
+    b.boxes = []
+    top = b.evaluate(b.R * b.w)
+    assert _coordinate_search(b, top, _COLD_STEPS, max_evals=1000) is top
+    tried = iter(b.boxes[1:])
+    for step in _COLD_STEPS:
+        for i in range(3):
+            for sgn in (1.0, -1.0):
+                want = b.R * b.w
+                want[i] *= math.exp(sgn * step)
+                np.testing.assert_allclose(next(tried), want, rtol=1e-15)
+    assert next(tried, None) is None
+
+
+class _FinalBuilder:
+    """A stand-in builder for ``_final``: records what the final certification checks and
+    returns a chosen scale (``s_hi`` itself by default: everything up to it passes)."""
+
+    def __init__(self, returns=None) -> None:
+        vc = TwistCell(0.3, 0.33, 0.24, 0.3)
+        self.prm, self.cell, self.tw_final = FAST, vc, vc.twists(dense=True)
+        self.K, self.P_f = np.ones((2, 3)), np.eye(3)
+        self.lam, self.rho, self.tau = 0.9, 0.8, 0.1
+        self.returns, self.calls = returns, []
+
+    def largest_scale(self, X, H, twists, s_hi=1.0, s_lo=0.0, rtol=0.003):
+        self.calls.append((X.copy(), s_hi, s_lo, twists))
+        return s_hi if self.returns is None else self.returns
+
+
+def test_the_final_certification_checks_safety_times_the_searched_scale_with_fresh_samples():
+    """``_final`` (module docstring, step 6): ``safety * scale`` of the best candidate is checked
+    on its vertices and ``final_interior + final_boundary`` seeded samples at the dense twists;
+    the set is the scaled polytope (rows normalised), its volume the hull's; a scale of 0 means
+    no set; ``build_time_s`` runs from the given start."""
+    import time
+
+    from qpmpc.terminal.search import _Candidate, _final
+
+    H = np.vstack([np.eye(3), -np.eye(3)]) * np.array([[2.0], [1.0], [4.0], [2.0], [1.0], [4.0]])
+    V = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-1, 1) for z in (-0.25, 0.25)])
+    best = _Candidate(1.0, 0.6, np.array([0.5, 1.0, 0.25]), H, V)  # {H p <= 1} = conv(V)
+    b = _FinalBuilder()
+    t0 = time.perf_counter()
+    cs = _final(b, best, t0)
+    elapsed = time.perf_counter() - t0
+    ((X, s_hi, s_lo, twists),) = b.calls
+    s = FAST.safety * 0.6
+    assert s_hi == s and s_lo == 0.0 and twists is b.tw_final and len(twists) == 9
+    assert len(X) == 8 + FAST.final_interior + FAST.final_boundary
+    np.testing.assert_array_equal(X[:8], V)
+    assert np.all(np.abs(X) <= np.abs(V).max(axis=0) + 1e-12)  # inside the box
+    assert cs.scale == s and cs.checked == len(X) * 9
+    np.testing.assert_allclose(cs.H, np.vstack([np.eye(3), -np.eye(3)]), rtol=0, atol=0)
+    np.testing.assert_allclose(cs.h, s * np.array([0.5, 1.0, 0.25] * 2), rtol=1e-15)
+    np.testing.assert_allclose(cs.vertices, s * V, rtol=0, atol=0)
+    assert cs.volume == pytest.approx(s**3 * 1.0 * 2.0 * 0.5, rel=1e-12)  # the box's volume
+    np.testing.assert_allclose(cs.extent, s * np.array([0.5, 1.0, 0.25]), rtol=1e-15)
+    assert cs.box is best.box and cs.cell == b.cell and (cs.lam, cs.rho, cs.tau) == (0.9, 0.8, 0.1)
+    assert 0.0 <= cs.build_time_s <= elapsed
+    again = _FinalBuilder()
+    _final(again, best, t0)
+    np.testing.assert_array_equal(again.calls[0][0], X)  # seeded: the same samples
+    assert _final(_FinalBuilder(returns=0.0), best, t0) is None

@@ -206,23 +206,33 @@ def module_path(module: str) -> str:
     return "qpmpc/" + ALIASES.get(module, module).replace(".", "/") + ".py"
 
 
-def _mutmut_config(module: str, tests: list[str]) -> str:
+def _mutmut_config(module: str, tests: list[str], timeout_multiplier: float | None = None) -> str:
     module = ALIASES.get(module, module)
     sel = ", ".join(json.dumps(f"tests/{t}") for t in tests)
+    # mutmut stops a mutant after 2 x multiplier x (its tests' time + 1 s) of CPU (default 15)
+    extra = "" if timeout_multiplier is None else f"timeout_multiplier = {timeout_multiplier}\n"
     return (
         "\n[tool.mutmut]\n"
         'source_paths = ["qpmpc/"]\n'
         f'only_mutate = ["{module_path(module)}"]\n'
         f"pytest_add_cli_args_test_selection = [{sel}]\n"
         'pytest_add_cli_args = ["-q", "-x", "-p", "no:cacheprovider"]\n'
-        f'process_isolation = "{ISOLATION.get(module, "fork")}"\n'
+        f'process_isolation = "{ISOLATION.get(module, "fork")}"\n' + extra
     )
 
 
-def prepare(module: str, workdir: Path, tests: list[str] | None = None) -> Path:
+def prepare(
+    module: str,
+    workdir: Path,
+    tests: list[str] | None = None,
+    timeout_multiplier: float | None = None,
+    resume: bool = False,
+) -> Path:
     """A scratch copy of the package, the tests and pyproject.toml with a mutmut section.
 
     ``tests`` replaces the module's map (files or node ids under tests/, as in CORE_MODULES).
+    ``resume`` keeps an existing copy and its verdicts (mutmut then runs the mutants not yet
+    checked); only the mutmut section is rewritten.
     """
     module = ALIASES.get(module, module)
     if not (ROOT / module_path(module)).is_file():
@@ -235,12 +245,16 @@ def prepare(module: str, workdir: Path, tests: list[str] | None = None) -> Path:
     if not found:
         raise SystemExit(f"mutation: no tests for module {module!r} ({tests})")
     dest = workdir / module
+    config = _mutmut_config(module, found, timeout_multiplier)
+    if resume and (dest / "mutants").is_dir():
+        (dest / "pyproject.toml").write_text((ROOT / "pyproject.toml").read_text() + config)
+        return dest
     shutil.rmtree(dest, ignore_errors=True)
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "tools")
     shutil.copytree(ROOT / "qpmpc", dest / "qpmpc", ignore=ignore)
     shutil.copytree(ROOT / "tests", dest / "tests", ignore=ignore)
     text = (ROOT / "pyproject.toml").read_text()
-    (dest / "pyproject.toml").write_text(text + _mutmut_config(module, found))
+    (dest / "pyproject.toml").write_text(text + config)
     return dest
 
 
@@ -276,6 +290,8 @@ def mutate(
     time_limit: float | None = None,
     tests: list[str] | None = None,
     mutants: list[str] | None = None,
+    timeout_multiplier: float | None = None,
+    resume: bool = False,
 ) -> dict:
     """Run mutmut on ``module``; returns counts, score and the surviving mutants' diffs.
 
@@ -285,7 +301,7 @@ def mutate(
     are counted ``not checked``.
     """
     module = ALIASES.get(module, module)
-    dest = prepare(module, workdir, tests)
+    dest = prepare(module, workdir, tests, timeout_multiplier, resume)
     t0 = time.monotonic()
     with open(dest / "mutation.log", "w") as log:
         cmd = [sys.executable, "-m", "mutmut", "run", "--max-children", str(jobs), *(mutants or [])]
@@ -335,6 +351,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--mutants", nargs="+", help="run only these mutants (mutmut names, * globs; one module)"
     )
+    ap.add_argument(
+        "--timeout-multiplier",
+        type=float,
+        help="mutmut's timeout_multiplier (default 15): a mutant that loops forever costs "
+        "2 x this x its tests' time",
+    )
+    ap.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the module's scratch copy and its verdicts; run the mutants not checked",
+    )
     args = ap.parse_args(argv)
     if (args.tests or args.mutants) and len(args.modules) != 1:
         ap.error("--tests and --mutants need exactly one module")
@@ -342,7 +369,16 @@ def main(argv: list[str] | None = None) -> int:
     failed = 0
     for module in args.modules or list(CORE_MODULES):
         try:
-            r = mutate(module, args.workdir, args.jobs, args.time_limit, args.tests, args.mutants)
+            r = mutate(
+                module,
+                args.workdir,
+                args.jobs,
+                args.time_limit,
+                args.tests,
+                args.mutants,
+                args.timeout_multiplier,
+                args.resume,
+            )
         except SystemExit as exc:  # this module's run failed: report it, go on with the next
             print(exc, flush=True)
             failed += 1
