@@ -385,3 +385,42 @@ def test_the_final_certification_checks_safety_times_the_searched_scale_with_fre
     _final(again, best, t0)
     np.testing.assert_array_equal(again.calls[0][0], X)  # seeded: the same samples
     assert _final(_FinalBuilder(returns=0.0), best, t0) is None
+
+
+def test_an_equal_volume_is_no_gain_for_the_compass_search():
+    """On a flat landscape (every box the same certified volume) no candidate reaches 1.005 x
+    the best: the search stays at its start after six probes per step."""
+    from qpmpc.terminal.search import _COLD_STEPS, _Candidate, _coordinate_search
+
+    class Flat(_Synthetic):
+        def evaluate(self, box, need=0.0):
+            self.evals += 1
+            return None if 1.0 < need else _Candidate(1.0, 1.0, np.array(box, float), None, None)
+
+    b = Flat((1.0, 1.0, 1.0))
+    start = b.evaluate(np.ones(3))
+    assert _coordinate_search(b, start, _COLD_STEPS, max_evals=1000) is start
+    assert b.evals == 1 + 6 * len(_COLD_STEPS)
+
+
+def test_nelder_mead_starts_from_the_certified_box_with_a_doubling_simplex():
+    """Its simplex is ``log(scale x box)`` and that point doubled along each axis (scipy
+    evaluates the four vertices first); a start at scale 0.982 is not tightened (>= 0.98)."""
+    from qpmpc.terminal.search import _nelder_mead
+
+    class Recorded(_Synthetic):
+        def evaluate(self, box, need=0.0):
+            self.boxes.append(np.array(box, float))
+            return super().evaluate(box, need)
+
+    b = Recorded((2.0, 1.0, 0.5))
+    b.boxes = []
+    close = b.evaluate(1.009 * b.R * b.w)
+    assert 0.98 <= close.scale < 1.0
+    _nelder_mead(b, close, max_evals=40)
+    x0 = close.box * close.scale
+    np.testing.assert_allclose(b.boxes[1], x0, rtol=1e-12)
+    for i in range(3):
+        want = x0.copy()
+        want[i] *= 2.0
+        np.testing.assert_allclose(b.boxes[2 + i], want, rtol=1e-12)
