@@ -424,3 +424,74 @@ def test_nelder_mead_starts_from_the_certified_box_with_a_doubling_simplex():
         want = x0.copy()
         want[i] *= 2.0
         np.testing.assert_allclose(b.boxes[2 + i], want, rtol=1e-12)
+
+
+def test_the_shape_s_input_rows_are_u_in_u_at_every_corner_of_the_cell():
+    """``F p <= g`` (the shape polytope's input rows) holds exactly where the terminal law's input
+    ``u_r - K p`` is in ``U`` for all four corner twists ``u_r`` of the cell (then for the whole
+    cell: the input is affine in ``u_r``), sampled on 4000 points around the boundary."""
+    from qpmpc.terminal.search import _CellBuilder
+
+    for dt in (0.1, 0.05):
+        b = _CellBuilder(CELL, dt, Q, P, VMAX, WMAX, FAST)
+        K = lqr_for_twist(*CELL.center, dt, Q, P).K
+        p = np.random.default_rng(3).normal(size=(4000, 3)) * 0.3
+        du = p @ K.T
+        ok = np.ones(len(p), bool)
+        for v in (CELL.v_lo, CELL.v_hi):
+            for w in (CELL.w_lo, CELL.w_hi):
+                u_v, u_w = v - du[:, 0], w - du[:, 1]
+                ok &= (u_v >= 0) & (u_v <= VMAX) & (np.abs(u_w) <= WMAX)
+        inside = np.all(p @ b.F.T <= b.g, axis=1)
+        assert 500 < ok.sum() < 3500  # both sides sampled
+        np.testing.assert_array_equal(inside, ok)
+
+
+def test_a_shape_map_that_is_not_stable_is_refused_with_the_remedy():
+    """``rho(I + tau G) >= 1`` is refused (here 1.5: a tau that a looser threshold would pass)."""
+    from qpmpc.core.errors import ConfigError
+    from qpmpc.terminal.search import _CellBuilder
+
+    dt = 0.05
+    lqr = lqr_for_twist(*CELL.center, dt, Q, P)
+    lam = np.linalg.eigvals(lqr.A - lqr.B @ lqr.K)
+    assert np.allclose(lam.imag, 0)  # real: |1 - r (1 - lam)| is 1.5 at r = 2.5 / (1 - lam)
+    tau = dt * 2.5 / (1 - lam.real.min())
+    M = np.eye(3) + (tau / dt) * (lqr.A - lqr.B @ lqr.K - np.eye(3))
+    assert 1.4 < max(abs(np.linalg.eigvals(M))) < 1.6
+    with pytest.raises(
+        ConfigError, match=r"^the shape map I \+ tau G is not stable; lower tau_min$"
+    ):
+        _CellBuilder(CELL, dt, Q, P, VMAX, WMAX, dataclasses.replace(FAST, tau_min=tau))
+
+
+def test_tightening_is_taken_only_for_a_gain_and_only_below_0_98():
+    from qpmpc.terminal.search import _Candidate, _tighten
+
+    class Flat(_Synthetic):  # every box: the same volume at scale 0.5
+        def evaluate(self, box, need=0.0):
+            self.evals += 1
+            return None if 1.0 < need else _Candidate(1.0, 0.5, np.array(box, float), None, None)
+
+    b = Flat((1.0, 1.0, 1.0))
+    start = _Candidate(1.0, 0.5, np.ones(3), None, None)
+    assert _tighten(b, start, max_evals=50) is start and b.evals == 1
+    edge = _Candidate(1.0, 0.98, np.ones(3), None, None)
+    assert _tighten(b, edge, max_evals=50) is edge and b.evals == 1  # 0.98: not tried
+
+
+def test_nelder_mead_keeps_to_its_budget_and_runs_from_five_evaluations():
+    from qpmpc.terminal.search import _nelder_mead
+
+    b = _Synthetic((2.0, 1.0, 0.5))
+    start = b.evaluate(b.R * np.array([0.5, 1.5, 0.2]))
+    start = _nelder_mead(b, start, max_evals=0)  # tightened only (no budget)
+    n0 = b.evals
+    _nelder_mead(b, start, max_evals=n0 + 12)
+    assert n0 + 5 <= b.evals <= n0 + 12 + 4  # its budget and the final tightening
+    five = _Synthetic((2.0, 1.0, 0.5))
+    s0 = five.evaluate(five.R * np.array([0.5, 1.5, 0.2]))
+    s0 = _nelder_mead(five, s0, max_evals=0)
+    n0 = five.evals
+    _nelder_mead(five, s0, max_evals=n0 + 5)  # a budget of 5 runs it
+    assert five.evals > n0
