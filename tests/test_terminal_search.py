@@ -445,6 +445,13 @@ def test_the_shape_s_input_rows_are_u_in_u_at_every_corner_of_the_cell():
         inside = np.all(p @ b.F.T <= b.g, axis=1)
         assert 500 < ok.sum() < 3500  # both sides sampled
         np.testing.assert_array_equal(inside, ok)
+        # the search checks the corners and the centre, the final check nine twists
+        corners = {(v, w) for v in (CELL.v_lo, CELL.v_hi) for w in (CELL.w_lo, CELL.w_hi)}
+        assert set(map(tuple, b.tw_search)) == corners | {CELL.center}
+        assert len(b.tw_search) == 5 and len(b.tw_final) == 9
+        assert b.evals == 0  # one count per evaluation (the budgets are counts)
+        b.evaluate(np.array([0.1, 0.1, 0.1]))
+        assert b.evals == 1
 
 
 def test_a_shape_map_that_is_not_stable_is_refused_with_the_remedy():
