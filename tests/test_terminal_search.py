@@ -502,3 +502,28 @@ def test_nelder_mead_keeps_to_its_budget_and_runs_from_five_evaluations():
     n0 = five.evals
     _nelder_mead(five, s0, max_evals=n0 + 5)  # a budget of 5 runs it
     assert five.evals > n0
+
+
+def test_evaluate_returns_only_candidates_that_reach_the_volume_asked_for():
+    """``evaluate(box, need)``: a candidate of at least ``need`` (its scale searched from
+    ``(need / shape volume)^(1/3)`` up), ``None`` when it cannot be reached, at once (no check)
+    when even the whole shape is too small; a shape of more than ``max_rows`` rows is none."""
+    from qpmpc.terminal.geometry import polytope_volume
+    from qpmpc.terminal.search import _CellBuilder
+
+    b = _CellBuilder(CELL, 0.1, Q, P, VMAX, WMAX, FAST)
+    box = np.array([0.1, 0.1, 0.1])
+    H, V = b.shape(box)
+    vol1 = polytope_volume(V)
+    free = b.evaluate(box)
+    assert 0.3 < free.scale < 0.9 and free.volume == pytest.approx(free.scale**3 * vol1)
+    near = b.evaluate(box, need=0.9 * free.volume)  # (0.9)^(1/3): 3.5 % below the scale found
+    assert near is not None and near.volume >= 0.9 * free.volume
+    assert b.evaluate(box, need=1.25 * free.volume) is None  # 7.7 % above it
+    checks = []
+    b.passes = lambda *a: checks.append(a) or True
+    assert b.evaluate(box, need=1.5 * vol1) is None and checks == []
+    b = _CellBuilder(CELL, 0.1, Q, P, VMAX, WMAX, dataclasses.replace(FAST, max_rows=len(H)))
+    assert b.evaluate(box) is not None
+    b = _CellBuilder(CELL, 0.1, Q, P, VMAX, WMAX, dataclasses.replace(FAST, max_rows=len(H) - 1))
+    assert b.evaluate(box) is None
