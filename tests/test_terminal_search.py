@@ -527,3 +527,25 @@ def test_evaluate_returns_only_candidates_that_reach_the_volume_asked_for():
     assert b.evaluate(box) is not None
     b = _CellBuilder(CELL, 0.1, Q, P, VMAX, WMAX, dataclasses.replace(FAST, max_rows=len(H) - 1))
     assert b.evaluate(box) is None
+
+
+@pytest.mark.parametrize("mode", ["always", "small_dt", "never"])
+def test_the_cold_search_starts_from_the_bounding_box_a_cube_and_per_mode_stretched_cubes(mode):
+    """``_start_shapes`` (its docstring): the bounding box of the polytope without a state box
+    (here: with a box of 1000 on every axis, which never binds), the cube of its smallest
+    extent (at most 1), and, for ``"always"`` or ``"small_dt"`` below ``tau_min``, the cube
+    stretched to the bounding box along each axis in turn."""
+    from qpmpc.terminal.search import _CellBuilder, _start_shapes
+
+    for dt in (0.1, 0.05):  # tau_min 0.1: dt = 0.05 is below it
+        b = _CellBuilder(CELL, dt, Q, P, VMAX, WMAX, dataclasses.replace(FAST, axis_starts=mode))
+        ext = np.abs(b.shape(np.full(3, 1e3))[1]).max(axis=0)
+        assert ext.min() < 1.0
+        cube = np.full(3, ext.min())
+        want = [ext, cube]
+        if mode == "always" or (mode == "small_dt" and dt < 0.1):
+            want += [np.where(np.arange(3) == i, ext, cube) for i in range(3)]
+        got = _start_shapes(b)
+        assert len(got) == len(want)
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_allclose(g, w, rtol=1e-12)
