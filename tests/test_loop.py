@@ -764,3 +764,20 @@ def test_late_start_and_overrun_edges_are_the_budget_and_the_period_to_the_nanos
     assert res.outcome_names() == ["bad_measurement"] * 4 and ctrl.steps == []
     assert res.events["late_start"] == 3 and res.metrics["deadline_misses"] == 3
     assert res.events["overruns"] == 1 == res.metrics["overruns"]
+
+
+def test_a_fallback_source_of_the_controller_s_own_is_counted_under_its_name():
+    """Sources outside ``FALLBACK_SOURCES`` (a user controller's own safe command) are counted
+    one by one too (every tick late: 150 us of modelled compute against a 50 us budget)."""
+
+    class Own(ScriptedController):
+        def fallback_command(self, t, pose=None):
+            return np.array([0.1, 0.0]), "operator"
+
+    ctrl = Own(MPCConfig(**SCEN.config), SCEN.reference())
+    res = FixedRateLoop(ctrl, clock=SimulatedClock(150.0, 5.0), budget=50e-6).run(
+        SCEN.pose0, steps=3
+    )
+    assert res.outcome_names() == ["late"] * 3 and res.source == ["operator"] * 3
+    assert res.events["fallback_operator"] == 3
+    assert all(res.events[f"fallback_{s}"] == 0 for s in FALLBACK_SOURCES)
