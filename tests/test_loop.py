@@ -781,3 +781,17 @@ def test_a_fallback_source_of_the_controller_s_own_is_counted_under_its_name():
     assert res.outcome_names() == ["late"] * 3 and res.source == ["operator"] * 3
     assert res.events["fallback_operator"] == 3
     assert all(res.events[f"fallback_{s}"] == 0 for s in FALLBACK_SOURCES)
+
+
+def test_a_controller_s_own_build_cap_bounds_the_iteration_cap():
+    """A generated controller's build has its own cap (``max_iter_default``, as
+    ``qpmpc.codegen.iteration_cap``): with a budget that fits far more iterations, the loop caps
+    OSQP there, not at ``config.solver.max_iter``."""
+    cfg = MPCConfig(**SCEN.config)
+    ctrl = TimedController(cfg, SCEN.reference(), [(50.0, 20.0, 5)])
+    ctrl.max_iter_default = 77
+    assert cfg.solver.max_iter > 77
+    res = FixedRateLoop(ctrl, clock=SimulatedClock(150.0, 5.0), budget=0.05).run(
+        SCEN.pose0, steps=3
+    )
+    assert ctrl.caps == [77] and res.max_iter.tolist() == [77] * 3
