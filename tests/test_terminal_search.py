@@ -549,3 +549,40 @@ def test_the_cold_search_starts_from_the_bounding_box_a_cube_and_per_mode_stretc
         assert len(got) == len(want)
         for g, w in zip(got, want, strict=True):
             np.testing.assert_allclose(g, w, rtol=1e-12)
+
+
+def test_the_cold_search_shrinks_each_start_shape_by_factors_of_4_keeping_gains_only():
+    """``_cold_search``: per start shape (here the bounding box and the cube), the shape times
+    ``4^-k`` for k = 0..7, asked for nothing until a candidate is found and then for 1.005 x
+    the last one's volume (a shrunk box is kept only for a gain)."""
+    from qpmpc.terminal.search import _cold_search
+
+    ext = np.array([4.0, 2.0, 1.0])
+
+    class Cold(_Synthetic):
+        dt, prm = 0.1, FAST  # dt = tau_min: two start shapes
+
+        def __init__(self, w):
+            super().__init__(w)
+            self.calls = []
+
+        def shape(self, box):
+            return None, np.array([[x, y, z] for x in (-4, 4) for y in (-2, 2) for z in (-1, 1)])
+
+        def evaluate(self, box, need=0.0):
+            cand = super().evaluate(box, need)
+            self.calls.append((np.array(box, float), need, cand))
+            return cand
+
+    b = Cold((2.0, 1.0, 0.5))
+    _cold_search(b)
+    k = 0
+    for shape in (ext, np.full(3, 1.0)):
+        last = None
+        for f in 0.25 ** np.arange(8):
+            box, need, cand = b.calls[k]
+            np.testing.assert_allclose(box, shape * f, rtol=1e-15)
+            assert need == (0.0 if last is None else last.volume * 1.005)
+            last = cand if cand is not None else last
+            k += 1
+        assert last is not None
