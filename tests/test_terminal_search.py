@@ -109,8 +109,15 @@ def test_the_set_passes_the_independent_verifier_at_the_corners_of_its_cell(buil
         TwistCell(0.3, 0.33, -1.0, -0.9),  # w_lo = -w_max
     ],
 )
-def test_a_cell_touching_the_bounds_of_u_has_no_set(cell):
-    assert build_certified_set(cell, 0.1, Q, P, VMAX, WMAX, FAST) is None
+def test_a_cell_touching_the_bounds_of_u_has_no_set(cell, monkeypatch):
+    """Refused before any construction (no builder is made for it)."""
+    import qpmpc.terminal.search as search
+
+    made = []
+    monkeypatch.setattr(search, "_CellBuilder", lambda *a: made.append(a) or 1 / 0)
+    assert build_certified_set(cell, 0.1, Q, P, VMAX, WMAX, FAST) is None and made == []
+    with pytest.raises(ZeroDivisionError):  # a cell inside U is built
+        build_certified_set(CELL, 0.1, Q, P, VMAX, WMAX, FAST)
 
 
 def test_refusals_of_the_construction():
