@@ -157,15 +157,21 @@ def test_the_construction_is_deterministic_and_a_warm_start_keeps_its_volume(bui
     assert warm.volume >= cs.volume * (1 - 1e-12) and _certified(warm, dt, CELL)
 
 
-def test_a_warm_start_from_a_neighbour_or_from_a_box_that_cannot_start(built):
-    """A neighbour's box starts the next cell's search; a box no shape can be built for (zero)
-    falls back to the cold search. Both certify their cell."""
+def test_a_warm_start_from_a_neighbour_or_from_a_box_that_cannot_start(built, monkeypatch):
+    """A neighbour's box starts the next cell's search (no cold search); a box no shape can be
+    built for (zero) falls back to the cold search. Both certify their cell."""
+    import qpmpc.terminal.search as search
+
+    cold = []
+    real = search._cold_search
+    monkeypatch.setattr(search, "_cold_search", lambda b: cold.append(b) or real(b))
     dt, cs = built
     nxt = TwistCell(0.33, 0.363, 0.24, 0.3)
     warm = build_certified_set(nxt, dt, Q, P, VMAX, WMAX, FAST, box0=cs.box)
     assert warm is not None and warm.cell == nxt and _certified(warm, dt, nxt)
+    assert cold == []
     zero = build_certified_set(CELL, dt, Q, P, VMAX, WMAX, FAST, box0=np.zeros(3))
-    assert zero is not None and _certified(zero, dt, CELL)
+    assert zero is not None and _certified(zero, dt, CELL) and len(cold) == 1
 
 
 def _same_set(a, b) -> bool:
