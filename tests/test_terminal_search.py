@@ -162,16 +162,25 @@ def test_a_warm_start_from_a_neighbour_or_from_a_box_that_cannot_start(built, mo
     built for (zero) falls back to the cold search. Both certify their cell."""
     import qpmpc.terminal.search as search
 
-    cold = []
-    real = search._cold_search
-    monkeypatch.setattr(search, "_cold_search", lambda b: cold.append(b) or real(b))
+    cold, last = [], []  # the cold searches; the last compass search's (steps, budget)
+    real_cold, real_cs = search._cold_search, search._coordinate_search
+    monkeypatch.setattr(search, "_cold_search", lambda b: cold.append(b) or real_cold(b))
+
+    def compass(b, start, steps, max_evals):
+        last[:] = [(steps, max_evals - b.evals)]
+        return real_cs(b, start, steps, max_evals)
+
     dt, cs = built
     nxt = TwistCell(0.33, 0.363, 0.24, 0.3)
     warm = build_certified_set(nxt, dt, Q, P, VMAX, WMAX, FAST, box0=cs.box)
     assert warm is not None and warm.cell == nxt and _certified(warm, dt, nxt)
     assert cold == []
+    monkeypatch.setattr(search, "_coordinate_search", compass)
+    build_certified_set(nxt, dt, Q, P, VMAX, WMAX, FAST, box0=cs.box)
+    assert last == [(search._WARM_STEPS, FAST.warm_search_evals)]  # the short warm search
     zero = build_certified_set(CELL, dt, Q, P, VMAX, WMAX, FAST, box0=np.zeros(3))
     assert zero is not None and _certified(zero, dt, CELL) and len(cold) == 1
+    assert last == [((), 0)]  # after a cold search: none (it ran its own)
 
 
 def _same_set(a, b) -> bool:
@@ -564,7 +573,9 @@ def test_the_cold_search_starts_from_the_bounding_box_a_cube_and_per_mode_stretc
             np.testing.assert_allclose(g, w, rtol=1e-12)
 
 
-def test_the_cold_search_shrinks_each_start_shape_by_factors_of_4_keeping_gains_only():
+def test_the_cold_search_shrinks_each_start_shape_by_factors_of_4_keeping_gains_only(
+    monkeypatch,
+):
     """``_cold_search``: per start shape (here the bounding box and the cube), the shape times
     ``4^-k`` for k = 0..7, asked for nothing until a candidate is found and then for 1.005 x
     the last one's volume (a shrunk box is kept only for a gain)."""
@@ -587,8 +598,26 @@ def test_the_cold_search_shrinks_each_start_shape_by_factors_of_4_keeping_gains_
             self.calls.append((np.array(box, float), need, cand))
             return cand
 
+    import qpmpc.terminal.search as search
+
+    budgets = []  # (which, budget) of each compass search and of Nelder-Mead
+    real_cs, real_nm = search._coordinate_search, search._nelder_mead
+
+    def compass(b, start, steps, max_evals):
+        budgets.append(("compass", max_evals - b.evals))
+        return real_cs(b, start, steps, max_evals)
+
+    def nm(b, start, max_evals):
+        budgets.append(("nelder-mead", max_evals - b.evals))
+        return real_nm(b, start, max_evals)
+
+    monkeypatch.setattr(search, "_coordinate_search", compass)
+    monkeypatch.setattr(search, "_nelder_mead", nm)
     b = Cold((2.0, 1.0, 0.5))
     _cold_search(b)
+    # the search budget shared by the two starts, then the polish
+    half = FAST.search_evals // 2
+    assert budgets == [("compass", half), ("compass", half), ("nelder-mead", FAST.polish_evals)]
     k = 0
     for shape in (ext, np.full(3, 1.0)):
         last = None
