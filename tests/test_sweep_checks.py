@@ -117,3 +117,15 @@ def test_a_husky_row_runs_in_the_changed_world():
     assert row["error"] == ""
     assert row["friction"] == 0.5 and row["base_cross_track_max"] >= 0.0
     assert "torque_limit_fraction" in row
+
+
+def test_a_bullet_torque_row_builds_the_torque_driven_husky_with_the_row_s_model_error():
+    pytest.importorskip("pybullet")
+    doc = {"axes": {"plant": ["bullet-torque"], "model_error": [0.7], "friction": [0.5]}}
+    spec = expand_runs(parse_config(doc))[0]
+    plant = _plant(spec)
+    try:
+        assert plant.actuation == "torque" and plant.friction == 0.5
+        assert tuple(plant.model_error) == (0.7, 0.7)
+    finally:
+        plant.close()
