@@ -110,7 +110,7 @@ def test_a_husky_row_runs_in_the_changed_world():
     plant = _plant(spec)
     try:
         assert (plant.friction, plant.mass_scale, plant.recalibrate) == (0.5, 1.5, False)
-        assert plant.reference_point == "base"
+        assert plant.reference_point == "base" and plant.actuation == "velocity"
     finally:
         plant.close()
     row = execute_run(spec, 2.0, 0.05, 5)["row"]
