@@ -121,11 +121,18 @@ def test_a_husky_row_runs_in_the_changed_world():
 
 def test_a_bullet_torque_row_builds_the_torque_driven_husky_with_the_row_s_model_error():
     pytest.importorskip("pybullet")
-    doc = {"axes": {"plant": ["bullet-torque"], "model_error": [0.7], "friction": [0.5]}}
-    spec = expand_runs(parse_config(doc))[0]
+    axes = {
+        "plant": ["bullet-torque"],
+        "model_error": [0.7],
+        "friction": [0.5],
+        "disturbance": [0.5],
+    }
+    spec = expand_runs(parse_config({"axes": axes}))[0]
     plant = _plant(spec)
     try:
         assert plant.actuation == "torque" and plant.friction == 0.5
         assert tuple(plant.model_error) == (0.7, 0.7)
+        # the axis scales the Husky's documented disturbance (9.0 N, 2.3 N m) on both parts
+        assert plant.disturbance == (9.0 * 0.5, 2.3 * 0.5)
     finally:
         plant.close()
