@@ -550,3 +550,17 @@ def test_an_inner_law_needs_torque_and_reset_and_a_named_one_is_built_on_the_tru
     want = make_inner("smc", heavy).nominal
     assert plant.inner.nominal.m_v == want.m_v != DynamicPlant().inner.nominal.m_v
     assert plant.settle_time == 2.0 and plant.substeps == 1 and plant.inner_rate == 1000.0
+
+
+def test_the_plant_s_log_buffer_keeps_every_row_past_its_doubling_capacity():
+    """The per-hold logs (``_Growable``, 1024 rows at first) grow by doubling: 5000 rows (three
+    doublings) are all kept, in order; ``clear`` empties it."""
+    from qpmpc.plants.cascade import _Growable
+
+    buf = _Growable(2)
+    rows = np.arange(10_000, dtype=float).reshape(5000, 2)
+    for r in rows:
+        buf.append(*r)
+    np.testing.assert_array_equal(buf.view(), rows)
+    buf.clear()
+    assert buf.view().shape == (0, 2)
