@@ -260,6 +260,18 @@ class _Synthetic:
         return None if vol < need else _Candidate(vol, scale, box.copy(), None, None)
 
 
+class _Recorded(_Synthetic):
+    """``_Synthetic`` that keeps every box it was asked to evaluate, in order (``boxes``)."""
+
+    def __init__(self, w, R: float = 0.1) -> None:
+        super().__init__(w, R)
+        self.boxes: list[np.ndarray] = []
+
+    def evaluate(self, box, need: float = 0.0):
+        self.boxes.append(np.array(box, float))
+        return super().evaluate(box, need)
+
+
 def test_tighten_moves_an_oversized_box_to_its_certified_extents():
     from qpmpc.terminal.search import _tighten
 
@@ -338,13 +350,7 @@ def test_every_bisection_check_lies_between_the_largest_pass_and_the_smallest_fa
 def test_at_the_optimum_the_compass_search_tries_one_step_up_and_down_on_each_axis():
     from qpmpc.terminal.search import _COLD_STEPS, _coordinate_search
 
-    class Recorded(_Synthetic):
-        def evaluate(self, box, need=0.0):
-            self.boxes.append(np.array(box, float))
-            return super().evaluate(box, need)
-
-    b = Recorded((2.0, 1.0, 0.5))
-    b.boxes = []
+    b = _Recorded((2.0, 1.0, 0.5))
     top = b.evaluate(b.R * b.w)
     assert _coordinate_search(b, top, _COLD_STEPS, max_evals=1000) is top
     tried = iter(b.boxes[1:])
@@ -430,13 +436,7 @@ def test_nelder_mead_starts_from_the_certified_box_with_a_doubling_simplex():
     evaluates the four vertices first); a start at scale 0.982 is not tightened (>= 0.98)."""
     from qpmpc.terminal.search import _nelder_mead
 
-    class Recorded(_Synthetic):
-        def evaluate(self, box, need=0.0):
-            self.boxes.append(np.array(box, float))
-            return super().evaluate(box, need)
-
-    b = Recorded((2.0, 1.0, 0.5))
-    b.boxes = []
+    b = _Recorded((2.0, 1.0, 0.5))
     close = b.evaluate(1.009 * b.R * b.w)
     assert 0.98 <= close.scale < 1.0
     _nelder_mead(b, close, max_evals=40)
