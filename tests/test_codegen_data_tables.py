@@ -127,6 +127,11 @@ def test_the_dare_table_of_the_paper_cost_holds_the_first_twist_only():
     tab = _tables(mpc, LONG)
     assert tab["mode"] == 0
     _check_dare(tab["dare"], [SEGMENTS[0]], mpc.config)
+    # A first twist slower than the floor 0.05 v_max: its DARE is the floor's (``_lqr``).
+    slow = TrackingMPC(mpc.config, PiecewiseTwist([0.5, 10.0], [0.01, 0.3], [0.0, 0.3]),
+                       prepare_terminal=False)  # fmt: skip
+    assert 0.01 < 0.05 * mpc.config.v_max
+    _check_dare(_tables(slow, LONG)["dare"], [(0.01, 0.0)], mpc.config)
 
 
 def test_the_dare_table_of_a_cells_build_holds_the_twists_without_a_set():
