@@ -128,7 +128,8 @@ def test_the_dare_table_of_the_paper_cost_holds_the_first_twist_only():
     assert tab["mode"] == 0
     _check_dare(tab["dare"], [SEGMENTS[0]], mpc.config)
     # A first twist slower than the floor 0.05 v_max: its DARE is the floor's (``_lqr``).
-    slow = TrackingMPC(mpc.config, PiecewiseTwist([0.5, 10.0], [0.01, 0.3], [0.0, 0.3]),
+    # It lasts one sample: the second twist of the grid differs, and is not in the table.
+    slow = TrackingMPC(mpc.config, PiecewiseTwist([0.1, 10.0], [0.01, 0.3], [0.0, 0.3]),
                        prepare_terminal=False)  # fmt: skip
     assert 0.01 < 0.05 * mpc.config.v_max
     _check_dare(_tables(slow, LONG)["dare"], [(0.01, 0.0)], mpc.config)
@@ -147,6 +148,11 @@ def test_the_dare_table_of_a_cells_build_holds_the_twists_without_a_set():
     assert _twists_at(mpc, int(np.ceil(SHORT / cfg.dt)) + N + 2) == {A, A2}
     _check_dare(short["dare"], [A], cfg)
     _check_dare(_tables(mpc, LONG)["dare"], [B], cfg)
+    # A first twist held for one sample only: still the first twist alone, not the second.
+    ref = PiecewiseTwist([0.1, 10.0], [A[0], A2[0]], [A[1], A2[1]])
+    once = TrackingMPC(cfg, ref, prepare_terminal=False)
+    assert {tuple(t) for t in tables.twist_grid(once, SHORT)[:2]} == {A, A2}
+    _check_dare(_tables(once, SHORT)["dare"], [A], cfg)
 
 
 @pytest.mark.parametrize("extra_rows", [0, 3])
