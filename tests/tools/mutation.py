@@ -187,7 +187,7 @@ CORE_MODULES: dict[str, list[str]] = {
     # the compiled ones are checked in test_codegen.py, one compile per mutant
     "codegen.tables": ["test_codegen_tables.py"],
     # the generator without compiling (test_codegen.py compiles a project per fixture)
-    "codegen.generate": ["test_codegen_generate.py"],
+    "codegen.generate": ["test_codegen_generate.py", "test_codegen_data_tables.py"],
 }
 #: mutmut's ``process_isolation`` per module (default ``fork``: every mutant's test run is forked
 #: from mutmut's main process, which has run the tests once to collect stats). A module whose
