@@ -247,7 +247,9 @@ def test_a_grid_build_tabulates_the_whole_grid(fresh_terminal_sets, monkeypatch,
     assert float(d["FLQR_RES"]) == 0.0 and float(d["DARE_RES"]) == 0.0
     assert "SET_V_MIN" not in d  # the reference cells' lookup is not emitted
     mpc.safe.lqr = gen.tables.LQRCache(0.1, mpc.config.Q, mpc.config.P)
-    with pytest.raises(CodegenError, match="^the fallback law of a grid controller must use"):
+    with pytest.raises(
+        CodegenError, match="^the fallback law of a grid controller must use its LQR grid$"
+    ):
         generate(mpc, tmp_path / "other", prefix="tg", duration=2.0)
 
 

@@ -272,7 +272,7 @@ def _data_tables(
         )
     held0 = np.zeros((qp.N, 2)) if fixed is None else fixed.held
     # Ax0: the layout's initial values, or the fixed model's (set into qp before the export).
-    return dict(mode=mode, twists=twists, fl=fl, dare=dare, cells=cells, defs=defs, P=P, term=term,
+    return dict(mode=mode, twists=twists, fl=fl, dare=dare, cells=cells, defs=defs, P=P,
                 held0=held0, Ax0=qp.Ax.copy(), grid=grid)  # fmt: skip
 
 
