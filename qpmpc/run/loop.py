@@ -59,7 +59,7 @@ from ..model.references import Reference
 from ..model.saturation import saturate
 from ..plants.kinematic import KinematicPlant
 from .loop_clocks import IterationBudget, SimulatedClock, WallClock, _pos
-from .simulation import SimulationResult, finish_run, start_run, terminal_summary
+from .simulation import RunRecord, SimulationResult, finish_run, start_run, terminal_summary
 
 _ns = time.perf_counter_ns
 
@@ -311,10 +311,7 @@ class FixedRateLoop:
         cfg = ctrl.config
         fallback = rec.outcome != _OK
         failures = np.isin(rec.outcome, (_ITER, _FAIL, _UNUSABLE))
-        ref, error, metrics, timing, extras = finish_run(
-            ctrl,
-            rec.reference if rec.reference is not None else ctrl.reference,
-            self.plant,
+        run = RunRecord(
             rec.t,
             T,
             rec.pose,
@@ -325,6 +322,8 @@ class FixedRateLoop:
             rec.step_us,
             rec.stage_us,
         )
+        reference = rec.reference if rec.reference is not None else ctrl.reference
+        ref, error, metrics, timing, extras = finish_run(ctrl, reference, self.plant, run)
         n_over = int(rec.overrun.sum())
         metrics["bad_measurements"] = rec.counts["bad_measurement"]
         metrics["overruns"] = n_over

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -194,19 +194,29 @@ def terminal_summary(
     }
 
 
+@dataclass(frozen=True)
+class RunRecord:
+    """What a closed-loop run measured: ``pose (K+1, 3)`` at the times ``t (K,)`` and one sample
+    later, every ``dt`` s; per step the ``command (K, 2)``, the ``fallback`` and
+    ``solver_failure`` flags ``(K,)``, ``step_us (K,)`` and ``stage_us`` (stage -> ``(K,)``,
+    NaN where not measured); the run's ``deadline_misses``."""
+
+    t: np.ndarray
+    dt: float
+    pose: np.ndarray
+    command: np.ndarray
+    fallback: np.ndarray
+    solver_failure: np.ndarray
+    deadline_misses: int
+    step_us: np.ndarray
+    stage_us: dict
+
+
 def summarize_run(
     reference: Reference,
     cfg,
     plant,
-    t: np.ndarray,
-    dt: float,
-    pose: np.ndarray,
-    command: np.ndarray,
-    fallback: np.ndarray,
-    solver_failure: np.ndarray,
-    deadline_misses: int,
-    step_us: np.ndarray,
-    stage_us: dict,
+    run: RunRecord,
     heading_from: Reference | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict, dict]:
     """The end of a closed-loop run: reference ``(K+1, 5)`` and error ``(K+1, 3)`` at the pose
@@ -215,25 +225,26 @@ def summarize_run(
     whose heading and twist the error and the cost use instead of ``reference``'s (positions
     stay ``reference``'s; the Husky's base: the heading and twist its tracked point needs to keep
     the centre on the given path)."""
+    t, dt = run.t, run.dt
     ref = reference.at(np.append(t, t[-1] + dt))
     mref = ref
     if heading_from is not None:
         mref = ref.copy()
         mref[:, 2:] = heading_from.at(np.append(t, t[-1] + dt))[:, 2:]
-    error = tracking_error(pose, mref)
+    error = tracking_error(run.pose, mref)
     metrics = compute_metrics(
         error,
-        command,
+        run.command,
         mref,
         cfg,
         dt,
-        fallbacks=int(fallback.sum()),
-        solver_failures=int(solver_failure.sum()),
-        deadline_misses=deadline_misses,
+        fallbacks=int(run.fallback.sum()),
+        solver_failures=int(run.solver_failure.sum()),
+        deadline_misses=run.deadline_misses,
     )
     metrics.update(plant.metrics(t, dt))
-    timing = {"step": percentiles_us(step_us)}
-    for s, arr in stage_us.items():
+    timing = {"step": percentiles_us(run.step_us)}
+    for s, arr in run.stage_us.items():
         if np.any(np.isfinite(arr)):
             timing[s] = percentiles_us(arr)
     return ref, error, metrics, timing
@@ -272,44 +283,22 @@ def start_run(controller, reference, plant, q0: np.ndarray, t0: float):
 
 
 def finish_run(
-    controller,
-    reference: Reference,
-    plant,
-    t: np.ndarray,
-    dt: float,
-    pose: np.ndarray,
-    command: np.ndarray,
-    fallback: np.ndarray,
-    solver_failure: np.ndarray,
-    deadline_misses: int,
-    step_us: np.ndarray,
-    stage_us: dict,
+    controller, reference: Reference, plant, run: RunRecord
 ) -> tuple[np.ndarray, np.ndarray, dict, dict, dict]:
-    """``(reference (K+1, 5), error (K+1, 3), metrics, timing, extras)`` of a run that measured
-    ``pose (K+1, 3)`` at ``t (K,)``: :func:`summarize_run` on the point the reference describes
+    """``(reference (K+1, 5), error (K+1, 3), metrics, timing, extras)`` of a measured ``run``:
+    :func:`summarize_run` on the point the reference describes
     (:func:`metrics_pose`), the settled and base metrics (:func:`point_metrics`), the plant's
     arrays, the echoed settings and, when the controller tracked another reference, that
     reference and its error. Shared by :func:`simulate` and the fixed-rate loop."""
+    pose, dt = run.pose, run.dt
     extras = dict(plant.log())
     mpose, point = metrics_pose(plant, pose, extras)
     own = controller.reference
     heading = own if point == "base" and getattr(own, "base_reference", None) is not None else None
     ref, error, metrics, timing = summarize_run(
-        reference,
-        controller.config,
-        plant,
-        t,
-        dt,
-        mpose,
-        command,
-        fallback,
-        solver_failure,
-        deadline_misses,
-        step_us,
-        stage_us,
-        heading_from=heading,
+        reference, controller.config, plant, replace(run, pose=mpose), heading_from=heading
     )
-    tp = np.append(t, t[-1] + dt)
+    tp = np.append(run.t, run.t[-1] + dt)
     metrics.update(point_metrics(error, extras.get("base_pose", pose)[:, :2], reference, tp, dt))
     _echo(extras, controller, point)
     if own is not reference:
@@ -373,10 +362,8 @@ def simulate(
         pose[k + 1] = plant.advance(command[k], t[k], dt)
         if progress is not None:
             progress(k + 1, K)
-    ref, error, metrics, timing, extras = finish_run(
-        controller, reference, plant, t, dt, pose, command, rec["fallback"], rec["failure"], 0,
-        step_us, stage_us,
-    )  # fmt: skip
+    run = RunRecord(t, dt, pose, command, rec["fallback"], rec["failure"], 0, step_us, stage_us)
+    ref, error, metrics, timing, extras = finish_run(controller, reference, plant, run)
     return SimulationResult(
         t=t, pose=pose, reference=ref, command=command, error=error, fallback=rec["fallback"],
         solver_failure=rec["failure"], iterations=iters, slack_active=rec["slack"],
