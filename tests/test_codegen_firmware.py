@@ -44,14 +44,11 @@ def figure8(tmp_path_factory):
     return cfg, project, fw
 
 
-def test_firmware_in_qemu_equals_the_python_controller(figure8):
-    cfg, project, fw = figure8
-    run = run_firmware(fw, icount=True)
-    assert run["summary"]["steps"] == STEPS and run["summary"]["fallbacks"] == 0
-    # Under -icount shift=0 the 25 MHz timer ticks once per 40 instructions.
-    assert run["instructions_per_tick"] == pytest.approx(40.0, rel=1e-3)
-    rows = REF.at(cfg.dt * np.arange(STEPS + cfg.horizon + 1))
-    worst = replay(
+def _replay_firmware(cfg, project, run: dict, steps: int, **kw) -> float:
+    """The largest difference between the firmware's run on ``REF`` and the Python controller
+    replayed on its poses (``codegen_replay.replay``, tolerance 1e-9, the build's rows)."""
+    rows = REF.at(cfg.dt * np.arange(steps + cfg.horizon + 1))
+    return replay(
         cfg,
         rows,
         run["t"],
@@ -60,7 +57,17 @@ def test_firmware_in_qemu_equals_the_python_controller(figure8):
         run["iterations"],
         1e-9,
         terminal_rows=project.manifest["terminal_rows"],
+        **kw,
     )
+
+
+def test_firmware_in_qemu_equals_the_python_controller(figure8):
+    cfg, project, fw = figure8
+    run = run_firmware(fw, icount=True)
+    assert run["summary"]["steps"] == STEPS and run["summary"]["fallbacks"] == 0
+    # Under -icount shift=0 the 25 MHz timer ticks once per 40 instructions.
+    assert run["instructions_per_tick"] == pytest.approx(40.0, rel=1e-3)
+    worst = _replay_firmware(cfg, project, run, STEPS)
     assert worst <= 1e-9
     # The firmware's own plant (the exact unicycle in C) moved the robot as Python's would.
     from qpmpc.model.models import unicycle_step
@@ -205,16 +212,5 @@ def test_an_rti_firmware_with_a_step_budget_equals_python_under_the_same_budget(
     assert run["summary"]["steps"] == steps
     assert np.max(run["iterations"]) <= budget
     assert 0 < run["summary"]["fallbacks"] < steps  # the budget binds, and not on every step
-    rows = REF.at(cfg.dt * np.arange(steps + cfg.horizon + 1))
-    worst = replay(
-        cfg,
-        rows,
-        run["t"],
-        run["pose"],
-        run["command"],
-        run["iterations"],
-        1e-9,
-        terminal_rows=project.manifest["terminal_rows"],
-        step_budget=budget,
-    )
+    worst = _replay_firmware(cfg, project, run, steps, step_budget=budget)
     assert worst <= 1e-9
