@@ -2,8 +2,9 @@
 instructions per step (split by group) and in wall time of the same programs, one run.
 
 * ``c_step``: the generated controller (certified terminal set; ``--linearization``, default
-  ``reference``, ``qpmpc codegen``'s default) in its driver's closed loop,
-  ``--toggle-collect=<prefix>_step``: steps ``0..steps-1``.
+  ``reference``, and ``--terminal-twists``, default ``grid``: both ``qpmpc codegen``'s
+  defaults) in its driver's closed loop, ``--toggle-collect=<prefix>_step``: steps
+  ``0..steps-1``.
 * ``osqp_generated``: OSQP's generated solver of the plain problem (``--terminal none``, the
   project's OSQP settings) replaying the QP sequence the Python controller (same
   linearization) sent to OSQP in the same closed loop (:data:`bench.bench_codegen.REPLAY_C`,
@@ -11,10 +12,13 @@ instructions per step (split by group) and in wall time of the same programs, on
   nothing else).
 
 Wall: ``rounds`` alternating native runs of both programs (no valgrind), p50 of each run's
-per-step times, median over rounds.
+per-step times, median over rounds. ``--cpu K`` pins both programs to CPU ``K`` (this
+machine's two cores run the same program at two speeds, ~1.4x apart, so unpinned rounds are
+bimodal); ``--cpu -1`` does not pin.
 
     python bench/instr_replay.py [--scenario figure8] [--steps 600] [--rounds 7]
-        [--linearization reference|previous] [--json F]
+        [--linearization reference|previous] [--terminal-twists grid|reference] [--cpu K]
+        [--json F]
 """
 
 from __future__ import annotations
@@ -62,7 +66,15 @@ def _row(s: dict, steps: int) -> dict:
     }
 
 
-def run(scenario: str, steps: int, rounds: int, work: Path, lin: str = "reference") -> dict:
+def run(
+    scenario: str,
+    steps: int,
+    rounds: int,
+    work: Path,
+    lin: str = "reference",
+    twists: str = "grid",
+    cpu: int = -1,
+) -> dict:
     from qpmpc import TrackingMPC
     from qpmpc.codegen import build, generate
     from qpmpc.codegen.driver import run_driver, write_reference_bin
@@ -71,11 +83,14 @@ def run(scenario: str, steps: int, rounds: int, work: Path, lin: str = "referenc
         "scenario": scenario,
         "steps": steps,
         "linearization": lin,
+        "terminal_twists": twists,
+        "cpu": cpu,
         "load_before": os.getloadavg(),
     }
     sc, cfg = _config(scenario, "default")
     _, cfg_plain = _config(scenario, "none")
-    cfg, cfg_plain = cfg.replace(linearization=lin), cfg_plain.replace(linearization=lin)
+    cfg = cfg.replace(linearization=lin, terminal_twists=twists)
+    cfg_plain = cfg_plain.replace(linearization=lin)
     ref = sc.reference()
     # The C step (certified set).
     d = work / "step"
@@ -103,11 +118,17 @@ def run(scenario: str, steps: int, rounds: int, work: Path, lin: str = "referenc
         "c_step": {"n": step_qp.n, "m": step_qp.n_con},
         "osqp_generated": {"n": rec.qp.layout.n, "m": rec.qp.layout.n_con},
     }
-    # Wall time, alternating native runs.
+    # Wall time, alternating native runs (children inherit the affinity).
     walls: dict = {"c_step": [], "osqp_generated": []}
-    for _ in range(rounds):
-        walls["c_step"].append(run_driver(proj.driver, ref_bin, steps, sc.pose0)["p50_us"])
-        walls["osqp_generated"].append(run_replay(rep, qplog)["p50_us"])
+    saved = os.sched_getaffinity(0)
+    if cpu >= 0:
+        os.sched_setaffinity(0, {cpu})
+    try:
+        for _ in range(rounds):
+            walls["c_step"].append(run_driver(proj.driver, ref_bin, steps, sc.pose0)["p50_us"])
+            walls["osqp_generated"].append(run_replay(rep, qplog)["p50_us"])
+    finally:
+        os.sched_setaffinity(0, saved)
     for k, v in walls.items():
         out[k]["wall_p50_us_rounds"] = v
         out[k]["wall_p50_us"] = float(np.median(v))
@@ -126,15 +147,20 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=600)
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--linearization", choices=("reference", "previous"), default="reference")
+    ap.add_argument("--terminal-twists", choices=("grid", "reference"), default="grid")
+    ap.add_argument("--cpu", type=int, default=1, help="pin the wall rounds to this CPU (-1: no)")
     ap.add_argument("--json")
     a = ap.parse_args()
     if cg.callgrind() is None:
         sys.exit("instr_replay: valgrind is not installed")
     work = Path(tempfile.mkdtemp(prefix="qpmpc-replay-"))
-    res = run(a.scenario, a.steps, a.rounds, work, a.linearization)
+    if a.cpu >= 0 and a.cpu not in os.sched_getaffinity(0):
+        sys.exit(f"instr_replay: --cpu {a.cpu} is not one of {sorted(os.sched_getaffinity(0))}")
+    res = run(a.scenario, a.steps, a.rounds, work, a.linearization, a.terminal_twists, a.cpu)
     print(
-        f"{a.scenario}, {a.linearization} linearization, {a.steps} steps, {res['date']}, "
-        f"load {res['load_before'][0]:.2f}"
+        f"{a.scenario}, {a.linearization} linearization, {a.terminal_twists} twists, "
+        f"{a.steps} steps, {res['date']}, load {res['load_before'][0]:.2f}, "
+        f"wall pinned to CPU {a.cpu}"
     )
     for k in ("c_step", "osqp_generated"):
         r = res[k]
