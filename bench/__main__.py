@@ -20,7 +20,7 @@ from pathlib import Path
 from bench.options import CASES, CONTROLLER_NAMES, DEFAULT_CASES, DEFAULT_OUT, add_arguments
 
 from . import case_controllers, case_horizon, case_loop, case_reference, case_startup
-from .machine import finish, machine_info
+from .machine import finish, machine_info, pin_target, pinned
 from .summary import markdown
 from .targets import evaluate, lines
 
@@ -93,6 +93,10 @@ def _settings(args) -> dict:
             f"unknown controller(s) {', '.join(bad)}; choose from {', '.join(CONTROLLER_NAMES)}"
         )
     _instruction_settings(s, args)
+    try:
+        s["cpu"] = pin_target(getattr(args, "cpu", None))
+    except ValueError as exc:
+        raise BenchError(str(exc)) from None
     s["name"] = args.name or (mode if s["cases"] != ["instructions"] else f"{mode}-instructions")
     if not s["name"].replace("-", "").replace("_", "").isalnum():
         raise BenchError(f"--name must be letters, digits, - or _, got {s['name']!r}")
@@ -133,16 +137,18 @@ def run_cases(s: dict, args, doc: dict) -> dict:
         doc["reference_window"] = case_reference.run(s["ref_calls"])
     if "controllers" in cases:
         _log("controllers")
-        res = case_controllers.run(
-            args.scenario,
-            20,
-            s["steps"],
-            s["warmup"],
-            s["nmpc_steps"],
-            s["controllers"],
-            args.block,
-            log=_log,
-        )
+        with pinned(s["cpu"]):
+            res = case_controllers.run(
+                args.scenario,
+                20,
+                s["steps"],
+                s["warmup"],
+                s["nmpc_steps"],
+                s["controllers"],
+                args.block,
+                log=_log,
+            )
+        res["details"]["cpu"] = s["cpu"]
         doc["controllers"], doc["controllers_details"] = res["controllers"], res["details"]
         runs = res["runs"]
         if "nmpc" in s["controllers"]:

@@ -8,7 +8,8 @@ tree in which the files found in ``DIR`` (at their paths inside the package, e.g
 versions ("before"), imported as a separate package. Only those files differ between the two, so
 other work in the tree does not blur the comparison. All controllers take turns in blocks of
 steps (:func:`bench.closed_loop.interleave`), so that host noise is spread over all of them;
-ratios to ``plain-osqp`` within the run are the figures to read.
+ratios to ``plain-osqp`` within the run are the figures to read. They run on one CPU
+(``--cpu K``, default the last usable one, ``-1`` not pinned; :func:`bench.machine.pinned`).
 
 Without ``--baseline`` only the working tree is timed. ``--profile`` adds a cProfile of
 ``mpc-default`` (own time, top entries). With ``--rounds R`` the interleaved runs are repeated;
@@ -35,6 +36,7 @@ import numpy as np
 import qpmpc
 
 from .closed_loop import Run, interleave
+from .machine import pin_target, pinned
 from .plain_osqp import PlainOSQPController
 
 POSE0 = (-0.2, 0.2, 0.3)
@@ -122,6 +124,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=1, help="repeat the interleaved runs")
     ap.add_argument("--block", type=int, default=50)
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--cpu", type=int, help="run on this CPU (default: the last usable; -1: any)")
     ap.add_argument("--json", type=Path, help="write the figures here")
     args = ap.parse_args(argv)
 
@@ -135,9 +138,15 @@ def main(argv=None) -> int:
     step_us: dict[str, list] = {k: [] for k in makers}
     outside: dict[str, list] = {k: [] for k in makers}
     stages: dict[str, dict] = {k: {} for k in makers}
+    try:
+        cpu = pin_target(args.cpu)
+    except ValueError as exc:
+        ap.error(str(exc))
+    print(f"interleaved on CPU {cpu}" if cpu is not None else "interleaved, not pinned")
     for _ in range(args.rounds):
         runs = [Run(name, make, K, POSE0) for name, make in makers.items()]
-        interleave(runs, 0.1, block=args.block)
+        with pinned(cpu):
+            interleave(runs, 0.1, block=args.block)
         for r in runs:
             if r.error:
                 print(f"{r.name}: {r.error}")
@@ -168,6 +177,7 @@ def main(argv=None) -> int:
         row = " ".join(f"{np.median(np.concatenate(stages[name][k])):9.1f}" for k in keys)
         print(f"{name:22s} {row}")
     if args.json is not None:
+        doc["cpu"] = cpu
         doc["stages_p50_us"] = {
             n: {k: float(np.median(np.concatenate(stages[n][k]))) for k in keys} for n in names
         }

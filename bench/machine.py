@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib.metadata
 import os
 import platform
 import time
+from collections.abc import Iterator
 
 #: Distributions whose versions are recorded when installed.
 LIBRARIES = (
@@ -55,6 +57,39 @@ def versions() -> dict[str, str | None]:
         except importlib.metadata.PackageNotFoundError:
             out[name] = None
     return out
+
+
+def pin_target(cpu: int | None) -> int | None:
+    """The CPU a timed case runs on: ``cpu`` if it is one this process may use, the last usable
+    one for ``None``, no pinning (``None``) for a negative ``cpu`` or where the OS cannot pin.
+    ``ValueError`` for a CPU this process may not use."""
+    if not hasattr(os, "sched_getaffinity") or (cpu is not None and cpu < 0):
+        return None
+    usable = sorted(os.sched_getaffinity(0))
+    if cpu is None:
+        return usable[-1]
+    if cpu not in usable:
+        raise ValueError(f"--cpu {cpu} is not one of this process's CPUs {usable}")
+    return cpu
+
+
+@contextlib.contextmanager
+def pinned(cpu: int | None) -> Iterator[None]:
+    """Run the block on CPU ``cpu`` only (``None``: as it is), then restore the affinity.
+
+    Why: on a shared machine the scheduler moves a process between cores that run the same code
+    at different speeds (this one's two: ~1.4x apart), so an unpinned run's timings mix both and
+    one run's p50 ratios move by 10-20 %; interleaved controllers on one core see the same one.
+    """
+    if cpu is None:
+        yield
+        return
+    saved = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {cpu})
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, saved)
 
 
 def machine_info() -> dict:

@@ -58,6 +58,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--loop-ticks", type=int, help="ticks per fixed-rate loop case")
     p.add_argument("--qps", type=int, help="recorded QPs for the backend case")
     p.add_argument("--block", type=int, default=50, help="steps per turn when interleaving")
+    p.add_argument(
+        "--cpu",
+        type=int,
+        help="CPU the interleaved controllers run on (default: the last usable one; -1: not "
+        "pinned)",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument(
         "--instructions",

@@ -12,6 +12,7 @@ iterations in closed loop).
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -152,6 +153,27 @@ def test_bad_instruction_options_one_line_exit_2(tmp_path, capsys, flags, match)
     err = capsys.readouterr().err
     assert err.strip().count("\n") == 0 and match in err
     assert not list(tmp_path.glob("*.json"))  # nothing ran
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="no CPU affinity on this OS")
+def test_timed_cases_run_pinned_to_one_usable_cpu_and_restore_the_affinity(tmp_path, capsys):
+    from bench.__main__ import main as bench_main
+    from bench.machine import pin_target, pinned
+
+    usable = sorted(os.sched_getaffinity(0))
+    assert pin_target(None) == usable[-1] and pin_target(usable[0]) == usable[0]
+    assert pin_target(-1) is None
+    with pinned(usable[0]):
+        assert os.sched_getaffinity(0) == {usable[0]}
+    assert sorted(os.sched_getaffinity(0)) == usable
+    with pytest.raises(RuntimeError), pinned(usable[-1]):
+        raise RuntimeError("a failing case")
+    assert sorted(os.sched_getaffinity(0)) == usable  # restored on the way out too
+    bad = max(usable) + 1
+    assert bench_main(["--cases", "controllers", "--cpu", str(bad), "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.strip().count("\n") == 0 and f"--cpu {bad} is not one of" in err
+    assert not list(tmp_path.glob("*.json"))
 
 
 def test_instruction_case_without_valgrind_says_so_in_one_line(monkeypatch):
