@@ -12,9 +12,10 @@ instructions per step (split by group) and in wall time of the same programs, on
   nothing else).
 
 Wall: ``rounds`` alternating native runs of both programs (no valgrind), p50 of each run's
-per-step times, median over rounds. ``--cpu K`` pins both programs to CPU ``K`` (this
-machine's two cores run the same program at two speeds, ~1.4x apart, so unpinned rounds are
-bimodal); ``--cpu -1`` does not pin.
+per-step times, median over rounds. ``--cpu K`` (default 1) pins both programs to CPU ``K``,
+so that both run under the same conditions (:func:`bench.machine.pinned`); ``--cpu -1`` does
+not pin. The rounds still move by up to ~1.4x with the machine's other load (e.g. 50-72 us for
+one program within one run): read the median, and instructions first.
 
     python bench/instr_replay.py [--scenario figure8] [--steps 600] [--rounds 7]
         [--linearization reference|previous] [--terminal-twists grid|reference] [--cpu K]

@@ -77,9 +77,12 @@ def pin_target(cpu: int | None) -> int | None:
 def pinned(cpu: int | None) -> Iterator[None]:
     """Run the block on CPU ``cpu`` only (``None``: as it is), then restore the affinity.
 
-    Why: on a shared machine the scheduler moves a process between cores that run the same code
-    at different speeds (this one's two: ~1.4x apart), so an unpinned run's timings mix both and
-    one run's p50 ratios move by 10-20 %; interleaved controllers on one core see the same one.
+    Why: interleaved controllers are compared by their p50s, and a process the scheduler moves
+    between cores (cold caches after each move, a neighbour's load on one core) gives them
+    different conditions. Measured on this 2-core machine (2026-12-21 02:16, load 0.6,
+    ``python -m bench --quick --cases controllers``): ``mpc``'s p50 over ``plain-osqp``'s was
+    1.20, 1.11 and 0.98 in three unpinned runs, 0.86-1.02 in ten pinned ones (either core:
+    the cores themselves time the same C step alike, 68-72 us on both).
     """
     if cpu is None:
         yield
