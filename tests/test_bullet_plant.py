@@ -290,6 +290,32 @@ def test_missing_pybullet_says_how_to_install(monkeypatch):
         import_pybullet()
 
 
+class _BrokenPybullet:
+    """A finder for ``pybullet`` whose loading fails as a build without its library would."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name != "pybullet":
+            return None
+        import importlib.machinery
+
+        return importlib.machinery.ModuleSpec(name, self)
+
+    def create_module(self, spec):
+        raise ImportError("libpybullet.so: cannot open shared object file", name="pybullet")
+
+    def exec_module(self, module):  # pragma: no cover - create_module raises first
+        pass
+
+
+def test_a_broken_pybullet_reports_its_own_error_not_the_install_hint(monkeypatch):
+    monkeypatch.delitem(sys.modules, "pybullet", raising=False)
+    monkeypatch.setattr(sys, "meta_path", [_BrokenPybullet(), *sys.meta_path])
+    with pytest.raises(QpmpcError, match="installed but cannot be imported: libpybullet") as ei:
+        import_pybullet()
+    assert "pip install" not in str(ei.value)
+    assert isinstance(ei.value.__cause__, ImportError)
+
+
 def test_cli_simulate_bullet_json(tmp_path, capsys):
     from qpmpc.cli.main import main
 

@@ -54,13 +54,19 @@ def _quiet_c_output():
 
 
 def import_pybullet():
-    """``(pybullet, pybullet_data)``; :class:`QpmpcError` with the install hint if missing."""
+    """``(pybullet, pybullet_data)``; :class:`QpmpcError` with the install hint if missing, or
+    with the import's own error if pybullet is there but cannot be loaded (a broken build, a
+    missing shared library: the hint to install would not help)."""
     try:
         with _quiet_c_output():
             import pybullet
             import pybullet_data
-    except ImportError:
-        raise QpmpcError(INSTALL_HINT) from None
+    except ModuleNotFoundError as exc:
+        if exc.name in ("pybullet", "pybullet_data"):
+            raise QpmpcError(INSTALL_HINT) from None
+        raise QpmpcError(f"pybullet is installed but cannot be imported: {exc}") from exc
+    except ImportError as exc:
+        raise QpmpcError(f"pybullet is installed but cannot be imported: {exc}") from exc
     return pybullet, pybullet_data
 
 
