@@ -1,7 +1,9 @@
 """Instruction counts per control step under callgrind, split by function group, next to wall
 times (``python -m bench --instructions``).
 
-Per scenario (``figure8``, ``circle``) and terminal (the default certified set, ``none``):
+Per scenario (``figure8``, ``circle``) and terminal (``default``: the default certified set,
+sets for the reference's twists; ``grid``: the same with ``terminal_twists="grid"``, what
+``qpmpc codegen`` emits by default; ``none``):
 
 * ``c_step``: the generated C controller in its generated driver's closed loop (exact
   unicycle), counted with ``--toggle-collect=<prefix>_step`` (only instructions executed inside
@@ -38,7 +40,7 @@ from . import callgrind as cg
 
 HERE = Path(__file__).resolve().parent
 SCENARIOS = ("figure8", "circle")
-TERMINALS = ("default", "none")
+TERMINALS = ("default", "grid", "none")
 PREFIX = "binstr"
 SHIM_C = r"""
 #include <valgrind/callgrind.h>
@@ -55,13 +57,23 @@ def unavailable() -> str | None:
     return None
 
 
+def terminal_config(terminal: str, kw: dict):
+    """The :class:`~qpmpc.MPCConfig` of an instruction case's ``terminal`` (:data:`TERMINALS`,
+    or a :meth:`~qpmpc.MPCConfig.from_terminal` preset) with the scenario's ``kw``."""
+    from qpmpc import MPCConfig
+
+    if terminal == "default":
+        return MPCConfig(**kw)
+    if terminal == "grid":
+        return MPCConfig(**kw, terminal_twists="grid")
+    return MPCConfig.from_terminal(terminal, **kw)
+
+
 def _config(scenario: str, terminal: str):
-    from qpmpc import MPCConfig, get_scenario
+    from qpmpc import get_scenario
 
     sc = get_scenario(scenario)
-    kw = dict(sc.config)
-    cfg = MPCConfig(**kw) if terminal == "default" else MPCConfig.from_terminal(terminal, **kw)
-    return sc, cfg
+    return sc, terminal_config(terminal, dict(sc.config))
 
 
 def _per_step(a: dict | None, b: dict, steps: int) -> dict:

@@ -24,11 +24,13 @@ from pathlib import Path
 
 
 def _controller(name: str, scenario: str, terminal: str, steps: int, root: str | None):
-    from qpmpc import MPCConfig, TrackingMPC, get_scenario
+    if root is not None:
+        sys.path.insert(0, root)  # the suite's modules (this script runs by path)
+    from bench.case_instructions import terminal_config
+    from qpmpc import TrackingMPC, get_scenario
 
     sc = get_scenario(scenario)
-    kw = dict(sc.config)
-    cfg = MPCConfig(**kw) if terminal == "default" else MPCConfig.from_terminal(terminal, **kw)
+    cfg = terminal_config(terminal, dict(sc.config))
     ref = sc.reference()
     if name == "mpc":
         return TrackingMPC(cfg.replace(linearization="reference"), ref), cfg, sc
@@ -38,8 +40,6 @@ def _controller(name: str, scenario: str, terminal: str, steps: int, root: str |
         from qpmpc import NonlinearMPC
 
         return NonlinearMPC(cfg, ref), cfg, sc
-    if root is not None:
-        sys.path.insert(0, root)  # the suite's baselines (this script runs by path)
     if name == "plain-osqp":
         from bench.plain_osqp import PlainOSQPController
 

@@ -19,7 +19,10 @@ one program within one run): read the median, and instructions first.
 
     python bench/instr_replay.py [--scenario figure8] [--steps 600] [--rounds 7]
         [--linearization reference|previous] [--terminal-twists grid|reference] [--cpu K]
-        [--json F]
+        [--dt S] [--reference-csv F] [--json F]
+
+``--dt`` replaces the scenario's sample time (N stays 20); ``--reference-csv`` replaces its
+reference by a CSV (``t,x,y,theta,v,omega``; the scenario's start pose and bounds kept).
 """
 
 from __future__ import annotations
@@ -75,6 +78,8 @@ def run(
     lin: str = "reference",
     twists: str = "grid",
     cpu: int = -1,
+    dt: float | None = None,
+    csv: str | None = None,
 ) -> dict:
     from qpmpc import TrackingMPC
     from qpmpc.codegen import build, generate
@@ -86,13 +91,22 @@ def run(
         "linearization": lin,
         "terminal_twists": twists,
         "cpu": cpu,
+        "dt": dt,
+        "reference_csv": csv,
         "load_before": os.getloadavg(),
     }
     sc, cfg = _config(scenario, "default")
     _, cfg_plain = _config(scenario, "none")
     cfg = cfg.replace(linearization=lin, terminal_twists=twists)
     cfg_plain = cfg_plain.replace(linearization=lin)
-    ref = sc.reference()
+    if dt is not None:
+        cfg, cfg_plain = cfg.replace(dt=dt), cfg_plain.replace(dt=dt)
+    if csv is not None:
+        from qpmpc import SampledReference
+
+        ref = SampledReference.from_csv(csv)
+    else:
+        ref = sc.reference()
     # The C step (certified set).
     d = work / "step"
     proj = generate(TrackingMPC(cfg, ref), d, prefix=PREFIX, duration=(steps + 1) * cfg.dt)
@@ -150,6 +164,8 @@ def main() -> None:
     ap.add_argument("--linearization", choices=("reference", "previous"), default="reference")
     ap.add_argument("--terminal-twists", choices=("grid", "reference"), default="grid")
     ap.add_argument("--cpu", type=int, default=1, help="pin the wall rounds to this CPU (-1: no)")
+    ap.add_argument("--dt", type=float, help="sample time [s] instead of the scenario's")
+    ap.add_argument("--reference-csv", help="reference CSV instead of the scenario's")
     ap.add_argument("--json")
     a = ap.parse_args()
     if cg.callgrind() is None:
@@ -157,9 +173,20 @@ def main() -> None:
     work = Path(tempfile.mkdtemp(prefix="qpmpc-replay-"))
     if a.cpu >= 0 and a.cpu not in os.sched_getaffinity(0):
         sys.exit(f"instr_replay: --cpu {a.cpu} is not one of {sorted(os.sched_getaffinity(0))}")
-    res = run(a.scenario, a.steps, a.rounds, work, a.linearization, a.terminal_twists, a.cpu)
+    res = run(
+        a.scenario,
+        a.steps,
+        a.rounds,
+        work,
+        a.linearization,
+        a.terminal_twists,
+        a.cpu,
+        a.dt,
+        a.reference_csv,
+    )
     print(
         f"{a.scenario}, {a.linearization} linearization, {a.terminal_twists} twists, "
+        f"dt {a.dt or 'of the scenario'}, reference {a.reference_csv or 'of the scenario'}, "
         f"{a.steps} steps, {res['date']}, load {res['load_before'][0]:.2f}, "
         f"wall pinned to CPU {a.cpu}"
     )

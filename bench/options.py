@@ -75,7 +75,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--instr-warmup", type=int, help="steps before counting")
     p.add_argument("--instr-scenarios", type=_csv(str), help="scenarios of the instruction case")
     p.add_argument(
-        "--instr-terminals", type=_csv(str), help="terminals of the instruction case (default,none)"
+        "--instr-terminals",
+        type=_csv(str),
+        help="terminals of the instruction case (default,grid,none)",
     )
     p.add_argument(
         "--instr-kinds", type=_csv(str), help="steps of the instruction case: c,python (both)"

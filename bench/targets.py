@@ -76,6 +76,14 @@ def evaluate(doc: dict) -> list[dict]:
         400e3,
         False,
     )
+    for scenario, cap in (("figure8", 900e3), ("circle", 400e3)):
+        add(
+            f"generated C step as qpmpc codegen emits it (grid twists), {scenario}: "
+            f"<= {cap / 1e3:.0f} k instructions per step" + _instr_window(doc),
+            _c_instructions(doc, scenario, "grid"),
+            cap,
+            False,
+        )
     frac = (c.get("mpc-default") or {}).get("outside_osqp_fraction_p50")
     add("mpc-default: time outside OSQP's update+solve <= 35 % of the step", frac, 0.35, False)
     add(

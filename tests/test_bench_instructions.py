@@ -142,3 +142,18 @@ def test_parser_splits_a_known_program(tmp_path):
     assert attributed == inclusive
     assert 0.6 < s["groups"]["osqp_scaling"] / s["total"] < 0.7
     assert s["groups"]["ours"] > 0
+
+
+def test_instruction_terminals_are_the_configs_they_name():
+    from qpmpc import MPCConfig, get_scenario
+
+    kw = dict(get_scenario("figure8").config)
+    default, grid = ci.terminal_config("default", kw), ci.terminal_config("grid", kw)
+    same = lambda a, b: a.to_dict() == b.to_dict()  # noqa: E731 (array fields: no ==)
+    assert same(default, MPCConfig(**kw)) and default.terminal_twists == "reference"
+    # "grid" is the default with the twists `qpmpc codegen` emits by default, nothing else.
+    assert grid.terminal_twists == "grid"
+    assert same(grid.replace(terminal_twists="reference"), default)
+    assert same(ci.terminal_config("none", kw), MPCConfig.from_terminal("none", **kw))
+    assert not same(ci.terminal_config("none", kw), default)
+    assert set(ci.TERMINALS) == {"default", "grid", "none"}
