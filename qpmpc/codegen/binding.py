@@ -61,6 +61,8 @@ def _info_fields(real) -> list:
         ("cost", real),
         ("error", real * 3),
         ("t_us", real * 6),
+        ("terminal_cut_rounds", ctypes.c_int),
+        ("terminal_cuts_exhausted", ctypes.c_int),
     ]
 
 
@@ -244,6 +246,8 @@ class GeneratedController:
             terminal_certified=info.terminal == 1 and cfg.terminal_cost == "lqr",
             terminal_imposed=bool(info.terminal_imposed) and cfg.terminal_cost == "lqr",
             solver_status=osqp_outcome(status_val),
+            terminal_cut_rounds=info.terminal_cut_rounds,
+            terminal_cuts_exhausted=bool(info.terminal_cuts_exhausted),
         )
         if info.fallback:
             res.fallback = True

@@ -198,6 +198,8 @@ def _step_constants(mpc, lay, max_iter: int) -> dict:
         "SLACK_TOL": _num(s.slack_tolerance),
         "STEP_TOL": _num(s.step_tolerance),
         "MAX_ITER_RESIDUAL": _num(s.max_iter_residual),
+        "CUT_TOL": _num(s.terminal_cut_tolerance),
+        "CUT_ROUNDS": int(mpc.config.terminal_cut_rounds),
         "MAX_ITER": int(max_iter),
         "CHECK_TERMINATION": int(s.check_termination),
         "FIRST_CHECK": int(s.first_check),
@@ -237,7 +239,9 @@ def _data_tables(
     if mode == 3:
         pass
     elif mode == 2:
-        cells = tables.cell_tables(term, twists, cfg.terminal_cost, lay.m)
+        # Rows filled to the sets' own most (slot rows: more than the QP's M; the C reads the
+        # packed sets).
+        cells = tables.cell_tables(term, twists, cfg.terminal_cost)
         # DARE cost only where no set is found (cost-only ingredients).
         none_tw = np.array(
             [tw for tw in np.unique(twists, axis=0) if term.cache.lookup(*map(float, tw)) is None]
@@ -290,10 +294,9 @@ def _digest(directory: Path) -> str:
     return hsh.hexdigest()
 
 
-def terminal_rows(mpc, duration: float | None) -> int:
-    """Terminal rows of the generated QP: the most rows among the certified sets tabulated for
-    the run (:func:`tables.twist_grid`) and the controller's own QP's rows. A Python controller
-    built with ``terminal_rows=`` this number solves the same QP."""
+def set_rows(mpc, duration: float | None) -> int:
+    """The most rows among the certified sets tabulated for the run (:func:`tables.twist_grid`)
+    and the controller's own QP's rows."""
     if mpc.config.terminal_set != "lqr":
         return mpc.qp.m
     if mpc.config.terminal_twists == "grid":
@@ -302,6 +305,12 @@ def terminal_rows(mpc, duration: float | None) -> int:
         mpc.terminal, tables.twist_grid(mpc, duration), mpc.config.terminal_cost
     )
     return max(mpc.qp.m, int(cells.rows.max()) if cells.sets else 0)
+
+
+def terminal_rows(mpc, duration: float | None) -> int:
+    """Terminal rows of the generated QP: :func:`set_rows`, at most ``terminal_slots`` (slot
+    rows). A Python controller built with ``terminal_rows=`` this number solves the same QP."""
+    return mpc.qp_terminal_rows(set_rows(mpc, duration))
 
 
 def _osqp_solver(
@@ -432,7 +441,8 @@ def generate(
     mode, fixed = osqp_parameters.choose(mpc, duration, parameters)
     path = check_output_dir(out)
     cfg = mpc.config
-    qp = _osqp_solver(mpc, path, prefix, mode, fixed, terminal_rows(mpc, duration), single)
+    rows = set_rows(mpc, duration)
+    qp = _osqp_solver(mpc, path, prefix, mode, fixed, mpc.qp_terminal_rows(rows), single)
     lay = qp.layout
     data_h, data_c, tab_info = _data_files(mpc, qp, prefix, duration, fixed, single, cap)
     subs = {
@@ -441,6 +451,7 @@ def generate(
         "M": str(lay.m), "DT": _num(cfg.dt), "VMAX": _num(cfg.v_max), "WMAX": _num(cfg.w_max),
         "SINGLE": str(int(single)), "SCRATCH": str(_scratch(lay)), "MAX_ITER": str(cap),
         "SHARED": str(int(not lay.scaled and mode == "matrices")), "MULTI": _multi(mpc, mode),
+        "SLOTS": str(int(rows > lay.m)),
     }  # fmt: skip
     tdir = template_dir() / "templates"
     files = {

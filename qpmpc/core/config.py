@@ -213,6 +213,15 @@ class SolverSettings:
         return 10.0 * (self.eps_abs + self.eps_rel)
 
     @property
+    def terminal_cut_tolerance(self) -> float:
+        """Terminal slot rows (:mod:`qpmpc.mpc.terminal_slots`): a set row outside the QP may
+        be violated by ``eps_abs + eps_rel`` (original units of ``H p <= h``) before it is cut
+        in, what OSQP's primal test allows a row inside it (``eps_abs + eps_rel max(|Ax|,
+        |z|)``, the norms at least 1 here: the input box's bounds are of order 1); a slot's
+        dual above it counts as active."""
+        return self.eps_abs + self.eps_rel
+
+    @property
     def step_tolerance(self) -> float:
         """SQP iterations stop once the iterate moves less than ``10 max(eps_abs, eps_rel)``
         (OSQP's own resolution)."""
@@ -285,6 +294,14 @@ class MPCConfig:
         twist cells the reference visits; ``"grid"`` takes them from a grid of certified cells
         over the whole input box (:mod:`qpmpc.terminal.grid`), built once per configuration and
         kept on disk, so any path given at run time finds its set.
+    terminal_slots : int
+        With ``terminal_set="lqr"``: the QP carries at most this many terminal rows, *slots*
+        for the set's rows, made exact by cutting planes (:mod:`qpmpc.mpc.terminal_slots`;
+        default 4); ``0``: every row of the set in the QP (the behaviour before slots).
+    terminal_cut_rounds : int
+        Cutting-plane rounds per QP solve at most (default 4; each solves the QP again with
+        the violated rows in slots, within the same iteration cap); ``0``: never re-solve (a
+        violation is reported, ``cuts_exhausted``).
     linearization : {"reference", "previous"}
         ``"reference"`` (default): linearize around the reference (docs/design.md §3).
         ``"previous"`` (RTI): linearize the exact sampled-data error map around the shifted
@@ -319,6 +336,8 @@ class MPCConfig:
     k2: float = 1.0
     solver: SolverSettings = field(default_factory=SolverSettings)
     terminal_twists: str = "reference"
+    terminal_slots: int = 4
+    terminal_cut_rounds: int = 4
     # One default each: LinearizationSettings' (its class attributes).
     linearization: str = LinearizationSettings.linearization
     sqp_iterations: int = LinearizationSettings.sqp_iterations
@@ -345,6 +364,8 @@ class MPCConfig:
         if not isinstance(self.terminal_soft, (bool, np.bool_)):
             raise ConfigError(f"terminal_soft must be True or False, got {self.terminal_soft!r}")
         object.__setattr__(self, "terminal_soft", bool(self.terminal_soft))
+        for name in ("terminal_slots", "terminal_cut_rounds"):
+            object.__setattr__(self, name, integer(name, getattr(self, name), 0))
         if not isinstance(self.solver, SolverSettings):
             raise ConfigError(f"solver must be a SolverSettings, got {type(self.solver).__name__}")
         _check_linearization(self)

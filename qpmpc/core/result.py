@@ -98,6 +98,12 @@ class StepResult:
         The horizon-end twist had a certified terminal set (whether imposed or not).
     terminal_imposed : bool
         The certified set's rows were imposed in this step's problem.
+    terminal_cut_rounds : int
+        Terminal slot rows (``MPCConfig.terminal_slots``): QP solves made again this step with
+        violated set rows cut in (:mod:`qpmpc.mpc.terminal_slots`).
+    terminal_cuts_exhausted : bool
+        The cut rounds (or the iteration cap) ran out with a set row still violated; the plan
+        stands (its input box holds) and ``slack_max`` is the set's largest violation.
     """
 
     u: np.ndarray
@@ -117,6 +123,8 @@ class StepResult:
     terminal_certified: bool = False
     terminal_imposed: bool = False
     solver_status: SolverStatus = SolverStatus.NOT_RUN
+    terminal_cut_rounds: int = 0
+    terminal_cuts_exhausted: bool = False
 
     def __getitem__(self, key: str):
         return getattr(self, key)

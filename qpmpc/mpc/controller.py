@@ -157,17 +157,21 @@ class TrackingMPC:
         reserved = 0 if terminal_rows is None else integer("terminal_rows", terminal_rows, 0)
         if reserved and config.terminal_set == "none":
             raise ConfigError("terminal_rows needs a terminal set (terminal_set is 'none')")
+        slots = config.terminal_set == "lqr" and config.terminal_slots > 0
+        c = config
         return TrackingQP(
-            config.horizon,
-            config.dt,
-            config.Q,
-            config.P,
-            n_terminal_rows=max(reserved, self.terminal.max_set_rows),
-            soft_terminal=config.terminal_soft,
-            terminal_penalty=config.terminal_penalty,
-            settings=config.solver,
-            scaling=controller_scaling(config),
-        )
+            c.horizon, c.dt, c.Q, c.P,
+            n_terminal_rows=self.qp_terminal_rows(max(reserved, self.terminal.max_set_rows)),
+            soft_terminal=c.terminal_soft, terminal_penalty=c.terminal_penalty,
+            settings=c.solver, scaling=controller_scaling(c),
+            cut_rounds=c.terminal_cut_rounds if slots else None,
+        )  # fmt: skip
+
+    def qp_terminal_rows(self, rows: int) -> int:
+        """Terminal rows of a QP (also the generated C's) for sets of ``rows`` rows: at most
+        ``terminal_slots`` (slot rows, :mod:`qpmpc.mpc.terminal_slots`) with certified sets."""
+        c = self.config
+        return min(rows, c.terminal_slots) if c.terminal_set == "lqr" and c.terminal_slots else rows
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
@@ -232,6 +236,7 @@ class TrackingMPC:
         t2 = _ns()
         term = self._update_qp(p0, ref)
         t3 = _ns()
+        cuts0 = self.qp.slots.rounds if self.qp.slots is not None else 0
         sol = self._solve(n_sqp)
         reason = self._gate(sol)
         if reason is not None and self.rescue is not None:
@@ -242,6 +247,8 @@ class TrackingMPC:
         else:
             why = FallbackReason.SOLVER_ERROR if reason is None else reason
             result = self._reject(sol, why, t, q, ref[0], p0, term)
+        if self.qp.slots is not None:
+            result.terminal_cut_rounds = self.qp.slots.rounds - cuts0
         t5 = _ns()
         result.timings_us = stage_timings(STAGES, (t0, t1, t2, t3, t4, t5))
         return result
@@ -300,11 +307,10 @@ class TrackingMPC:
             # Providers return the same (unchanged) object for the same set and activation; the
             # QP still holds it then (only this method writes the QP's terminal data). A new
             # set may have more rows than the QP.
-            if self.terminal.max_set_rows > qp.m:
-                qp = self._grow_qp(self.terminal.max_set_rows)
-            qp.set_terminal(
-                term.P_f, term.H, term.h, imposed=term.imposed, rows=term.rows, key=term
-            )
+            if self.qp_terminal_rows(self.terminal.max_set_rows) > qp.m:
+                qp = self._grow_qp(self.qp_terminal_rows(self.terminal.max_set_rows))
+            hint = self.plan.terminal_state
+            qp.set_terminal(term.P_f, term.H, term.h, term.imposed, term.rows, term, hint)
             self._qp_terminal = term
         if self.plan.warm is not None and cfg.solver.warm_start:
             x, y = self.plan.warm
@@ -441,6 +447,8 @@ class TrackingMPC:
         # step's warm start: kept without a copy. What the result gets is copied.
         self.plan.store(t, u_plan, states, (x, sol.y))
         slack_max = self._slack_max(x)
+        if sol.cuts_exhausted:  # the slack's meaning: the set's largest violation
+            slack_max = max(slack_max, sol.terminal_violation)
         return StepResult(
             u=u_plan[0].copy(),
             status=sol.status,
@@ -456,6 +464,7 @@ class TrackingMPC:
             terminal_certified=term.certified,
             terminal_imposed=bool(term.imposed and term.H.shape[0] > 0),
             solver_status=osqp_outcome(sol.status_val),
+            terminal_cuts_exhausted=sol.cuts_exhausted,
         )
 
     def _reject(

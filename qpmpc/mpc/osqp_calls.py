@@ -35,7 +35,10 @@ def osqp_status_name(status_val: int) -> str:
 class QPSolution:
     """Outcome of one OSQP solve: ``x (n,)``, ``y (n_con,)`` primal and dual solutions and the
     objective in original units; ``primal_residual`` is OSQP's, of the scaled problem it
-    solves (rows scaled by the layout's ``scale_bounds``)."""
+    solves (rows scaled by the layout's ``scale_bounds``). Terminal slot rows
+    (:mod:`qpmpc.mpc.terminal_slots`): ``cut_rounds`` solved again with cuts,
+    ``cuts_exhausted`` when a violation was left, ``terminal_violation`` the set's largest
+    violation then (else 0)."""
 
     x: np.ndarray
     y: np.ndarray
@@ -45,6 +48,9 @@ class QPSolution:
     objective: float
     primal_residual: float
     solve_time_s: float
+    cut_rounds: int = 0
+    cuts_exhausted: bool = False
+    terminal_violation: float = 0.0
 
 
 class OSQPDirect:
@@ -165,3 +171,33 @@ class TerminationSchedule:
             return (0, 0), (self.max_iter, self.check_termination)
         f = self.first_check
         return (f, f), (self.max_iter - f, self.check_termination)
+
+
+def wrapper_solve(solver: osqp.OSQP, schedule: TerminationSchedule, early: bool) -> QPSolution:
+    """One solve through the public ``osqp.OSQP`` wrapper in the schedule's phases (the early
+    test only if ``early``), data and warm start already given (the reference the direct path
+    is tested against); ``x``, ``y`` copied, in the solver's units."""
+    (f, fk), (r, rk) = schedule.phases()
+    done, t, phased = 0, 0.0, early and schedule.phased
+    if phased:
+        solver.update_settings(max_iter=f, check_termination=fk)
+        res = solver.solve(raise_error=False)
+        if res.info.status_val == OSQP_SOLVED:
+            f = r = 0  # done in phase 1
+        else:
+            done, t = int(res.info.iter), float(res.info.solve_time)
+    if not phased or r:
+        solver.update_settings(max_iter=r if phased else r + f, check_termination=rk)
+        res = solver.solve(raise_error=False)
+    info = res.info
+    sol = QPSolution(
+        x=np.array(res.x, float),
+        y=np.array(res.y, float),
+        status=str(info.status),
+        status_val=int(info.status_val),
+        iterations=done + int(info.iter),
+        objective=float(info.obj_val),
+        primal_residual=float(info.prim_res),
+        solve_time_s=t + float(info.solve_time),
+    )
+    return sol

@@ -30,9 +30,11 @@ from .osqp_calls import (
     TerminationSchedule,
     osqp_outcome,
     osqp_status_name,
+    wrapper_solve,
 )
 from .scaling import QPScaling, representative_scaling
-from .terminal_entries import TerminalEntries
+from .terminal_entries import TerminalEntries, write_entries as _write_entries
+from .terminal_slots import TerminalSlots, solve_with_cuts, write_slots
 
 __all__ = [
     "A_PATTERN",
@@ -64,7 +66,10 @@ class TrackingQP:
     :meth:`set_max_iter`). ``scaling``: the fixed :class:`~qpmpc.mpc.scaling.QPScaling` the
     solver sees (default: :func:`~qpmpc.mpc.scaling.representative_scaling` with
     ``settings.scaling`` passes). With ``direct=False`` every call goes through the public
-    ``osqp.OSQP`` wrapper (the reference the direct path is tested against).
+    ``osqp.OSQP`` wrapper (the reference the direct path is tested against). ``cut_rounds``: the
+    ``m`` terminal rows are slots for sets of more rows, made exact by at most that many
+    cutting-plane rounds per solve (:mod:`qpmpc.mpc.terminal_slots`); ``None``: every set must
+    fit the ``m`` rows.
     """
 
     def __init__(
@@ -73,6 +78,7 @@ class TrackingQP:
         settings: SolverSettings | None = None,
         direct: bool = True,
         scaling: ScalingFactors | None = None,
+        cut_rounds: int | None = None,
         **layout_kw,
     ) -> None:
         self.settings = settings = settings or SolverSettings()
@@ -122,6 +128,9 @@ class TrackingQP:
         self._warm_x, self._warm_y = self._warm_xy[: lay.n], self._warm_xy[lay.n :]
         self._warm_pending = False
         self._terminal_data = TerminalEntries(lay)  # set_terminal's entries per set
+        self.cut_rounds = cut_rounds
+        tol = settings.terminal_cut_tolerance
+        self.slots = None if cut_rounds is None else TerminalSlots(lay, cut_rounds, tol)
         self.max_iter: int | None = None  # set_max_iter's cap, if any
 
     # ------------------------------------------------------------------ scaling
@@ -211,6 +220,7 @@ class TrackingQP:
         imposed: bool = True,
         rows: int | None = None,
         key: object = None,
+        hint: np.ndarray | None = None,
     ) -> None:
         """Terminal cost ``p' P_f p`` (``P_f (3, 3)``) and the set ``H (r, 3) p_N <= h (r,)``.
 
@@ -223,13 +233,19 @@ class TrackingQP:
 
         ``key``: an object that stands for these arguments' contents, which must then never
         change (the controller passes the provider's :class:`TerminalIngredients`): the QP's
-        entries of each key are made once. ``None``: made from the arrays every call.
+        entries of each key are made once. ``None``: made from the arrays every call. In slot
+        mode a set of more rows than ``m`` goes into the slots (``hint (3,)``: the previous
+        ``p_N``, which picks the rows on entering the set; :mod:`~qpmpc.mpc.terminal_slots`).
         """
         lay = self.layout
         if imposed and lay.m and (H is None or h is None):
             raise ValueError("an imposed terminal set needs H and h")
         te = self._terminal_data
-        new_pf, H_fill, h_fill, canon = te.get(P_f, H, h, rows, imposed, key)
+        r = 0 if H is None else (H.shape[0] if rows is None else int(rows))
+        slotted = self.slots is not None and imposed and r > lay.m > 0
+        if self.slots is not None and not slotted:
+            self.slots.clear()
+        new_pf, H_fill, h_fill, canon = te.get(P_f, H, h, rows, imposed and not slotted, key)
         # Memoized entries are canonical (one array per content): the entries last written
         # (only this method, restore and a new QP write them) equal a canonical array exactly
         # when they are that array. Anything else is compared.
@@ -239,7 +255,10 @@ class TrackingQP:
         self._dirty_hess |= changed
         if not lay.m:
             return
-        if imposed:
+        if slotted:
+            assert H is not None and h is not None
+            self._dirty_A |= write_slots(self, H[:r], h[:r], hint)
+        elif imposed:
             changed, te.H_written = _write_entries(self.Ax, lay.idx_H, H_fill, te.H_written, canon)
             self._dirty_A |= changed
             self.upper[lay.rows_term] = h_fill
@@ -304,6 +323,8 @@ class TrackingQP:
         self.Ax[:] = lay.Ax0
         self.hess_x[:] = lay.hess_x0
         self._terminal_data.forget_written()
+        if self.slots is not None:
+            self.slots.clear()
         self.qvec[:] = lay.qvec0
         self.lower[:] = lay.lower0
         self.upper[:] = lay.upper0
@@ -334,6 +355,7 @@ class TrackingQP:
             settings=self.settings,
             direct=self.direct is not None,
             scaling=lay.scaling if lay.scaling is not None else QPScaling(),
+            cut_rounds=self.cut_rounds,
         )
         nl = new.layout
         new.Ax[nl.idx_A] = self.Ax[lay.idx_A]
@@ -363,7 +385,23 @@ class TrackingQP:
 
     # ------------------------------------------------------------------ solve
     def solve(self) -> QPSolution:
-        """Push pending updates to OSQP, then the pending warm start, and solve."""
+        """Push pending updates to OSQP, then the pending warm start, and solve; in slot mode
+        with a set of more rows than slots, with the cutting-plane rounds (all within the
+        iteration cap)."""
+        sol = self.solve_once()
+        if self.slots is not None and self.slots.H is not None:
+            return solve_with_cuts(self, sol)
+        return sol
+
+    def cap_solve(self, max_iter: int) -> None:
+        """OSQP's iteration cap of the next solves, without changing :attr:`max_iter`."""
+        if self.direct is not None:
+            self.direct.set_max_iter(max_iter)
+        else:
+            self.schedule.max_iter = int(max_iter)
+
+    def solve_once(self) -> QPSolution:
+        """One OSQP solve: push pending updates, then the pending warm start."""
         # Taken now: a warm start never outlives the solve it was meant for (even one that
         # raises).
         warm, self._warm_pending = self._warm_pending, False
@@ -428,29 +466,7 @@ class TrackingQP:
             if self._scaled:
                 self._scale_warm()
             self.solver.warm_start(x=self._warm_x, y=self._warm_y)
-        (f, fk), (r, rk) = self.schedule.phases()
-        done, t, phased = 0, 0.0, early and self.schedule.phased
-        if phased:
-            self.solver.update_settings(max_iter=f, check_termination=fk)
-            res = self.solver.solve(raise_error=False)
-            if res.info.status_val == OSQP_SOLVED:
-                f = r = 0  # done in phase 1
-            else:
-                done, t = int(res.info.iter), float(res.info.solve_time)
-        if not phased or r:
-            self.solver.update_settings(max_iter=r if phased else r + f, check_termination=rk)
-            res = self.solver.solve(raise_error=False)
-        info = res.info
-        sol = QPSolution(
-            x=np.array(res.x, float),
-            y=np.array(res.y, float),
-            status=str(info.status),
-            status_val=int(info.status_val),
-            iterations=done + int(info.iter),
-            objective=float(info.obj_val),
-            primal_residual=float(info.prim_res),
-            solve_time_s=t + float(info.solve_time),
-        )
+        sol = wrapper_solve(self.solver, self.schedule, early)
         return self._unscale(sol) if self._scaled else sol
 
     # ------------------------------------------------------------------ views
@@ -478,16 +494,3 @@ class TrackingQP:
             lo,
             hi,
         )
-
-
-def _write_entries(target: np.ndarray, idx, new: np.ndarray, written, canon: bool) -> tuple:
-    """Write ``new`` into ``target[idx]`` unless those entries already hold it: ``(changed,
-    written)``, ``written`` being what the caller records as last written (``new`` when
-    canonical, else ``None``). A canonical ``new`` that is not the array last written differs
-    from it (one array per content), so only non-canonical entries are compared."""
-    if new is written:
-        return False, written
-    changed = (canon and written is not None) or not np.array_equal(target[idx], new)
-    if changed:
-        target[idx] = new
-    return changed, (new if canon else None)

@@ -69,3 +69,16 @@ class TerminalEntries:
         if a is None:
             return None
         return self._canonical.setdefault((a.shape, (a + 0.0).tobytes()), a)
+
+
+def write_entries(target: np.ndarray, idx, new: np.ndarray, written, canon: bool) -> tuple:
+    """Write ``new`` into ``target[idx]`` unless those entries already hold it: ``(changed,
+    written)``, ``written`` being what the caller records as last written (``new`` when
+    canonical, else ``None``). A canonical ``new`` that is not the array last written differs
+    from it (one array per content), so only non-canonical entries are compared."""
+    if new is written:
+        return False, written
+    changed = (canon and written is not None) or not np.array_equal(target[idx], new)
+    if changed:
+        target[idx] = new
+    return changed, (new if canon else None)

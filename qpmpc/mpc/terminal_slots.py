@@ -1,0 +1,172 @@
+"""Terminal slot rows: a QP with ``K`` terminal rows for a set of more, made exact by cutting
+planes (docs/terminal.md, "Slot rows").
+
+The certified sets have up to 64 rows, almost never active, but every row of the QP costs work
+in every ADMM iteration. With ``MPCConfig.terminal_slots = K`` the QP carries ``K`` *slot* rows
+(``H_j p_N - s <= h_j``, the shared slack as before). On entering a set (rows imposed again, or
+a new set) the slots get the ``K`` rows of largest ``H_i p_hint / h_i`` (``p_hint``: the
+previous plan's terminal state); while the set stays, they keep their rows, so the constraint
+matrix does not change. After each solve every row of the set is checked at the solution:
+``max_i (H_i p_N - h_i) - s <= tol`` (``s`` the slack, 0 for a hard set; ``tol``:
+:attr:`~qpmpc.core.config.SolverSettings.terminal_cut_tolerance`) accepts it, since the
+optimum of a relaxation that satisfies all rows is the optimum of the whole problem. Otherwise
+the violated rows go into slots whose rows are inactive (dual at most ``tol``, oldest first; if
+none, the slot of the smallest dual takes the most violated row) and the QP is solved again,
+warm-started from the last iterate (the new rows' duals 0), within the same iteration cap, at
+most ``rounds`` times. When the rounds or the cap run out the last solution stands (its input
+box holds: every round's QP has it) and the step reports ``cuts_exhausted`` with the set's
+largest violation as the slack (its meaning, "the largest violation", kept).
+
+A set with at most ``K`` rows fills the slots by repetition (:func:`~qpmpc.mpc.layout.fill_rows`)
+and needs no check. The generated C (``codegen/templates/step.c.in``) does the same, in the same
+order.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .layout import QPLayout
+from .osqp_calls import OSQP_MAX_ITER, OSQP_SOLVED, OSQP_SOLVED_INACCURATE
+
+#: OSQP statuses whose solution is checked against the set (solved, inaccurate, cap reached).
+CHECKED_STATUS = (OSQP_SOLVED, OSQP_SOLVED_INACCURATE, OSQP_MAX_ITER)
+
+
+class TerminalSlots:
+    """Which set row each of the QP's ``m`` slot rows holds, and the check of a solution.
+
+    ``H (r, 3)``, ``h (r,)``: the set being imposed when it has more rows than slots (``None``
+    otherwise: nothing to check); ``rows (m,)``: the set's row in each slot; ``stamp (m,)``:
+    when each was put there (larger: later). Counters: ``rounds`` (cut rounds, cumulative),
+    ``exhausted`` (solves left with a violation).
+    """
+
+    def __init__(self, layout: QPLayout, rounds: int, tol: float) -> None:
+        self.layout = layout
+        self.max_rounds = int(rounds)
+        self.tol = float(tol)
+        m = layout.m
+        self.rows = np.zeros(m, dtype=np.intp)
+        self.stamp = np.zeros(m, dtype=np.int64)
+        self.clock = 0
+        self.H: np.ndarray | None = None
+        self.h: np.ndarray | None = None
+        self._set_id: object = None
+        self.rounds = 0
+        self.exhausted = 0
+        r = 3 * layout.N
+        self._pN = slice(r, r + 3)
+
+    def clear(self) -> None:
+        """No set in the slots (rows switched off, or the QP restored)."""
+        self.H = self.h = None
+        self._set_id = None
+
+    def holds(self, H: np.ndarray) -> bool:
+        """Whether the slots hold rows of this set (same array: a provider's sets never change)."""
+        return self._set_id is H
+
+    def enter(self, H: np.ndarray, h: np.ndarray, hint: np.ndarray | None) -> np.ndarray:
+        """Fill the slots with rows of the set ``H (r, 3) p <= h (r,)``, ``r > m``: the ``m``
+        of largest ``H_i hint / h_i`` (ties: lower index; without a finite ``hint``: the first
+        ``m``). Returns the rows ``(m,)``."""
+        m = self.layout.m
+        self.H, self.h, self._set_id = H, h, H
+        if hint is not None and np.all(np.isfinite(hint)):
+            p0, p1, p2 = (float(v) for v in hint)
+            g = (H[:, 0] * p0 + H[:, 1] * p1 + H[:, 2] * p2) / h
+            order = np.argsort(-g, kind="stable")[:m]
+        else:
+            order = np.arange(m)
+        self.rows[:] = order
+        self.stamp[:] = np.arange(m, 0, -1)  # the largest gauge the most recent
+        self.clock = m
+        return self.rows
+
+    def violation(self, x: np.ndarray, slotted: bool = False) -> tuple[np.ndarray, float]:
+        """``(v (r,), max)``: ``v_i = H_i p_N - h_i - s`` at the solution ``x (n,)`` (original
+        units), the slotted rows at ``-inf`` unless ``slotted``; ``max`` its largest entry."""
+        H, h, lay = self.H, self.h, self.layout
+        assert H is not None and h is not None
+        p0, p1, p2 = x[self._pN].tolist()
+        s = lay.slack_max(x)
+        v = H[:, 0] * p0 + H[:, 1] * p1 + H[:, 2] * p2 - h - s
+        if not slotted:
+            v[self.rows] = -np.inf
+        return v, float(np.max(v))
+
+    def cut(self, v: np.ndarray, y_slots: np.ndarray) -> list[tuple[int, int]]:
+        """Put the rows violated beyond ``tol`` (``v`` from :meth:`violation`, most violated
+        first) into slots whose rows are inactive (dual ``y_slots (m,)`` at most ``tol``, the
+        oldest first); none inactive: the slot of the smallest dual (the oldest of equals) takes
+        the most violated row. Returns ``[(slot, row), ...]`` in the order made."""
+        cand = [int(i) for i in np.argsort(-v, kind="stable") if v[i] > self.tol]
+        idle = [j for j in np.argsort(self.stamp, kind="stable") if not y_slots[j] > self.tol]
+        if not idle:
+            key = np.lexsort((self.stamp, y_slots))  # smallest dual, then oldest
+            idle, cand = [int(key[0])], cand[:1]
+        out = []
+        for j, i in zip(idle, cand, strict=False):
+            self.clock += 1
+            self.rows[j], self.stamp[j] = i, self.clock
+            out.append((int(j), i))
+        return out
+
+
+def solve_with_cuts(qp, sol):
+    """The cutting-plane rounds after the first solve ``sol`` of ``qp`` (a
+    :class:`~qpmpc.mpc.qp.TrackingQP` in slot mode with a set of more rows than slots). Returns
+    the last solution, with ``iterations`` summed over the rounds and ``cut_rounds``,
+    ``cuts_exhausted``, ``terminal_violation`` set."""
+    sl, lay = qp.slots, qp.layout
+    cap = qp.schedule.max_iter
+    iters, t, rounds = sol.iterations, sol.solve_time_s, 0
+    while True:
+        if sol.status_val not in CHECKED_STATUS or sol.x is None:
+            break
+        v, worst = sl.violation(sol.x)
+        if not worst > sl.tol:
+            break
+        left = cap - iters
+        if rounds >= sl.max_rounds or left < 1:
+            sol.cuts_exhausted = True
+            sol.terminal_violation = max(0.0, sl.violation(sol.x, True)[1] + lay.slack_max(sol.x))
+            sl.exhausted += 1
+            break
+        y = sol.y.copy()
+        for j, i in sl.cut(v, y[lay.rows_term]):
+            qp.Ax[lay.idx_H[j]] = sl.H[i]
+            qp.upper[lay.ir_term + j] = sl.h[i]
+            y[lay.ir_term + j] = 0.0
+        qp._dirty_A = qp._dirty_bounds = True
+        qp._terminal_data.forget_written()
+        qp.warm_start(sol.x, y)
+        rounds += 1
+        sl.rounds += 1
+        qp.cap_solve(left)
+        try:
+            sol = qp.solve_once()
+        finally:
+            qp.cap_solve(cap)
+        iters += sol.iterations
+        t += sol.solve_time_s
+    sol.iterations, sol.solve_time_s, sol.cut_rounds = iters, t, rounds
+    return sol
+
+
+def write_slots(qp, H: np.ndarray, h: np.ndarray, hint) -> bool:
+    """The slot rows of the set ``H (r, 3)``, ``h (r,)`` (``r`` > the QP's ``m``) into ``qp``'s
+    data: kept when the slots already hold this set, else filled by :meth:`TerminalSlots.enter`
+    from ``hint``. Returns whether the constraint data changed."""
+    sl, lay = qp.slots, qp.layout
+    if not sl.holds(H):
+        sl.enter(H, h, hint)
+    new = H[sl.rows]
+    changed = not np.array_equal(qp.Ax[lay.idx_H], new)
+    if changed:
+        qp.Ax[lay.idx_H] = new
+        qp._terminal_data.forget_written()
+    qp.upper[lay.rows_term] = h[sl.rows]
+    qp.upper[lay.rows_slack] = 1e30
+    return changed
