@@ -31,8 +31,14 @@ class ImposedProvider(CertifiedTerminalProvider):
         return self._padded[id(ing.source)][1]
 
 
-def _controller(penalty=1e3, solver=None):
-    cfg = MPCConfig(terminal_penalty=penalty, solver=solver or SolverSettings())
+def _controller(penalty=1e3, solver=None, slots=0, linearization=None):
+    """The controller with the set imposed; ``slots=0``: every row of the set in the QP (the
+    QP these tests analyse), else that many slot rows (:mod:`qpmpc.mpc.terminal_slots`)."""
+    cfg = MPCConfig(
+        terminal_penalty=penalty, solver=solver or SolverSettings(), terminal_slots=slots
+    )
+    if linearization is not None:
+        cfg = cfg.replace(linearization=linearization)
     ctl = TrackingMPC(cfg, ConstantTwist(0.3, 0.3))
     ctl.terminal = ImposedProvider(cfg)
     return ctl
@@ -217,3 +223,44 @@ def test_a_set_repeated_to_more_rows_is_the_same_constraint(boundary_scale, frac
     if osqp:
         np.testing.assert_allclose(osqp[1], osqp[0], atol=1e-6)
         np.testing.assert_allclose(osqp[0], exact[0][0], atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    "frac, penalty, lin",
+    [(0.5, 1e3, None), (0.9, 1e3, None), (0.999, 1e3, None), (3.0, 10.0, "reference")],
+)
+def test_slot_rows_solve_the_problem_with_every_row(boundary_scale, frac, penalty, lin):
+    """Four slot rows made exact by cutting planes (the default QP) reach the optimum of the QP
+    with all the set's rows (Clarabel on the controller's last QP with every row): where the set
+    binds (multipliers' L1 norm 0.19 to 27) and where it cannot be reached (slack > 0). The
+    slots start with the set's first rows (no plan yet), so the active rows come in by cuts.
+    OSQP at eps 1e-9 where the set is reachable: its residuals are then ~1e-9 against Hessian
+    eigenvalues >= 2 dt min(Q, P) = 0.04, so 1e-5 on the inputs (the all-rows comparison's
+    tolerance above) is wide. Unreachable, OSQP converges only at its default eps and
+    erratically whatever the rows (test_controller_reports_the_slack; measured with every row:
+    2 268 to 25 068 iterations per step, and 8 slots at 3x hit the cap without any cut), hence
+    that test's tolerances and one solve per step (the reference linearization) there."""
+    reach = frac < 1
+    eps = dict(eps_abs=1e-9, eps_rel=1e-9) if reach else {}
+    solver = SolverSettings(max_iter=200_000 if reach else 20_000, **eps)
+    ctl = _controller(penalty, solver, slots=4, linearization=lin)
+    res = ctl.step(frac * boundary_scale * DIRECTION, 0.0)
+    cs = ctl.terminal.cache.lookup(0.3, 0.3)
+    assert ctl.qp.m == 4 < len(cs.h) and not res.fallback and not res.terminal_cuts_exhausted
+    assert res.terminal_cut_rounds >= 1
+    full = ctl.qp.with_terminal_rows(len(cs.h))  # the last QP's data, every row of the set
+    full.set_terminal(cs.P_f, cs.H, cs.h)
+    x_ref, _ = _clarabel(full, hard=False)
+    x = ctl.plan.warm[0]  # the step's solution (original units)
+    P, q, A, lo, u, *_ = _split(full, hard=False)
+    f = lambda z: 0.5 * z @ (P @ z) + q @ z  # noqa: E731
+    # Optimal and feasible for every row (with the slack), to OSQP's resolution.
+    assert abs(f(x) - f(x_ref)) <= (1e-6 if reach else 1e-3) * abs(f(x_ref))
+    assert np.max(A @ x - u) <= 10 * ctl.config.solver.terminal_cut_tolerance
+    s_ref = float(full.slacks(x_ref)[0])
+    tol = dict(abs=1e-6, rel=0) if reach else dict(abs=1e-4, rel=1e-3)
+    assert res.slack_max == pytest.approx(s_ref, **tol)
+    assert (res.slack_max > 1e-4) is (frac > 1)
+    if reach:
+        du = full.inputs(x_ref)
+        np.testing.assert_allclose(res.predicted_inputs, ctl.stage.held + du, atol=1e-5)

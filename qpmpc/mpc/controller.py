@@ -153,12 +153,11 @@ class TrackingMPC:
     def _make_qp(self, terminal_rows: int | None) -> TrackingQP:
         """The QP: as many terminal rows as reserved or as the provider's largest set so far,
         the configuration's fixed scaling."""
-        config = self.config
+        c = self.config
         reserved = 0 if terminal_rows is None else integer("terminal_rows", terminal_rows, 0)
-        if reserved and config.terminal_set == "none":
+        if reserved and c.terminal_set == "none":
             raise ConfigError("terminal_rows needs a terminal set (terminal_set is 'none')")
-        slots = config.terminal_set == "lqr" and config.terminal_slots > 0
-        c = config
+        slots = c.terminal_set == "lqr" and c.terminal_slots > 0
         return TrackingQP(
             c.horizon, c.dt, c.Q, c.P,
             n_terminal_rows=self.qp_terminal_rows(max(reserved, self.terminal.max_set_rows)),
@@ -236,7 +235,7 @@ class TrackingMPC:
         t2 = _ns()
         term = self._update_qp(p0, ref)
         t3 = _ns()
-        cuts0 = self.qp.slots.rounds if self.qp.slots is not None else 0
+        cuts0 = 0 if self.qp.slots is None else self.qp.slots.rounds  # cut rounds so far
         sol = self._solve(n_sqp)
         reason = self._gate(sol)
         if reason is not None and self.rescue is not None:
@@ -247,8 +246,7 @@ class TrackingMPC:
         else:
             why = FallbackReason.SOLVER_ERROR if reason is None else reason
             result = self._reject(sol, why, t, q, ref[0], p0, term)
-        if self.qp.slots is not None:
-            result.terminal_cut_rounds = self.qp.slots.rounds - cuts0
+        result.terminal_cut_rounds = 0 if self.qp.slots is None else self.qp.slots.rounds - cuts0
         t5 = _ns()
         result.timings_us = stage_timings(STAGES, (t0, t1, t2, t3, t4, t5))
         return result

@@ -33,7 +33,8 @@ from .osqp_calls import (
     wrapper_solve,
 )
 from .scaling import QPScaling, representative_scaling
-from .terminal_entries import TerminalEntries, write_entries as _write_entries
+from .terminal_entries import TerminalEntries
+from .terminal_entries import write_entries as _write_entries
 from .terminal_slots import TerminalSlots, solve_with_cuts, write_slots
 
 __all__ = [

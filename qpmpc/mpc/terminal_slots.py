@@ -10,8 +10,9 @@ matrix does not change. After each solve every row of the set is checked at the 
 ``max_i (H_i p_N - h_i) - s <= tol`` (``s`` the slack, 0 for a hard set; ``tol``:
 :attr:`~qpmpc.core.config.SolverSettings.terminal_cut_tolerance`) accepts it, since the
 optimum of a relaxation that satisfies all rows is the optimum of the whole problem. Otherwise
-the violated rows go into slots whose rows are inactive (dual at most ``tol``, oldest first; if
-none, the slot of the smallest dual takes the most violated row) and the QP is solved again,
+the violated rows go into slots whose rows are inactive (strictly inside by more than ``tol``
+at the solution, oldest first; if none, the slot of the smallest dual takes the most violated
+row) and the QP is solved again,
 warm-started from the last iterate (the new rows' duals 0), within the same iteration cap, at
 most ``rounds`` times. When the rounds or the cap run out the last solution stands (its input
 box holds: every round's QP has it) and the step reports ``cuts_exhausted`` with the set's
@@ -96,13 +97,15 @@ class TerminalSlots:
             v[self.rows] = -np.inf
         return v, float(np.max(v))
 
-    def cut(self, v: np.ndarray, y_slots: np.ndarray) -> list[tuple[int, int]]:
-        """Put the rows violated beyond ``tol`` (``v`` from :meth:`violation`, most violated
-        first) into slots whose rows are inactive (dual ``y_slots (m,)`` at most ``tol``, the
-        oldest first); none inactive: the slot of the smallest dual (the oldest of equals) takes
-        the most violated row. Returns ``[(slot, row), ...]`` in the order made."""
+    def cut(self, v: np.ndarray, x: np.ndarray, y_slots: np.ndarray) -> list[tuple[int, int]]:
+        """Put the rows violated beyond ``tol`` (``v`` from :meth:`violation` at ``x``, most
+        violated first) into slots whose rows are inactive at ``x`` (``H_j p_N - h_j - s <
+        -tol``, the oldest first); none inactive: the slot of the smallest dual ``y_slots
+        (m,)`` (the oldest of equals) takes the most violated row. Returns ``[(slot, row),
+        ...]`` in the order made."""
         cand = [int(i) for i in np.argsort(-v, kind="stable") if v[i] > self.tol]
-        idle = [j for j in np.argsort(self.stamp, kind="stable") if not y_slots[j] > self.tol]
+        inside = self.violation(x, True)[0][self.rows] < -self.tol
+        idle = [j for j in np.argsort(self.stamp, kind="stable") if inside[j]]
         if not idle:
             key = np.lexsort((self.stamp, y_slots))  # smallest dual, then oldest
             idle, cand = [int(key[0])], cand[:1]
@@ -135,7 +138,7 @@ def solve_with_cuts(qp, sol):
             sl.exhausted += 1
             break
         y = sol.y.copy()
-        for j, i in sl.cut(v, y[lay.rows_term]):
+        for j, i in sl.cut(v, sol.x, y[lay.rows_term]):
             qp.Ax[lay.idx_H[j]] = sl.H[i]
             qp.upper[lay.ir_term + j] = sl.h[i]
             y[lay.ir_term + j] = 0.0

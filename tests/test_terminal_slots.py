@@ -1,0 +1,152 @@
+"""Terminal slot rows (:mod:`qpmpc.mpc.terminal_slots`): a QP with ``terminal_slots`` rows for a
+certified set of more, made exact by cutting planes.
+
+Oracles: the same controller with every row of the set in its QP (``terminal_slots=0``, the QP
+before slots) on the same poses; the set's rows evaluated at the plan's terminal state with
+plain numpy; the input set ``U``. Closed loops on the circle (``v_r = w_r = 0.3``) with the set
+imposed and a kick that pushes the terminal state against it (measured: cut rounds on the kick's
+next step). The exactness against an independent solver (Clarabel on the QP with every row,
+reachable and unreachable set) is in tests/test_terminal_soft.py; C == Python with cut rounds in
+tests/test_codegen_grid.py.
+"""
+
+import numpy as np
+import pytest
+
+from qpmpc import ConstantTwist, MPCConfig, TrackingMPC
+from qpmpc.core.errors import ConfigError
+
+REF = ConstantTwist(0.3, 0.3)
+START = np.array([0.05, -0.05, 0.05])
+#: Kicks (pose jumps, m, m, rad) after step 30 that make the set bind at step 31 (measured on a
+#: fresh set store: 1-6 cut rounds per run, both linearizations, both twist modes, for most).
+KICKS = ([0.0, -0.2, -0.25], [0.05, -0.15, -0.25], [-0.05, 0.2, 0.25], [-0.05, 0.15, 0.25])
+
+
+def _unicycle(pose, u, dt=0.1):
+    """Exact unicycle motion over ``dt`` under the constant twist ``u`` (w != 0 here)."""
+    v, w = u
+    th = pose[2]
+    return pose + [
+        v / w * (np.sin(th + w * dt) - np.sin(th)),
+        -v / w * (np.cos(th + w * dt) - np.cos(th)),
+        w * dt,
+    ]
+
+
+def _run(mpc, kick, steps=36, poses=None):
+    """Closed loop (or the given ``poses``) with ``kick`` added after step 30: ``(results,
+    poses, the set's rows H (r, 3), h (r,) and the slack at each step, None if not imposed)``."""
+    pose = np.array(REF.at(np.array([0.0]))[0, :3]) + START
+    out, seen, sets = [], [], []
+    for k in range(steps):
+        if poses is not None:
+            pose = poses[k]
+        seen.append(pose.copy())
+        r = mpc.step(pose, 0.1 * k)
+        term = getattr(mpc, "_qp_terminal", None)  # (a generated controller has none)
+        rows = None
+        if term is not None and r.terminal_imposed and not r.fallback:
+            n = term.rows if term.rows is not None else len(term.h)
+            rows = (term.H[:n], term.h[:n])
+        sets.append(rows)
+        out.append(r)
+        pose = _unicycle(pose, r.u)
+        if k == 30:
+            pose = pose + kick
+    return out, seen, sets
+
+
+def _config(**kw):
+    return MPCConfig(**{"terminal_twists": "reference", "linearization": "reference", **kw})
+
+
+@pytest.mark.parametrize("lin", ["reference", "previous"])
+def test_every_accepted_step_satisfies_every_row_and_equals_all_rows(lin):
+    """Four slots: every accepted step's terminal state satisfies all the set's rows (with its
+    slack) within 10x the cut tolerance, the QP has 4 rows, and the commands equal those of the
+    QP with every row on the same poses within 1e-3 (both OSQP at eps 1e-5 on steps where the
+    set binds and ADMM needs hundreds of iterations: the two QPs' iterates stop at different
+    points of the same optimum's eps-neighbourhood, up to 5e-4 where one stops "solved
+    inaccurate" at the cap), up to the first fallback of either."""
+    rounds, tol = 0, 10 * MPCConfig().solver.terminal_cut_tolerance
+    for kick in KICKS:
+        slots = TrackingMPC(_config(linearization=lin), REF)
+        res, poses, sets = _run(slots, kick)
+        full = TrackingMPC(_config(linearization=lin, terminal_slots=0), REF)
+        ref, _, _ = _run(full, kick, poses=poses)
+        assert slots.qp.m == 4 < full.qp.m
+        for r, rows in zip(res, sets, strict=True):
+            if rows is not None:
+                H, h = rows
+                assert float(np.max(H @ r.predicted_states[-1] - h)) - r.slack_max <= tol
+        rounds += sum(r.terminal_cut_rounds for r in res)
+        for a, b in zip(res, ref, strict=True):
+            if a.fallback or b.fallback:
+                break  # (from here the two runs' plans, warm starts and activations differ)
+            np.testing.assert_allclose(a.u, b.u, atol=1e-3)
+    assert rounds >= 1  # the kicks made the set bind where the slots did not hold its rows
+
+
+def test_rounds_exhausted_keep_a_safe_plan_and_report_the_violation():
+    """No cut round allowed (``terminal_cut_rounds=0``): where the set binds the relaxed plan
+    stands, flagged ``terminal_cuts_exhausted``; its commands lie in ``U`` and ``slack_max`` is
+    the set's largest violation at its terminal state (numpy on the set's rows)."""
+    found = 0
+    for kick in KICKS:
+        mpc = TrackingMPC(_config(terminal_cut_rounds=0), REF)
+        res, _, sets = _run(mpc, kick)
+        assert all(r.terminal_cut_rounds == 0 for r in res)
+        hit = [k for k, r in enumerate(res) if r.terminal_cuts_exhausted]
+        found += len(hit)
+        _check_exhausted(mpc, res, sets, hit)
+    assert found
+
+
+def _check_exhausted(mpc, res, sets, hit):
+    for k in hit:
+        r = res[k]
+        H, h = sets[k]
+        viol = float(np.max(H @ r.predicted_states[-1] - h))
+        assert viol > mpc.config.solver.terminal_cut_tolerance
+        assert r.slack_max == pytest.approx(viol, rel=1e-9, abs=1e-12)
+        u = r.predicted_inputs
+        assert np.all(u[:, 0] >= 0) and np.all(u[:, 0] <= mpc.config.v_max)
+        assert np.all(np.abs(u[:, 1]) <= mpc.config.w_max)
+        assert r.slack_active == (viol > mpc.config.solver.slack_tolerance) and not r.fallback
+
+
+def test_the_step_budget_counts_the_cut_rounds():
+    """``set_step_iteration_budget``: the cut rounds' iterations count in the step's budget
+    (a step's iterations never exceed it, cut rounds included)."""
+    for kick in KICKS:
+        free = TrackingMPC(_config(), REF)
+        res, poses, _ = _run(free, kick)
+        k = next((k for k, r in enumerate(res) if r.terminal_cut_rounds), None)
+        if k is not None:
+            break
+    assert k is not None
+    budget = res[k].iterations - 1  # what the step took with its rounds, less one
+    capped = TrackingMPC(_config(), REF)
+    capped.set_step_iteration_budget(budget)
+    out, _, _ = _run(capped, kick, steps=k + 1, poses=poses)
+    assert all(r.iterations <= budget for r in out)
+    assert out[k].iterations <= budget < res[k].iterations
+
+
+def test_slot_options_validated_and_echoed():
+    cfg = MPCConfig()
+    assert (cfg.terminal_slots, cfg.terminal_cut_rounds) == (4, 4)
+    d = cfg.to_dict()
+    assert d["terminal_slots"] == 4 and d["terminal_cut_rounds"] == 4
+    assert MPCConfig.from_dict({**d, "terminal_slots": 0}).terminal_slots == 0
+    for name in ("terminal_slots", "terminal_cut_rounds"):
+        for bad in (-1, 2.0, "4", True):
+            with pytest.raises(ConfigError, match=name):
+                MPCConfig(**{name: bad})
+
+
+def test_all_rows_reachable_with_zero_slots():
+    """``terminal_slots=0``: every row of the largest set in the QP, no slots, no cuts."""
+    mpc = TrackingMPC(_config(terminal_slots=0), REF)
+    assert mpc.qp.m == mpc.terminal.max_set_rows > 4 and mpc.qp.slots is None
