@@ -430,9 +430,7 @@ def generate(
         The C step's iteration cap per QP solve (``manifest["max_iter"]``); default: the
         smaller of ``solver.max_iter`` and :data:`~qpmpc.codegen.iteration_cap.EMBEDDED_MAX_ITER`.
 
-    Returns
-    -------
-    GeneratedProject
+    Returns the :class:`GeneratedProject`.
     """
     prefix = check_prefix(prefix)
     single = check_precision(precision) == "single"
