@@ -150,3 +150,31 @@ def test_all_rows_reachable_with_zero_slots():
     """``terminal_slots=0``: every row of the largest set in the QP, no slots, no cuts."""
     mpc = TrackingMPC(_config(terminal_slots=0), REF)
     assert mpc.qp.m == mpc.terminal.max_set_rows > 4 and mpc.qp.slots is None
+
+
+def test_slots_take_the_rows_nearest_the_hint_and_keep_them_while_the_set_stays():
+    """On entering a set the slots hold its 4 rows of largest ``H_i p / h_i`` (numpy's sort of
+    the gauge rows); the same set again keeps them (no change of the constraint matrix) whatever
+    the hint; after the rows were off, entering again takes the new hint's rows."""
+    mpc = TrackingMPC(_config(), REF)
+    qp = mpc.qp
+    cs = mpc.terminal.cache.lookup(0.3, 0.3)
+    lay = qp.layout
+    rng = np.random.default_rng(3)
+    hints = [0.5 * cs.vertices[rng.integers(len(cs.vertices))] for _ in range(2)]
+
+    def top(p):
+        return set(np.argsort(cs.H @ p / cs.h)[-4:].tolist())
+
+    assert top(hints[0]) != top(hints[1])
+    qp.set_terminal(cs.P_f, cs.H, cs.h, True, None, None, hints[0])
+    assert set(qp.slots.rows.tolist()) == top(hints[0])
+    np.testing.assert_array_equal(qp.Ax[lay.idx_H], cs.H[qp.slots.rows])
+    np.testing.assert_array_equal(qp.upper[lay.rows_term], cs.h[qp.slots.rows])
+    qp.push()
+    qp.set_terminal(cs.P_f, cs.H, cs.h, True, None, None, hints[1])
+    assert set(qp.slots.rows.tolist()) == top(hints[0]) and not qp._dirty_A
+    qp.set_terminal(cs.P_f, cs.H, cs.h, False)
+    assert qp.slots.H is None and np.all(qp.upper[lay.rows_term] >= 1e30)
+    qp.set_terminal(cs.P_f, cs.H, cs.h, True, None, None, hints[1])
+    assert set(qp.slots.rows.tolist()) == top(hints[1]) and qp._dirty_A

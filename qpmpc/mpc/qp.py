@@ -258,7 +258,7 @@ class TrackingQP:
             return
         if slotted:
             assert H is not None and h is not None
-            self._dirty_A |= write_slots(self, H[:r], h[:r], hint)
+            self._dirty_A |= write_slots(self, H, h, r, hint)
         elif imposed:
             changed, te.H_written = _write_entries(self.Ax, lay.idx_H, H_fill, te.H_written, canon)
             self._dirty_A |= changed

@@ -53,7 +53,7 @@ class TerminalSlots:
         self.clock = 0
         self.H: np.ndarray | None = None
         self.h: np.ndarray | None = None
-        self._set_id: object = None
+        self._set_id: tuple | None = None
         self.rounds = 0
         self.exhausted = 0
         r = 3 * layout.N
@@ -64,16 +64,20 @@ class TerminalSlots:
         self.H = self.h = None
         self._set_id = None
 
-    def holds(self, H: np.ndarray) -> bool:
-        """Whether the slots hold rows of this set (same array: a provider's sets never change)."""
-        return self._set_id is H
+    def holds(self, H: np.ndarray, rows: int) -> bool:
+        """Whether the slots hold rows of the set of ``H``'s first ``rows`` rows (the same
+        array: a provider's sets never change)."""
+        key = self._set_id
+        return key is not None and key[0] is H and key[1] == rows
 
-    def enter(self, H: np.ndarray, h: np.ndarray, hint: np.ndarray | None) -> np.ndarray:
+    def enter(
+        self, H: np.ndarray, h: np.ndarray, hint: np.ndarray | None, key: tuple | None = None
+    ) -> np.ndarray:
         """Fill the slots with rows of the set ``H (r, 3) p <= h (r,)``, ``r > m``: the ``m``
         of largest ``H_i hint / h_i`` (ties: lower index; without a finite ``hint``: the first
-        ``m``). Returns the rows ``(m,)``."""
+        ``m``); ``key``: what :meth:`holds` compares. Returns the rows ``(m,)``."""
         m = self.layout.m
-        self.H, self.h, self._set_id = H, h, H
+        self.H, self.h, self._set_id = H, h, key
         if hint is not None and np.all(np.isfinite(hint)):
             p0, p1, p2 = (float(v) for v in hint)
             g = (H[:, 0] * p0 + H[:, 1] * p1 + H[:, 2] * p2) / h
@@ -158,18 +162,20 @@ def solve_with_cuts(qp, sol):
     return sol
 
 
-def write_slots(qp, H: np.ndarray, h: np.ndarray, hint) -> bool:
-    """The slot rows of the set ``H (r, 3)``, ``h (r,)`` (``r`` > the QP's ``m``) into ``qp``'s
-    data: kept when the slots already hold this set, else filled by :meth:`TerminalSlots.enter`
-    from ``hint``. Returns whether the constraint data changed."""
+def write_slots(qp, H: np.ndarray, h: np.ndarray, rows: int, hint) -> bool:
+    """The slot rows of the set of the first ``rows`` rows of ``H``, ``h`` (more than the QP's
+    ``m``) into ``qp``'s data: kept when the slots already hold this set (the same ``H``
+    array: a provider's sets never change), else filled by :meth:`TerminalSlots.enter` from
+    ``hint``. Returns whether the constraint data changed."""
     sl, lay = qp.slots, qp.layout
-    if not sl.holds(H):
-        sl.enter(H, h, hint)
-    new = H[sl.rows]
+    if not sl.holds(H, rows):
+        sl.enter(H[:rows], h[:rows], hint, key=(H, rows))
+    assert sl.H is not None and sl.h is not None
+    new = sl.H[sl.rows]
     changed = not np.array_equal(qp.Ax[lay.idx_H], new)
     if changed:
         qp.Ax[lay.idx_H] = new
         qp._terminal_data.forget_written()
-    qp.upper[lay.rows_term] = h[sl.rows]
+    qp.upper[lay.rows_term] = sl.h[sl.rows]
     qp.upper[lay.rows_slack] = 1e30
     return changed
