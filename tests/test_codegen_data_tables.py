@@ -155,15 +155,18 @@ def test_the_dare_table_of_a_cells_build_holds_the_twists_without_a_set():
     _check_dare(_tables(once, SHORT)["dare"], [A], cfg)
 
 
-@pytest.mark.parametrize("extra_rows", [0, 3])
-def test_the_cell_tables_hold_the_provider_s_set_of_each_twist(extra_rows):
+@pytest.mark.parametrize("extra_rows, slots", [(0, 0), (3, 0), (0, 4)])
+def test_the_cell_tables_hold_the_provider_s_set_of_each_twist(extra_rows, slots):
     """Per twist of the grid in the cells' range, the table's set (followed through its cell
     keys) is the provider's ``cache.lookup``: its rows, filled to the QP's rows by repeating its
-    own, and its ``P_f`` (the LQR cost)."""
-    mpc = _mpc("lqr")
+    own (with 4 slot rows, fewer than a set's: to the sets' most), and its ``P_f`` (the LQR
+    cost)."""
+    mpc = _mpc("lqr", terminal_slots=slots)
     term, cfg = mpc.terminal, mpc.config
     tab = _tables(mpc, LONG, extra_rows=extra_rows)
-    cells, m = tab["cells"], gen.terminal_rows(mpc, LONG) + extra_rows
+    most = max(len(cs.h) for cs in tab["cells"].sets)
+    cells, m = tab["cells"], max(gen.terminal_rows(mpc, LONG) + extra_rows, most)
+    assert (gen.terminal_rows(mpc, LONG) == 4 < most) is (slots == 4)
     assert cfg.terminal_cost == "lqr" and cells.H.shape[1] == cells.h.shape[1] == m
     entry = {tuple(k): e for k, e in zip(cells.keys, cells.entry, strict=True)}
     found = 0

@@ -188,8 +188,9 @@ def test_the_terminal_tables_of_the_manifest(projects):
     man = p.manifest
     assert (man["terminal_mode"], man["terminal_twists"]) == ("certified-cells", "reference")
     cs = mpc.terminal.cache.lookup(0.3, 0.3)
-    assert cs is not None and man["terminal_rows"] == len(cs.h)
-    assert gen.terminal_rows(mpc, 2.0) == len(cs.h)
+    # Slot rows: at most terminal_slots (4) of the set's rows in the QP (docs/terminal.md).
+    assert cs is not None and man["terminal_rows"] == min(4, len(cs.h)) < len(cs.h)
+    assert gen.terminal_rows(mpc, 2.0) == 4 and gen.set_rows(mpc, 2.0) == len(cs.h)
     assert (man["terminal_sets"], man["terminal_cells"]) == (1, 1)
     assert man["dare_table"] == 1 and man["fallback_lqr_table"] == 1  # the DARE slot unused
     assert man["twists_tabulated"] == len(gen.tables.twist_grid(mpc, 2.0)) > 1
@@ -239,7 +240,8 @@ def test_a_grid_build_tabulates_the_whole_grid(fresh_terminal_sets, monkeypatch,
     assert man["terminal_sets"] == len({id(cs) for cs in with_set}) > 1
     assert man["fallback_lqr_table"] == 6 * 5 and man["dare_table"] == 0
     rows = max(len(cs.h) for cs in with_set)
-    assert man["terminal_rows"] == rows == gen.terminal_rows(mpc, 2.0) == mpc.qp.m
+    assert man["terminal_rows"] == min(4, rows) == gen.terminal_rows(mpc, 2.0) == mpc.qp.m
+    assert gen.set_rows(mpc, 2.0) == rows > 4  # slot rows (docs/terminal.md)
     d = _defines(p.directory / "tg_data.h")
     assert int(d["TERM_MODE"]) == 3 and int(d["GRID_N_SETS"]) == man["terminal_sets"]
     assert (int(d["LQR_NV"]), int(d["LQR_NW"])) == (6, 5)

@@ -63,7 +63,7 @@ def test_manifest_reports_the_grid_and_packed_tables(project):
     assert m["terminal_sets"] == len({id(s) for s in grid.entries.values() if s is not None}) // (
         2 if grid.mirrored else 1
     )
-    assert m["terminal_rows"] == mpc.terminal.max_set_rows
+    assert m["terminal_rows"] == min(4, mpc.terminal.max_set_rows) == 4  # slot rows
     tb = m["table_bytes"]
     # Packed rows: H is 3 reals per stored row, h one; no padding, no H / h beside them.
     rows = tb["set_h"] // 8

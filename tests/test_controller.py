@@ -220,7 +220,8 @@ def test_accepted_step_reports_the_solve_slacks_and_terminal_of_its_qp():
     assert r.status_val == OSQP_SOLVED and r.solver_status == SolverStatus.SOLVED
     x = ctl.plan.warm[0]
     slack = ctl.qp.slacks(x)
-    assert r.slack_max == float(slack.max()) and r.slack_max >= 0.0
+    # OSQP meets sigma >= 0 to its primal tolerance only (measured -6e-14 with 4 slot rows).
+    assert r.slack_max == float(slack.max()) and r.slack_max >= -cfg.solver.eps_abs
     tol = 10 * (cfg.solver.eps_abs + cfg.solver.eps_rel)
     assert r.slack_active is (r.slack_max > tol) is False
     # The terminal cost in the QP is the provider's for the reference twist (0.3, 0.1).
@@ -259,10 +260,12 @@ def test_the_qp_has_the_most_rows_of_the_prepared_sets_and_grows_for_a_bigger_on
     built controller starts without rows and sets its QP up again once a set appears; one with
     ``terminal_rows`` reserved from the start solves the same QPs (equal commands and
     iterations). A set with more rows than the QP handed out mid-run grows it once (data and
-    warm start carried over into the new solver)."""
+    warm start carried over into the new solver). Every row in the QP (``terminal_slots=0``);
+    with the default 4 slot rows the QP has 4."""
     import dataclasses
 
-    ref, cfg = ConstantTwist(0.3, 0.3), MPCConfig()
+    ref, cfg = ConstantTwist(0.3, 0.3), MPCConfig(terminal_slots=0)
+    assert TrackingMPC(MPCConfig(), ref).qp.m == 4
     eager = TrackingMPC(cfg, ref)
     rows = len(eager.terminal.cache.lookup(0.3, 0.3).h)
     assert eager.qp.m == eager.terminal.max_set_rows == rows < eager.terminal.n_rows

@@ -239,9 +239,8 @@ def _data_tables(
     if mode == 3:
         pass
     elif mode == 2:
-        # Rows filled to the sets' own most (slot rows: more than the QP's M; the C reads the
-        # packed sets).
-        cells = tables.cell_tables(term, twists, cfg.terminal_cost)
+        slots = cfg.terminal_slots > 0  # (M slot rows: the sets may have more)
+        cells = tables.cell_tables(term, twists, cfg.terminal_cost, lay.m, slots)
         # DARE cost only where no set is found (cost-only ingredients).
         none_tw = np.array(
             [tw for tw in np.unique(twists, axis=0) if term.cache.lookup(*map(float, tw)) is None]

@@ -84,11 +84,12 @@ def lqr_table(cache: LQRCache, twists: np.ndarray, what: str) -> TwistTable:
 
 
 def cell_tables(
-    provider, twists: np.ndarray, terminal_cost: str, m: int | None = None
+    provider, twists: np.ndarray, terminal_cost: str, m: int | None = None, slots: bool = False
 ) -> CellTables:
     """Tables of the certified cells that ``provider`` (a CertifiedTerminalProvider) resolves
-    for ``twists``, rows filled to ``m`` (default: the most rows of a tabulated set); ``P_f``
-    per set is the set's own (``terminal_cost="lqr"``) or ``I/2``."""
+    for ``twists``, rows filled to ``m`` (default: the most rows of a tabulated set; with
+    ``slots``, the QP's ``m`` terminal rows are slot rows: filled to the larger of the two);
+    ``P_f`` per set is the set's own (``terminal_cost="lqr"``) or ``I/2``."""
     cache = provider.cache
     prm = cache.params
     entries: dict[tuple[int, int, int], int] = {}
@@ -114,7 +115,7 @@ def cell_tables(
     keys = np.array(sorted(entries), dtype=np.int64).reshape(-1, 3)
     entry = np.array([entries[tuple(k)] for k in keys], dtype=np.int64)
     most = max((len(cs.h) for cs in sets), default=0)
-    m = most if m is None else int(m)
+    m = most if m is None else max(int(m), most) if slots else int(m)
     if m < most:
         raise ValueError(f"a tabulated set has {most} rows, more than the QP's {m}")
     s = max(len(sets), 1)
