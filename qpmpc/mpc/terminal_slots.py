@@ -25,6 +25,8 @@ order.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .layout import QPLayout
@@ -51,13 +53,18 @@ class TerminalSlots:
         self.rows = np.zeros(m, dtype=np.intp)
         self.stamp = np.zeros(m, dtype=np.int64)
         self.clock = 0
+        self._first, self._stamp0 = np.arange(m), np.arange(m, 0, -1)
         self.H: np.ndarray | None = None
         self.h: np.ndarray | None = None
         self._set_id: tuple | None = None
+        self._cols: tuple = ()  # the set's columns of H, contiguous (the check's hot path)
+        self._norm = math.inf  # max_i |H_i| / h_i of the set
+        self._sets: dict[tuple, tuple] = {}  # (id(H), rows) -> (H, columns, max row norm)
         self.rounds = 0
         self.exhausted = 0
         r = 3 * layout.N
         self._pN = slice(r, r + 3)
+        self.idx_H, self.term, self.slack_row = layout.idx_H, layout.rows_term, layout.rows_slack
 
     def clear(self) -> None:
         """No set in the slots (rows switched off, or the QP restored)."""
@@ -70,33 +77,50 @@ class TerminalSlots:
         key = self._set_id
         return key is not None and key[0] is H and key[1] == rows
 
-    def enter(
-        self, H: np.ndarray, h: np.ndarray, hint: np.ndarray | None, key: tuple | None = None
-    ) -> np.ndarray:
-        """Fill the slots with rows of the set ``H (r, 3) p <= h (r,)``, ``r > m``: the ``m``
-        of largest ``H_i hint / h_i`` (ties: lower index; without a finite ``hint``: the first
-        ``m``); ``key``: what :meth:`holds` compares. Returns the rows ``(m,)``."""
+    def enter(self, H: np.ndarray, h: np.ndarray, rows: int, hint: np.ndarray | None) -> None:
+        """Fill the slots with rows of the set of the first ``rows`` (> m) rows of ``H (., 3)
+        p <= h``: the ``m`` of largest ``H_i hint / h_i`` (ties: lower index; without a finite
+        ``hint``: the first ``m``)."""
         m = self.layout.m
-        self.H, self.h, self._set_id = H, h, key
-        if hint is not None and np.all(np.isfinite(hint)):
-            p0, p1, p2 = (float(v) for v in hint)
-            g = (H[:, 0] * p0 + H[:, 1] * p1 + H[:, 2] * p2) / h
-            order = np.argsort(-g, kind="stable")[:m]
+        key = (id(H), rows)
+        hit = self._sets.get(key)
+        if hit is None or hit[0] is not H:
+            Hr, hr = H[:rows], h[:rows]
+            cols = tuple(np.ascontiguousarray(Hr[:, c]) for c in range(3)) + (hr.copy(),)
+            norm = float(np.max(np.sqrt(cols[0] ** 2 + cols[1] ** 2 + cols[2] ** 2) / hr))
+            if len(self._sets) >= 1024:
+                self._sets.clear()
+            hit = self._sets[key] = (H, Hr, hr, cols, norm)
+        _, self.H, self.h, self._cols, self._norm = hit
+        self._set_id = (H, rows)
+        c0, c1, c2, hr = self._cols
+        if hint is None:
+            p = [math.nan] * 3
         else:
-            order = np.arange(m)
-        self.rows[:] = order
-        self.stamp[:] = np.arange(m, 0, -1)  # the largest gauge the most recent
+            p = (hint if type(hint) is np.ndarray else np.asarray(hint, float)).tolist()
+        if len(p) == 3 and math.isfinite(p[0]) and math.isfinite(p[1]) and math.isfinite(p[2]):
+            g = (c0 * p[0] + c1 * p[1] + c2 * p[2]) / hr
+            self.rows[:] = np.argsort(-g, kind="stable")[:m]
+        else:
+            self.rows[:] = self._first
+        self.stamp[:] = self._stamp0  # the largest gauge the most recent
         self.clock = m
-        return self.rows
+
+    def surely_inside(self, x: np.ndarray) -> bool:
+        """Whether every row of the set holds at ``x`` by Cauchy-Schwarz (``H_i p <= |H_i| |p|
+        <= h_i`` when ``|p| max_i |H_i| / h_i < 1``, the slack not below ``-tol``): the check's
+        outcome without the rows (a plan deep inside its set, the usual case)."""
+        a, b, c = x[self._pN].tolist()
+        slack = self.layout.slack_max(x)
+        return math.sqrt(a * a + b * b + c * c) * self._norm <= 1.0 - 1e-9 and slack >= -self.tol
 
     def violation(self, x: np.ndarray, slotted: bool = False) -> tuple[np.ndarray, float]:
         """``(v (r,), max)``: ``v_i = H_i p_N - h_i - s`` at the solution ``x (n,)`` (original
         units), the slotted rows at ``-inf`` unless ``slotted``; ``max`` its largest entry."""
-        H, h, lay = self.H, self.h, self.layout
-        assert H is not None and h is not None
+        c0, c1, c2, hr = self._cols
         p0, p1, p2 = x[self._pN].tolist()
-        s = lay.slack_max(x)
-        v = H[:, 0] * p0 + H[:, 1] * p1 + H[:, 2] * p2 - h - s
+        s = self.layout.slack_max(x)
+        v = c0 * p0 + c1 * p1 + c2 * p2 - hr - s
         if not slotted:
             v[self.rows] = -np.inf
         return v, float(np.max(v))
@@ -130,7 +154,7 @@ def solve_with_cuts(qp, sol):
     cap = qp.schedule.max_iter
     iters, t, rounds = sol.iterations, sol.solve_time_s, 0
     while True:
-        if sol.status_val not in CHECKED_STATUS or sol.x is None:
+        if sol.status_val not in CHECKED_STATUS or sol.x is None or sl.surely_inside(sol.x):
             break
         v, worst = sl.violation(sol.x)
         if not worst > sl.tol:
@@ -147,7 +171,7 @@ def solve_with_cuts(qp, sol):
             qp.upper[lay.ir_term + j] = sl.h[i]
             y[lay.ir_term + j] = 0.0
         qp._dirty_A = qp._dirty_bounds = True
-        qp._terminal_data.forget_written()
+        qp._terminal_data.H_written = None
         qp.warm_start(sol.x, y)
         rounds += 1
         sl.rounds += 1
@@ -167,15 +191,17 @@ def write_slots(qp, H: np.ndarray, h: np.ndarray, rows: int, hint) -> bool:
     ``m``) into ``qp``'s data: kept when the slots already hold this set (the same ``H``
     array: a provider's sets never change), else filled by :meth:`TerminalSlots.enter` from
     ``hint``. Returns whether the constraint data changed."""
-    sl, lay = qp.slots, qp.layout
+    sl = qp.slots
     if not sl.holds(H, rows):
-        sl.enter(H[:rows], h[:rows], hint, key=(H, rows))
+        sl.enter(H, h, rows, hint)
     assert sl.H is not None and sl.h is not None
-    new = sl.H[sl.rows]
-    changed = not np.array_equal(qp.Ax[lay.idx_H], new)
+    new = sl.H.take(sl.rows, axis=0)
+    Ax, idx = qp.Ax, sl.idx_H
+    changed = not (Ax.take(idx) == new).all()  # (entries compared as the C compares them)
     if changed:
-        qp.Ax[lay.idx_H] = new
-        qp._terminal_data.forget_written()
-    qp.upper[lay.rows_term] = sl.h[sl.rows]
-    qp.upper[lay.rows_slack] = 1e30
+        Ax.put(idx, new)
+        qp._terminal_data.H_written = None  # no set's filled rows
+    upper = qp.upper
+    upper[sl.term] = sl.h.take(sl.rows)
+    upper[sl.slack_row] = 1e30
     return changed
