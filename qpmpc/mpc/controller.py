@@ -307,8 +307,8 @@ class TrackingMPC:
             # set may have more rows than the QP.
             if self.qp_terminal_rows(self.terminal.max_set_rows) > qp.m:
                 qp = self._grow_qp(self.qp_terminal_rows(self.terminal.max_set_rows))
-            hint = self.plan.terminal_state
-            qp.set_terminal(term.P_f, term.H, term.h, term.imposed, term.rows, term, hint)
+            qp.set_terminal(term.P_f, term.H, term.h, imposed=term.imposed, rows=term.rows,
+                            key=term, hint=self.plan.terminal_state)  # fmt: skip
             self._qp_terminal = term
         if self.plan.warm is not None and cfg.solver.warm_start:
             x, y = self.plan.warm
