@@ -258,6 +258,7 @@ def test_survives_a_lateral_push():
     tail = int(2.0 / res.dt)
     calm_pos = np.hypot(calm.error[k:, 0], calm.error[k:, 1])
     assert pos[-tail:].max() < calm_pos.max()
+    assert pos[-tail:].max() < 0.02  # issue 19's bound 5 s after a push (measured 0.97-1.38 cm)
     assert res.metrics["max_slip"] > 0.05  # measured 0.096-0.11 (sets vary with build order)
 
 
