@@ -14,6 +14,10 @@ Measured per reference (N, terminal preset as given; default N 20, certified ter
 
     python bench/bench_codegen.py [--horizon 20] [--terminal lqr] [--duration 60] [--json F]
         [--linearization reference|previous] [--osqp-parameters auto|matrices|vectors]
+        [--terminal-twists grid|reference]
+
+``--terminal-twists`` (default ``grid``, ``qpmpc codegen``'s default): where the certified sets
+of the tables exist (``MPCConfig.terminal_twists``).
 """
 
 from __future__ import annotations
@@ -232,9 +236,12 @@ def run_one(
     work: Path,
     lin: str = "reference",
     parameters: str = "auto",
+    twists: str = "grid",
 ) -> dict:
     ref, pose0 = REFERENCES[name]
-    cfg = MPCConfig.from_terminal(terminal, horizon=horizon, linearization=lin)
+    cfg = MPCConfig.from_terminal(
+        terminal, horizon=horizon, linearization=lin, terminal_twists=twists
+    )
     mpc = TrackingMPC(cfg, ref)
     project = generate(mpc, work / name, prefix="bmpc", duration=duration, parameters=parameters)
     build(project, driver=True)
@@ -308,6 +315,7 @@ def main() -> None:
     ap.add_argument("--terminal", default="lqr")
     ap.add_argument("--linearization", choices=("reference", "previous"), default="reference")
     ap.add_argument("--osqp-parameters", choices=("auto", "matrices", "vectors"), default="auto")
+    ap.add_argument("--terminal-twists", choices=("grid", "reference"), default="grid")
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--references", nargs="+", default=list(REFERENCES))
     ap.add_argument("--json")
@@ -320,10 +328,18 @@ def main() -> None:
         "horizon": a.horizon,
         "terminal": a.terminal,
         "linearization": a.linearization,
+        "terminal_twists": a.terminal_twists,
         "flags": {"ours": list(CFLAGS), "osqp": list(OSQP_CFLAGS)},
         "references": {
             n: run_one(
-                n, a.horizon, a.terminal, a.duration, work, a.linearization, a.osqp_parameters
+                n,
+                a.horizon,
+                a.terminal,
+                a.duration,
+                work,
+                a.linearization,
+                a.osqp_parameters,
+                a.terminal_twists,
             )
             for n in a.references
         },
@@ -331,7 +347,7 @@ def main() -> None:
     }
     print(
         f"generated C controller, N {a.horizon}, --terminal {a.terminal}, --linearization "
-        f"{a.linearization}, {res['machine']}, "
+        f"{a.linearization}, --terminal-twists {a.terminal_twists}, {res['machine']}, "
         f"load {res['load_average'][0]:.1f}, {res['date']}"
     )
     print("p50 / p99 per step [us], wall clock | thread CPU time")

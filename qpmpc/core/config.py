@@ -303,12 +303,12 @@ class MPCConfig:
         the violated rows in slots, within the same iteration cap); ``0``: never re-solve (a
         violation is reported, ``cuts_exhausted``).
     linearization : {"reference", "previous"}
-        ``"reference"`` (default): linearize around the reference (docs/design.md §3).
-        ``"previous"`` (RTI): linearize the exact sampled-data error map around the shifted
-        previous prediction (states and inputs; stage 0 at the measured error) with its affine
-        term, and give the QP the exact gradient of the cost through a linear term
+        ``"previous"`` (RTI, the default): linearize the exact sampled-data error map around
+        the shifted previous prediction (states and inputs; stage 0 at the measured error) with
+        its affine term, and give the QP the exact gradient of the cost through a linear term
         (:mod:`qpmpc.mpc.relinearize`); the first step, or one after a fallback, uses the
-        reference linearization.
+        reference linearization. ``"reference"``: linearize around the reference
+        (docs/design.md §3; the default before issue 17).
     sqp_iterations : int
         QP solves per step (default 1, i.e. RTI); each extra one re-linearizes around the last
         QP solution. Converged SQP iterations reach the NMPC's KKT point.
