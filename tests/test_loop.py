@@ -516,6 +516,8 @@ def test_every_record_of_the_loop_result_is_the_run_s(fresh_terminal_sets):
     assert term["steps_certified"] == sum(r.terminal_certified for r in rs)
     assert term["steps_imposed"] == sum(r.terminal_imposed for r in rs) > 0
     assert term["steps_slack_active"] == sum(r.slack_active for r in rs)
+    assert term["cut_rounds"] == sum(r.terminal_cut_rounds for r in rs)
+    assert term["steps_cuts_exhausted"] == sum(r.terminal_cuts_exhausted for r in rs)
     # timings: the stages the controller measured, the safe command and the plant
     assert {"safe", "plant", "solve"} <= set(res.stage_us)
     for name, arr in res.stage_us.items():

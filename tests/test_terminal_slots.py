@@ -178,3 +178,77 @@ def test_slots_take_the_rows_nearest_the_hint_and_keep_them_while_the_set_stays(
     assert qp.slots.H is None and np.all(qp.upper[lay.rows_term] >= 1e30)
     qp.set_terminal(cs.P_f, cs.H, cs.h, True, None, None, hints[1])
     assert set(qp.slots.rows.tolist()) == top(hints[1]) and qp._dirty_A
+
+
+class _KickedUnicycle:
+    """The exact unicycle with ``kick`` added to the pose after the hold that starts at step
+    ``at`` (a plant for :func:`qpmpc.simulate`)."""
+
+    name = "kicked"
+
+    def __init__(self, kick, at=30, dt=0.1):
+        self.kick, self.t_kick = np.asarray(kick, float), at * dt
+
+    def reset(self, pose0, t0=0.0):
+        self.pose = np.array(pose0, float)
+
+    def advance(self, u, t, dt):
+        self.pose = _unicycle(self.pose, u, dt)
+        if abs(t - self.t_kick) < 1e-9:
+            self.pose = self.pose + self.kick
+        return self.pose
+
+    def metrics(self, t, dt):
+        return {}
+
+    def log(self):
+        return {}
+
+
+def test_a_run_summary_counts_the_cut_rounds_of_its_steps():
+    """``simulate``'s ``terminal`` object: ``cut_rounds`` is the sum of the steps' rounds,
+    ``steps_cut`` the steps with one, ``steps_cuts_exhausted`` the flagged steps; checked
+    against the same run stepped by hand (same controller settings, same plant, deterministic),
+    on kicks that make the set bind (with and without rounds allowed)."""
+    from qpmpc import simulate
+
+    pose0 = np.array(REF.at(np.array([0.0]))[0, :3]) + START
+    seen = {"rounds": 0, "exhausted": 0}
+    for rounds in (4, 0):
+        for kick in KICKS[:2]:
+            run = simulate(
+                TrackingMPC(_config(terminal_cut_rounds=rounds), REF),
+                pose0=pose0,
+                duration=3.6,
+                plant=_KickedUnicycle(kick),
+            )
+            mpc, plant = (
+                TrackingMPC(_config(terminal_cut_rounds=rounds), REF),
+                _KickedUnicycle(kick),
+            )
+            plant.reset(pose0)
+            res, pose = [], pose0.copy()
+            for k in range(36):
+                res.append(mpc.step(pose, 0.1 * k))
+                pose = plant.advance(res[-1].u, 0.1 * k, 0.1)
+            np.testing.assert_array_equal(run.command, [r.u for r in res])  # the same run
+            t = run.terminal
+            assert t["cut_rounds"] == sum(r.terminal_cut_rounds for r in res)
+            assert t["steps_cut"] == sum(r.terminal_cut_rounds > 0 for r in res)
+            assert t["steps_cuts_exhausted"] == sum(r.terminal_cuts_exhausted for r in res)
+            seen["rounds"] += t["cut_rounds"]
+            seen["exhausted"] += t["steps_cuts_exhausted"]
+    assert seen["rounds"] > 0 and seen["exhausted"] > 0  # both counts were exercised
+
+
+def test_the_run_report_names_cut_rounds_only_when_they_ran():
+    from qpmpc.run.report import terminal_line
+
+    term = dict(
+        mode="lqr", terminal_set=True, steps=36, steps_certified=36, steps_imposed=30,
+        steps_slack_active=0, steps_uncertified=0, cells=2, cut_rounds=0, steps_cut=0,
+        steps_cuts_exhausted=0,
+    )  # fmt: skip
+    assert "cut" not in terminal_line(term)
+    term.update(cut_rounds=5, steps_cut=2, steps_cuts_exhausted=1)
+    assert terminal_line(term).endswith(", 5 cut rounds on 2 steps (1 left violated)")

@@ -360,7 +360,9 @@ class FixedRateLoop:
             metrics=metrics,
             timing_us=timing,
             extras=extras,
-            terminal=terminal_summary(ctrl, rec.certified, rec.imposed, rec.slack),
+            terminal=terminal_summary(
+                ctrl, rec.certified, rec.imposed, rec.slack, rec.cuts, rec.cuts_exhausted
+            ),
             outcome=rec.outcome,
             events=events,
             jitter_us=rec.jitter,
@@ -387,6 +389,8 @@ class _Ticks:
         self.slack = np.zeros(K, dtype=bool)
         self.certified = np.zeros(K, dtype=bool)
         self.imposed = np.zeros(K, dtype=bool)
+        self.cuts = np.zeros(K, dtype=np.int64)  # cut rounds of the slot rows per tick
+        self.cuts_exhausted = np.zeros(K, dtype=bool)
         self.jitter = np.zeros(K)
         self.compute = np.zeros(K)
         self.overrun = np.zeros(K, dtype=bool)
@@ -405,6 +409,7 @@ class _Ticks:
         self.slack[k] = res.slack_active
         self.certified[k] = res.terminal_certified
         self.imposed[k] = res.terminal_imposed
+        self.cuts[k], self.cuts_exhausted[k] = res.terminal_cut_rounds, res.terminal_cuts_exhausted
         tm = res.timings_us
         for s in STAGES:
             if s in tm:

@@ -86,11 +86,17 @@ def terminal_line(term: dict) -> str:
     """One line of the ``terminal`` object of a run."""
     if not term["terminal_set"]:
         return f"{term['mode']}: no terminal set (cost only)"
-    return (
+    line = (
         f"{term['mode']}: certified {term['steps_certified']}/{term['steps']} steps, imposed "
         f"{term['steps_imposed']}, slack active {term['steps_slack_active']}, uncertified "
         f"{term['steps_uncertified']}, {term['cells']} cells"
     )
+    if term.get("cut_rounds"):  # the slot rows' cutting planes ran (the set bound)
+        line += (
+            f", {term['cut_rounds']} cut rounds on {term['steps_cut']} steps "
+            f"({term['steps_cuts_exhausted']} left violated)"
+        )
+    return line
 
 
 def terminal_warning(term: dict) -> str | None:

@@ -167,7 +167,12 @@ def compute_metrics(
 
 
 def terminal_summary(
-    controller, certified: np.ndarray, imposed: np.ndarray, slack: np.ndarray
+    controller,
+    certified: np.ndarray,
+    imposed: np.ndarray,
+    slack: np.ndarray,
+    cut_rounds: np.ndarray | None = None,
+    cuts_exhausted: np.ndarray | None = None,
 ) -> dict:
     """The ``terminal`` object of a run: which terminal ingredients actually ran.
 
@@ -175,7 +180,10 @@ def terminal_summary(
     ``terminal_set``: whether the controller has terminal rows at all; per-step counts
     ``steps_certified`` (the horizon-end twist had a certified set), ``steps_imposed`` (its rows
     were in the problem), ``steps_slack_active``, ``steps_uncertified`` (the certified default
-    was wanted but no set existed for the twist); ``cells``: certified twist cells available.
+    was wanted but no set existed for the twist); ``cells``: certified twist cells available;
+    with the slot rows' per-step ``cut_rounds (K,)`` and ``cuts_exhausted (K,)``
+    (:mod:`qpmpc.mpc.terminal_slots`): ``cut_rounds`` (their sum), ``steps_cut`` (steps with a
+    cut round) and ``steps_cuts_exhausted`` (steps left with a violated row).
     """
     provider = controller.terminal  # None for the explicit laws
     n_rows = provider.n_rows if provider is not None else 0
@@ -191,6 +199,11 @@ def terminal_summary(
         "steps_slack_active": int(np.count_nonzero(slack)),
         "steps_uncertified": K - n_cert if mode == "lqr" and n_rows > 0 else 0,
         "cells": int(provider.cells) if provider is not None else 0,
+        "cut_rounds": int(cut_rounds.sum()) if cut_rounds is not None else 0,
+        "steps_cut": int(np.count_nonzero(cut_rounds)) if cut_rounds is not None else 0,
+        "steps_cuts_exhausted": (
+            int(np.count_nonzero(cuts_exhausted)) if cuts_exhausted is not None else 0
+        ),
     }
 
 
@@ -342,8 +355,10 @@ def simulate(
     pose = np.empty((K + 1, 3))
     pose[0] = start  # the start the controller measures
     command = np.empty((K, 2))
-    rec = {n: np.zeros(K, dtype=bool) for n in ("fallback", "failure", "slack", "cert", "imp")}
-    iters = np.zeros(K, dtype=np.int64)
+    rec = {
+        n: np.zeros(K, dtype=bool) for n in ("fallback", "failure", "slack", "cert", "imp", "exh")
+    }
+    iters, cuts = np.zeros(K, dtype=np.int64), np.zeros(K, dtype=np.int64)
     step_us = np.empty(K)
     stage_us = {s: np.full(K, np.nan) for s in STAGES}
     for k in range(K):
@@ -354,6 +369,7 @@ def simulate(
         rec["slack"][k] = res.slack_active
         rec["cert"][k] = res.terminal_certified
         rec["imp"][k] = res.terminal_imposed
+        cuts[k], rec["exh"][k] = res.terminal_cut_rounds, res.terminal_cuts_exhausted
         iters[k] = res.iterations
         step_us[k] = res.timings_us.get("total", np.nan)
         for s in STAGES:
@@ -370,5 +386,7 @@ def simulate(
         step_us=step_us, stage_us={s: a for s, a in stage_us.items() if np.any(np.isfinite(a))},
         dt=dt, v_max=cfg.v_max, w_max=cfg.w_max, metrics=metrics, timing_us=timing,
         extras=extras,
-        terminal=terminal_summary(controller, rec["cert"], rec["imp"], rec["slack"]),
+        terminal=terminal_summary(
+            controller, rec["cert"], rec["imp"], rec["slack"], cuts, rec["exh"]
+        ),
     )  # fmt: skip
