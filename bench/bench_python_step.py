@@ -8,8 +8,8 @@ tree in which the files found in ``DIR`` (at their paths inside the package, e.g
 versions ("before"), imported as a separate package. Only those files differ between the two, so
 other work in the tree does not blur the comparison. All controllers take turns in blocks of
 steps (:func:`bench.closed_loop.interleave`), so that host noise is spread over all of them;
-ratios to ``plain-osqp`` within the run are the figures to read. They run on one CPU
-(``--cpu K``, default the last usable one, ``-1`` not pinned; :func:`bench.machine.pinned`).
+ratios to ``plain-osqp`` within the run are the figures to read. ``--cpu K`` pins them to
+CPU ``K`` (default: not pinned; :func:`bench.machine.pinned`).
 
 Without ``--baseline`` only the working tree is timed. ``--profile`` adds a cProfile of
 ``mpc-default`` (own time, top entries). With ``--rounds R`` the interleaved runs are repeated;
@@ -124,7 +124,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=1, help="repeat the interleaved runs")
     ap.add_argument("--block", type=int, default=50)
     ap.add_argument("--profile", action="store_true")
-    ap.add_argument("--cpu", type=int, help="run on this CPU (default: the last usable; -1: any)")
+    ap.add_argument("--cpu", type=int, help="pin to this CPU (default: not pinned)")
     ap.add_argument("--json", type=Path, help="write the figures here")
     args = ap.parse_args(argv)
 

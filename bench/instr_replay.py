@@ -12,10 +12,10 @@ instructions per step (split by group) and in wall time of the same programs, on
   nothing else).
 
 Wall: ``rounds`` alternating native runs of both programs (no valgrind), p50 of each run's
-per-step times, median over rounds. ``--cpu K`` (default 1) pins both programs to CPU ``K``,
-so that both run under the same conditions (:func:`bench.machine.pinned`); ``--cpu -1`` does
-not pin. The rounds still move by up to ~1.4x with the machine's other load (e.g. 50-72 us for
-one program within one run): read the median, and instructions first.
+per-step times, median over rounds. ``--cpu K`` pins both programs to CPU ``K``
+(:func:`bench.machine.pinned`; default: not pinned). The rounds move by up to ~1.4x with the
+machine's other load, pinned or not (e.g. 50-72 us for one program within one run): read the
+median of many rounds, and instructions first.
 
     python bench/instr_replay.py [--scenario figure8] [--steps 600] [--rounds 7]
         [--linearization reference|previous] [--terminal-twists grid|reference] [--cpu K]
@@ -163,7 +163,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--linearization", choices=("reference", "previous"), default="reference")
     ap.add_argument("--terminal-twists", choices=("grid", "reference"), default="grid")
-    ap.add_argument("--cpu", type=int, default=1, help="pin the wall rounds to this CPU (-1: no)")
+    ap.add_argument("--cpu", type=int, default=-1, help="pin the wall rounds to this CPU")
     ap.add_argument("--dt", type=float, help="sample time [s] instead of the scenario's")
     ap.add_argument("--reference-csv", help="reference CSV instead of the scenario's")
     ap.add_argument("--json")
@@ -188,7 +188,7 @@ def main() -> None:
         f"{a.scenario}, {a.linearization} linearization, {a.terminal_twists} twists, "
         f"dt {a.dt or 'of the scenario'}, reference {a.reference_csv or 'of the scenario'}, "
         f"{a.steps} steps, {res['date']}, load {res['load_before'][0]:.2f}, "
-        f"wall pinned to CPU {a.cpu}"
+        + (f"wall pinned to CPU {a.cpu}" if a.cpu >= 0 else "wall not pinned")
     )
     for k in ("c_step", "osqp_generated"):
         r = res[k]

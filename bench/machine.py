@@ -60,14 +60,12 @@ def versions() -> dict[str, str | None]:
 
 
 def pin_target(cpu: int | None) -> int | None:
-    """The CPU a timed case runs on: ``cpu`` if it is one this process may use, the last usable
-    one for ``None``, no pinning (``None``) for a negative ``cpu`` or where the OS cannot pin.
-    ``ValueError`` for a CPU this process may not use."""
-    if not hasattr(os, "sched_getaffinity") or (cpu is not None and cpu < 0):
+    """The CPU a timed case is pinned to: ``cpu`` if this process may use it; ``None`` (not
+    pinned) for ``None``, a negative ``cpu`` or where the OS cannot pin. ``ValueError`` for a
+    CPU this process may not use."""
+    if cpu is None or cpu < 0 or not hasattr(os, "sched_getaffinity"):
         return None
     usable = sorted(os.sched_getaffinity(0))
-    if cpu is None:
-        return usable[-1]
     if cpu not in usable:
         raise ValueError(f"--cpu {cpu} is not one of this process's CPUs {usable}")
     return cpu
@@ -77,12 +75,11 @@ def pin_target(cpu: int | None) -> int | None:
 def pinned(cpu: int | None) -> Iterator[None]:
     """Run the block on CPU ``cpu`` only (``None``: as it is), then restore the affinity.
 
-    Why: interleaved controllers are compared by their p50s, and a process the scheduler moves
-    between cores (cold caches after each move, a neighbour's load on one core) gives them
-    different conditions. Measured on this 2-core machine (2026-12-21 02:16, load 0.6,
-    ``python -m bench --quick --cases controllers``): ``mpc``'s p50 over ``plain-osqp``'s was
-    1.20, 1.11 and 0.98 in three unpinned runs, 0.86-1.02 in ten pinned ones (either core:
-    the cores themselves time the same C step alike, 68-72 us on both).
+    Not the default: on this 2-core machine pinning did not make the Python ratios steadier
+    (2026-12-21 03:20 UTC, ``python -m bench.bench_python_step --rounds 21``: ``mpc`` over the
+    plain loop 0.967 [0.819, 1.062] unpinned, 0.993 [0.956, 1.181] pinned to CPU 1, every step
+    ~7 % slower pinned), and the native C rounds of ``bench/instr_replay.py`` stay bimodal
+    pinned too. It is there to rule the scheduler out when a figure looks odd.
     """
     if cpu is None:
         yield

@@ -61,8 +61,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--cpu",
         type=int,
-        help="CPU the interleaved controllers run on (default: the last usable one; -1: not "
-        "pinned)",
+        help="pin the interleaved controllers to this CPU (default: not pinned)",
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument(

@@ -161,8 +161,8 @@ def test_timed_cases_run_pinned_to_one_usable_cpu_and_restore_the_affinity(tmp_p
     from bench.machine import pin_target, pinned
 
     usable = sorted(os.sched_getaffinity(0))
-    assert pin_target(None) == usable[-1] and pin_target(usable[0]) == usable[0]
-    assert pin_target(-1) is None
+    assert pin_target(usable[-1]) == usable[-1] and pin_target(usable[0]) == usable[0]
+    assert pin_target(None) is None and pin_target(-1) is None  # not pinned by default
     with pinned(usable[0]):
         assert os.sched_getaffinity(0) == {usable[0]}
     assert sorted(os.sched_getaffinity(0)) == usable
