@@ -252,3 +252,36 @@ def test_the_run_report_names_cut_rounds_only_when_they_ran():
     assert "cut" not in terminal_line(term)
     term.update(cut_rounds=5, steps_cut=2, steps_cuts_exhausted=1)
     assert terminal_line(term).endswith(", 5 cut rounds on 2 steps (1 left violated)")
+
+
+def test_a_rescued_slot_qp_is_checked_against_every_row_of_the_set():
+    """The rescue solver (:class:`qpmpc.mpc.rescue.RescueSolver`) solves the QP with the slot
+    rows only: where its optimum violates a row outside the slots (no cut rounds allowed, a kick
+    that makes the set bind), it says so as exhausted rounds do, with the set's largest
+    violation at its terminal state (numpy on the set's rows); where it does not, it does not."""
+    pytest.importorskip("qpsolvers")
+    pytest.importorskip("clarabel")
+    from qpmpc.mpc.rescue import RescueSolver
+
+    rescue, flagged, clean = RescueSolver("clarabel"), 0, 0
+    for kick in KICKS:
+        mpc = TrackingMPC(_config(terminal_cut_rounds=0), REF)
+        pose = np.array(REF.at(np.array([0.0]))[0, :3]) + START
+        for k in range(36):
+            r = mpc.step(pose, 0.1 * k)
+            term = mpc._qp_terminal
+            if r.terminal_imposed and not r.fallback and mpc.qp.slots.H is not None:
+                sol = rescue.solve(mpc.qp)  # the QP of this step, as OSQP holds it
+                H, h = term.H[: term.rows], term.h[: term.rows]
+                viol = float(np.max(H @ mpc.qp.states(sol.x)[-1] - h))
+                tol = mpc.config.solver.terminal_cut_tolerance
+                assert sol.cuts_exhausted is (viol - mpc.qp.layout.slack_max(sol.x) > tol)
+                if sol.cuts_exhausted:
+                    assert sol.terminal_violation == pytest.approx(viol, rel=1e-9, abs=1e-12)
+                    flagged += 1
+                else:
+                    clean += 1
+            pose = _unicycle(pose, r.u)
+            if k == 30:
+                pose = pose + kick
+    assert flagged and clean

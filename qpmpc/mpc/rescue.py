@@ -17,6 +17,7 @@ import scipy.sparse as sp
 
 from ..core.errors import ConfigError
 from .qp import OSQP_SOLVED, QPSolution, TrackingQP
+from .terminal_slots import check_all_rows
 
 
 def _qpsolvers():
@@ -45,7 +46,9 @@ class RescueSolver:
 
     def solve(self, qp: TrackingQP) -> QPSolution | None:
         """The solution of the QP ``qp`` holds, with OSQP-convention duals ``y`` (one per row,
-        positive where the upper bound is active); ``None`` if the backend finds none."""
+        positive where the upper bound is active); ``None`` if the backend finds none. With
+        terminal slot rows, ``cuts_exhausted`` says whether a row of the set outside the slots
+        is violated (:func:`~qpmpc.mpc.terminal_slots.check_all_rows`)."""
         self.calls += 1
         t0 = time.perf_counter()
         P_up, q, A, lo, hi = qp.matrices()
@@ -70,7 +73,7 @@ class RescueSolver:
             float(np.max(np.abs(A[eq] @ x - hi[eq]), initial=0.0)),
             float(np.max(G @ x - h, initial=0.0)),
         )
-        return QPSolution(
+        out = QPSolution(
             x=x,
             y=y,
             status=f"solved (rescue: {self.name})",
@@ -80,3 +83,7 @@ class RescueSolver:
             primal_residual=viol,
             solve_time_s=time.perf_counter() - t0,
         )
+        # The QP holds the terminal set's slot rows only: the set's other rows are checked (a
+        # violation is reported as when the cut rounds run out; no rounds with this solver).
+        check_all_rows(qp, out)
+        return out

@@ -205,3 +205,17 @@ def write_slots(qp, H: np.ndarray, h: np.ndarray, rows: int, hint) -> bool:
     upper[sl.term] = sl.h.take(sl.rows)
     upper[sl.slack_row] = 1e30
     return changed
+
+
+def check_all_rows(qp, sol) -> None:
+    """A solution found without the cut rounds (the rescue solver's, of the QP with the slot
+    rows only): checked against every row of the set in the slots as after an OSQP solve; a
+    violation beyond the tolerance is reported as when the rounds run out
+    (``cuts_exhausted``, ``terminal_violation``: the set's largest violation)."""
+    sl = qp.slots
+    if sl is None or sl.H is None or sol.x is None:
+        return
+    if sl.violation(sol.x)[1] > sl.tol:
+        sol.cuts_exhausted = True
+        sol.terminal_violation = max(0.0, sl.violation(sol.x, True)[1] + qp.layout.slack_max(sol.x))
+        sl.exhausted += 1
