@@ -50,7 +50,7 @@ def sample_reference(
         q = validate_pose(pose)
     t = t if type(t) is float and math.isfinite(t) else validate_time(t)
     ref = reference.horizon(t, dt, N, out=out)
-    if not np.logical_and.reduce(np.isfinite(ref), axis=None):  # np.all without its wrapper
+    if np.count_nonzero(np.isfinite(ref)) != ref.size:  # np.all, cheaper than a reduction
         raise InputError(f"reference is not finite at t={t:g} s")
     return q, t, ref
 

@@ -21,6 +21,7 @@ from ..terminal.providers import TerminalIngredients, TerminalProvider
 from .fallback import SafeCommand
 from .legacy_options import fold_legacy_options
 from .linearization import LinearModel, ReferenceLinearization
+from .osqp_calls import finite_test_weights
 from .plan import Plan
 from .qp import (
     OSQP_MAX_ITER,
@@ -37,13 +38,6 @@ from .scaling import controller_scaling
 __all__ = ["TrackingMPC"]
 
 _ns = time.perf_counter_ns
-
-
-def finite_test_weights(n: int) -> np.ndarray:
-    """``(n,)`` weights ``2^-k`` with ``n < 2^(k-1)``: ``x . w`` of ``n`` finite floats is at most
-    ``n 2^-k`` times the largest float, so it cannot overflow, and it is finite exactly when
-    every ``x_i`` is (the gate's one-call finite test)."""
-    return np.full(n, 2.0 ** -(int(n).bit_length() + 1))
 
 
 class TrackingMPC:
@@ -130,6 +124,7 @@ class TrackingMPC:
         self._hi_tol = np.empty((N, 2))
         margin = np.empty((N, 4))
         self._margin = (margin, margin[:, :2], margin[:, 2:])
+        self._below = np.empty((N, 4), dtype=bool)
         self._slack_tol = s.slack_tolerance
         lay = self.qp.layout
         self._ix_u, self._ix_s, self._nx = lay.ix_u, lay.ix_s, lay.nx
@@ -428,7 +423,7 @@ class TrackingMPC:
         m, m_lo, m_hi = self._margin
         np.subtract(du, self._lo_tol, out=m_lo)
         np.subtract(self._hi_tol, du, out=m_hi)
-        if np.minimum.reduce(m, axis=None) < 0.0:
+        if np.count_nonzero(np.less(m, 0.0, out=self._below)):  # (cheaper than a min reduction)
             return FallbackReason.INPUT_BOX
         return None
 

@@ -401,5 +401,7 @@ class QPLayout:
         L-infinity slack read without forming :meth:`slacks`' array (the step's hot path)."""
         if self.ns == 1:
             return float(x[self.ix_s]) / self.penalty
+        if not self.ns:
+            return 0.0
         s = self.slacks(x)
         return float(np.maximum.reduce(s)) if s.size else 0.0

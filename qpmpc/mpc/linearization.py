@@ -21,6 +21,14 @@ from ..core.config import (  # noqa: F401
 from ..model.discretization import discretize_into, entry_views
 from ..model.stage import StageData, residual_into, stage_residual
 
+# np.einsum's C function without the Python wrapper (the same sum), and the bare count.
+try:  # NumPy >= 2
+    from numpy._core.multiarray import c_einsum as _einsum
+    from numpy._core.multiarray import count_nonzero as _count
+except ImportError:  # pragma: no cover - NumPy 1.x
+    from numpy.core.multiarray import c_einsum as _einsum  # type: ignore[no-redef]
+    from numpy.core.multiarray import count_nonzero as _count  # type: ignore[no-redef]
+
 #: Held twists closer than this [m/s, rad/s] to the ones the current ``A_k``, ``B_k`` were built
 #: for reuse them (a constant-twist reference reproduces its twist only to rounding).
 TWIST_REUSE_TOL = 1e-12
@@ -81,8 +89,9 @@ class ReferenceLinearization:
         self._offset = np.empty((N, 2))
         self._valid = False  # whether held/_offset_built describe a model built (not NaN)
         self._dh = np.empty((N, 2))
-        self._vdt = np.empty(N)
-        self._phi = np.empty(N)
+        self._within = np.empty((N, 2), dtype=bool)
+        self._held_dt = np.empty((N, 2))  # (v dt, w dt): one multiply for both columns
+        self._vdt, self._phi = self._held_dt[:, 0], self._held_dt[:, 1]
         mdl = self.model
         # Constant entries of A_k, B_k, written once (only linearize() writes the model).
         mdl.A[:, 2, 2] = 1.0
@@ -90,7 +99,6 @@ class ReferenceLinearization:
         # Views of the own buffers, made once (a view costs as much as a small ufunc).
         self._views = entry_views(mdl.A, mdl.B)
         self._cv = (mdl.c[:, 0], mdl.c[:, 1], mdl.c[:, 2])
-        self._hv = (self.held[:, 0], self.held[:, 1])
 
     def invalidate(self) -> None:
         """Forget the cached ``A, B`` (the QP was given another model meanwhile)."""
@@ -105,9 +113,10 @@ class ReferenceLinearization:
         held = self.held
         self._valid = True
         dh = np.subtract(stage.held, held, out=self._dh)
-        mdl.dynamics_changed = not (
-            np.maximum.reduce(np.abs(dh, out=dh), axis=None) <= TWIST_REUSE_TOL
-        )
+        # max |dh| <= tol as a count of a comparison (a max reduction costs several times as
+        # much on N floats); NaN (invalidated) compares false: changed.
+        within = np.less_equal(np.abs(dh, out=dh), TWIST_REUSE_TOL, out=self._within)
+        mdl.dynamics_changed = _count(within) != within.size
         if mdl.dynamics_changed:
             held[...] = stage.held
             self._discretize_with_residual(stage)
@@ -115,16 +124,15 @@ class ReferenceLinearization:
             stage_residual(stage.motion, held, dt, out=mdl.c, trig=stage.trig)
         offset = np.subtract(stage.cost_twist, held, out=self._offset)
         # np.array_equal without its wrapper; NaN (invalidated) compares unequal: changed.
-        mdl.cost_changed = not np.logical_and.reduce(
-            np.equal(offset, self._offset_built), axis=None
-        )
+        same = np.equal(offset, self._offset_built, out=self._within)
+        mdl.cost_changed = _count(same) != same.size
         if mdl.cost_changed:
             self._offset_built[...] = offset
             if self._P_diag is None:
                 np.matmul(offset, self.P, out=mdl.q_du)
             else:  # the same numbers: the off-diagonal terms are exact zeros
                 np.multiply(offset, self._P_diag, out=mdl.q_du)
-            mdl.const = dt * float(np.einsum("ni,ni->", mdl.q_du, offset))
+            mdl.const = dt * float(_einsum("ni,ni->", mdl.q_du, offset))
             mdl.q_du *= -2.0 * dt
         return mdl
 
@@ -133,9 +141,8 @@ class ReferenceLinearization:
         (:func:`~qpmpc.model.stage.stage_residual`) at ``self.held`` (= ``stage.held``), on the
         views made once, with the trig factors the stage computed and the rotation and arc of
         ``A`` reused by the residual."""
-        v, w = self._hv
-        vdt = np.multiply(v, self.dt, out=self._vdt)
-        phi = np.multiply(w, self.dt, out=self._phi)
+        np.multiply(self.held, self.dt, out=self._held_dt)
+        vdt, phi = self._vdt, self._phi
         discretize_into(vdt, phi, self.dt, stage.trig, self._views)
         a00, a01, a02, _, _, a12 = self._views[:6]
         residual_into(stage.motion_cols, phi, (a00, a01), (a12, a02), self._cv)

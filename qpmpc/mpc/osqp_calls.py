@@ -31,6 +31,13 @@ def osqp_status_name(status_val: int) -> str:
     return _OUTCOMES.get(int(status_val), (f"osqp status {status_val}",))[0]
 
 
+def finite_test_weights(n: int) -> np.ndarray:
+    """``(n,)`` weights ``2^-k`` with ``n < 2^(k-1)``: ``x . w`` of ``n`` finite floats is at most
+    ``n 2^-k`` times the largest float, so it cannot overflow, and it is finite exactly when
+    every ``x_i`` is (the gate's one-call finite test of a solution)."""
+    return np.full(n, 2.0 ** -(int(n).bit_length() + 1))
+
+
 @dataclass
 class QPSolution:
     """Outcome of one OSQP solve: ``x (n,)``, ``y (n_con,)`` primal and dual solutions and the

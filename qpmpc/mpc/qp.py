@@ -109,6 +109,7 @@ class TrackingQP:
         self._lo_s = np.empty_like(self.lower) if sc else self.lower
         self._hi_s = np.empty_like(self.upper) if sc else self.upper
         self._inf_mask = np.empty(lay.n_con, dtype=bool)
+        self._rows_dyn, self._rows_box = lay.rows_dyn, lay.rows_box  # (slices made once)
         self._scale_all()
         self.solver = osqp.OSQP()
         self.solver.setup(
@@ -201,14 +202,14 @@ class TrackingQP:
 
     def set_affine(self, c: np.ndarray) -> None:
         """Affine terms ``c (N, 3)`` of the stage models (rows read ``... = -c_k``)."""
-        rows = self.layout.rows_dyn
+        rows = self._rows_dyn
         np.negative(c.reshape(-1), out=self.lower[rows])
         self.upper[rows] = self.lower[rows]
         self._dirty_bounds = True
 
     def set_input_box(self, lo: np.ndarray, hi: np.ndarray) -> None:
         """Bounds on ``du``: ``lo (N, 2) <= du <= hi (N, 2)``."""
-        rows = self.layout.rows_box
+        rows = self._rows_box
         self.lower[rows] = lo.reshape(-1)
         self.upper[rows] = hi.reshape(-1)
         self._dirty_bounds = True
@@ -297,8 +298,9 @@ class TrackingQP:
         stage forward, its last state predicted by the current last stage
         (:meth:`~qpmpc.mpc.layout.QPLayout.predict_last_state`: call after the stage models)."""
         xs, ys = self._warm_x, self._warm_y
-        np.take(x, self.layout.shift_x, out=xs)
-        np.take(y, self.layout.shift_y, out=ys)
+        # Fancy indexing, not np.take(..., out=): the same copies without np.take's wrapper.
+        xs[...] = x[self.layout.shift_x]
+        ys[...] = y[self.layout.shift_y]
         # Subnormals to zero: ADMM iterates decaying towards zero (slacks fixed at 0, inactive
         # multipliers) otherwise reach the subnormal range, where arithmetic is many times
         # slower. The generated C does the same.
