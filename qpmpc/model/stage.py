@@ -33,41 +33,18 @@ _TWO_PI = 2.0 * np.pi
 # linearization call them on column views made once (a view costs as much as a small ufunc).
 
 
-def motion_scratch(N: int) -> tuple[np.ndarray, ...]:
-    """Work buffers of :func:`motion_into` for ``N`` stages, with the views of them it uses
-    (made once): ``cos, sin (N,)`` of ``theta_k``, ``(dx, dy) (N, 2)``, and their four products
-    ``(2, N, 2)`` formed in one multiply."""
-    cs, d, prod = np.empty((2, N)), np.empty((N, 2)), np.empty((2, N, 2))
-    return (
-        cs[0],
-        cs[1],
-        d,
-        cs[:, :, None],
-        prod,
-        prod[0, :, 0],
-        prod[1, :, 1],
-        prod[0, :, 1],
-        prod[1, :, 0],
-    )
-
-
-def motion_into(
-    ref_cols: tuple[np.ndarray, ...],
-    out_cols: tuple[np.ndarray, ...],
-    scratch: tuple[np.ndarray, ...],
-) -> None:
-    """:func:`reference_motion` on columns: ``ref_cols = (theta_k, theta_k+1, (x, y)_k,
-    (x, y)_k+1)`` ((N,), (N,), (N, 2), (N, 2)), written into ``out_cols = (dx, dy, dtheta)``
-    with the work buffers ``scratch`` of :func:`motion_scratch`."""
-    th, th1, xy0, xy1 = ref_cols
+def motion_into(ref_cols: tuple[np.ndarray, ...], out_cols: tuple[np.ndarray, ...]) -> None:
+    """:func:`reference_motion` on columns: ``ref_cols = (theta_k, theta_k+1, x_k, x_k+1, y_k,
+    y_k+1)`` (N,) each, written into ``out_cols = (dx, dy, dtheta)``."""
+    th, th1, x0, x1, y0, y1 = ref_cols
     m0, m1, m2 = out_cols
-    c, s, d, cs_col, prod, c_dx, s_dy, c_dy, s_dx = scratch
-    np.cos(th, out=c)
-    np.sin(th, out=s)
-    np.subtract(xy1, xy0, out=d)
-    np.multiply(cs_col, d, out=prod)  # (c dx, c dy), (s dx, s dy)
-    np.add(c_dx, s_dy, out=m0)
-    np.subtract(c_dy, s_dx, out=m1)
+    c, s = np.cos(th), np.sin(th)
+    dx = x1 - x0
+    dy = y1 - y0
+    np.multiply(c, dx, out=m0)
+    m0 += s * dy
+    np.multiply(c, dy, out=m1)
+    m1 -= s * dx
     np.subtract(th1, th, out=m2)
     # Wrap (a reference cannot turn by pi within one sample). np.mod is the identity on
     # [0, 2 pi) (bit for bit), and one call costs less than testing whether it is needed.
@@ -78,7 +55,7 @@ def motion_into(
 
 def ref_columns(ref: np.ndarray) -> tuple[np.ndarray, ...]:
     """The column views of ``ref (N+1, 5)`` that :func:`motion_into` reads."""
-    return ref[:-1, 2], ref[1:, 2], ref[:-1, 0:2], ref[1:, 0:2]
+    return ref[:-1, 2], ref[1:, 2], ref[:-1, 0], ref[1:, 0], ref[:-1, 1], ref[1:, 1]
 
 
 def reference_motion(ref: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -86,10 +63,9 @@ def reference_motion(ref: np.ndarray, out: np.ndarray | None = None) -> np.ndarr
 
     ``D_k = R(theta_k) (q_{k+1} - q_k)`` with the heading difference wrapped to ``(-pi, pi]``.
     """
-    n = ref.shape[0] - 1
     if out is None:
-        out = np.empty((n, 3))
-    motion_into(ref_columns(ref), (out[:, 0], out[:, 1], out[:, 2]), motion_scratch(n))
+        out = np.empty((ref.shape[0] - 1, 3))
+    motion_into(ref_columns(ref), (out[:, 0], out[:, 1], out[:, 2]))
     return out
 
 
@@ -226,7 +202,6 @@ class StageData:
         self.motion_cols = (self.motion[:, 0], self.motion[:, 1], self.motion[:, 2])
         self.held_cols = (self.held[:, 0], self.held[:, 1])
         self.cost_twist_cols = (self.cost_twist[:, 0], self.cost_twist[:, 1])
-        self._motion_scratch = motion_scratch(N)
         self._ref: np.ndarray | None = None
         self._ref_cols: tuple[np.ndarray, ...] = ()
         self._ref_twist = np.empty((0, 2))
@@ -238,7 +213,7 @@ class StageData:
         if ref is not self._ref:  # views kept while the caller passes the same buffer
             self._ref, self._ref_cols, self._ref_twist = ref, ref_columns(ref), ref[:-1, 3:5]
         m, h, dt = self.motion_cols, self.held_cols, self.dt
-        motion_into(self._ref_cols, m, self._motion_scratch)
+        motion_into(self._ref_cols, m)
         trig = trig_factors(m[2])
         log_twist_into(m, dt, trig, h)
         if project_twists(h[0], h[1], self.v_max, self.w_max):
