@@ -115,16 +115,17 @@ class TrackingMPC:
         self._p0 = np.empty(3)
         self._lo = np.empty((N, 2))
         self._hi = np.empty((N, 2))
-        self._u_lo = np.array([0.0, -config.w_max])
-        self._u_hi = np.array([config.v_max, config.w_max])
+        # U's bounds per stage (N, 2): a clip of same-shape arrays is one flat loop.
+        self._u_lo = np.tile([0.0, -config.w_max], (N, 1))
+        self._u_hi = np.tile([config.v_max, config.w_max], (N, 1))
         # Gate buffers: the box widened by the gate's tolerance, and the margins to it.
         s = config.solver
         self._box_tol = s.box_tolerance
         self._lo_tol = np.empty((N, 2))
         self._hi_tol = np.empty((N, 2))
-        margin = np.empty((N, 4))
-        self._margin = (margin, margin[:, :2], margin[:, 2:])
-        self._below = np.empty((N, 4), dtype=bool)
+        margin = np.empty((2, N, 2))  # contiguous halves: same-shape ufuncs are flat loops
+        self._margin = (margin, margin[0], margin[1])
+        self._below = np.empty((2, N, 2), dtype=bool)
         self._slack_tol = s.slack_tolerance
         lay = self.qp.layout
         self._ix_u, self._ix_s, self._nx = lay.ix_u, lay.ix_s, lay.nx

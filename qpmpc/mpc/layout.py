@@ -157,7 +157,7 @@ class QPLayout:
         self._build_shift_maps()
         self._build_bounds()
         self._build_scaling(scaling)
-        self._box_key: tuple[float, float] = (np.nan, np.nan)
+        self._box_key: tuple = (np.nan, np.nan, ())
         self._box_shift = (np.zeros(2), np.zeros(2))
 
     # ------------------------------------------------------------------ construction
@@ -357,9 +357,14 @@ class QPLayout:
         (v_max - v_h, w_max - w_h)``; ``held_twist (N, 2)`` [m/s, rad/s], written into ``out =
         (lo (N, 2), hi (N, 2))``."""
         lo, hi = out
-        if (v_max, w_max) != self._box_key:  # the bounds as arrays, made once per U
-            self._box_key = (v_max, w_max)
-            self._box_shift = (np.array([-0.0, -w_max]), np.array([v_max, w_max]))
+        key = (v_max, w_max, held_twist.shape)
+        if key != self._box_key:  # the bounds as arrays of held's shape (no broadcast), per U
+            self._box_key = key
+            shape = held_twist.shape
+            self._box_shift = (
+                np.broadcast_to(np.array([-0.0, -w_max]), shape).copy(),
+                np.broadcast_to(np.array([v_max, w_max]), shape).copy(),
+            )
         # (-0 - v_h, -w_max - w_h): bit for bit (-v_h - 0, -w_h - w_max), in one operation.
         np.subtract(self._box_shift[0], held_twist, out=lo)
         np.subtract(self._box_shift[1], held_twist, out=hi)

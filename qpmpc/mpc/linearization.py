@@ -82,7 +82,8 @@ class ReferenceLinearization:
         self.N, self.dt = N, float(dt)
         self.P = np.asarray(P, dtype=float)
         off = self.P - np.diag(np.diag(self.P))
-        self._P_diag = np.diag(self.P).copy() if not np.any(off) else None
+        # The diagonal per stage (N, 2): a product of same-shape arrays is one flat loop.
+        self._P_diag = None if np.any(off) else np.tile(np.diag(self.P), (N, 1))
         self.model = LinearModel.zeros(N)
         self.held = np.full((N, 2), np.nan)  # twists the current A, B were built for
         self._offset_built = np.full((N, 2), np.nan)  # offsets the current q was built for

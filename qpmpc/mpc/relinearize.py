@@ -116,7 +116,8 @@ class Relinearizer:
         self._qp_th = mdl.q_p[:-1, 2]
         self._pue0 = self._tmp[:, 0]
         off = self.P - np.diag(np.diag(self.P))
-        self._P_diag = np.diag(self.P).copy() if not np.any(off) else None
+        # Per stage (N, 2): a product of same-shape arrays is one flat loop (no broadcast).
+        self._P_diag = None if np.any(off) else np.tile(np.diag(self.P), (N, 1))
 
     # -------------------------------------------------------------- linearization trajectory
     def shift_previous(
