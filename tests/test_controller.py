@@ -308,3 +308,16 @@ def test_terminal_rows_is_validated():
         TrackingMPC(MPCConfig(), ref, terminal_rows=2.5)
     with pytest.raises(ConfigError, match="needs a terminal set"):
         TrackingMPC(MPCConfig.from_terminal("none"), ref, terminal_rows=10)
+
+
+def test_stage_timings_five_stages_as_the_general_form():
+    """The controllers' five-stage dict (built directly) holds what the general form gives."""
+    from qpmpc.core.result import STAGES, stage_timings
+
+    ticks = (1_000, 4_500, 4_501, 90_000, 91_250, 100_003)
+    fast = stage_timings(STAGES, ticks)
+    general = stage_timings((*STAGES, "extra"), (*ticks, 100_010))
+    del general["extra"]
+    general["total"] = (ticks[-1] - ticks[0]) * 1e-3
+    assert list(fast) == [*STAGES, "total"] and fast == general
+    assert stage_timings(("a", "b"), (0, 2_000, 5_000)) == {"a": 2.0, "b": 3.0, "total": 5.0}

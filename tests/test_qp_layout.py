@@ -147,6 +147,12 @@ def test_box_bounds_and_violation():
     assert lay.box_violation(du, lo, hi) == 0.0
     du[2, 1] = hi[2, 1] + 0.25
     assert lay.box_violation(du, lo, hi) == pytest.approx(0.25)
+    # The bounds' arrays are made per U and shape of held: another U and fewer stages follow.
+    short = held[:3]
+    lo3, hi3 = np.empty((3, 2)), np.empty((3, 2))
+    lay.box_bounds(short, 0.4, 0.8, (lo3, hi3))
+    np.testing.assert_allclose(short + lo3, np.tile([0.0, -0.8], (3, 1)), atol=1e-15)
+    np.testing.assert_allclose(short + hi3, np.tile([0.4, 0.8], (3, 1)), atol=1e-15)
 
 
 @pytest.mark.skipif("clarabel" not in qpsolvers.available_solvers, reason="clarabel missing")
