@@ -47,10 +47,9 @@ def motion_into(ref_cols: tuple[np.ndarray, ...], out_cols: tuple[np.ndarray, ..
     m1 -= s * dx
     np.subtract(th1, th, out=m2)
     # Wrap (a reference cannot turn by pi within one sample). np.mod is the identity on
-    # [0, 2 pi) (bit for bit), and costs more than this check.
+    # [0, 2 pi) (bit for bit), and one call costs less than testing whether it is needed.
     m2 += np.pi
-    if not (np.minimum.reduce(m2) >= 0.0 and np.maximum.reduce(m2) < _TWO_PI):
-        np.mod(m2, _TWO_PI, out=m2)
+    np.mod(m2, _TWO_PI, out=m2)
     m2 -= np.pi
 
 
@@ -111,7 +110,9 @@ def project_twists(v: np.ndarray, w: np.ndarray, v_max: float, w_max: float) -> 
     """Project twists (columns ``v``, ``w`` (N,)) onto ``U = {0 <= v <= v_max, |w| <= w_max}``
     in place; returns whether an angular rate was clipped (then the trig factors of the motion
     are no longer those of ``w dt``)."""
-    clipped = bool(np.maximum.reduce(np.abs(w)) > w_max)
+    # A count of a comparison, not a max reduction (several times its cost on N floats); a NaN
+    # compares false either way.
+    clipped = bool(np.count_nonzero(np.abs(w) > w_max))
     if clipped:
         clip_into(w, -w_max, w_max, out=w)
     clip_into(v, 0.0, v_max, out=v)

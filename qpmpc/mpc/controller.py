@@ -21,6 +21,7 @@ from ..terminal.providers import TerminalIngredients, TerminalProvider
 from .fallback import SafeCommand
 from .legacy_options import fold_legacy_options
 from .linearization import LinearModel, ReferenceLinearization
+from .osqp_calls import finite_test_weights
 from .plan import Plan
 from .qp import (
     OSQP_MAX_ITER,
@@ -37,13 +38,6 @@ from .scaling import controller_scaling
 __all__ = ["TrackingMPC"]
 
 _ns = time.perf_counter_ns
-
-
-def finite_test_weights(n: int) -> np.ndarray:
-    """``(n,)`` weights ``2^-k`` with ``n < 2^(k-1)``: ``x . w`` of ``n`` finite floats is at most
-    ``n 2^-k`` times the largest float, so it cannot overflow, and it is finite exactly when
-    every ``x_i`` is (the gate's one-call finite test)."""
-    return np.full(n, 2.0 ** -(int(n).bit_length() + 1))
 
 
 class TrackingMPC:
@@ -121,15 +115,17 @@ class TrackingMPC:
         self._p0 = np.empty(3)
         self._lo = np.empty((N, 2))
         self._hi = np.empty((N, 2))
-        self._u_lo = np.array([0.0, -config.w_max])
-        self._u_hi = np.array([config.v_max, config.w_max])
+        # U's bounds per stage (N, 2): a clip of same-shape arrays is one flat loop.
+        self._u_lo = np.tile([0.0, -config.w_max], (N, 1))
+        self._u_hi = np.tile([config.v_max, config.w_max], (N, 1))
         # Gate buffers: the box widened by the gate's tolerance, and the margins to it.
         s = config.solver
         self._box_tol = s.box_tolerance
         self._lo_tol = np.empty((N, 2))
         self._hi_tol = np.empty((N, 2))
-        margin = np.empty((N, 4))
-        self._margin = (margin, margin[:, :2], margin[:, 2:])
+        margin = np.empty((2, N, 2))  # contiguous halves: same-shape ufuncs are flat loops
+        self._margin = (margin, margin[0], margin[1])
+        self._below = np.empty((2, N, 2), dtype=bool)
         self._slack_tol = s.slack_tolerance
         lay = self.qp.layout
         self._ix_u, self._ix_s, self._nx = lay.ix_u, lay.ix_s, lay.nx
@@ -428,7 +424,7 @@ class TrackingMPC:
         m, m_lo, m_hi = self._margin
         np.subtract(du, self._lo_tol, out=m_lo)
         np.subtract(self._hi_tol, du, out=m_hi)
-        if np.minimum.reduce(m, axis=None) < 0.0:
+        if np.count_nonzero(np.less(m, 0.0, out=self._below)):  # (cheaper than a min reduction)
             return FallbackReason.INPUT_BOX
         return None
 
