@@ -365,14 +365,7 @@ def test_the_step_iteration_budget_in_c_is_python_s_where_it_binds(rti_project):
             ctl.set_step_iteration_budget(budget)
         a, b = py.step(q, k * dt), gen.step(q, k * dt)
         _same_outcome(a, b)
-        assert b.status_val == a.status_val
-        if k <= 60:
-            assert b.iterations == a.iterations
-        else:
-            # After the teleport's 4000 capped iterations the builds' iterates differ by ~1e-17
-            # (above), which can move a termination test by one interval (measured with 4 slot
-            # rows: 66 vs 72 iterations at k = 81, no cut round, the commands within ATOL).
-            assert abs(b.iterations - a.iterations) <= cfg.solver.check_termination
+        assert b.iterations == a.iterations and b.status_val == a.status_val  # (no teleport)
         if budget is not None:
             assert a.iterations <= budget
         assert _in_U(b.u, cfg)
