@@ -43,9 +43,8 @@ class QPSolution:
     """Outcome of one OSQP solve: ``x (n,)``, ``y (n_con,)`` primal and dual solutions and the
     objective in original units; ``primal_residual`` is OSQP's, of the scaled problem it
     solves (rows scaled by the layout's ``scale_bounds``). Terminal slot rows
-    (:mod:`qpmpc.mpc.terminal_slots`): ``cut_rounds`` solved again with cuts,
-    ``cuts_exhausted`` when a violation was left, ``terminal_violation`` the set's largest
-    violation then (else 0)."""
+    (:mod:`qpmpc.mpc.terminal_slots`): ``cuts_exhausted`` when a violation was left,
+    ``terminal_violation`` the set's largest violation then (else 0)."""
 
     x: np.ndarray
     y: np.ndarray
@@ -55,7 +54,6 @@ class QPSolution:
     objective: float
     primal_residual: float
     solve_time_s: float
-    cut_rounds: int = 0
     cuts_exhausted: bool = False
     terminal_violation: float = 0.0
 
@@ -197,7 +195,7 @@ def wrapper_solve(solver: osqp.OSQP, schedule: TerminationSchedule, early: bool)
         solver.update_settings(max_iter=r if phased else r + f, check_termination=rk)
         res = solver.solve(raise_error=False)
     info = res.info
-    sol = QPSolution(
+    return QPSolution(
         x=np.array(res.x, float),
         y=np.array(res.y, float),
         status=str(info.status),
@@ -207,4 +205,3 @@ def wrapper_solve(solver: osqp.OSQP, schedule: TerminationSchedule, early: bool)
         primal_residual=float(info.prim_res),
         solve_time_s=t + float(info.solve_time),
     )
-    return sol

@@ -148,8 +148,8 @@ class TerminalSlots:
 def solve_with_cuts(qp, sol):
     """The cutting-plane rounds after the first solve ``sol`` of ``qp`` (a
     :class:`~qpmpc.mpc.qp.TrackingQP` in slot mode with a set of more rows than slots). Returns
-    the last solution, with ``iterations`` summed over the rounds and ``cut_rounds``,
-    ``cuts_exhausted``, ``terminal_violation`` set."""
+    the last solution, with ``iterations`` summed over the rounds and ``cuts_exhausted``,
+    ``terminal_violation`` set (the rounds are counted in ``qp.slots.rounds``)."""
     sl, lay = qp.slots, qp.layout
     cap = qp.schedule.max_iter
     iters, t, rounds = sol.iterations, sol.solve_time_s, 0
@@ -161,9 +161,7 @@ def solve_with_cuts(qp, sol):
             break
         left = cap - iters
         if rounds >= sl.max_rounds or left < 1:
-            sol.cuts_exhausted = True
-            sol.terminal_violation = max(0.0, sl.violation(sol.x, True)[1] + lay.slack_max(sol.x))
-            sl.exhausted += 1
+            _report_violation(qp, sol)
             break
         y = sol.y.copy()
         for j, i in sl.cut(v, sol.x, y[lay.rows_term]):
@@ -182,8 +180,18 @@ def solve_with_cuts(qp, sol):
             qp.cap_solve(cap)
         iters += sol.iterations
         t += sol.solve_time_s
-    sol.iterations, sol.solve_time_s, sol.cut_rounds = iters, t, rounds
+    sol.iterations, sol.solve_time_s = iters, t
     return sol
+
+
+def _report_violation(qp, sol) -> None:
+    """A solution left with a set row violated: ``cuts_exhausted``, and as
+    ``terminal_violation`` the set's largest violation ``max_i (H_i p_N - h_i)`` (what the
+    slack means), counted in the slots' ``exhausted``."""
+    sl = qp.slots
+    sol.cuts_exhausted = True
+    sol.terminal_violation = max(0.0, sl.violation(sol.x, True)[1] + qp.layout.slack_max(sol.x))
+    sl.exhausted += 1
 
 
 def write_slots(qp, H: np.ndarray, h: np.ndarray, rows: int, hint) -> bool:
@@ -216,6 +224,4 @@ def check_all_rows(qp, sol) -> None:
     if sl is None or sl.H is None or sol.x is None:
         return
     if sl.violation(sol.x)[1] > sl.tol:
-        sol.cuts_exhausted = True
-        sol.terminal_violation = max(0.0, sl.violation(sol.x, True)[1] + qp.layout.slack_max(sol.x))
-        sl.exhausted += 1
+        _report_violation(qp, sol)
