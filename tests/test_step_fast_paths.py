@@ -309,3 +309,18 @@ def test_gate_refuses_nothing_finite_and_warns_nothing_at_the_float_limit():
         assert mpc._gate(sol) is None
         x[3] = np.nan
         assert mpc._gate(sol) is FallbackReason.NON_FINITE
+
+
+def test_the_diagonal_per_stage_gives_the_products_of_the_full_matrix():
+    """``diagonal_per_stage``: for a diagonal ``P`` the elementwise product with the tiled
+    diagonal equals ``d @ P`` bit for bit (the off-diagonal terms are exact zeros); a ``P`` with
+    an off-diagonal entry has no diagonal form."""
+    from qpmpc.mpc.linearization import diagonal_per_stage
+
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(7, 2))
+    P = np.diag([0.2, 0.05])
+    tiled = diagonal_per_stage(P, 7)
+    assert tiled.shape == (7, 2) and tiled.flags.c_contiguous
+    np.testing.assert_array_equal(d * tiled, d @ P)
+    assert diagonal_per_stage(np.array([[0.2, 1e-3], [1e-3, 0.05]]), 7) is None

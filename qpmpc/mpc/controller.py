@@ -301,8 +301,9 @@ class TrackingMPC:
             # Providers return the same (unchanged) object for the same set and activation; the
             # QP still holds it then (only this method writes the QP's terminal data). A new
             # set may have more rows than the QP.
-            if self.qp_terminal_rows(self.terminal.max_set_rows) > qp.m:
-                qp = self._grow_qp(self.qp_terminal_rows(self.terminal.max_set_rows))
+            rows = self.qp_terminal_rows(self.terminal.max_set_rows)
+            if rows > qp.m:
+                qp = self._grow_qp(rows)
             qp.set_terminal(term.P_f, term.H, term.h, imposed=term.imposed, rows=term.rows,
                             key=term, hint=self.plan.terminal_state)  # fmt: skip
             self._qp_terminal = term

@@ -29,6 +29,16 @@ except ImportError:  # pragma: no cover - NumPy 1.x
     from numpy.core.multiarray import c_einsum as _einsum  # type: ignore[no-redef]
     from numpy.core.multiarray import count_nonzero as _count  # type: ignore[no-redef]
 
+
+def diagonal_per_stage(P: np.ndarray, N: int) -> np.ndarray | None:
+    """``P``'s diagonal repeated per stage ``(N, 2)`` when ``P (2, 2)`` is diagonal (then
+    ``d P`` of rows ``d`` is an elementwise product with it, the same numbers: the off-diagonal
+    terms are exact zeros), else ``None``. Same-shape operands: the product is one flat loop."""
+    if np.any(P - np.diag(np.diag(P))):
+        return None
+    return np.tile(np.diag(P), (N, 1))
+
+
 #: Held twists closer than this [m/s, rad/s] to the ones the current ``A_k``, ``B_k`` were built
 #: for reuse them (a constant-twist reference reproduces its twist only to rounding).
 TWIST_REUSE_TOL = 1e-12
@@ -81,9 +91,7 @@ class ReferenceLinearization:
     def __init__(self, N: int, dt: float, P: np.ndarray) -> None:
         self.N, self.dt = N, float(dt)
         self.P = np.asarray(P, dtype=float)
-        off = self.P - np.diag(np.diag(self.P))
-        # The diagonal per stage (N, 2): a product of same-shape arrays is one flat loop.
-        self._P_diag = None if np.any(off) else np.tile(np.diag(self.P), (N, 1))
+        self._P_diag = diagonal_per_stage(self.P, N)
         self.model = LinearModel.zeros(N)
         self.held = np.full((N, 2), np.nan)  # twists the current A, B were built for
         self._offset_built = np.full((N, 2), np.nan)  # offsets the current q was built for

@@ -36,7 +36,7 @@ from ..model.models import (
 )
 from ..model.saturation import saturate
 from ..model.stage import StageData
-from .linearization import RELINEARIZATIONS, LinearModel
+from .linearization import RELINEARIZATIONS, LinearModel, diagonal_per_stage
 
 METHODS = RELINEARIZATIONS
 
@@ -115,9 +115,7 @@ class Relinearizer:
         self._gcols = (self._g[:, 0], self._g[:, 1])
         self._qp_th = mdl.q_p[:-1, 2]
         self._pue0 = self._tmp[:, 0]
-        off = self.P - np.diag(np.diag(self.P))
-        # Per stage (N, 2): a product of same-shape arrays is one flat loop (no broadcast).
-        self._P_diag = None if np.any(off) else np.tile(np.diag(self.P), (N, 1))
+        self._P_diag = diagonal_per_stage(self.P, N)
 
     # -------------------------------------------------------------- linearization trajectory
     def shift_previous(
