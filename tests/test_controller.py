@@ -311,13 +311,14 @@ def test_terminal_rows_is_validated():
 
 
 def test_stage_timings_five_stages_as_the_general_form():
-    """The controllers' five-stage dict (built directly) holds what the general form gives."""
+    """The controllers' five-stage dict holds each stage's tick difference in µs, in order,
+    and the total; any other number of stages the same way."""
     from qpmpc.core.result import STAGES, stage_timings
 
     ticks = (1_000, 4_500, 4_501, 90_000, 91_250, 100_003)
-    fast = stage_timings(STAGES, ticks)
-    general = stage_timings((*STAGES, "extra"), (*ticks, 100_010))
-    del general["extra"]
-    general["total"] = (ticks[-1] - ticks[0]) * 1e-3
-    assert list(fast) == [*STAGES, "total"] and fast == general
+    five = stage_timings(STAGES, ticks)
+    expected = {s: (ticks[i + 1] - ticks[i]) * 1e-3 for i, s in enumerate(STAGES)}
+    assert list(five) == [*STAGES, "total"]
+    assert {k: five[k] for k in STAGES} == expected
+    assert five["total"] == (ticks[-1] - ticks[0]) * 1e-3
     assert stage_timings(("a", "b"), (0, 2_000, 5_000)) == {"a": 2.0, "b": 3.0, "total": 5.0}

@@ -10,19 +10,13 @@ import numpy as np
 
 def stage_timings(stages: tuple[str, ...], ticks_ns: tuple[int, ...]) -> dict:
     """``{stage: µs}`` from ``len(stages) + 1`` ``perf_counter_ns`` ticks, plus ``"total"``."""
-    if len(stages) == 5 and len(ticks_ns) == 6:  # the controllers' (a dict display is cheaper)
-        t0, t1, t2, t3, t4, t5 = ticks_ns
-        s0, s1, s2, s3, s4 = stages
-        return {
-            s0: (t1 - t0) * 1e-3,
-            s1: (t2 - t1) * 1e-3,
-            s2: (t3 - t2) * 1e-3,
-            s3: (t4 - t3) * 1e-3,
-            s4: (t5 - t4) * 1e-3,
-            "total": (t5 - t0) * 1e-3,
-        }
-    out = {s: (b - a) * 1e-3 for s, a, b in zip(stages, ticks_ns, ticks_ns[1:], strict=False)}
-    out["total"] = (ticks_ns[-1] - ticks_ns[0]) * 1e-3
+    ticks = iter(ticks_ns)
+    t0 = a = next(ticks)
+    out = {}
+    for s, b in zip(stages, ticks, strict=True):  # one pass, no slices (runs every step)
+        out[s] = (b - a) * 1e-3
+        a = b
+    out["total"] = (a - t0) * 1e-3
     return out
 
 
